@@ -1,0 +1,25 @@
+# Two entry points for a fresh machine (see README): `make reproduce` and `make test`.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+OUT ?= out
+
+.PHONY: setup reproduce test clean
+
+$(BIN)/.installed: pyproject.toml scripts/setup_system.sh
+	bash scripts/setup_system.sh
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $@
+
+setup: $(BIN)/.installed
+
+reproduce: setup
+	MUJOCO_GL=egl $(BIN)/rsip reproduce --out $(OUT)
+
+test: setup
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q
+
+clean:
+	rm -rf $(VENV) $(OUT)

@@ -1,0 +1,20 @@
+"""rsip: model, analysis and control of the R-Soft Inverted Pendulum (Caradonna et al., RA-L 2024)."""
+
+from rsip.errors import NumericalError, RsipError, SimulationError
+from rsip.models.base import DynamicsModel
+from rsip.models.cp import CurvatureModel
+from rsip.params import PAPER, Params
+from rsip.simulate import Trajectory, simulate
+
+__all__ = [
+    "PAPER",
+    "CurvatureModel",
+    "DynamicsModel",
+    "NumericalError",
+    "Params",
+    "RsipError",
+    "SimulationError",
+    "Trajectory",
+    "simulate",
+]
+__version__ = "0.1.0"

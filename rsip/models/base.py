@@ -1,0 +1,179 @@
+"""The dynamics contract shared by every R-SIP model.
+
+Every model (CP, SP, the MuJoCo chain's reduced view) answers the same questions with the same
+names, for the equations of motion (paper eqs. 9 and 25)
+
+    M(q) qdd + C(q, qd) qd + G(q) + K q + D qd = A(q) tau,
+
+with state ``x = [q, qd]``. All array arguments accept leading batch dimensions: ``q`` has shape
+``(..., nq)``. Mass-dependent methods take a keyword ``dm`` (payload at the tip [kg]) that
+overrides ``params.dm`` so that a time-varying payload (Section V-A) needs no new model.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+from rsip.errors import NumericalError
+from rsip.params import Params
+
+__all__ = ["DynamicsModel", "check_state", "solve_spd"]
+
+
+def check_state(name: str, x, nq: int) -> np.ndarray:
+    """Return ``x`` as a float array whose last axis has length ``nq``; raise ``ValueError``."""
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 0 or a.shape[-1] != nq:
+        raise ValueError(f"{name} must have shape (..., {nq}), got {a.shape}")
+    return a
+
+
+def solve_spd(M: np.ndarray, b: np.ndarray, *, where: str) -> np.ndarray:
+    """Solve ``M x = b`` for a batch of square matrices, detecting singular or non-finite results.
+
+    Shapes: ``M (..., n, n)``, ``b (..., n)``; returns ``(..., n)``.
+    """
+    try:
+        x = np.linalg.solve(M, b[..., None])[..., 0]
+    except np.linalg.LinAlgError as exc:
+        raise NumericalError(f"singular mass matrix ({exc})", where=where) from None
+    if not np.all(np.isfinite(x)):
+        raise NumericalError("non-finite accelerations (singular mass matrix?)", where=where)
+    return x
+
+
+class DynamicsModel(abc.ABC):
+    """Abstract base: the dynamics contract plus what every model shares.
+
+    Subclasses implement the model-specific terms; forward dynamics, energies and derived
+    quantities are shared. Attributes: ``params`` (:class:`~rsip.params.Params`), ``nq``, ``nu``.
+    """
+
+    params: Params
+    name: str = "model"
+
+    @property
+    @abc.abstractmethod
+    def nq(self) -> int:
+        """Number of generalized coordinates."""
+
+    @property
+    def nu(self) -> int:
+        """Number of inputs (columns of the input matrix)."""
+        return self.input_matrix().shape[-1]
+
+    # --- model-specific terms -------------------------------------------------------------
+    @abc.abstractmethod
+    def mass_matrix(self, q, *, dm: float | None = None) -> np.ndarray:
+        """Inertia matrix ``M(q)``, ``(..., nq, nq)``."""
+
+    @abc.abstractmethod
+    def coriolis_matrix(self, q, qd, *, dm: float | None = None) -> np.ndarray:
+        """Coriolis matrix ``C(q, qd)`` with ``Mdot - 2 C`` skew-symmetric, ``(..., nq, nq)``."""
+
+    @abc.abstractmethod
+    def gravity(self, q, *, dm: float | None = None) -> np.ndarray:
+        """Gravity vector ``G(q) = dU_g/dq``, ``(..., nq)``."""
+
+    @abc.abstractmethod
+    def gravity_potential(self, q, *, dm: float | None = None) -> np.ndarray:
+        """Gravitational potential energy ``U_g(q)`` [J], ``(...,)``."""
+
+    @abc.abstractmethod
+    def stiffness_matrix(self) -> np.ndarray:
+        """Constant stiffness matrix ``K``, ``(nq, nq)``."""
+
+    @abc.abstractmethod
+    def damping_matrix(self) -> np.ndarray:
+        """Constant damping matrix ``D``, ``(nq, nq)``."""
+
+    @abc.abstractmethod
+    def input_matrix(self, q=None) -> np.ndarray:
+        """Input matrix ``A(q)`` mapping inputs to generalized forces, ``(nq, nu)``."""
+
+    @abc.abstractmethod
+    def backbone(self, q, s) -> np.ndarray:
+        """Backbone points at normalised abscissae ``s`` (1-D), ``(..., len(s), 2)`` [m]."""
+
+    @property
+    @abc.abstractmethod
+    def regularized(self) -> "DynamicsModel":
+        """The model that :meth:`forward_dynamics` integrates (itself, or itself plus a small
+        rod density where its own ``M`` is singular). See the model's documentation."""
+
+    # --- shared ---------------------------------------------------------------------------
+    def _dm(self, dm: float | None) -> float:
+        if dm is None:
+            return self.params.dm
+        dm_arr = np.asarray(dm, dtype=float)
+        if not np.all(np.isfinite(dm_arr)) or np.any(self.params.m + dm_arr < 0.0):
+            raise ValueError(f"dm = {dm} makes the tip mass negative or non-finite (m = {self.params.m})")
+        return dm
+
+    def tip_position(self, q) -> np.ndarray:
+        """Tip position in the inertial frame, ``(..., 2)`` [m]."""
+        return self.backbone(q, np.array([1.0]))[..., 0, :]
+
+    def dynamics_terms(self, q, qd, *, dm: float | None = None):
+        """``(M, C qd, G)`` at once; models override it when sharing work pays."""
+        q = check_state("q", q, self.nq)
+        qd = check_state("qd", qd, self.nq)
+        M = self.mass_matrix(q, dm=dm)
+        c = np.einsum("...ij,...j->...i", self.coriolis_matrix(q, qd, dm=dm), qd)
+        return M, c, self.gravity(q, dm=dm)
+
+    def generalized_force(self, q, qd, tau) -> np.ndarray:
+        """``A(q) tau - K q - D qd``, ``(..., nq)``. ``tau`` is ``(...)`` if ``nu == 1``."""
+        A = self.input_matrix(q)
+        tau = np.asarray(tau, dtype=float)
+        if A.shape[-1] == 1 and (tau.ndim == 0 or tau.shape[-1] != 1 or q.ndim == 1):
+            f_in = A[..., 0] * tau[..., None] if tau.ndim else A[..., 0] * tau
+        else:
+            if tau.shape[-1] != A.shape[-1]:
+                raise ValueError(f"tau must have shape (..., {A.shape[-1]}), got {tau.shape}")
+            f_in = np.einsum("...ij,...j->...i", A, tau)
+        return f_in - q @ self.stiffness_matrix().T - qd @ self.damping_matrix().T
+
+    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None) -> np.ndarray:
+        """Accelerations ``qdd`` from eq. (9)/(25), ``(..., nq)``.
+
+        Integrates :attr:`regularized` (see there). Raises :class:`NumericalError` if the mass
+        matrix is singular or the result non-finite.
+        """
+        model = self.regularized
+        q = check_state("q", q, self.nq)
+        qd = check_state("qd", qd, self.nq)
+        M, c, G = model.dynamics_terms(q, qd, dm=dm)
+        rhs = model.generalized_force(q, qd, tau) - c - G
+        return solve_spd(M, rhs, where=f"{self.name}.forward_dynamics")
+
+    def kinetic_energy(self, q, qd, *, dm: float | None = None) -> np.ndarray:
+        """``T = qd^T M qd / 2`` [J], ``(...,)``."""
+        qd = check_state("qd", qd, self.nq)
+        M = self.mass_matrix(q, dm=dm)
+        return 0.5 * np.einsum("...i,...ij,...j->...", qd, M, qd)
+
+    def elastic_potential(self, q) -> np.ndarray:
+        """``q^T K q / 2`` [J], ``(...,)``."""
+        q = check_state("q", q, self.nq)
+        return 0.5 * np.einsum("...i,ij,...j->...", q, self.stiffness_matrix(), q)
+
+    def potential_energy(self, q, *, dm: float | None = None) -> np.ndarray:
+        """Gravity plus elastic potential energy [J], ``(...,)``."""
+        return self.gravity_potential(q, dm=dm) + self.elastic_potential(q)
+
+    def gravity_jacobian(self, q, *, dm: float | None = None, h: float = 1e-6) -> np.ndarray:
+        """``dG/dq`` (Hessian of ``U_g``), ``(..., nq, nq)``; central differences by default."""
+        q = check_state("q", q, self.nq)
+        cols = []
+        for i in range(self.nq):
+            e = np.zeros(self.nq)
+            e[i] = h
+            cols.append((self.gravity(q + e, dm=dm) - self.gravity(q - e, dm=dm)) / (2 * h))
+        return np.stack(cols, axis=-1)
+
+    def potential_hessian(self, q, *, dm: float | None = None) -> np.ndarray:
+        """``dG/dq + K``, the matrix of eq. (32), ``(..., nq, nq)``."""
+        return self.gravity_jacobian(q, dm=dm) + self.stiffness_matrix()

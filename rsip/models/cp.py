@@ -1,0 +1,432 @@
+"""Curvature Parametrization (CP) of the R-SIP, paper Section III-A.
+
+Coordinates ``q = [theta_r, theta_0, ..., theta_{n-1}]``; curvature ``kappa(s) = sum theta_i s^i``
+(eq. 1, 4); inertial orientation ``alpha(s) = Phi(s) . q`` with
+``Phi(s) = [1, s, s^2/2, ..., s^n/n]`` (eq. 2 plus the base angle; ``Phi`` is also the transposed
+orientation Jacobian ``A_R(s)`` of eq. 14); backbone ``p(s) = L int_0^s [-sin alpha, cos alpha]``
+(eq. 3 rotated by ``theta_r``), so ``theta_r = 0`` is upright.
+
+Mass model: the tip mass ``m + dm`` at ``s = 1`` spread uniformly over the section
+(eq. 6 with ``d`` uniform in ``[-1/2, 1/2]``: rotational inertia ``(m + dm) D^2 / 12``) plus an
+optional line density ``rho`` [kg/m] with the same section spread. Then
+
+    M = sum over mass elements of  mu (J_p^T J_p + D^2/12 Phi Phi^T)          (eq. 10)
+    C = sum of mu J_p^T Jdot_p   (equal to the Christoffel form: Gamma_ijk = J_i . d^2p/dq_j dq_k)
+    U_g = g L int_0^1 W(v) cos(alpha(v) + phi) dv,  W(v) = m_t + rho L (1 - v)     (eq. 12)
+    G = -g L int_0^1 W(v) sin(alpha(v) + phi) Phi(v) dv
+    K = diag(k_r, k H), D = diag(beta_r, beta H), H_ij = 1 / (i + j + 1)         (eq. 13)
+
+(the thickness terms of eq. 6 cancel in gravity; the rod's gravity reduces to one integral by
+``int_0^1 int_0^s f = int_0^1 (1 - v) f``).
+
+Two routes for the integrals ``int_0^1 {cos, sin}(alpha) Phi`` and ``... Phi Phi^T``:
+
+* ``"quadrature"`` (default): composite Gauss-Legendre. No division by the curvature, so it is
+  exact to rounding at and near the straight rod; accurate to ~1e-13 relative for ``|theta| <= 30``
+  with the default nodes (tested against mpmath at 30 digits).
+* ``"closed_form"``: the paper's route (ref. [2]) for affine curvature, Fresnel integrals of
+  ``(theta_0 + s theta_1) / sqrt(pi theta_1)`` and the moment recurrence
+  ``int v^k cos = (...) / theta_1``. It keeps the published codes' clamp ``|theta_1| < 1e-5 ->
+  +1e-5`` so as to reproduce their numerical behaviour (cancellation near ``theta_1 = 0``,
+  Fig. 3a); use it only for that comparison.
+
+Singular ``M``: with the tip mass only (``rho = 0``) ``M`` is singular on a curve through the
+straight rod (null vector ``[1, -4, 6]`` at ``q = 0``, see ``shared/PHYSICS.md``). The model's
+:meth:`mass_matrix` returns that true ``M``; :meth:`forward_dynamics` integrates
+:attr:`regularized`, the same robot with a rod line density ``regularization`` (default
+1e-3 kg/m, 0.1 % of the tip mass) — the physical fix, a real rod has mass. Refining it by 10x
+moves the tip by < 1e-3 m over the test runs (``tests/test_cp.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from scipy import special
+
+from rsip.models.base import DynamicsModel, check_state
+from rsip.params import PAPER, Params, validate_range
+from rsip.quadrature import NodeSet, node_set
+
+__all__ = ["CurvatureModel", "DEFAULT_REGULARIZATION"]
+
+DEFAULT_REGULARIZATION = 1e-3  # kg/m added to a tip-mass-only rod for forward dynamics
+
+ROUTES = ("quadrature", "closed_form")
+
+
+def _phi_exponents(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``Phi_i(s) = s^e_i / c_i``: exponents and divisors, ``(n + 1,)`` each."""
+    e = np.arange(n + 1)
+    c = np.maximum(e, 1).astype(float)
+    return e, c
+
+
+class CurvatureModel(DynamicsModel):
+    """CP model of the R-SIP (paper Section III-A), any number ``n = params.n`` of coefficients.
+
+    Args:
+      params: physical parameters.
+      route: ``"quadrature"`` (default, robust) or ``"closed_form"`` (paper, n = 2 only).
+      actuators: normalised abscissae ``s_a`` of embedded soft actuators (pure torques, eq. 14).
+      regularization: rod line density [kg/m] used by :meth:`forward_dynamics` when
+        ``params.rho == 0`` (tip-mass model, singular ``M``); 0 disables it.
+      panels, per_panel: Gauss-Legendre nodes on [0, 1]; default ``2 n`` panels of 20 points.
+      clamp: the closed-form route's ``|theta_1|`` clamp (published codes use 1e-5).
+    """
+
+    name = "CP"
+
+    def __init__(
+        self,
+        params: Params = PAPER,
+        *,
+        route: str = "quadrature",
+        actuators: Sequence[float] = (),
+        regularization: float = DEFAULT_REGULARIZATION,
+        panels: int | None = None,
+        per_panel: int = 20,
+        clamp: float = 1e-5,
+    ) -> None:
+        if not isinstance(params, Params):
+            raise ValueError(f"params must be a rsip.Params, got {type(params).__name__}")
+        if route not in ROUTES:
+            raise ValueError(f"route must be one of {ROUTES}, got {route!r}")
+        if route == "closed_form" and params.n != 2:
+            raise ValueError(f"route='closed_form' needs affine curvature (n = 2), got n = {params.n}")
+        self.params = params
+        self.route = route
+        self.actuators = tuple(
+            validate_range(f"actuators[{j}]", s, lo=0.0, hi=1.0) for j, s in enumerate(actuators)
+        )
+        self.regularization = validate_range("regularization", regularization, lo=0.0, hi=1e6)
+        self.clamp = validate_range("clamp", clamp, lo=0.0, lo_open=True, hi=1.0)
+        panels = 2 * params.n if panels is None else int(panels)
+        self.nodes: NodeSet = node_set(panels, int(per_panel))
+        e, c = _phi_exponents(params.n)
+        self._e, self._c = e, c
+        s = self.nodes.s
+        self._Phi = s[:, None] ** e / c  # (K, nq)
+        self._PhiPhi = self._Phi[:, :, None] * self._Phi[:, None, :]  # (K, nq, nq)
+        self._a_tip = 1.0 / c  # Phi(1)
+        self._rod_weight = (1.0 - s)  # int_0^1 int_0^s f = int_0^1 (1 - v) f
+        H = 1.0 / (np.arange(params.n)[:, None] + np.arange(params.n)[None, :] + 1.0)
+        self._K = np.zeros((self.nq, self.nq))
+        self._K[0, 0] = params.k_r
+        self._K[1:, 1:] = params.k * H
+        self._D = np.zeros((self.nq, self.nq))
+        self._D[0, 0] = params.beta_r
+        self._D[1:, 1:] = params.beta * H
+        A = [np.eye(self.nq)[0]]
+        A += [s_a ** e / c for s_a in self.actuators]
+        self._A = np.stack(A, axis=-1)
+        for a in (self._Phi, self._PhiPhi, self._K, self._D, self._A):
+            a.setflags(write=False)
+        self._reg_model: CurvatureModel | None = None
+        self._reg_density = 0.0  # > 0 only in the regularized clone
+        self._Phi_ends = (np.arange(1, panels + 1) / panels)[:, None] ** e / c  # (P, nq)
+
+    def __repr__(self) -> str:
+        return f"CurvatureModel(route={self.route!r}, params={self.params})"
+
+    @property
+    def nq(self) -> int:
+        return self.params.nq
+
+    @property
+    def regularized(self) -> "CurvatureModel":
+        """The model :meth:`forward_dynamics` integrates.
+
+        With ``params.rho == 0`` (the paper's tip mass; singular ``M``) it is this robot plus a
+        light rod of line density ``regularization`` lumped at the panel ends ``s = j / P``
+        (mass ``regularization * L / P`` each, with section inertia), which makes ``M``
+        positive definite; ``M``, ``C``, ``G`` and the energies all include it, so the
+        regularized system is itself a consistent mechanical system. Otherwise, itself.
+        """
+        if self.params.rho > 0.0 or self.regularization == 0.0 or self._reg_density > 0.0:
+            return self
+        if self._reg_model is None:
+            reg = CurvatureModel(
+                self.params,
+                route="quadrature",
+                actuators=self.actuators,
+                regularization=self.regularization,
+                panels=self.nodes.panels,
+                per_panel=self.nodes.per_panel,
+                clamp=self.clamp,
+            )
+            reg._reg_density = self.regularization
+            reg.name = f"{self.name}(regularized)"
+            self._reg_model = reg
+        return self._reg_model
+
+    # --- integrals over the rod -------------------------------------------------------------
+    def _alpha_nodes(self, q: np.ndarray) -> np.ndarray:
+        return q @ self._Phi.T  # (..., K)
+
+    def _tip_integrals(self, q: np.ndarray):
+        """``int_0^1 (cos, sin)(alpha) Phi`` ``(..., nq)`` and ``... Phi Phi^T`` ``(..., nq, nq)``."""
+        if self.route == "closed_form":
+            Ic, Is = self._closed_form_moments(q, 2 * self.params.n)
+            e, c = self._e, self._c
+            ee = e[:, None] + e[None, :]
+            cc = c[:, None] * c[None, :]
+            return (Ic[..., e] / c, Is[..., e] / c, Ic[..., ee] / cc, Is[..., ee] / cc)
+        al = self._alpha_nodes(q)
+        wc = self.nodes.w * np.cos(al)
+        ws = self.nodes.w * np.sin(al)
+        return (
+            wc @ self._Phi,
+            ws @ self._Phi,
+            np.tensordot(wc, self._PhiPhi, axes=(-1, 0)),
+            np.tensordot(ws, self._PhiPhi, axes=(-1, 0)),
+        )
+
+    def _closed_form_moments(self, q: np.ndarray, kmax: int):
+        """``int_0^1 v^k (cos, sin)(alpha(v)) dv`` for ``k = 0..kmax`` by Fresnel integrals and
+        the recurrence in ``1/theta_1`` (paper's ref. [2]); ``(..., kmax + 1)`` each."""
+        th_r, t0, t1 = q[..., 0], q[..., 1], q[..., 2]
+        # published codes: |theta_1| < clamp -> +clamp (the sign is dropped)
+        t1 = np.where(np.abs(t1) < self.clamp, self.clamp, t1)
+        sgn = np.sign(t1)
+        a0, a1 = sgn * t0, sgn * t1  # beta(v; t0, t1) = sgn * beta(v; a0, a1), a1 > 0
+        cb, sb = self._fresnel_cs(a0, a1, np.ones_like(a1))
+        sb = sgn * sb
+        beta1 = t0 + t1 / 2.0
+        cos1, sin1 = np.cos(beta1), np.sin(beta1)
+        Ic = [cb]
+        Is = [sb]
+        for k in range(1, kmax + 1):
+            ic = (sin1 - (k - 1) * (Is[k - 2] if k >= 2 else 0.0) - t0 * Ic[k - 1]) / t1
+            is_ = (-cos1 + (1.0 if k == 1 else 0.0) + (k - 1) * (Ic[k - 2] if k >= 2 else 0.0)
+                   - t0 * Is[k - 1]) / t1
+            Ic.append(ic)
+            Is.append(is_)
+        Ic = np.stack(Ic, axis=-1)
+        Is = np.stack(Is, axis=-1)
+        cr, sr = np.cos(th_r)[..., None], np.sin(th_r)[..., None]
+        return cr * Ic - sr * Is, sr * Ic + cr * Is
+
+    @staticmethod
+    def _fresnel_cs(a0, a1, s):
+        """``int_0^s (cos, sin)(a0 v + a1 v^2 / 2) dv`` for ``a1 > 0`` via Fresnel integrals."""
+        r = np.sqrt(np.pi * a1)
+        u0 = a0 / r
+        u1 = (a0 + s * a1) / r
+        S0, C0 = special.fresnel(u0)
+        S1, C1 = special.fresnel(u1)
+        c = a0**2 / (2.0 * a1)
+        f = np.sqrt(np.pi / a1)
+        dC, dS = C1 - C0, S1 - S0
+        return f * (np.cos(c) * dC + np.sin(c) * dS), f * (np.cos(c) * dS - np.sin(c) * dC)
+
+    def _tip_mass(self, dm, extra: int) -> np.ndarray:
+        mt = np.asarray(self.params.m + self._dm(dm), dtype=float)
+        return mt.reshape(mt.shape + (1,) * extra)
+
+    def _node_jacobians(self, q: np.ndarray, qd: np.ndarray | None = None):
+        """Position Jacobians at the nodes ``(..., K, 2, nq)`` and, given ``qd``, their rates."""
+        al = self._alpha_nodes(q)
+        c, s = np.cos(al), np.sin(al)
+        Q, Phi, L = self.nodes.Q, self._Phi, self.params.L
+        # J_k[:, i] = L int_0^{s_k} [-cos, -sin] Phi_i
+        Jx = -L * np.einsum("kj,...j,ji->...ki", Q, c, Phi)
+        Jy = -L * np.einsum("kj,...j,ji->...ki", Q, s, Phi)
+        J = np.stack([Jx, Jy], axis=-2)
+        if qd is None:
+            return J, None
+        om = qd @ Phi.T  # (..., K): alpha-dot at the nodes
+        Jdx = L * np.einsum("kj,...j,ji->...ki", Q, s * om, Phi)
+        Jdy = -L * np.einsum("kj,...j,ji->...ki", Q, c * om, Phi)
+        return J, np.stack([Jdx, Jdy], axis=-2)
+
+    # --- the contract -----------------------------------------------------------------------
+    def tip_jacobian(self, q) -> np.ndarray:
+        """Tip position Jacobian ``d p(1) / dq`` (eqs. 7-8), ``(..., 2, nq)``."""
+        q = check_state("q", q, self.nq)
+        Ac, As, _, _ = self._tip_integrals(q)
+        return -self.params.L * np.stack([Ac, As], axis=-2)
+
+    def mass_matrix(self, q, *, dm: float | None = None) -> np.ndarray:
+        """``M(q)`` (eq. 10), ``(..., nq, nq)``."""
+        return self._terms(check_state("q", q, self.nq), None, dm, need=("M",))[0]
+
+    def coriolis_matrix(self, q, qd, *, dm: float | None = None) -> np.ndarray:
+        """``C(q, qd) = sum mu J^T Jdot`` (the Christoffel form), ``(..., nq, nq)``."""
+        q = check_state("q", q, self.nq)
+        qd = check_state("qd", qd, self.nq)
+        return self._terms(q, qd, dm, need=("C",))[0]
+
+    def gravity(self, q, *, dm: float | None = None) -> np.ndarray:
+        """``G(q) = dU_g/dq`` (eq. 12), ``(..., nq)``."""
+        return self._terms(check_state("q", q, self.nq), None, dm, need=("G",))[0]
+
+    def gravity_jacobian(self, q, *, dm: float | None = None, h: float = 0.0) -> np.ndarray:
+        """``dG/dq`` (analytic), ``(..., nq, nq)``."""
+        q = check_state("q", q, self.nq)
+        p = self.params
+        mu, _, B = self._point_masses(q, dm)
+        dG = p.g * p.L * np.einsum(
+            "...p,...pij->...ij", mu, math.sin(p.phi) * B[..., 1, :, :] - math.cos(p.phi) * B[..., 0, :, :]
+        )
+        if p.rho > 0.0:
+            al = self._alpha_nodes(q)
+            wr = p.rho * p.L * self.nodes.w * self._rod_weight
+            dG = dG - p.g * p.L * np.tensordot(np.cos(al + p.phi) * wr, self._PhiPhi, axes=(-1, 0))
+        return dG
+
+    def gravity_potential(self, q, *, dm: float | None = None) -> np.ndarray:
+        """``U_g(q)`` [J] (eq. 12), ``(...,)``."""
+        q = check_state("q", q, self.nq)
+        p = self.params
+        mu, A, _ = self._point_masses(q, dm)
+        # point positions: p = L [-int sin, int cos] = L [-As_0, Ac_0]
+        u = p.L * np.einsum("...p,...p->...", mu, math.cos(p.phi) * A[..., 0, 0] - math.sin(p.phi) * A[..., 1, 0])
+        if p.rho > 0.0:
+            al = self._alpha_nodes(q)
+            u = u + p.rho * p.L**2 * (np.cos(al + p.phi) @ (self.nodes.w * self._rod_weight))
+        return p.g * u
+
+    def _point_masses(self, q, dm):
+        """Lumped point masses with their integrals ``int_0^{s_j} (cos, sin)(alpha) Phi`` and
+        ``... Phi Phi^T``: ``mu (..., P)``, ``A (..., P, 2, nq)``, ``B (..., P, 2, nq, nq)``.
+
+        Only the tip (``P = 1``) unless this is the regularized clone; then the panel ends.
+        """
+        if self._reg_density == 0.0:
+            Ac, As, Bc, Bs = self._tip_integrals(q)
+            A = np.stack([Ac, As], axis=-2)[..., None, :, :]
+            B = np.stack([Bc, Bs], axis=-3)[..., None, :, :, :]
+            mu = np.asarray(self.params.m + self._dm(dm), dtype=float)[..., None]
+            return mu, A, B
+        al = self._alpha_nodes(q)
+        P, N, nq = self.nodes.panels, self.nodes.per_panel, self.nq
+        CS = np.stack([np.cos(al), np.sin(al)], axis=-2) * self.nodes.w  # (..., 2, K)
+        CS = CS.reshape(CS.shape[:-1] + (P, N))
+        A = np.cumsum(np.einsum("...cpn,pni->...pci", CS, self._Phi.reshape(P, N, nq)), axis=-3)
+        B = np.cumsum(
+            np.einsum("...cpn,pnij->...pcij", CS, self._PhiPhi.reshape(P, N, nq, nq)), axis=-4
+        )
+        return self._lumped_masses(dm), A, B
+
+    def _lumped_masses(self, dm) -> np.ndarray:
+        """Point masses at the panel ends ``s_j = j / P``, ``(..., P)``: the tip mass at ``s = 1``
+        plus, in the regularized model, the light rod ``reg_density * L`` lumped equally."""
+        P = self.nodes.panels
+        mt = np.asarray(self.params.m + self._dm(dm), dtype=float)
+        mu = np.zeros(mt.shape + (P,))
+        mu[..., -1] = mt
+        if self._reg_density > 0.0:
+            mu = mu + self._reg_density * self.params.L / P
+        return mu
+
+    def _terms(self, q, qd, dm, *, need):
+        """Shared evaluation of ``M``, ``C`` (matrix), ``c = C qd`` and ``G``.
+
+        The lumped masses sit at the panel ends, where positions and Jacobians are partial sums
+        of the tip quadrature (free); the accurate distributed rod (``rho > 0``) uses the
+        node Jacobians and the cumulative integration matrix.
+        """
+        p = self.params
+        L = p.L
+        out = {}
+        rot = p.D**2 / 12.0
+        mu, A, B = self._point_masses(q, dm)
+        a = self._a_tip[None, :] if mu.shape[-1] == 1 else self._Phi_ends
+        J = -L * A  # (..., P, 2, nq)
+        Jt = np.swapaxes(J, -1, -2)
+        mu2 = mu[..., None, None]
+        if "M" in need:
+            out["M"] = np.sum(mu2 * (Jt @ J + rot * a[:, :, None] * a[:, None, :]), axis=-3)
+        if qd is not None:
+            # Jdot[:, i] = L int [sin, -cos] Phi_i (Phi . qd)
+            Bq = np.einsum("...cij,...j->...ci", B, qd[..., None, :])
+            Jd = L * np.stack([Bq[..., 1, :], -Bq[..., 0, :]], axis=-2)
+            if "C" in need:
+                out["C"] = np.sum(mu2 * (Jt @ Jd), axis=-3)
+            if "c" in need:
+                Jdq = np.einsum("...ci,...i->...c", Jd, qd[..., None, :])
+                out["c"] = np.einsum("...p,...pci,...pc->...i", mu, J, Jdq)
+        if "G" in need:
+            gdir = np.array([math.sin(p.phi), math.cos(p.phi)])
+            out["G"] = p.g * np.einsum("...p,...pci,c->...i", mu, J, gdir)
+        if p.rho > 0.0:
+            mu_r = p.rho * L
+            Jn, Jdn = self._node_jacobians(q, qd)
+            w = self.nodes.w
+            if "M" in need:
+                out["M"] = out["M"] + mu_r * (
+                    np.einsum("k,...kai,...kaj->...ij", w, Jn, Jn)
+                    + rot * np.tensordot(w, self._PhiPhi, axes=(0, 0))
+                )
+            if "C" in need:
+                out["C"] = out["C"] + mu_r * np.einsum("k,...kai,...kaj->...ij", w, Jn, Jdn)
+            if "c" in need:
+                out["c"] = out["c"] + mu_r * np.einsum("k,...kai,...kaj,...j->...i", w, Jn, Jdn, qd)
+            if "G" in need:
+                al = self._alpha_nodes(q)
+                wr = mu_r * w * self._rod_weight
+                out["G"] = out["G"] - p.g * L * (np.sin(al + p.phi) * wr) @ self._Phi
+        return tuple(out[k] for k in need)
+
+    def dynamics_terms(self, q, qd, *, dm: float | None = None):
+        q = check_state("q", q, self.nq)
+        qd = check_state("qd", qd, self.nq)
+        return self._terms(q, qd, dm, need=("M", "c", "G"))
+
+    def stiffness_matrix(self) -> np.ndarray:
+        """``K = diag(k_r, k H)`` (eq. 13), ``(nq, nq)``."""
+        return self._K
+
+    def damping_matrix(self) -> np.ndarray:
+        """``D = diag(beta_r, beta H)`` (eq. 13), ``(nq, nq)``."""
+        return self._D
+
+    def input_matrix(self, q=None) -> np.ndarray:
+        """``[S^T, A_R(s_a1), ...]`` (eq. 14), ``(nq, 1 + n_actuators)``."""
+        return self._A
+
+    def orientation(self, q, s) -> np.ndarray:
+        """Inertial angle ``alpha(s)`` of the section at ``s``, ``(..., len(s))`` [rad]."""
+        q = check_state("q", q, self.nq)
+        s = np.asarray(s, dtype=float).reshape(-1)
+        return q @ (s[:, None] ** self._e / self._c).T
+
+    def backbone(self, q, s) -> np.ndarray:
+        """Backbone points ``p(s)`` (eq. 3 in the inertial frame), ``(..., len(s), 2)`` [m]."""
+        q = check_state("q", q, self.nq)
+        s = np.asarray(s, dtype=float).reshape(-1)
+        if np.any((s < 0.0) | (s > 1.0)) or not np.all(np.isfinite(s)):
+            raise ValueError("s must lie in [0, 1]")
+        L = self.params.L
+        if self.route == "closed_form":
+            t1 = np.where(np.abs(q[..., 2]) < self.clamp, self.clamp, q[..., 2])
+            sgn = np.sign(t1)
+            cb, sb = self._fresnel_cs((sgn * q[..., 1])[..., None], (sgn * t1)[..., None], s)
+            sb = sgn[..., None] * sb
+            cr, sr = np.cos(q[..., 0])[..., None], np.sin(q[..., 0])[..., None]
+            ca, sa = cr * cb - sr * sb, sr * cb + cr * sb
+            return L * np.stack([-sa, ca], axis=-1)
+        # p(s) = L s int_0^1 [-sin, cos](alpha(s u)) du
+        u, w = self.nodes.s, self.nodes.w
+        su = s[:, None] * u[None, :]  # (ns, K)
+        al = np.einsum("...i,nki->...nk", q, su[..., None] ** self._e / self._c)
+        x = -L * s * (np.sin(al) @ w)
+        y = L * s * (np.cos(al) @ w)
+        return np.stack([x, y], axis=-1)
+
+    def section_points(self, q, s, d) -> np.ndarray:
+        """Points ``p_sd`` of eq. (6): backbone plus ``d D`` along the section, ``(..., ns, nd, 2)``."""
+        p = self.backbone(q, s)
+        al = self.orientation(q, s)
+        d = np.asarray(d, dtype=float).reshape(-1)
+        if np.any(np.abs(d) > 0.5):
+            raise ValueError("d must lie in [-1/2, 1/2]")
+        off = self.params.D * d[:, None] * np.stack([np.cos(al), np.sin(al)], axis=-1)[..., None, :]
+        return p[..., :, None, :] + off
+
+    def tip_pose(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """Tip position ``(..., 2)`` and tip angle ``alpha(1)`` ``(...,)``."""
+        return self.tip_position(q), self.orientation(q, [1.0])[..., 0]

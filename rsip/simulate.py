@@ -1,0 +1,344 @@
+"""Simulation of any model with the dynamics contract, and the :class:`Trajectory` result."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+from scipy import integrate, optimize
+
+from rsip.errors import NumericalError, SimulationError
+from rsip.io import atomic_path
+
+__all__ = ["Trajectory", "simulate", "constant_payload"]
+
+_METHODS = ("Radau", "BDF", "LSODA", "RK45", "DOP853")
+
+
+def constant_payload(dm: float) -> Callable[[float], float]:
+    return lambda t: dm
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """A sampled simulation result. ``nt`` samples, ``nq`` coordinates.
+
+    Attributes:
+      t: times ``(nt,)`` [s]; q, qd: ``(nt, nq)``; tau: inputs ``(nt, nu)`` [N m];
+      tip: tip positions ``(nt, 2)`` [m]; dm: payload ``(nt,)`` [kg];
+      kinetic, potential: energies ``(nt,)`` [J] of the integrated model;
+      work_in: input work ``int (A tau) . qd dt`` ``(nt,)`` [J];
+      dissipated: ``int qd^T D qd dt`` ``(nt,)`` [J];
+      events: ``{name: times}`` of the located events; meta: free-form description.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+    tip: np.ndarray
+    dm: np.ndarray
+    kinetic: np.ndarray
+    potential: np.ndarray
+    work_in: np.ndarray
+    dissipated: np.ndarray
+    events: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    _ARRAYS = ("t", "q", "qd", "tau", "tip", "dm", "kinetic", "potential", "work_in", "dissipated")
+
+    @property
+    def x(self) -> np.ndarray:
+        """States ``[q, qd]``, ``(nt, 2 nq)``."""
+        return np.concatenate([self.q, self.qd], axis=1)
+
+    @property
+    def energy(self) -> np.ndarray:
+        """Total mechanical energy ``T + U`` ``(nt,)`` [J]."""
+        return self.kinetic + self.potential
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def save(self, path) -> None:
+        """Write to ``.npz`` atomically."""
+        arrays = {k: getattr(self, k) for k in self._ARRAYS}
+        for name, times in self.events.items():
+            arrays[f"event__{name}"] = np.asarray(times)
+        arrays["meta_json"] = np.array(json.dumps(self.meta, default=str))
+        with atomic_path(path, suffix=".npz") as tmp:
+            np.savez_compressed(tmp, **arrays)
+
+    @classmethod
+    def load(cls, path) -> "Trajectory":
+        with np.load(path, allow_pickle=False) as z:
+            kw = {k: z[k] for k in cls._ARRAYS}
+            events = {k[len("event__"):]: z[k] for k in z.files if k.startswith("event__")}
+            meta = json.loads(str(z["meta_json"]))
+        return cls(**kw, events=events, meta=meta)
+
+    def plot(self, *, fig=None):
+        """Coordinates, input, tip path and energy balance; returns the figure (no ``show``)."""
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        if fig is None:
+            fig = plt.figure(figsize=(9, 6), constrained_layout=True)
+        ax = fig.subplots(2, 2)
+        names = ["$\\theta_r$"] + [f"$\\theta_{i}$" for i in range(self.q.shape[1] - 1)]
+        for i, nm in enumerate(names):
+            ax[0, 0].plot(self.t, self.q[:, i], label=nm)
+        ax[0, 0].set(xlabel="t [s]", ylabel="q [rad]", title="coordinates")
+        ax[0, 0].legend(fontsize=8)
+        ax[0, 1].plot(self.t, self.tau)
+        ax[0, 1].set(xlabel="t [s]", ylabel="$\\tau$ [N m]", title="base torque")
+        ax[1, 0].plot(self.tip[:, 0], self.tip[:, 1])
+        ax[1, 0].set(xlabel="x [m]", ylabel="y [m]", title="tip path", aspect="equal")
+        e0 = self.energy[0]
+        ax[1, 1].plot(self.t, self.energy - e0, label="$E - E_0$")
+        ax[1, 1].plot(self.t, self.work_in - self.dissipated, "--", label="$W_{in} - W_{diss}$")
+        ax[1, 1].set(xlabel="t [s]", ylabel="[J]", title="energy balance")
+        ax[1, 1].legend(fontsize=8)
+        return fig
+
+
+def _as_payload(payload) -> Callable[[float], float]:
+    if payload is None:
+        return None
+    if callable(payload):
+        return payload
+    try:
+        value = float(payload)
+    except (TypeError, ValueError):
+        raise ValueError(f"payload must be a number or a callable dm(t), got {payload!r}") from None
+    return constant_payload(value)
+
+
+def simulate(
+    model,
+    *,
+    t_final: float,
+    x0,
+    controller: Callable | None = None,
+    payload: float | Callable[[float], float] | None = None,
+    t0: float = 0.0,
+    dt_out: float = 0.01,
+    method: str = "Radau",
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    max_step: float = math.inf,
+    breakpoints: Sequence[float] = (),
+    events: Sequence[Callable] = (),
+    progress: bool | Callable[[float, float], None] = False,
+) -> Trajectory:
+    """Integrate ``M qdd + C qd + G + K q + D qd = A tau`` from ``x0 = [q0, qd0]``.
+
+    Args:
+      model: any model with the dynamics contract (:class:`rsip.models.base.DynamicsModel`).
+      t_final: end time [s] (> t0).
+      x0: initial state ``(2 nq,)``.
+      controller: ``tau = u(t, q, qd)`` (scalar or ``(nu,)``); zero input if None. A controller
+        with attribute ``wants_payload = True`` is called as ``u(t, q, qd, dm=dm(t))``. Its
+        ``breakpoints`` attribute (times of discontinuity), if any, is added to ``breakpoints``.
+      payload: tip payload ``dm`` [kg], a constant or a callable ``dm(t)``; default ``params.dm``.
+      dt_out: output sampling interval [s].
+      method: scipy integrator; ``"Radau"`` (default) and ``"BDF"`` are stiff-capable.
+      rtol, atol, max_step: integrator tolerances.
+      breakpoints: times at which the integrator is restarted (input discontinuities).
+      events: callables ``e(t, x)`` (solve_ivp convention: attributes ``terminal``,
+        ``direction``, optional ``name``); zero crossings are located on the dense output.
+      progress: True prints a line every ~10 % of the horizon; a callable gets ``(t, t_final)``.
+
+    Returns:
+      A :class:`Trajectory` sampled every ``dt_out`` (plus ``t_final``, or the terminal event).
+
+    Raises:
+      SimulationError: integrator failure or a non-finite state; ``.trajectory`` holds the part
+        computed before it.
+    """
+    nq = model.nq
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if x0.shape != (2 * nq,):
+        raise ValueError(f"x0 must have shape ({2 * nq},) = [q, qd], got {x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise ValueError("x0 must be finite")
+    t0 = float(t0)
+    t_final = float(t_final)
+    if not math.isfinite(t_final) or t_final <= t0:
+        raise ValueError(f"t_final must be finite and > t0 = {t0}, got {t_final}")
+    if not (dt_out > 0 and math.isfinite(dt_out)):
+        raise ValueError(f"dt_out must be > 0, got {dt_out}")
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+    if not (rtol > 0 and atol > 0):
+        raise ValueError("rtol and atol must be > 0")
+    dm_of_t = _as_payload(payload)
+    if dm_of_t is None:
+        dm0 = model.params.dm
+        dm_of_t = constant_payload(dm0)
+    dyn = model.regularized
+    Dmat = dyn.damping_matrix()
+    wants_dm = bool(getattr(controller, "wants_payload", False))
+
+    batched_ctrl = bool(getattr(controller, "batched", False))
+    K_mat = dyn.stiffness_matrix()
+
+    def control(t, q, qd, dm):
+        """Input for one state ``(nq,)`` or a batch ``(k, nq)``."""
+        if controller is None:
+            shape = q.shape[:-1] + ((model.nu,) if model.nu > 1 else ())
+            return np.zeros(shape)
+        if q.ndim > 1 and not batched_ctrl:
+            return np.array([control(t, q[i], qd[i], dm) for i in range(q.shape[0])])
+        tau = controller(t, q, qd, dm=dm) if wants_dm else controller(t, q, qd)
+        tau_a = np.asarray(tau, dtype=float)
+        if not np.all(np.isfinite(tau_a)):
+            raise NumericalError(f"controller returned a non-finite input {tau}", where="controller")
+        return tau_a
+
+    def rhs_batch(t, Y):
+        """``Y (2 nq + 2, k)`` -> derivatives of the same shape (last two: input/dissipated work)."""
+        q, qd = Y[:nq].T, Y[nq : 2 * nq].T
+        dm = dm_of_t(t)
+        tau = control(t, q, qd, dm)
+        qdd = model.forward_dynamics(q, qd, tau, dm=dm)
+        p_in = model.generalized_force(q, qd, tau) + q @ K_mat.T + qd @ Dmat.T
+        w_in = np.einsum("ki,ki->k", p_in, qd)
+        w_d = np.einsum("ki,ij,kj->k", qd, Dmat, qd)
+        return np.concatenate([qd.T, qdd.T, w_in[None], w_d[None]], axis=0)
+
+    def rhs(t, y):
+        return rhs_batch(t, y[:, None])[:, 0]
+
+    n_x = 2 * nq
+
+    def jac(t, y):
+        # Forward differences, all columns in one batched model call; the two work states
+        # feed nothing back, so their columns are zero.
+        h = 1.5e-8 * np.maximum(1.0, np.abs(y[:n_x]))
+        Y = np.repeat(y[:, None], n_x + 1, axis=1)
+        Y[np.arange(n_x), np.arange(1, n_x + 1)] += h
+        F = rhs_batch(t, Y)
+        Jm = np.zeros((y.size, y.size))
+        Jm[:, :n_x] = (F[:, 1:] - F[:, :1]) / h
+        return Jm
+
+    bps = sorted({float(b) for b in list(breakpoints) + list(getattr(controller, "breakpoints", ()))
+                  if t0 < float(b) < t_final})
+    segments = [t0] + bps + [t_final]
+    n_out = int(math.floor((t_final - t0) / dt_out + 1e-9)) + 1
+    t_out = t0 + dt_out * np.arange(n_out)
+    if t_out[-1] < t_final - 1e-12:
+        t_out = np.append(t_out, t_final)
+    samples: list[tuple[float, np.ndarray]] = []
+    found: dict[str, list[float]] = {}
+    ev_names = [getattr(e, "name", getattr(e, "__name__", f"event{i}")) for i, e in enumerate(events)]
+    y = np.concatenate([x0, [0.0, 0.0]])
+    i_out = 0
+    wall0 = time.perf_counter()
+    next_report = [t0]
+
+    def report(t):
+        if progress is True:
+            if t >= next_report[0]:
+                print(f"  simulate: t = {t:8.3f} / {t_final:g} s   wall {time.perf_counter() - wall0:6.1f} s",
+                      file=sys.stderr, flush=True)
+                next_report[0] = t + (t_final - t0) / 10
+        elif callable(progress):
+            progress(t, t_final)
+
+    stop = False
+    t_cur = t0
+    try:
+        for a, b in zip(segments[:-1], segments[1:]):
+            solver_cls = getattr(integrate, method)
+            kw = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
+            solver = solver_cls(rhs, a, y, b, rtol=rtol, atol=atol, max_step=max_step, **kw)
+            ev_prev = [float(e(a, y[: 2 * nq])) for e in events]
+            while solver.status == "running":
+                msg = solver.step()
+                if solver.status == "failed":
+                    raise SimulationError(str(msg), t=solver.t, x=solver.y[: 2 * nq])
+                if not np.all(np.isfinite(solver.y)):
+                    raise SimulationError("non-finite state", t=solver.t, x=solver.y[: 2 * nq])
+                sol = solver.dense_output()
+                t_lo, t_hi = solver.t_old, solver.t
+                t_end_step = t_hi
+                for k, e in enumerate(events):
+                    v_new = float(e(t_hi, solver.y[: 2 * nq]))
+                    v_old = ev_prev[k]
+                    ev_prev[k] = v_new
+                    direction = getattr(e, "direction", 0)
+                    if np.sign(v_old) != np.sign(v_new) and v_old != 0.0:
+                        if direction and np.sign(v_new - v_old) != np.sign(direction):
+                            continue
+                        tc = optimize.brentq(lambda tt: float(e(tt, sol(tt)[: 2 * nq])), t_lo, t_hi,
+                                             xtol=1e-12)
+                        found.setdefault(ev_names[k], []).append(tc)
+                        if getattr(e, "terminal", False):
+                            stop = True
+                            t_end_step = min(t_end_step, tc)
+                while i_out < len(t_out) and t_out[i_out] <= t_end_step + 1e-12:
+                    samples.append((t_out[i_out], sol(t_out[i_out])))
+                    i_out += 1
+                if stop:
+                    if not samples or samples[-1][0] < t_end_step - 1e-12:
+                        samples.append((t_end_step, sol(t_end_step)))
+                    break
+                t_cur = t_hi
+                report(t_cur)
+            y = solver.y
+            if stop:
+                break
+    except (SimulationError, NumericalError, np.linalg.LinAlgError) as exc:
+        t_fail = getattr(exc, "t", t_cur)
+        partial = _assemble(model, samples, control, dm_of_t, found, ev_names)
+        if isinstance(exc, SimulationError):
+            exc.trajectory = partial
+            raise
+        raise SimulationError(f"{exc}", t=t_fail, x=None, trajectory=partial) from exc
+    while i_out < len(t_out) and not stop:  # the last sample at t_final exactly
+        samples.append((t_out[i_out], y))
+        i_out += 1
+    traj = _assemble(model, samples, control, dm_of_t, found, ev_names)
+    object.__setattr__(traj, "meta", {**traj.meta, "wall_s": time.perf_counter() - wall0,
+                                      "method": method, "rtol": rtol, "atol": atol})
+    return traj
+
+
+def _assemble(model, samples, control, dm_of_t, found, ev_names) -> Trajectory:
+    nq = model.nq
+    dyn = model.regularized
+    if samples:
+        t = np.array([s[0] for s in samples])
+        Y = np.array([s[1] for s in samples])
+    else:
+        t = np.zeros(0)
+        Y = np.zeros((0, 2 * nq + 2))
+    q, qd = Y[:, :nq], Y[:, nq : 2 * nq]
+    dm = np.array([dm_of_t(ti) for ti in t])
+    tau = np.array([np.atleast_1d(control(ti, q[i], qd[i], dm[i])) for i, ti in enumerate(t)])
+    tau = tau.reshape(len(t), -1) if len(t) else np.zeros((0, model.nu))
+    if len(t):
+        tip = model.tip_position(q)
+        kin = np.array([dyn.kinetic_energy(q[i], qd[i], dm=dm[i]) for i in range(len(t))])
+        pot = np.array([dyn.potential_energy(q[i], dm=dm[i]) for i in range(len(t))])
+    else:
+        tip = np.zeros((0, 2))
+        kin = pot = np.zeros(0)
+    meta = {"model": getattr(model, "name", type(model).__name__)}
+    params = getattr(model, "params", None)
+    if params is not None and hasattr(params, "to_dict"):
+        meta["params"] = params.to_dict()
+    return Trajectory(
+        t=t, q=q, qd=qd, tau=tau, tip=tip, dm=dm, kinetic=kin, potential=pot,
+        work_in=Y[:, 2 * nq], dissipated=Y[:, 2 * nq + 1],
+        events={k: np.array(v) for k, v in found.items()}, meta=meta,
+    )
