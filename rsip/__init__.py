@@ -1,5 +1,11 @@
 """rsip: model, analysis and control of the R-Soft Inverted Pendulum (Caradonna et al., RA-L 2024)."""
 
+import os
+
+# MuJoCo picks its GL backend once, at its first import: make off-screen EGL the default before
+# any submodule imports mujoco (a user's explicit MUJOCO_GL wins).
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 from rsip.errors import NumericalError, RsipError, SimulationError
 from rsip.models.base import DynamicsModel
 from rsip.models.cp import CurvatureModel

@@ -1,0 +1,906 @@
+"""Off-screen rendering of stored trajectories: MuJoCo scenes (EGL), mp4 videos, PNG snapshots.
+
+Rendering reads stored data and never re-simulates (STYLE rule 8). What it draws is a list of
+:class:`Track` objects, one per robot shown side by side: a label, sample times ``t (nt,)``,
+backbone points ``(nt, ns, 2)`` in the paper's frame (x to the right, y up, gravity along -y,
+base at the origin) and the tip ``(nt, 2)``. Any model gives a track: the analytic models
+through :func:`track_from_model` (``model.backbone(q, s)``), the MuJoCo chain through its
+joint positions. Frames at other times are linear interpolations of the stored samples.
+
+The scene is a visual-only MJCF built with ``mujoco.MjSpec``: per robot one mocap body per
+backbone segment (a capsule whose position, orientation and length are set from the backbone
+each frame), a motor at the base, a tip-mass sphere, and optionally the object of the pick and
+place task (:class:`PickPlace`); a floor, a back wall with a 0.25 m grid, lights, one fixed
+camera looking at the x-y plane. The tip trace is drawn as user geoms in ``renderer.scene``;
+labels, title and time stamp are burnt into the pixels with PIL (shipped with matplotlib).
+
+Off-screen rendering needs ``MUJOCO_GL=egl``, read by MuJoCo when it is first imported:
+importing this module before anything imports ``mujoco`` sets it; otherwise set it in the
+environment (``MUJOCO_GL=egl rsip ...``). A missing EGL raises :class:`RenderError` naming the
+Debian packages to install.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import importlib
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Self
+
+if "mujoco" not in sys.modules:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco
+import numpy as np
+
+from rsip.errors import RsipError
+from rsip.io import atomic_path
+
+__all__ = [
+    "EGL_PACKAGES",
+    "PickPlace",
+    "RenderError",
+    "RenderResult",
+    "Scene",
+    "Track",
+    "check_egl",
+    "frame_times",
+    "frames",
+    "read_video",
+    "render_tracks",
+    "render_trajectory",
+    "save_frames",
+    "track_from_model",
+]
+
+EGL_PACKAGES = ("libegl1", "libegl-mesa0", "libgl1-mesa-dri")
+DEFAULT_TRACE_S = 3.0  # seconds of tip history drawn when ``trace=True``
+# Track colours (RGB in [0, 1]): blue, purple, green, brown, pink, grey; the object is orange.
+PALETTE = (
+    (0.12, 0.42, 0.78),
+    (0.55, 0.30, 0.72),
+    (0.16, 0.60, 0.22),
+    (0.55, 0.34, 0.18),
+    (0.85, 0.35, 0.60),
+    (0.45, 0.45, 0.45),
+)
+OBJECT_RGB = (0.98, 0.55, 0.05)
+# Renderer settings: multisampling, shadows, capsule/sphere tessellation.
+QUALITY = {
+    "draft": {"offsamples": 0, "shadows": False, "slices": 12},
+    "normal": {"offsamples": 4, "shadows": False, "slices": 16},
+    "high": {"offsamples": 4, "shadows": True, "slices": 28},
+}
+_TRACE_GEOM = mujoco.mjtGeom.mjGEOM_LINE
+_TRACE_WIDTH = 3.0  # px for lines, m for capsules
+_GRID_CELL = 0.25  # m, back-wall grid
+_BLEND_S = 0.25  # s, object motion from its rest point to the tip (and back) at grasp/release
+
+
+class RenderError(RsipError):
+    """Off-screen rendering is not available (no EGL, wrong ``MUJOCO_GL``)."""
+
+
+def _egl_hint() -> str:
+    pk = " ".join(EGL_PACKAGES)
+    return (f"Off-screen rendering needs EGL: install the Debian packages {pk} "
+            f"(sudo apt-get install {pk}; scripts/setup_system.sh does it) and run with MUJOCO_GL=egl.")
+
+
+def _gl_backend() -> str:
+    """The ``MUJOCO_GL`` value MuJoCo read at import (it cannot change afterwards)."""
+    for name in ("mujoco.rendering.classic.gl_context", "mujoco.gl_context"):
+        try:
+            mod = importlib.import_module(name)
+        except ImportError:
+            continue
+        if hasattr(mod, "_MUJOCO_GL"):
+            return str(mod._MUJOCO_GL)
+    return os.environ.get("MUJOCO_GL", "").lower().strip()
+
+
+def check_egl() -> None:
+    """Raise :class:`RenderError` unless MuJoCo was imported with ``MUJOCO_GL=egl``."""
+    backend = _gl_backend()
+    if backend != "egl":
+        raise RenderError(
+            f"MuJoCo was imported with MUJOCO_GL={backend!r}; off-screen rendering needs "
+            "MUJOCO_GL=egl, which MuJoCo reads once, when it is first imported. Set it in the "
+            "environment (MUJOCO_GL=egl rsip ...) or import rsip.render before anything imports "
+            f"mujoco. {_egl_hint()}")
+
+
+def _open_renderer(model: mujoco.MjModel, height: int, width: int, max_geom: int) -> mujoco.Renderer:
+    check_egl()
+    try:
+        return mujoco.Renderer(model, height=height, width=width, max_geom=max_geom)
+    except ValueError:
+        raise
+    except Exception as exc:  # ImportError (no libEGL), RuntimeError/FatalError (no display)
+        raise RenderError(f"cannot create an EGL rendering context ({type(exc).__name__}: {exc}). "
+                          f"{_egl_hint()}") from exc
+
+
+# --------------------------------------------------------------------------------------------
+# Data: tracks and the pick-and-place object
+# --------------------------------------------------------------------------------------------
+
+def _interp_index(t_src: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Left indices and weights for linear interpolation, clamped to the ends."""
+    t = np.clip(np.asarray(t, dtype=float), t_src[0], t_src[-1])
+    if len(t_src) == 1:
+        return np.zeros(t.shape, dtype=int), np.zeros(t.shape)
+    i = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 2)
+    w = (t - t_src[i]) / (t_src[i + 1] - t_src[i])
+    return i, w
+
+
+def _interp(t_src: np.ndarray, values: np.ndarray, t) -> np.ndarray:
+    """``values (nt, ...)`` at times ``t (...)``, linear, held constant outside ``t_src``."""
+    i, w = _interp_index(t_src, np.asarray(t, dtype=float))
+    if len(t_src) == 1:
+        return np.broadcast_to(values[0], i.shape + values.shape[1:]).copy()
+    w = w.reshape(w.shape + (1,) * (values.ndim - 1))
+    return (1.0 - w) * values[i] + w * values[i + 1]
+
+
+def _rgb(name: str, value) -> tuple[float, float, float]:
+    c = tuple(float(v) for v in value)
+    if len(c) != 3 or not all(0.0 <= v <= 1.0 for v in c):
+        raise ValueError(f"{name} must be an RGB triple in [0, 1], got {value!r}")
+    return c  # type: ignore[return-value]
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """One robot to draw: backbone samples in the paper's frame.
+
+    Attributes:
+      label: text shown under the robot.
+      t: sample times ``(nt,)`` [s], strictly increasing.
+      points: backbone points ``(nt, ns, 2)`` [m], base first, tip last, ``ns >= 2``.
+      tip: tip positions ``(nt, 2)`` [m]; default ``points[:, -1]``.
+      dm: tip payload ``(nt,)`` [kg], used to find the grasp time of a :class:`PickPlace`.
+      radius: rod radius [m] (``D / 2``).
+      color: RGB in [0, 1]; default from :data:`PALETTE` by position in the scene.
+    """
+
+    label: str
+    t: np.ndarray
+    points: np.ndarray
+    tip: np.ndarray | None = None
+    dm: np.ndarray | None = None
+    radius: float = 0.05
+    color: tuple[float, float, float] | None = None
+
+    def __post_init__(self):
+        t = np.asarray(self.t, dtype=float).reshape(-1)
+        p = np.asarray(self.points, dtype=float)
+        if t.size == 0:
+            raise ValueError(f"track {self.label!r}: t is empty")
+        if p.ndim != 3 or p.shape[0] != t.size or p.shape[2] != 2 or p.shape[1] < 2:
+            raise ValueError(f"track {self.label!r}: points must have shape (nt={t.size}, ns>=2, 2), "
+                             f"got {p.shape}")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError(f"track {self.label!r}: t must be strictly increasing")
+        tip = p[:, -1].copy() if self.tip is None else np.asarray(self.tip, dtype=float)
+        if tip.shape != (t.size, 2):
+            raise ValueError(f"track {self.label!r}: tip must have shape ({t.size}, 2), got {tip.shape}")
+        dm = None if self.dm is None else np.asarray(self.dm, dtype=float).reshape(-1)
+        if dm is not None and dm.shape != t.shape:
+            raise ValueError(f"track {self.label!r}: dm must have shape ({t.size},), got {dm.shape}")
+        for name, a in (("t", t), ("points", p), ("tip", tip)) + ((("dm", dm),) if dm is not None else ()):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"track {self.label!r}: {name} must be finite")
+        if not (self.radius > 0 and math.isfinite(self.radius)):
+            raise ValueError(f"track {self.label!r}: radius must be > 0, got {self.radius}")
+        object.__setattr__(self, "label", str(self.label))
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "points", p)
+        object.__setattr__(self, "tip", tip)
+        object.__setattr__(self, "dm", dm)
+        object.__setattr__(self, "radius", float(self.radius))
+        if self.color is not None:
+            object.__setattr__(self, "color", _rgb(f"track {self.label!r}: color", self.color))
+
+    @property
+    def ns(self) -> int:
+        return self.points.shape[1]
+
+    def at(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """Backbone ``(..., ns, 2)`` and tip ``(..., 2)`` at times ``t (...)``."""
+        return _interp(self.t, self.points, t), _interp(self.t, self.tip, t)
+
+
+def _as_track(obj, i: int) -> Track:
+    if isinstance(obj, Track):
+        return obj
+    if isinstance(obj, (tuple, list)) and 3 <= len(obj) <= 5:
+        return Track(*obj)
+    raise ValueError(f"tracks[{i}] must be a rsip.render.Track or a tuple (label, t, points[, tip[, dm]]), "
+                     f"got {type(obj).__name__}")
+
+
+def track_from_model(model, traj, *, label: str | None = None, n_points: int = 40, times=None,
+                     radius: float | None = None, color=None) -> Track:
+    """A :class:`Track` of a stored trajectory of an analytic model (CP, SP, ...).
+
+    Args:
+      model: a model with ``backbone(q, s) -> (..., ns, 2)`` (the one that produced ``traj``).
+      traj: a :class:`rsip.simulate.Trajectory` (``t``, ``q``, ``tip``, ``dm``).
+      label: shown under the robot; default the trajectory's ``meta["model"]`` or the model's name.
+      n_points: backbone samples ``ns`` (uniform in ``s``), >= 2.
+      times: if given, ``q`` (and tip, payload) are interpolated at these times ``(nf,)`` before
+        the backbone is evaluated: exact shapes at the frame times, and less work for long runs.
+      radius: rod radius [m]; default ``model.params.D / 2``.
+    """
+    if isinstance(n_points, bool) or int(n_points) != n_points or n_points < 2:
+        raise ValueError(f"n_points must be an integer >= 2, got {n_points!r}")
+    t = np.asarray(traj.t, dtype=float)
+    q = np.asarray(traj.q, dtype=float)
+    tip = np.asarray(traj.tip, dtype=float)
+    dm = np.asarray(traj.dm, dtype=float)
+    if len(t) == 0:
+        raise ValueError("the trajectory is empty")
+    if times is not None:
+        times = np.asarray(times, dtype=float).reshape(-1)
+        if times.size == 0 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+            raise ValueError("times must be a non-empty, finite, strictly increasing array")
+        q, tip, dm, t = _interp(t, q, times), _interp(t, tip, times), _interp(t, dm, times), times
+    s = np.linspace(0.0, 1.0, int(n_points))
+    chunk = 256
+    points = np.concatenate([np.asarray(model.backbone(q[i:i + chunk], s), dtype=float)
+                             for i in range(0, len(q), chunk)], axis=0)
+    if label is None:
+        label = traj.meta.get("model") if getattr(traj, "meta", None) else None
+        label = label or getattr(model, "name", type(model).__name__)
+    if radius is None:
+        params = getattr(model, "params", None)
+        radius = params.D / 2 if params is not None and hasattr(params, "D") else 0.05
+    return Track(label=label, t=t, points=points, tip=tip, dm=dm, radius=radius, color=color)
+
+
+@dataclass(frozen=True)
+class PickPlace:
+    """The object of the pick-and-place task, in the paper's frame of the robot that carries it.
+
+    The object rests at ``pick`` until the grasp time, is carried at the tip (stuck to its end,
+    as by a suction cup) until ``release_time``, then rests at ``place``. The moves between a
+    rest point and the tip take ``0.25 s`` so a small mismatch does not show as a jump.
+
+    Attributes:
+      release_time: time at which the object is released [s].
+      grasp_time: time of the grasp [s]; default: the first time the track's payload ``dm(t)``
+        exceeds half its largest value.
+      pick, place: rest points ``(x, y)`` [m]; default: where the tip holds it at the grasp
+        (resp. release) time.
+      radius: object radius [m].
+      color: RGB in [0, 1].
+    """
+
+    release_time: float
+    grasp_time: float | None = None
+    pick: tuple[float, float] | None = None
+    place: tuple[float, float] | None = None
+    radius: float = 0.07
+    color: tuple[float, float, float] = OBJECT_RGB
+
+    def __post_init__(self):
+        if not math.isfinite(float(self.release_time)):
+            raise ValueError(f"release_time must be finite, got {self.release_time}")
+        if self.grasp_time is not None:
+            if not math.isfinite(float(self.grasp_time)):
+                raise ValueError(f"grasp_time must be finite, got {self.grasp_time}")
+            if float(self.grasp_time) >= float(self.release_time):
+                raise ValueError(f"grasp_time = {self.grasp_time} must be < release_time = {self.release_time}")
+        for name in ("pick", "place"):
+            v = getattr(self, name)
+            if v is not None:
+                a = np.asarray(v, dtype=float)
+                if a.shape != (2,) or not np.all(np.isfinite(a)):
+                    raise ValueError(f"{name} must be a finite point (x, y) [m], got {v!r}")
+                object.__setattr__(self, name, (float(a[0]), float(a[1])))
+        if not (self.radius > 0 and math.isfinite(self.radius)):
+            raise ValueError(f"radius must be > 0, got {self.radius}")
+        object.__setattr__(self, "color", _rgb("color", self.color))
+
+
+class _ObjectPath:
+    """Position of a :class:`PickPlace` object over time for one track (paper frame)."""
+
+    def __init__(self, spec: PickPlace, track: Track, tip_radius: float):
+        self.spec = spec
+        self.track = track
+        self.offset = tip_radius + 0.9 * spec.radius
+        if spec.grasp_time is not None:
+            tg = float(spec.grasp_time)
+        else:
+            if track.dm is None or not np.any(track.dm > 0):
+                raise ValueError(f"track {track.label!r} has no payload dm(t) > 0 to find the grasp time; "
+                                 "give PickPlace(grasp_time=...)")
+            half = 0.5 * float(np.max(track.dm))
+            tg = float(track.t[np.argmax(track.dm >= half)])
+        tr = float(spec.release_time)
+        if tg >= tr:
+            raise ValueError(f"track {track.label!r}: grasp time {tg:g} s is not before release_time {tr:g} s")
+        self.t_grasp, self.t_release = tg, tr
+        self.pick = np.array(spec.pick) if spec.pick is not None else self.held(tg)
+        self.place = np.array(spec.place) if spec.place is not None else self.held(tr)
+
+    def held(self, t: float) -> np.ndarray:
+        """Centre of the object stuck to the tip at time ``t``: beyond the tip along the rod."""
+        pts, tip = self.track.at(t)
+        d = tip - pts[-2]
+        n = np.hypot(*d)
+        d = d / n if n > 0 else np.array([0.0, 1.0])
+        return tip + self.offset * d
+
+    def at(self, t: float) -> tuple[np.ndarray, bool]:
+        """Centre ``(2,)`` at time ``t`` and whether it is carried."""
+        tg, tr = self.t_grasp, self.t_release
+        if t < tg:
+            return self.pick, False
+        if t < tr:
+            a = min(1.0, (t - tg) / _BLEND_S)
+            return (1 - a) * self.pick + a * self.held(t), True
+        a = min(1.0, (t - tr) / _BLEND_S)
+        return (1 - a) * self.held(tr) + a * self.place, False
+
+
+# --------------------------------------------------------------------------------------------
+# Scene
+# --------------------------------------------------------------------------------------------
+
+def _quat_y(phi: np.ndarray) -> np.ndarray:
+    """Quaternions ``(..., 4)`` of rotations by ``phi`` about the world y axis."""
+    return np.stack([np.cos(phi / 2), np.zeros_like(phi), np.sin(phi / 2), np.zeros_like(phi)], axis=-1)
+
+
+@functools.lru_cache(maxsize=16)
+def _font(size: int, family: str = "DejaVu Sans"):
+    """A TrueType font shipped with matplotlib (no system fonts needed)."""
+    from matplotlib import font_manager
+    from PIL import ImageFont
+
+    path = font_manager.findfont(font_manager.FontProperties(family=family))
+    return ImageFont.truetype(path, size)
+
+
+def _check_size(width: int, height: int) -> tuple[int, int]:
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or int(v) != v or not 16 <= v <= 4096 or int(v) % 2:
+            raise ValueError(f"{name} must be an even integer in [16, 4096] (the video is yuv420p), got {v!r}")
+    return int(width), int(height)
+
+
+class Scene:
+    """A visual-only MuJoCo scene of several tracks side by side, with its off-screen renderer.
+
+    Use as a context manager (it holds an EGL context); :meth:`render` gives the frame at a time.
+
+    Args:
+      tracks: :class:`Track` objects (or tuples ``(label, t, points[, tip[, dm]])``), left to right.
+      width, height: image size [px], even.
+      object_: a :class:`PickPlace` for every track, or a sequence with one entry (or None) per track.
+      trace: draw the tip's path over the last ``DEFAULT_TRACE_S`` seconds (True), over the
+        given number of seconds (a float), or not at all (False).
+      time_stamp: burn ``t = ... s`` into the top-right corner.
+      title: text in the top-left corner, or None.
+      trace_points: samples of each trace (its time resolution is ``trace / trace_points``).
+      quality: a key of :data:`QUALITY`: ``"draft"`` (no anti-aliasing), ``"normal"``
+        (4x multisampling) or ``"high"`` (also shadows; several times slower on a software
+        renderer such as Mesa's llvmpipe).
+    """
+
+    def __init__(self, tracks: Sequence, *, width: int = 640, height: int = 480,
+                 object_: PickPlace | Sequence[PickPlace | None] | None = None,
+                 trace: bool | float = True, time_stamp: bool = True, title: str | None = None,
+                 trace_points: int = 120, quality: str = "normal"):
+        self.tracks = [_as_track(tr, i) for i, tr in enumerate(tracks)]
+        if not self.tracks:
+            raise ValueError("tracks is empty: give at least one track")
+        self.width, self.height = _check_size(width, height)
+        if trace is True:
+            self.trace_s = DEFAULT_TRACE_S
+        elif trace is False or trace is None:
+            self.trace_s = 0.0
+        else:
+            self.trace_s = float(trace)
+            if not (self.trace_s > 0 and math.isfinite(self.trace_s)):
+                raise ValueError(f"trace must be a bool or a duration > 0 [s], got {trace!r}")
+        if isinstance(trace_points, bool) or int(trace_points) != trace_points or trace_points < 2:
+            raise ValueError(f"trace_points must be an integer >= 2, got {trace_points!r}")
+        self.trace_points = int(trace_points)
+        self.time_stamp = bool(time_stamp)
+        self.title = title
+        self.colors = [tr.color if tr.color is not None else PALETTE[i % len(PALETTE)]
+                       for i, tr in enumerate(self.tracks)]
+        self.tip_radius = [1.4 * tr.radius for tr in self.tracks]
+        self.objects = self._objects(object_)
+        self.t_start = min(float(tr.t[0]) for tr in self.tracks)
+        self.t_end = max(float(tr.t[-1]) for tr in self.tracks)
+        if quality not in QUALITY:
+            raise ValueError(f"quality must be one of {tuple(QUALITY)}, got {quality!r}")
+        self.quality = quality
+        self._layout()
+        self._build(**QUALITY[quality])
+        self._renderer = None
+        try:
+            self._renderer = _open_renderer(self.model, self.height, self.width, self._max_geom)
+        except BaseException:
+            self.close()
+            raise
+
+    # ---- construction ---------------------------------------------------------------------
+
+    def _objects(self, object_) -> list[_ObjectPath | None]:
+        n = len(self.tracks)
+        if object_ is None:
+            specs = [None] * n
+        elif isinstance(object_, PickPlace):
+            specs = [object_] * n
+        else:
+            specs = list(object_)
+            if len(specs) != n or not all(s is None or isinstance(s, PickPlace) for s in specs):
+                raise ValueError(f"object_ must be a PickPlace or a sequence of {n} PickPlace/None, one per track")
+        return [None if s is None else _ObjectPath(s, tr, self.tip_radius[i])
+                for i, (s, tr) in enumerate(zip(specs, self.tracks))]
+
+    def _layout(self) -> None:
+        """Base offsets along x, floor height and camera pose that fit every frame."""
+        lo, hi = [], []
+        for i, tr in enumerate(self.tracks):
+            pts = tr.points.reshape(-1, 2)
+            r = self.tip_radius[i]
+            a, b = pts.min(axis=0) - r, pts.max(axis=0) + r
+            a = np.minimum(a, [-0.12, -0.12])  # the motor
+            b = np.maximum(b, [0.12, 0.12])
+            ob = self.objects[i]
+            if ob is not None:
+                ext = np.array([ob.pick, ob.place])
+                rr = ob.spec.radius
+                reach = ob.offset + rr  # carried: beyond the tip
+                a = np.minimum(np.minimum(a, ext.min(axis=0) - rr), tr.tip.min(axis=0) - reach)
+                b = np.maximum(np.maximum(b, ext.max(axis=0) + rr), tr.tip.max(axis=0) + reach)
+            lo.append(a)
+            hi.append(b)
+        lo, hi = np.array(lo), np.array(hi)
+        gap = 0.25
+        panel = float(np.max(hi[:, 0] - lo[:, 0])) + gap
+        n = len(self.tracks)
+        centres = (np.arange(n) - (n - 1) / 2) * panel
+        # Centre each robot's horizontal extent in its panel.
+        self.base_x = centres - (lo[:, 0] + hi[:, 0]) / 2
+        self.panel_centres = centres
+        self.floor_z = float(lo[:, 1].min()) - 0.1
+        z0, z1 = self.floor_z - 0.05, float(hi[:, 1].max()) + 0.05
+        x0, x1 = centres[0] - panel / 2, centres[-1] + panel / 2
+        W, H = self.width, self.height
+        top = 0.09 * H if (self.time_stamp or self.title) else 0.03 * H
+        bottom = 0.10 * H
+        side = 0.02 * W
+        scale = min((W - 2 * side) / (x1 - x0), (H - top - bottom) / (z1 - z0))  # px per m
+        self.fovy = 30.0
+        f = (H / 2) / math.tan(math.radians(self.fovy) / 2)
+        self.cam_dist = f / scale
+        # Spare height goes mostly above the robots: the floor stays a strip under them.
+        spare = (H - top - bottom) - scale * (z1 - z0)
+        target_v = top + 0.75 * spare + scale * (z1 - z0) / 2
+        self.cam_pos = np.array([(x0 + x1) / 2, -self.cam_dist, (z0 + z1) / 2 - (H / 2 - target_v) / scale])
+        self.label_v = H - bottom / 2
+        self.px_per_m = scale
+
+    def _build(self, *, offsamples: int, shadows: bool, slices: int) -> None:
+        spec = mujoco.MjSpec()
+        spec.modelname = "rsip_render"
+        spec.compiler.degree = False
+        vis = spec.visual
+        vis.global_.offwidth = self.width
+        vis.global_.offheight = self.height
+        vis.quality.shadowsize = 2048 if shadows else 0
+        vis.quality.offsamples = offsamples
+        vis.quality.numslices = slices
+        vis.quality.numstacks = max(4, slices // 2)
+        vis.headlight.ambient = [0.35, 0.35, 0.35]
+        vis.headlight.diffuse = [0.45, 0.45, 0.45]
+        vis.headlight.specular = [0.1, 0.1, 0.1]
+        vis.rgba.haze = [1.0, 1.0, 1.0, 1.0]
+        vis.map.znear = 0.01
+        vis.map.zfar = 50.0
+
+        wall_tex = spec.add_texture(name="wall_grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                                    builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                                    mark=mujoco.mjtMark.mjMARK_EDGE, width=256, height=256,
+                                    rgb1=[0.97, 0.97, 0.96], rgb2=[0.97, 0.97, 0.96],
+                                    markrgb=[0.80, 0.82, 0.86])
+        floor_tex = spec.add_texture(name="floor_checker", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                                     builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                                     width=256, height=256, rgb1=[0.84, 0.85, 0.87], rgb2=[0.77, 0.78, 0.81])
+        wall_mat = spec.add_material(name="wall", texuniform=True, texrepeat=[1 / _GRID_CELL, 1 / _GRID_CELL])
+        wall_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = wall_tex.name
+        floor_mat = spec.add_material(name="floor", texuniform=True, texrepeat=[2.0, 2.0])
+        floor_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = floor_tex.name
+
+        wb = spec.worldbody
+        # Floor and back wall just large enough to fill the view.
+        wall_y = 0.6
+        tan_h = math.tan(math.radians(self.fovy) / 2)
+        half_h = (self.cam_dist + wall_y) * tan_h + 0.5
+        half_w = half_h * self.width / self.height + 0.5
+        cx, cz = float(self.cam_pos[0]), float(self.cam_pos[2])
+        wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE,
+                    size=[half_w, (self.cam_dist + wall_y) / 2, 0.1],
+                    pos=[cx, (wall_y - self.cam_dist) / 2, self.floor_z], material="floor")
+        # The back wall: a plane facing the camera (its normal, local z, along -y).
+        s2 = math.sqrt(0.5)
+        wall_lo = self.floor_z
+        wall_hi = cz + half_h
+        wb.add_geom(name="wall", type=mujoco.mjtGeom.mjGEOM_PLANE,
+                    size=[half_w, (wall_hi - wall_lo) / 2, 0.1],
+                    pos=[cx, wall_y, (wall_hi + wall_lo) / 2], quat=[s2, s2, 0.0, 0.0], material="wall")
+        light = wb.add_light(name="key", pos=[self.cam_pos[0] + 1.0, -3.0, self.cam_pos[2] + 4.0],
+                             dir=[-0.2, 0.6, -1.0], diffuse=[0.55, 0.55, 0.55],
+                             specular=[0.2, 0.2, 0.2], castshadow=shadows)
+        light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+        # Fixed camera looking along +y at the x-z plane (paper x-y): camera x = world x,
+        # camera y = world z, i.e. a rotation by +90 deg about x.
+        cam = wb.add_camera(name="front", pos=self.cam_pos.tolist(), quat=[s2, s2, 0.0, 0.0])
+        cam.fovy = self.fovy
+        cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_FIXED
+
+        self._seg_bodies: list[list[str]] = []
+        for i, tr in enumerate(self.tracks):
+            rgb = self.colors[i]
+            bx = float(self.base_x[i])
+            # Motor: a cylinder along the view axis, on a slim post from the floor.
+            wb.add_geom(name=f"r{i}_motor", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.085, 0.05, 0],
+                        pos=[bx, 0.07, 0.0], quat=[s2, s2, 0.0, 0.0], rgba=[0.22, 0.23, 0.26, 1.0])
+            wb.add_geom(name=f"r{i}_hub", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.03, 0.06, 0],
+                        pos=[bx, 0.03, 0.0], quat=[s2, s2, 0.0, 0.0], rgba=[0.75, 0.76, 0.78, 1.0])
+            post_h = max(0.0, 0.0 - self.floor_z)
+            if post_h > 0.1:
+                wb.add_geom(name=f"r{i}_post", type=mujoco.mjtGeom.mjGEOM_BOX,
+                            size=[0.03, 0.03, post_h / 2], pos=[bx, 0.16, self.floor_z + post_h / 2],
+                            rgba=[0.45, 0.46, 0.50, 1.0])
+            names = []
+            for k in range(tr.ns - 1):
+                b = wb.add_body(name=f"r{i}_seg{k}", mocap=True)
+                b.add_geom(name=f"r{i}_seg{k}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                           size=[tr.radius, 0.01, 0], rgba=[*rgb, 1.0], contype=0, conaffinity=0)
+                names.append(b.name)
+            self._seg_bodies.append(names)
+            tb = wb.add_body(name=f"r{i}_tip", mocap=True)
+            tb.add_geom(name=f"r{i}_tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.tip_radius[i], 0, 0],
+                        rgba=[0.18, 0.19, 0.22, 1.0], contype=0, conaffinity=0)
+            ob = self.objects[i]
+            if ob is not None:
+                orgb = ob.spec.color
+                ghost = [*orgb, 0.28]
+                for nm, p in (("pick", ob.pick), ("place", ob.place)):
+                    wb.add_geom(name=f"r{i}_{nm}_marker", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                                size=[ob.spec.radius, 0, 0], pos=[bx + p[0], 0.0, p[1]], rgba=ghost,
+                                contype=0, conaffinity=0)
+                obj = wb.add_body(name=f"r{i}_object", mocap=True)
+                obj.add_geom(name=f"r{i}_object", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[ob.spec.radius, 0, 0],
+                             rgba=[*orgb, 1.0], contype=0, conaffinity=0)
+        self.spec = spec
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._seg_mocap = [np.array([m.body_mocapid[m.body(nm).id] for nm in names]) for names in self._seg_bodies]
+        self._seg_geom = [np.array([m.geom(nm).id for nm in names]) for names in self._seg_bodies]
+        self._tip_mocap = [m.body_mocapid[m.body(f"r{i}_tip").id] for i in range(len(self.tracks))]
+        self._obj_mocap = [m.body_mocapid[m.body(f"r{i}_object").id] if ob is not None else -1
+                           for i, ob in enumerate(self.objects)]
+        self._cam_id = m.camera("front").id
+        n_trace = (self.trace_points + 1) * len(self.tracks) if self.trace_s > 0 else 0
+        self._max_geom = m.ngeom + n_trace + 16
+        mujoco.mj_kinematics(m, self.data)
+        mujoco.mj_camlight(m, self.data)
+
+    # ---- per frame --------------------------------------------------------------------------
+
+    def to_world(self, i: int, xy) -> np.ndarray:
+        """Paper-frame points ``(..., 2)`` of track ``i`` to world points ``(..., 3)``."""
+        xy = np.asarray(xy, dtype=float)
+        return np.stack([xy[..., 0] + self.base_x[i], np.zeros(xy.shape[:-1]), xy[..., 1]], axis=-1)
+
+    def project(self, world) -> np.ndarray:
+        """Pixel coordinates ``(..., 2)`` (column, row; row 0 at the top) of world points ``(..., 3)``."""
+        c = self.data.cam_xpos[self._cam_id]
+        R = self.data.cam_xmat[self._cam_id].reshape(3, 3)
+        pc = (np.asarray(world, dtype=float) - c) @ R
+        f = (self.height / 2) / math.tan(math.radians(self.model.cam_fovy[self._cam_id]) / 2)
+        u = self.width / 2 + f * pc[..., 0] / -pc[..., 2]
+        v = self.height / 2 - f * pc[..., 1] / -pc[..., 2]
+        return np.stack([u, v], axis=-1)
+
+    def pixel_of(self, i: int, xy) -> np.ndarray:
+        """Pixel coordinates ``(..., 2)`` of paper-frame points of track ``i``."""
+        return self.project(self.to_world(i, xy))
+
+    def _pose(self, t: float) -> None:
+        d, m = self.data, self.model
+        for i, tr in enumerate(self.tracks):
+            pts, tip = tr.at(t)
+            w = self.to_world(i, pts)
+            a, b = w[:-1], w[1:]
+            seg = b - a
+            length = np.linalg.norm(seg, axis=1)
+            d.mocap_pos[self._seg_mocap[i]] = (a + b) / 2
+            d.mocap_quat[self._seg_mocap[i]] = _quat_y(np.arctan2(seg[:, 0], seg[:, 2]))
+            m.geom_size[self._seg_geom[i], 1] = np.maximum(length / 2, 1e-6)
+            d.mocap_pos[self._tip_mocap[i]] = self.to_world(i, tip)
+            ob = self.objects[i]
+            if ob is not None:
+                p, _ = ob.at(t)
+                d.mocap_pos[self._obj_mocap[i]] = self.to_world(i, p)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+
+    def _add_trace(self, scene: mujoco.MjvScene, t: float) -> None:
+        if self.trace_s <= 0:
+            return
+        dt = self.trace_s / self.trace_points
+        # A time grid anchored at t_start, so that the trace does not shimmer from frame to frame.
+        k0 = math.ceil((max(self.t_start, t - self.trace_s) - self.t_start) / dt - 1e-9)
+        k1 = math.floor((t - self.t_start) / dt + 1e-9)
+        ts = self.t_start + dt * np.arange(k0, k1 + 1)
+        ts = np.append(ts[ts < t - 1e-9], t)
+        if len(ts) < 2:
+            return
+        age = (t - ts[1:]) / self.trace_s  # 0 newest, 1 oldest
+        eye = np.eye(3).reshape(-1)
+        zero = np.zeros(3)
+        for i, tr in enumerate(self.tracks):
+            w = self.to_world(i, _interp(tr.t, tr.tip, ts))
+            w[:, 1] = -0.005  # just in front of the rod's mid-plane, behind the tip sphere's front
+            # Fade towards the wall's white instead of alpha: opaque geoms skip the renderer's
+            # transparency passes.
+            fade = 0.85 * age[:, None]
+            rgba = np.ones((len(age), 4), dtype=np.float32)
+            rgba[:, :3] = (1.0 - fade) * np.array(self.colors[i]) + fade
+            moved = np.any(np.abs(w[1:] - w[:-1]) > 1e-9, axis=1)
+            for k in np.flatnonzero(moved):
+                if scene.ngeom >= scene.maxgeom:
+                    return
+                g = scene.geoms[scene.ngeom]
+                mujoco.mjv_initGeom(g, _TRACE_GEOM, zero, zero, eye, rgba[k])
+                mujoco.mjv_connector(g, _TRACE_GEOM, _TRACE_WIDTH, w[k], w[k + 1])
+                g.category = mujoco.mjtCatBit.mjCAT_DECOR
+                scene.ngeom += 1
+
+    def _overlay(self, img: np.ndarray, t: float) -> np.ndarray:
+        from PIL import Image, ImageDraw
+
+        H = self.height
+        im = Image.fromarray(img)
+        draw = ImageDraw.Draw(im, "RGBA")
+        big = _font(max(10, round(H / 22)))
+        small = _font(max(9, round(H / 26)))
+        pad = max(2, round(H / 120))
+
+        def boxed(xy, text, font, anchor):
+            l, tp, r, b = draw.textbbox(xy, text, font=font, anchor=anchor)
+            draw.rounded_rectangle((l - pad, tp - pad, r + pad, b + pad), radius=pad,
+                                   fill=(255, 255, 255, 200))
+            draw.text(xy, text, font=font, anchor=anchor, fill=(25, 25, 30, 255))
+
+        margin = round(0.02 * H) + pad
+        if self.time_stamp:
+            mono = _font(max(10, round(H / 22)), "DejaVu Sans Mono")
+            boxed((self.width - margin, margin), f"t = {t:.2f} s", mono, "ra")
+        if self.title:
+            boxed((margin, margin), self.title, big, "la")
+        for i, tr in enumerate(self.tracks):
+            u = float(self.project(np.array([self.panel_centres[i], 0.0, 0.0]))[0])
+            rgb = tuple(int(255 * c) for c in self.colors[i])
+            l, tp, r, b = draw.textbbox((u, self.label_v), tr.label, font=small, anchor="mm")
+            draw.rounded_rectangle((l - pad, tp - pad, r + pad, b + pad), radius=pad,
+                                   fill=(255, 255, 255, 215), outline=rgb + (255,), width=2)
+            draw.text((u, self.label_v), tr.label, font=small, anchor="mm", fill=rgb + (255,))
+        return np.asarray(im)
+
+    def render(self, t: float, *, overlay: bool = True) -> np.ndarray:
+        """The frame at time ``t`` [s]: ``(height, width, 3)`` uint8."""
+        if self._renderer is None:
+            raise RuntimeError("render() called after close()")
+        t = float(t)
+        self._pose(t)
+        r = self._renderer
+        r.update_scene(self.data, camera=self._cam_id)
+        self._add_trace(r.scene, t)
+        img = r.render()
+        return self._overlay(img, t) if overlay else img.copy()
+
+    def close(self) -> None:
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------------------------
+# Frames, videos and snapshots
+# --------------------------------------------------------------------------------------------
+
+def frame_times(tracks: Sequence, *, fps: float = 30.0, speed: float = 1.0,
+                t_start: float | None = None, t_end: float | None = None) -> np.ndarray:
+    """Frame times ``(nf,)`` [s] for playback at ``speed`` x real time, ``fps`` frames per second.
+
+    The span defaults to the union of the tracks' time ranges; the first frame is at its start,
+    the last at or just before its end.
+    """
+    tracks = [_as_track(tr, i) for i, tr in enumerate(tracks)]
+    if not tracks:
+        raise ValueError("tracks is empty: give at least one track")
+    if not (fps > 0 and math.isfinite(fps)):
+        raise ValueError(f"fps must be > 0, got {fps}")
+    if not (speed > 0 and math.isfinite(speed)):
+        raise ValueError(f"speed must be > 0, got {speed}")
+    a = min(float(tr.t[0]) for tr in tracks) if t_start is None else float(t_start)
+    b = max(float(tr.t[-1]) for tr in tracks) if t_end is None else float(t_end)
+    if not (math.isfinite(a) and math.isfinite(b) and b >= a):
+        raise ValueError(f"need t_start <= t_end, got {a} and {b}")
+    dt = speed / fps
+    n = math.floor((b - a) / dt + 1e-9) + 1
+    return a + dt * np.arange(n)
+
+
+def _times(tracks, t, fps, speed) -> np.ndarray:
+    if t is None:
+        return frame_times(tracks, fps=fps, speed=speed)
+    times = np.asarray(t, dtype=float).reshape(-1)
+    if times.size == 0 or not np.all(np.isfinite(times)):
+        raise ValueError("t must be a non-empty array of finite frame times [s]")
+    return times
+
+
+def frames(tracks: Sequence, *, t=None, fps: float = 30.0, speed: float = 1.0, width: int = 640,
+           height: int = 480, object_=None, trace: bool | float = True, time_stamp: bool = True,
+           title: str | None = None, quality: str = "normal") -> Iterator[np.ndarray]:
+    """Yield frames ``(height, width, 3)`` uint8 at times ``t`` (default :func:`frame_times`).
+
+    Options as in :class:`Scene`. The EGL context is released when the generator finishes or is closed.
+    """
+    times = _times(tracks, t, fps, speed)
+    with Scene(tracks, width=width, height=height, object_=object_, trace=trace, time_stamp=time_stamp,
+               title=title, quality=quality) as scene:
+        for ti in times:
+            yield scene.render(ti)
+
+
+@dataclass(frozen=True)
+class RenderResult:
+    """What :func:`render_tracks` wrote.
+
+    Attributes:
+      path: the mp4 file; n_frames, width, height, fps: its frame count, size [px] and rate;
+      t: the trajectory times of the frames ``(n_frames,)`` [s]; wall_s: rendering and encoding time [s].
+    """
+
+    path: Path
+    n_frames: int
+    width: int
+    height: int
+    fps: float
+    t: np.ndarray = dataclasses.field(repr=False)
+    wall_s: float
+
+    @property
+    def ms_per_frame(self) -> float:
+        return 1000.0 * self.wall_s / max(1, self.n_frames)
+
+
+def _ffmpeg() -> None:
+    import imageio_ffmpeg
+    import mediapy
+
+    mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+
+
+def read_video(path) -> np.ndarray:
+    """Decode an mp4 into frames ``(n_frames, height, width, 3)`` uint8.
+
+    Through ``imageio_ffmpeg.read_frames``: mediapy 1.2.7's reader passes ``-vsync``, an option
+    that the ffmpeg 9 shipped by imageio-ffmpeg no longer has, so ``mediapy.read_video`` fails.
+    """
+    import imageio_ffmpeg
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no video file at {path}")
+    gen = imageio_ffmpeg.read_frames(str(path), pix_fmt="rgb24")
+    meta = next(gen)
+    w, h = meta["size"]
+    images = [np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3) for buf in gen]
+    return np.stack(images) if images else np.zeros((0, h, w, 3), dtype=np.uint8)
+
+
+def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1.0, width: int = 640,
+                  height: int = 480, t=None, object_=None, trace: bool | float = True,
+                  time_stamp: bool = True, title: str | None = None, quality: str = "normal",
+                  crf: float = 20.0,
+                  progress: bool | Callable[[int, int], None] = False) -> RenderResult:
+    """Render tracks side by side into an mp4 at ``path``, written atomically.
+
+    Args:
+      tracks: :class:`Track` objects (see :func:`track_from_model`), left to right.
+      path: output ``.mp4``; its folder must exist. On any error no file (and no partial file)
+        is left there, and a previous file at ``path`` is untouched.
+      fps: video frame rate; speed: playback speed (2 plays the run twice as fast).
+      t: explicit frame times [s] instead of the uniform resampling by ``fps`` and ``speed``.
+      object_, trace, time_stamp, title, quality: see :class:`Scene`.
+      crf: h264 constant rate factor (lower is better quality, larger files).
+      progress: True prints a line every ~10 % of the frames; a callable gets ``(done, total)``.
+    """
+    import mediapy
+
+    path = Path(path)
+    if path.suffix.lower() != ".mp4":
+        raise ValueError(f"path must end in .mp4, got {path}")
+    times = _times(tracks, t, fps, speed)
+    _ffmpeg()
+    wall0 = time.perf_counter()
+    n = len(times)
+    with (Scene(tracks, width=width, height=height, object_=object_, trace=trace, time_stamp=time_stamp,
+                title=title, quality=quality) as scene,
+          atomic_path(path, suffix=".mp4") as tmp,
+          mediapy.VideoWriter(tmp, shape=(scene.height, scene.width), fps=fps, crf=crf,
+                              ffmpeg_args=["-movflags", "+faststart"]) as writer):
+        for k, ti in enumerate(times):
+            writer.add_image(scene.render(ti))
+            if callable(progress):
+                progress(k + 1, n)
+            elif progress and (k + 1 == n or (k + 1) % max(1, n // 10) == 0):
+                print(f"  render {path.name}: frame {k + 1} / {n}   wall "
+                      f"{time.perf_counter() - wall0:6.1f} s", file=sys.stderr, flush=True)
+    return RenderResult(path=path, n_frames=n, width=scene.width, height=scene.height, fps=float(fps),
+                        t=times, wall_s=time.perf_counter() - wall0)
+
+
+def render_trajectory(model, traj, *, path, label: str | None = None, n_points: int = 40,
+                      fps: float = 30.0, speed: float = 1.0, width: int = 640, height: int = 480,
+                      object_: PickPlace | None = None, trace: bool | float = True,
+                      time_stamp: bool = True, title: str | None = None,
+                      progress: bool | Callable[[int, int], None] = False) -> RenderResult:
+    """One analytic-model trajectory to an mp4 (the backbone evaluated at the frame times)."""
+    probe = Track("probe", np.asarray(traj.t, dtype=float), np.zeros((len(traj.t), 2, 2)))
+    times = frame_times([probe], fps=fps, speed=speed)
+    track = track_from_model(model, traj, label=label, n_points=n_points, times=times)
+    return render_tracks([track], path=path, fps=fps, width=width, height=height, t=times,
+                         object_=object_, trace=trace, time_stamp=time_stamp, title=title, progress=progress)
+
+
+def save_frames(tracks: Sequence, times: Sequence[float], paths: Sequence, *, width: int = 640,
+                height: int = 480, object_=None, trace: bool | float = True, time_stamp: bool = True,
+                title: str | None = None, quality: str = "normal") -> list[Path]:
+    """Save the frames at ``times`` as PNG files ``paths`` (one per time), each written atomically."""
+    from PIL import Image
+
+    times = [float(x) for x in times]
+    paths = [Path(p) for p in paths]
+    if len(times) != len(paths) or not times:
+        raise ValueError(f"times and paths must be non-empty and of equal length, got {len(times)} and {len(paths)}")
+    for p in paths:
+        if p.suffix.lower() != ".png":
+            raise ValueError(f"snapshot paths must end in .png, got {p}")
+    with Scene(tracks, width=width, height=height, object_=object_, trace=trace, time_stamp=time_stamp,
+               title=title, quality=quality) as scene:
+        for ti, p in zip(times, paths, strict=True):
+            img = scene.render(ti)
+            with atomic_path(p, suffix=".png") as tmp:
+                Image.fromarray(img).save(tmp, format="PNG")
+    return paths
