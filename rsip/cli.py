@@ -65,6 +65,21 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    from rsip.bench import format_table, run_benchmarks, write_results
+
+    out = _out_dir(args.out)
+    rows = run_benchmarks(quick=args.quick, progress=not args.json)
+    write_results(rows, out)
+    if args.json:
+        import dataclasses
+
+        print(json.dumps([dataclasses.asdict(r) for r in rows]))
+    else:
+        print(format_table(rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rsip", description="R-Soft Inverted Pendulum toolkit")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -82,6 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quick", action="store_true", help="coarser grids, shorter runs (CI)")
     rp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     rp.set_defaults(func=_cmd_reproduce)
+    bp = sub.add_parser("bench", help="print the benchmark table; write bench.json/bench.csv")
+    bp.add_argument("--out", default="out", help="output folder (default out/)")
+    bp.add_argument("--quick", action="store_true", help="tiny batch and a 2 s run (for tests)")
+    bp.add_argument("--json", action="store_true", help="print the rows as JSON")
+    bp.set_defaults(func=_cmd_bench)
     return ap
 
 

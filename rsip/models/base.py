@@ -30,17 +30,30 @@ def check_state(name: str, x, nq: int) -> np.ndarray:
     return a
 
 
-def solve_spd(M: np.ndarray, b: np.ndarray, *, where: str) -> np.ndarray:
-    """Solve ``M x = b`` for a batch of square matrices, detecting singular or non-finite results.
+SINGULAR_RCOND = 1e-13  # cond(M) above ~1e13 is treated as singular
 
+
+def solve_spd(M: np.ndarray, b: np.ndarray, *, where: str) -> np.ndarray:
+    """Solve ``M x = b`` for a batch of symmetric positive definite matrices.
+
+    A Cholesky factorisation detects indefinite matrices; the squared ratio of its smallest to
+    largest diagonal entry (a cheap reciprocal-condition estimate) detects numerically singular
+    ones, which :class:`NumericalError` reports instead of returning huge accelerations.
     Shapes: ``M (..., n, n)``, ``b (..., n)``; returns ``(..., n)``.
     """
     try:
-        x = np.linalg.solve(M, b[..., None])[..., 0]
-    except np.linalg.LinAlgError as exc:
-        raise NumericalError(f"singular mass matrix ({exc})", where=where) from None
+        Lc = np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        raise NumericalError("mass matrix is not positive definite (singular configuration?)",
+                             where=where) from None
+    d = np.diagonal(Lc, axis1=-2, axis2=-1)
+    rc = (d.min(axis=-1) / d.max(axis=-1)) ** 2
+    if np.any(~(rc > SINGULAR_RCOND)):
+        raise NumericalError(f"mass matrix is numerically singular (rcond ~ {np.min(rc):.1e}); "
+                             "use the model's regularization or a rod density rho > 0", where=where)
+    x = np.linalg.solve(M, b[..., None])[..., 0]
     if not np.all(np.isfinite(x)):
-        raise NumericalError("non-finite accelerations (singular mass matrix?)", where=where)
+        raise NumericalError("non-finite accelerations", where=where)
     return x
 
 

@@ -73,7 +73,7 @@ class CurvatureModel(DynamicsModel):
       actuators: normalised abscissae ``s_a`` of embedded soft actuators (pure torques, eq. 14).
       regularization: rod line density [kg/m] used by :meth:`forward_dynamics` when
         ``params.rho == 0`` (tip-mass model, singular ``M``); 0 disables it.
-      panels, per_panel: Gauss-Legendre nodes on [0, 1]; default ``2 n`` panels of 20 points.
+      panels, per_panel: Gauss-Legendre nodes on [0, 1]; default ``2 n`` panels of 16 points.
       clamp: the closed-form route's ``|theta_1|`` clamp (published codes use 1e-5).
     """
 
@@ -87,7 +87,7 @@ class CurvatureModel(DynamicsModel):
         actuators: Sequence[float] = (),
         regularization: float = DEFAULT_REGULARIZATION,
         panels: int | None = None,
-        per_panel: int = 20,
+        per_panel: int = 16,
         clamp: float = 1e-5,
     ) -> None:
         if not isinstance(params, Params):
@@ -231,15 +231,15 @@ class CurvatureModel(DynamicsModel):
         al = self._alpha_nodes(q)
         c, s = np.cos(al), np.sin(al)
         Q, Phi, L = self.nodes.Q, self._Phi, self.params.L
-        # J_k[:, i] = L int_0^{s_k} [-cos, -sin] Phi_i
-        Jx = -L * np.einsum("kj,...j,ji->...ki", Q, c, Phi)
-        Jy = -L * np.einsum("kj,...j,ji->...ki", Q, s, Phi)
+        # J_k[:, i] = L int_0^{s_k} [-cos, -sin] Phi_i  (matmul with the cumulative matrix Q)
+        Jx = -L * (Q @ (c[..., :, None] * Phi))
+        Jy = -L * (Q @ (s[..., :, None] * Phi))
         J = np.stack([Jx, Jy], axis=-2)
         if qd is None:
             return J, None
         om = qd @ Phi.T  # (..., K): alpha-dot at the nodes
-        Jdx = L * np.einsum("kj,...j,ji->...ki", Q, s * om, Phi)
-        Jdy = -L * np.einsum("kj,...j,ji->...ki", Q, c * om, Phi)
+        Jdx = L * (Q @ ((s * om)[..., :, None] * Phi))
+        Jdy = -L * (Q @ ((c * om)[..., :, None] * Phi))
         return J, np.stack([Jdx, Jdy], axis=-2)
 
     # --- the contract -----------------------------------------------------------------------
@@ -248,6 +248,18 @@ class CurvatureModel(DynamicsModel):
         q = check_state("q", q, self.nq)
         Ac, As, _, _ = self._tip_integrals(q)
         return -self.params.L * np.stack([Ac, As], axis=-2)
+
+    def tip_singularity(self, q) -> np.ndarray:
+        """Signed ``det [d p(1)/dq; d alpha(1)/dq]`` (3 x 3, ``n = 2``), ``(...,)``.
+
+        For the tip-mass model ``det M = m_t^2 I_t det(.)^2``: ``M`` is singular exactly where
+        this changes sign (a curve through ``q = 0``, see ``shared/PHYSICS.md``).
+        """
+        if self.nq != 3:
+            raise ValueError("tip_singularity is defined for n = 2 (three coordinates)")
+        J = self.tip_jacobian(q)
+        a = np.broadcast_to(self._a_tip, J.shape[:-2] + (1, self.nq))
+        return np.linalg.det(np.concatenate([J, a], axis=-2))
 
     def mass_matrix(self, q, *, dm: float | None = None) -> np.ndarray:
         """``M(q)`` (eq. 10), ``(..., nq, nq)``."""
@@ -356,15 +368,20 @@ class CurvatureModel(DynamicsModel):
             mu_r = p.rho * L
             Jn, Jdn = self._node_jacobians(q, qd)
             w = self.nodes.w
+            # stack the K nodes and 2 components into one axis: sum_k w_k J_k^T X_k as a matmul
+            sh = Jn.shape[:-3] + (-1, self.nq)
+            Jw = (Jn * np.sqrt(w)[:, None, None]).reshape(sh)
             if "M" in need:
                 out["M"] = out["M"] + mu_r * (
-                    np.einsum("k,...kai,...kaj->...ij", w, Jn, Jn)
-                    + rot * np.tensordot(w, self._PhiPhi, axes=(0, 0))
+                    np.swapaxes(Jw, -1, -2) @ Jw + rot * np.tensordot(w, self._PhiPhi, axes=(0, 0))
                 )
-            if "C" in need:
-                out["C"] = out["C"] + mu_r * np.einsum("k,...kai,...kaj->...ij", w, Jn, Jdn)
-            if "c" in need:
-                out["c"] = out["c"] + mu_r * np.einsum("k,...kai,...kaj,...j->...i", w, Jn, Jdn, qd)
+            if "C" in need or "c" in need:
+                Jdw = (Jdn * np.sqrt(w)[:, None, None]).reshape(sh)
+                Cr = mu_r * (np.swapaxes(Jw, -1, -2) @ Jdw)
+                if "C" in need:
+                    out["C"] = out["C"] + Cr
+                if "c" in need:
+                    out["c"] = out["c"] + np.einsum("...ij,...j->...i", Cr, qd)
             if "G" in need:
                 al = self._alpha_nodes(q)
                 wr = mu_r * w * self._rod_weight
