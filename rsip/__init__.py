@@ -9,6 +9,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from rsip.errors import NumericalError, RsipError, SimulationError
 from rsip.models.base import DynamicsModel
 from rsip.models.cp import CurvatureModel
+from rsip.models.sp import StrainModel
 from rsip.params import PAPER, Params
 from rsip.simulate import Trajectory, simulate
 
@@ -20,6 +21,7 @@ __all__ = [
     "Params",
     "RsipError",
     "SimulationError",
+    "StrainModel",
     "Trajectory",
     "simulate",
 ]

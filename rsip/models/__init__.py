@@ -1,4 +1,5 @@
 from rsip.models.base import DynamicsModel
 from rsip.models.cp import CurvatureModel
+from rsip.models.sp import StrainModel
 
-__all__ = ["CurvatureModel", "DynamicsModel"]
+__all__ = ["CurvatureModel", "DynamicsModel", "StrainModel"]
