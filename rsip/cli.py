@@ -61,7 +61,14 @@ def _cmd_simulate(args) -> int:
 def _cmd_reproduce(args) -> int:
     from rsip.reproduce import reproduce
 
-    reproduce(out=_out_dir(args.out), quick=args.quick, json_summary=args.json)
+    from rsip.errors import RsipError
+
+    only = [s.strip() for s in args.only.split(",")] if args.only else None
+    try:
+        reproduce(out=_out_dir(args.out), quick=args.quick, json_summary=args.json, only=only)
+    except RsipError as exc:
+        print(f"rsip reproduce: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -96,6 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", default="out", help="output folder (default out/)")
     rp.add_argument("--quick", action="store_true", help="coarser grids, shorter runs (CI)")
     rp.add_argument("--json", action="store_true", help="print key numbers as JSON")
+    rp.add_argument("--only", default="", help="comma-separated stages (fig2,fig3,fig4,fig5,pick_place,"
+                    "convergence,videos); default all")
     rp.set_defaults(func=_cmd_reproduce)
     bp = sub.add_parser("bench", help="print the benchmark table; write bench.json/bench.csv")
     bp.add_argument("--out", default="out", help="output folder (default out/)")

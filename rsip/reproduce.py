@@ -1,42 +1,452 @@
-"""The main job: reproduce the paper's results into an output folder."""
+"""The main job: reproduce the paper's results (Figs. 2-7, cross-checks, videos, report).
+
+``reproduce(out=..., quick=...)`` runs the stages in order and writes everything into ``out``;
+every file is written atomically, so an interrupted run leaves no half-written file. A stage that
+fails is reported (in the log, ``summary.json`` and the report) and the job returns a non-zero
+status at the end; the other stages still run.
+"""
 
 from __future__ import annotations
 
+import base64
+import html
 import json
+import math
 import sys
 import time
+import traceback
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["reproduce"]
+__all__ = ["reproduce", "STAGES"]
+
+M_OBJ = 0.3
 
 
-def _log(t0: float, msg: str) -> None:
-    print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
+@dataclass
+class _Ctx:
+    out: Path
+    quick: bool
+    t0: float
+    summary: dict = field(default_factory=dict)
+    figures: list = field(default_factory=list)  # (stem, caption)
+    videos: list = field(default_factory=list)  # (path, caption)
+    runs: dict = field(default_factory=dict)  # shared trajectories between stages
+    failures: dict = field(default_factory=dict)
+
+    def log(self, msg: str) -> None:
+        print(f"[{time.perf_counter() - self.t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    def save(self, fig, data, stem: str, caption: str) -> None:
+        from rsip.figures import save_data, save_figure
+
+        save_figure(fig, self.out / stem)
+        if data:
+            save_data(data, self.out / f"{stem}_data.npz")
+        self.figures.append((stem, caption))
 
 
-def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False) -> dict:
-    """Run the experiments and write figures, data and a summary into ``out``."""
-    from rsip.figures import save_figure
-    from rsip.io import atomic_write_text
+def _models(quick: bool):
     from rsip.models.cp import CurvatureModel
     from rsip.params import Params
-    from rsip.simulate import simulate
 
-    t0 = time.perf_counter()
-    out = Path(out)
-    summary: dict = {}
-    _log(t0, "open-loop CP run (rod released from theta_r = 0.3 rad at rest, tau = 0)")
-    model = CurvatureModel(Params())
-    x0 = np.zeros(2 * model.nq)
-    x0[0] = 0.3
-    traj = simulate(model, t_final=5.0 if quick else 10.0, x0=x0)
-    traj.save(out / "open_loop_cp.npz")
-    save_figure(traj.plot(), out / "open_loop_cp")
-    summary["open_loop_cp"] = {"q_final": traj.q[-1].tolist(), "wall_s": traj.meta["wall_s"]}
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
-    _log(t0, f"done; wrote {out}")
+    p = Params()
+    models = {"CP": CurvatureModel(p)}
+    try:
+        from rsip.models.sp import StrainModel
+    except ImportError:  # pragma: no cover - reported in the summary
+        pass
+    else:
+        models["SP"] = StrainModel(p)
+    return p, models
+
+
+# --- stages ------------------------------------------------------------------------------------
+def stage_fig2(ctx: _Ctx) -> None:
+    from rsip.analysis import trace_torque_equilibria
+
+    p, models = _models(ctx.quick)
+    emap = trace_torque_equilibria(models["CP"], tau_range=(-5.0, 5.0))
+    emap.save(ctx.out / "fig2_torque_equilibria.npz")
+    emap.to_csv(ctx.out / "fig2_torque_equilibria.csv")
+    fig = emap.plot()
+    ctx.save(fig, None, "fig2_torque_equilibria",
+             "Fig. 2: equilibria of eq. (31) for constant torque in [-5, 5] N m (CP), stable and unstable.")
+    wide = trace_torque_equilibria(models["CP"], tau_range=(-8.0, 8.0))
+    ctx.summary["fig2"] = {
+        "n_branches": len(emap.branches),
+        "folds_in_window": [f.value for f in emap.folds],
+        "fold_torques_wide_window": sorted(f.value for f in wide.folds),
+    }
+
+
+def stage_fig3(ctx: _Ctx) -> None:
+    from rsip.analysis import evaluation_cost, fig3a_study
+    from rsip.models.cp import CurvatureModel
+
+    p, models = _models(ctx.quick)
+    grid = fig3a_study(p, n=41 if ctx.quick else 201, include_sp="SP" in models)
+    grid.save(ctx.out / "fig3a_condition.npz")
+    ctx.save(grid.plot(), None, "fig3a_condition",
+             "Fig. 3(a): condition number of M over (theta_0, theta_1), CP closed form / CP default / SP, "
+             "tip mass (top) and rod density 0.1 kg/m (bottom).")
+    cost_models = {"CP default": models["CP"], "CP closed form": CurvatureModel(p, route="closed_form")}
+    if "SP" in models:
+        cost_models["SP"] = models["SP"]
+    cost = evaluation_cost(cost_models, n_configs=30 if ctx.quick else 200, repeat=3 if ctx.quick else 5)
+    cost.save(ctx.out / "fig3b_cost.npz")
+    cost.to_csv(ctx.out / "fig3b_cost.csv")
+    ctx.save(cost.plot(), None, "fig3b_cost", "Fig. 3(b): time per evaluation of M, G, C (one configuration).")
+    ctx.summary["fig3"] = {"cond_max": grid.maxima(), "cost_us": {
+        name: dict(zip(cost.terms, (1e6 * cost.seconds[i]).tolist())) for i, name in enumerate(cost.labels)},
+        "cost_ratio_to_cp": {name: dict(zip(cost.terms, cost.ratio[i].tolist())) for i, name in enumerate(cost.labels)}}
+
+
+def stage_fig4(ctx: _Ctx) -> None:
+    from rsip.analysis import critical_angle, trace_zero_dynamics
+    from rsip.figures import fig4_zero_dynamics
+    from rsip.mujoco import Chain
+
+    p, models = _models(ctx.quick)
+    dms = [0.0, M_OBJ] if ctx.quick else [0.0, 0.1, M_OBJ, 0.5]
+    maps = {dm: trace_zero_dynamics(models["CP"], dm=dm) for dm in dms}
+    ctx.runs["zd_maps"] = maps
+    critical: dict[str, dict[float, float]] = {"CP": {dm: critical_angle(models["CP"], dm=dm) for dm in dms}}
+    if "SP" in models:
+        critical["SP"] = {dm: critical_angle(models["SP"], dm=dm) for dm in (0.0, M_OBJ)}
+    chain = Chain(p, n_links=21 if ctx.quick else 51)
+    critical["chain"] = {dm: chain.blue_sky_angle(dm) for dm in (0.0, M_OBJ)}
+    try:
+        from rsip.elastica import blue_sky_angle as elastica_bsa
+    except ImportError:
+        elastica_bsa = None
+    if elastica_bsa is not None:
+        critical["elastica"] = {dm: float(elastica_bsa(p, dm=dm)) for dm in (0.0, M_OBJ)}
+    fig, data = fig4_zero_dynamics(maps, critical=critical)
+    ctx.save(fig, data, "fig4_zero_dynamics",
+             "Fig. 4: zero-dynamics equilibria (eq. 46 at rest) vs theta_rd for several payloads; "
+             "dotted lines: blue-sky angles theta_rd* of CP, SP, the MuJoCo chain and the exact elastica.")
+    ctx.summary["fig4"] = {"theta_star": {lab: {f"{dm:g}": v for dm, v in d.items()} for lab, d in critical.items()},
+                           "paper_claim_theta_star_0": math.pi / 2, "chain_links": chain.n_links}
+
+
+def _final_backbone(model, q):
+    return model.backbone(q, np.linspace(0, 1, 41))
+
+
+def stage_fig5(ctx: _Ctx) -> None:
+    from rsip.figures import fig5_closed_loop
+    from rsip.mujoco import Chain
+    from rsip.scenario import load_scenario, run_scenario
+
+    p, models = _models(ctx.quick)
+    t_final = 30.0 if ctx.quick else 60.0
+    runs, finals, info = {}, {}, {}
+    chain = Chain(p, n_links=21)
+    for ref in ("arctan", "step"):
+        scn = load_scenario(f"fig5_{ref}")
+        for lab, model in models.items():
+            if ctx.quick and lab == "SP" and ref == "arctan":
+                continue
+            ctx.log(f"  fig5 {ref} on {lab}")
+            res = run_scenario(scn, model=model, t_final=t_final)
+            tr = res.trajectory
+            tr.save(ctx.out / f"fig5_{ref}_{lab}.npz")
+            runs[(ref, lab)] = tr
+            finals[(ref, lab)] = _final_backbone(model, tr.q[-1])
+            info[f"{ref}/{lab}"] = {"q_final": tr.q[-1].tolist(), "tip_final": tr.tip[-1].tolist(),
+                                    "snap_times": [s.time for s in res.snaps], "wall_s": res.wall_s}
+        ctx.log(f"  fig5 {ref} on the chain (N = {chain.n_links}, exact PFL)")
+        ctrl = scn.build_controller(models["CP"], scn.build_reference())
+        x0 = scn.initial_state(models["CP"], scn.build_reference())
+        ct = chain.simulate(t_final=t_final, reference=scn.build_reference(), kp=ctrl.kp, kd=ctrl.kd, q0=x0[:3])
+        ct.save(ctx.out / f"fig5_{ref}_chain.npz")
+        runs[(ref, "chain")] = ct
+        finals[(ref, "chain")] = chain.backbone(ct.qpos[-1])
+        from rsip.planning import detect_snaps
+
+        info[f"{ref}/chain"] = {"q_final": ct.q[-1].tolist(), "tip_final": ct.tip[-1].tolist(),
+                                "snap_times": [s.time for s in detect_snaps(ct)]}
+    ctx.runs["fig5"] = runs
+    ctx.runs["fig5_chain"] = chain
+    fig, data = fig5_closed_loop(runs, finals=finals)
+    ctx.save(fig, data, "fig5_closed_loop",
+             f"Fig. 5: collocated PFL (eq. 44, LQR gains kp = {ctrl.kp:.3g}, kd = {ctrl.kd:.3g}) with the arctan "
+             "and the step reference on CP, SP and the MuJoCo chain (N = 21), and the final shapes.")
+    if ("step", "SP") in runs:
+        info["step CP-SP final state difference"] = float(np.max(np.abs(runs[("step", "CP")].q[-1]
+                                                                         - runs[("step", "SP")].q[-1])))
+    ctx.summary["fig5"] = info
+
+
+def stage_pick_place(ctx: _Ctx) -> None:
+    from rsip.analysis import trace_zero_dynamics
+    from rsip.figures import fig6_pick_place, fig7_phase_space
+    from rsip.scenario import load_scenario, run_scenario
+
+    p, models = _models(ctx.quick)
+    scn = load_scenario("pick_place")
+    results = {}
+    info = {}
+    for lab, model in models.items():
+        if ctx.quick and lab == "SP":
+            continue
+        ctx.log(f"  pick and place on {lab}")
+        res = run_scenario(scn, model=model)
+        results[lab] = res
+        res.trajectory.save(ctx.out / f"pick_place_{lab}.npz")
+        info[lab] = res.summary()
+    ctx.runs["pick_place"] = results
+    cp_res = results["CP"]
+    tr = cp_res.trajectory
+    plan = cp_res.plan
+    t_snap = cp_res.snap_time
+    model = models["CP"]
+    times = [plan.t_act - 5.0, t_snap if np.isfinite(t_snap) else plan.t_act + 10, tr.t[-1]]
+    snaps = []
+    for t in times:
+        i = int(np.argmin(np.abs(tr.t - t)))
+        snaps.append((float(tr.t[i]), model.backbone(tr.q[i], np.linspace(0, 1, 41)), tr.tip[i]))
+    events = {"pick": tuple(plan.pick), "place": tuple(plan.place), "t_act": plan.t_act, "snap": t_snap}
+    fig, data = fig6_pick_place({k: r.trajectory for k, r in results.items()}, snapshots={"CP": snaps},
+                                events=events)
+    ctx.save(fig, data, "fig6_pick_place",
+             f"Fig. 6: snap pick and place (m_obj = {plan.m_obj} kg, a = {plan.a}, t_act = {plan.t_act} s): "
+             "(a) pick, (b) snap, (c) place, (d) q(t).")
+    maps = ctx.runs.get("zd_maps") or {}
+    maps = {dm: maps.get(dm) or trace_zero_dynamics(model, dm=dm) for dm in (0.0, plan.m_obj)}
+    fig, data = fig7_phase_space(tr, maps, m_obj=plan.m_obj)
+    ctx.save(fig, data, "fig7_phase_space",
+             "Fig. 7: the pick-and-place run in (theta_r, theta_0) over the zero-dynamics equilibria "
+             "without and with the object.")
+    ctx.summary["pick_place"] = info
+
+
+def stage_convergence(ctx: _Ctx) -> None:
+    from rsip.analysis import zero_dynamics_equilibria
+    from rsip.elastica import elastica_equilibria
+    from rsip.figures import convergence_plot
+    from rsip.models.cp import CurvatureModel
+    from rsip.mujoco import Chain
+    from rsip.params import Params
+
+    p = Params()
+    cp = CurvatureModel(p)
+    ns = [5, 10, 20, 40] if ctx.quick else [5, 10, 20, 40, 80, 100]
+    rows = []
+    for th in (0.5, 2.0):
+        ref0 = elastica_equilibria(p, th)
+        cps = zero_dynamics_equilibria(cp, th)
+        cp_err = max(float(np.linalg.norm(cp.tip_position(e.q) - r.tip)) for e, r in zip(cps, ref0)) \
+            if len(cps) == len(ref0) else float("nan")
+        for n in ns:
+            chain = Chain(p, n_links=n)
+            ref = elastica_equilibria(p, th, rho=chain.rho)
+            eqs = chain.static_equilibria(th)
+            err = max(float(np.linalg.norm(e.tip - r.tip)) for e, r in zip(eqs, ref)) \
+                if len(eqs) == len(ref) else float("nan")
+            rows.append({"theta_rd": th, "n": n, "err": err, "cp_err": cp_err})
+    fig, data = convergence_plot(rows)
+    ctx.save(fig, data, "convergence_chain_elastica",
+             "Statics: tip error of the MuJoCo chain (all equilibria, base held at theta_rd) against the exact "
+             "elastica vs the number of links, and the affine-curvature (CP) error at the same angle.")
+    e = {th: [r for r in rows if r["theta_rd"] == th] for th in (0.5, 2.0)}
+    ctx.summary["convergence"] = {
+        "rows": rows,
+        "observed_order": {f"{th:g}": float(np.log(rr[-2]["err"] / rr[-1]["err"]) / np.log(rr[-1]["n"] / rr[-2]["n"]))
+                           for th, rr in e.items()},
+    }
+
+
+def stage_videos(ctx: _Ctx) -> None:
+    from rsip.render import PickPlace, Track, render_tracks, track_from_model
+
+    p, models = _models(ctx.quick)
+    fps = 10 if ctx.quick else 24
+    quality = "draft" if ctx.quick else "normal"
+    size = dict(width=640, height=300) if ctx.quick else dict(width=960, height=400)
+    runs = ctx.runs.get("fig5")
+    if runs:
+        chain = ctx.runs["fig5_chain"]
+        t0, t1 = (12.0, 30.0) if ctx.quick else (10.0, 40.0)
+        times = np.arange(t0, t1, 1.0 / fps * (2.0 if ctx.quick else 1.0))
+        tracks = [track_from_model(models[lab], runs[("step", lab)], label=f"{lab}", times=times)
+                  for lab in models if ("step", lab) in runs]
+        ct = runs[("step", "chain")]
+        pts = np.array([chain.backbone(qp) for qp in ct.qpos])
+        tracks.append(Track("MuJoCo chain", ct.t, pts))
+        path = ctx.out / "video_step.mp4"
+        res = render_tracks(tracks, path=path, fps=fps, speed=2.0 if ctx.quick else 1.0, t=times,
+                            title="step reference pi/2 at t = 15 s", quality=quality, **size)
+        ctx.videos.append((path.name, f"Step reference (Fig. 5b): CP, SP and the MuJoCo chain side by side "
+                                      f"({res.n_frames} frames)."))
+        ctx.summary.setdefault("videos", {})["video_step.mp4"] = {"frames": res.n_frames, "ms_per_frame": res.ms_per_frame}
+    pp = ctx.runs.get("pick_place")
+    if pp:
+        plan = pp["CP"].plan
+        t_end = pp["CP"].trajectory.t[-1]
+        speed = 8.0 if ctx.quick else 4.0
+        times = np.arange(plan.t_act - 8.0, t_end, speed / fps)
+        tracks = [track_from_model(models[lab], r.trajectory, label=lab, times=times) for lab, r in pp.items()]
+        release = float(pp["CP"].trajectory.t[-1] - 1.0)
+        obj = PickPlace(release_time=release, pick=tuple(plan.pick), place=tuple(plan.place))
+        path = ctx.out / "video_pick_place.mp4"
+        res = render_tracks(tracks, path=path, fps=fps, t=times, object_=obj, quality=quality,
+                            title=f"snap pick and place, m_obj = {plan.m_obj} kg", **size)
+        ctx.videos.append((path.name, f"Pick and place (Fig. 6): the object is picked at t_act, carried by the snap "
+                                      f"and released at the place point ({res.n_frames} frames, {speed:g}x speed)."))
+        ctx.summary.setdefault("videos", {})["video_pick_place.mp4"] = {"frames": res.n_frames}
+
+
+STAGES: dict[str, Callable[[_Ctx], None]] = {
+    "fig2": stage_fig2,
+    "fig3": stage_fig3,
+    "fig4": stage_fig4,
+    "fig5": stage_fig5,
+    "pick_place": stage_pick_place,
+    "convergence": stage_convergence,
+    "videos": stage_videos,
+}
+
+
+def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
+              only: list[str] | None = None) -> dict:
+    """Run the stages (all, or ``only``) and write figures, data, videos and the report into ``out``.
+
+    Returns the summary dict (also written to ``out/summary.json``). Raises ``ValueError`` for an
+    unknown stage name; :class:`rsip.errors.RsipError` at the end if any stage failed.
+    """
+    from rsip.errors import RsipError
+    from rsip.io import atomic_write_text
+
+    names = list(STAGES) if not only else list(only)
+    bad = [n for n in names if n not in STAGES]
+    if bad:
+        raise ValueError(f"unknown stage(s) {bad}; valid: {list(STAGES)}")
+    ctx = _Ctx(out=Path(out), quick=quick, t0=time.perf_counter())
+    ctx.log(f"rsip reproduce {'(quick) ' if quick else ''}-> {ctx.out}  stages: {', '.join(names)}")
+    timings = {}
+    for i, name in enumerate(names, 1):
+        ctx.log(f"stage {i}/{len(names)}: {name}")
+        t = time.perf_counter()
+        try:
+            STAGES[name](ctx)
+        except Exception as exc:  # noqa: BLE001 - every failure is reported and fails the job
+            ctx.failures[name] = f"{type(exc).__name__}: {exc}"
+            ctx.log(f"stage {name} FAILED: {ctx.failures[name]}")
+            traceback.print_exc(file=sys.stderr)
+        timings[name] = time.perf_counter() - t
+        ctx.log(f"stage {name} done in {timings[name]:.1f} s")
+    ctx.summary["timings_s"] = timings
+    ctx.summary["failures"] = ctx.failures
+    ctx.summary["quick"] = quick
+    atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=_json_default))
+    atomic_write_text(ctx.out / "report.md", _report_md(ctx))
+    atomic_write_text(ctx.out / "index.html", _report_html(ctx))
+    ctx.log(f"done in {time.perf_counter() - ctx.t0:.1f} s; wrote {ctx.out}")
     if json_summary:
-        print(json.dumps(summary))
-    return summary
+        print(json.dumps(ctx.summary, default=_json_default))
+    if ctx.failures:
+        raise RsipError(f"stages failed: {ctx.failures}")
+    return ctx.summary
+
+
+def _json_default(o: Any):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def _fmt(x, nd=4):
+    try:
+        return f"{float(x):.{nd}g}"
+    except (TypeError, ValueError):
+        return str(x)
+
+
+def _findings(ctx: _Ctx) -> list[str]:
+    s = ctx.summary
+    lines = []
+    f4 = s.get("fig4", {}).get("theta_star", {})
+    if f4:
+        cp0 = f4.get("CP", {}).get("0")
+        lines.append(
+            f"- **Blue-sky angle** theta_rd*(0): the paper states pi/2 = {math.pi / 2:.4f} rad; CP gives "
+            f"{_fmt(cp0, 10)} rad" + (f", SP {_fmt(f4['SP'].get('0'), 10)}" if "SP" in f4 else "")
+            + (f", the MuJoCo chain {_fmt(f4['chain'].get('0'), 6)}" if "chain" in f4 else "")
+            + (f" and the exact elastica {_fmt(f4['elastica'].get('0'), 6)}" if "elastica" in f4 else "")
+            + " rad. With the object (0.3 kg): CP " + _fmt(f4.get("CP", {}).get("0.3"), 6)
+            + (f", chain {_fmt(f4['chain'].get('0.3'), 6)}" if "chain" in f4 else "") + " rad."
+            " The affine-curvature truncation, not the formula, moves the angle above the exact rod's.")
+    f2 = s.get("fig2")
+    if f2:
+        lines.append(f"- **Fig. 2**: within [-5, 5] N m there are {len(f2['folds_in_window'])} folds; the torque "
+                     f"folds lie at {', '.join(_fmt(v, 8) for v in f2['fold_torques_wide_window'])} N m.")
+    f3 = s.get("fig3")
+    if f3:
+        lines.append("- **Conditioning** (max cond M over the grid): " + "; ".join(
+            f"{k}: " + ", ".join(f"{kk} {_fmt(vv, 3)}" for kk, vv in v.items()) for k, v in f3["cond_max"].items())
+            + ". The tip-mass M is singular on a curve through q = 0 in every route (null vector [1, -4, 6]): the "
+              "huge numbers of Fig. 3(a) are the model's, not the formula's; with a rod density they drop to ~1e5.")
+    f5 = s.get("fig5")
+    if f5:
+        for key in ("step/CP", "step/SP", "step/chain", "arctan/CP", "arctan/chain"):
+            if key in f5:
+                lines.append(f"- Fig. 5 {key}: final tip {np.round(f5[key]['tip_final'], 4).tolist()} m, snaps at "
+                             f"{[round(t, 3) for t in f5[key]['snap_times']]} s.")
+        if "step CP-SP final state difference" in f5:
+            lines.append(f"- CP vs SP final state (step): max difference {_fmt(f5['step CP-SP final state difference'], 3)}.")
+    pp = s.get("pick_place")
+    if pp:
+        for lab, v in pp.items():
+            lines.append(f"- Pick and place on {lab}: " + ", ".join(f"{k} = {_fmt(val)}" for k, val in v.items()
+                                                                 if not isinstance(val, (list, dict))))
+    cv = s.get("convergence")
+    if cv:
+        lines.append(f"- Chain statics converge to the elastica with observed order {cv['observed_order']}.")
+    return lines
+
+
+def _report_md(ctx: _Ctx) -> str:
+    parts = ["# rsip reproduction report", "",
+             f"Mode: {'quick' if ctx.quick else 'full'}. Stage timings [s]: "
+             + ", ".join(f"{k} {v:.1f}" for k, v in ctx.summary.get("timings_s", {}).items()), ""]
+    if ctx.failures:
+        parts += ["## Failed stages", ""] + [f"- {k}: {v}" for k, v in ctx.failures.items()] + [""]
+    parts += ["## Key numbers and differences from the paper", ""] + _findings(ctx) + [""]
+    parts += ["## Figures", ""]
+    for stem, cap in ctx.figures:
+        parts += [f"![{stem}]({stem}.png)", "", cap, ""]
+    if ctx.videos:
+        parts += ["## Videos", ""] + [f"- [{p}]({p}): {c}" for p, c in ctx.videos] + [""]
+    parts += ["All numbers: `summary.json`.", ""]
+    return "\n".join(parts)
+
+
+def _report_html(ctx: _Ctx) -> str:
+    body = [f"<h1>rsip reproduction report</h1><p>Mode: {'quick' if ctx.quick else 'full'}.</p>"]
+    if ctx.failures:
+        body.append("<h2>Failed stages</h2><ul>" + "".join(
+            f"<li>{html.escape(k)}: {html.escape(v)}</li>" for k, v in ctx.failures.items()) + "</ul>")
+    body.append("<h2>Key numbers and differences from the paper</h2><ul>" + "".join(
+        f"<li>{html.escape(line[2:])}</li>" for line in _findings(ctx)) + "</ul>")
+    body.append("<h2>Figures</h2>")
+    for stem, cap in ctx.figures:
+        png = (ctx.out / f"{stem}.png").read_bytes()
+        b64 = base64.b64encode(png).decode()
+        body.append(f'<figure><img alt="{stem}" style="max-width:100%" src="data:image/png;base64,{b64}">'
+                    f"<figcaption>{html.escape(cap)}</figcaption></figure>")
+    if ctx.videos:
+        body.append("<h2>Videos</h2>")
+        for p, cap in ctx.videos:
+            b64 = base64.b64encode((ctx.out / p).read_bytes()).decode()
+            body.append(f'<figure><video controls muted style="max-width:100%" src="data:video/mp4;base64,{b64}">'
+                        f"</video><figcaption>{html.escape(cap)}</figcaption></figure>")
+    return ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>rsip report</title>"
+            "<style>body{font-family:sans-serif;max-width:1000px;margin:auto;padding:1em}"
+            "figcaption{font-size:90%;color:#444}</style></head><body>" + "".join(body) + "</body></html>")

@@ -436,9 +436,10 @@ class EquilibriumMap:
         fl = self.folds
         arrays["fold_value"] = np.array([f.value for f in fl])
         arrays["fold_value_continuation"] = np.array([f.value_continuation for f in fl])
-        arrays["fold_q"] = np.array([f.q for f in fl]).reshape(len(fl), -1)
-        arrays["fold_null"] = np.array([f.null_vector for f in fl]).reshape(len(fl), -1)
-        arrays["fold_eigenvalues"] = np.array([f.eigenvalues for f in fl]).reshape(len(fl), -1)
+        nq = self.branches[0].q.shape[1] if self.branches else 0
+        arrays["fold_q"] = np.array([f.q for f in fl]).reshape(len(fl), nq)
+        arrays["fold_null"] = np.array([f.null_vector for f in fl]).reshape(len(fl), -1 if fl else 0)
+        arrays["fold_eigenvalues"] = np.array([f.eigenvalues for f in fl]).reshape(len(fl), -1 if fl else 0)
         arrays["fold_info"] = np.array(
             [[f.index_before, f.index_after, f.branch] for f in fl], dtype=int
         ).reshape(len(fl), 3)
