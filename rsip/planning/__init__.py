@@ -1,0 +1,29 @@
+"""Snap detection and the snap-based pick-and-place planner (paper Section V-A)."""
+
+from rsip.planning.pick_place import (
+    PickPlacePlan,
+    PickPlaceResult,
+    SigmoidPayload,
+    equilibrium_state,
+    plan_pick_and_place,
+    reachable_tips,
+    run_pick_and_place,
+    stable_equilibria,
+    track_branch,
+)
+from rsip.planning.snap import SnapEvent, branch_labels, detect_snaps
+
+__all__ = [
+    "PickPlacePlan",
+    "PickPlaceResult",
+    "SigmoidPayload",
+    "SnapEvent",
+    "branch_labels",
+    "detect_snaps",
+    "equilibrium_state",
+    "plan_pick_and_place",
+    "reachable_tips",
+    "run_pick_and_place",
+    "stable_equilibria",
+    "track_branch",
+]
