@@ -89,8 +89,11 @@ def fig4_zero_dynamics(maps: dict, *, critical: dict):
             for ax in axes:
                 for sgn in (-1, 1):
                     ax.axvline(sgn * th, color=MODEL_COLORS.get(label, "k"), lw=0.5, ls=":", alpha=0.6)
-            axes[0].plot([th], [axes[0].get_ylim()[0]], marks.get(label, "o"), color=MODEL_COLORS.get(label, "k"),
-                         ms=4, clip_on=False, label=f"$\\theta_{{rd}}^*$ {label}" if dm == min(per_dm) else None)
+            # markers in (data x, axes y): a row per model along the bottom edge
+            row = list(critical).index(label)
+            axes[0].plot([th], [0.04 + 0.06 * row], marks.get(label, "o"), color=MODEL_COLORS.get(label, "k"),
+                         ms=4, transform=axes[0].get_xaxis_transform(),
+                         label=f"$\\theta_{{rd}}^*$ {label}" if dm == min(per_dm) else None)
     for ax, nm in zip(axes, ("$\\theta_0$ [rad]", "$\\theta_1$ [rad]")):
         ax.set(xlabel="$\\theta_{rd}$ [rad]", ylabel=nm, xlim=(-np.pi, np.pi))
         ax.set_xticks([-np.pi, -np.pi / 2, 0, np.pi / 2, np.pi], ["$-\\pi$", "$-\\pi/2$", "0", "$\\pi/2$", "$\\pi$"])

@@ -116,7 +116,15 @@ def stage_fig4(ctx: _Ctx) -> None:
     ctx.runs["zd_maps"] = maps
     critical: dict[str, dict[float, float]] = {"CP": {dm: critical_angle(models["CP"], dm=dm) for dm in dms}}
     if "SP" in models:
-        critical["SP"] = {dm: critical_angle(models["SP"], dm=dm) for dm in (0.0, M_OBJ)}
+        # SP's fold by Newton on its own extended system (F = 0, det dF/dq = 0), started from CP's
+        # fold mapped by q_i = theta_i / L^(i+1): an independent solve, not a copy of CP's number
+        from rsip.analysis import solve_fold
+        from rsip.models.sp import sp_from_cp
+
+        critical["SP"] = {}
+        for dm in (0.0, M_OBJ):
+            fold_cp = max((f for f in maps[dm].folds if f.value > 0), key=lambda f: f.value)
+            critical["SP"][dm] = solve_fold(models["SP"], sp_from_cp(fold_cp.q, p.L), dm=dm).value
     chain = Chain(p, n_links=21 if ctx.quick else 51)
     critical["chain"] = {dm: chain.blue_sky_angle(dm) for dm in (0.0, M_OBJ)}
     try:

@@ -254,7 +254,7 @@ class CollocatedPFL:
     def _blocks(self, q, qd, dm):
         """Schur complement ``M11 - M12 M22^-1 M12^T``, ``h1 + G1 - M12 M22^-1 (h2 + G2)`` and
         ``rcond(M22)``, each ``(...,)``."""
-        M, c, G = self._dyn.dynamics_terms(q, qd, dm=dm)
+        M, c, G = self._dyn.cached_terms(q, qd, dm=dm)
         h = c + q @ self._K.T + qd @ self._D.T
         m12 = M[..., 0, 1:]
         w, V = np.linalg.eigh(M[..., 1:, 1:])

@@ -13,6 +13,7 @@ overrides ``params.dm`` so that a time-varying payload (Section V-A) needs no ne
 from __future__ import annotations
 
 import abc
+import math
 
 import numpy as np
 
@@ -120,6 +121,10 @@ class DynamicsModel(abc.ABC):
     def _dm(self, dm: float | None) -> float:
         if dm is None:
             return self.params.dm
+        if type(dm) is float or type(dm) is int:  # the hot path: one payload value
+            if not (math.isfinite(dm) and self.params.m + dm >= 0.0):
+                raise ValueError(f"dm = {dm} makes the tip mass negative or non-finite (m = {self.params.m})")
+            return dm
         dm_arr = np.asarray(dm, dtype=float)
         if not np.all(np.isfinite(dm_arr)) or np.any(self.params.m + dm_arr < 0.0):
             raise ValueError(f"dm = {dm} makes the tip mass negative or non-finite (m = {self.params.m})")
@@ -136,6 +141,26 @@ class DynamicsModel(abc.ABC):
         M = self.mass_matrix(q, dm=dm)
         c = np.einsum("...ij,...j->...i", self.coriolis_matrix(q, qd, dm=dm), qd)
         return M, c, self.gravity(q, dm=dm)
+
+    def cached_terms(self, q, qd, *, dm: float | None = None):
+        """:meth:`dynamics_terms` with a one-entry memo on ``(q, qd, dm)``.
+
+        A collocated controller and the plant evaluate the same terms at the same state on
+        every right-hand side call; the memo halves that work. The returned arrays are
+        read-only.
+        """
+        q = np.asarray(q, dtype=float)
+        qd = np.asarray(qd, dtype=float)
+        key = (q.shape, q.tobytes(), qd.tobytes(), None if dm is None else np.asarray(dm, dtype=float).tobytes())
+        memo = getattr(self, "_terms_memo", None)
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        res = self.dynamics_terms(q, qd, dm=dm)
+        for a in res:
+            if isinstance(a, np.ndarray):
+                a.setflags(write=False)
+        self._terms_memo = (key, res)
+        return res
 
     def generalized_force(self, q, qd, tau) -> np.ndarray:
         """``A(q) tau - K q - D qd``, ``(..., nq)``. ``tau`` is ``(...)`` if ``nu == 1``."""
@@ -158,7 +183,7 @@ class DynamicsModel(abc.ABC):
         model = self.regularized
         q = check_state("q", q, self.nq)
         qd = check_state("qd", qd, self.nq)
-        M, c, G = model.dynamics_terms(q, qd, dm=dm)
+        M, c, G = model.cached_terms(q, qd, dm=dm)
         rhs = model.generalized_force(q, qd, tau) - c - G
         return solve_spd(M, rhs, where=f"{self.name}.forward_dynamics")
 

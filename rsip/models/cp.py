@@ -127,6 +127,9 @@ class CurvatureModel(DynamicsModel):
         self._reg_model: CurvatureModel | None = None
         self._reg_density = 0.0  # > 0 only in the regularized clone
         self._Phi_ends = (np.arange(1, panels + 1) / panels)[:, None] ** e / c  # (P, nq)
+        N = self.nodes.per_panel
+        self._Phi_panels = self._Phi.reshape(panels, N, self.nq)
+        self._PhiPhi_panels = self._PhiPhi.reshape(panels, N, self.nq * self.nq)
 
     def __repr__(self) -> str:
         return f"CurvatureModel(route={self.route!r}, params={self.params})"
@@ -315,12 +318,11 @@ class CurvatureModel(DynamicsModel):
             return mu, A, B
         al = self._alpha_nodes(q)
         P, N, nq = self.nodes.panels, self.nodes.per_panel, self.nq
+        # (..., P, 2, N) @ (P, N, .) per panel, then partial sums over the panels
         CS = np.stack([np.cos(al), np.sin(al)], axis=-2) * self.nodes.w  # (..., 2, K)
-        CS = CS.reshape(CS.shape[:-1] + (P, N))
-        A = np.cumsum(np.einsum("...cpn,pni->...pci", CS, self._Phi.reshape(P, N, nq)), axis=-3)
-        B = np.cumsum(
-            np.einsum("...cpn,pnij->...pcij", CS, self._PhiPhi.reshape(P, N, nq, nq)), axis=-4
-        )
+        CS = np.swapaxes(CS.reshape(CS.shape[:-1] + (P, N)), -2, -3)
+        A = np.cumsum(CS @ self._Phi_panels, axis=-3)
+        B = np.cumsum(CS @ self._PhiPhi_panels, axis=-3).reshape(A.shape[:-1] + (nq, nq))
         return self._lumped_masses(dm), A, B
 
     def _lumped_masses(self, dm) -> np.ndarray:
@@ -354,16 +356,16 @@ class CurvatureModel(DynamicsModel):
             out["M"] = np.sum(mu2 * (Jt @ J + rot * a[:, :, None] * a[:, None, :]), axis=-3)
         if qd is not None:
             # Jdot[:, i] = L int [sin, -cos] Phi_i (Phi . qd)
-            Bq = np.einsum("...cij,...j->...ci", B, qd[..., None, :])
-            Jd = L * np.stack([Bq[..., 1, :], -Bq[..., 0, :]], axis=-2)
+            Bq = B @ qd[..., None, None, :, None]  # (..., P, 2, nq, 1)
+            Jd = L * np.concatenate([Bq[..., 1:2, :, 0], -Bq[..., 0:1, :, 0]], axis=-2)
             if "C" in need:
                 out["C"] = np.sum(mu2 * (Jt @ Jd), axis=-3)
             if "c" in need:
-                Jdq = np.einsum("...ci,...i->...c", Jd, qd[..., None, :])
-                out["c"] = np.einsum("...p,...pci,...pc->...i", mu, J, Jdq)
+                Jdq = Jd @ qd[..., None, :, None]  # (..., P, 2, 1)
+                out["c"] = np.sum(mu[..., None] * (Jt @ Jdq)[..., 0], axis=-2)
         if "G" in need:
             gdir = np.array([math.sin(p.phi), math.cos(p.phi)])
-            out["G"] = p.g * np.einsum("...p,...pci,c->...i", mu, J, gdir)
+            out["G"] = p.g * np.sum(mu[..., None] * (Jt @ gdir), axis=-2)
         if p.rho > 0.0:
             mu_r = p.rho * L
             Jn, Jdn = self._node_jacobians(q, qd)
