@@ -151,7 +151,7 @@ def stage_fig5(ctx: _Ctx) -> None:
     from rsip.scenario import load_scenario, run_scenario
 
     p, models = _models(ctx.quick)
-    t_final = 30.0 if ctx.quick else 60.0
+    t_final = 24.0 if ctx.quick else 60.0
     runs, finals, info = {}, {}, {}
     chain = Chain(p, n_links=21)
     for ref in ("arctan", "step"):
@@ -160,7 +160,7 @@ def stage_fig5(ctx: _Ctx) -> None:
             if ctx.quick and lab == "SP" and ref == "arctan":
                 continue
             ctx.log(f"  fig5 {ref} on {lab}")
-            res = run_scenario(scn, model=model, t_final=t_final)
+            res = run_scenario(scn, model=model, t_final=t_final if not (ctx.quick and lab == "SP") else 20.0)
             tr = res.trajectory
             tr.save(ctx.out / f"fig5_{ref}_{lab}.npz")
             runs[(ref, lab)] = tr
@@ -185,8 +185,11 @@ def stage_fig5(ctx: _Ctx) -> None:
              f"Fig. 5: collocated PFL (eq. 44, LQR gains kp = {ctrl.kp:.3g}, kd = {ctrl.kd:.3g}) with the arctan "
              "and the step reference on CP, SP and the MuJoCo chain (N = 21), and the final shapes.")
     if ("step", "SP") in runs:
-        info["step CP-SP final state difference"] = float(np.max(np.abs(runs[("step", "CP")].q[-1]
-                                                                         - runs[("step", "SP")].q[-1])))
+        a, b = runs[("step", "CP")], runs[("step", "SP")]
+        t_common = min(a.t[-1], b.t[-1])
+        ia, ib = int(np.argmin(np.abs(a.t - t_common))), int(np.argmin(np.abs(b.t - t_common)))
+        info["step CP-SP state difference"] = {"t": float(t_common),
+                                               "max_abs": float(np.max(np.abs(a.q[ia] - b.q[ib])))}
     ctx.summary["fig5"] = info
 
 
@@ -197,6 +200,17 @@ def stage_pick_place(ctx: _Ctx) -> None:
 
     p, models = _models(ctx.quick)
     scn = load_scenario("pick_place")
+    if ctx.quick:
+        # same task, earlier grasp and shorter holds, looser integration: CI-sized
+        import tomllib
+        from importlib.resources import files
+
+        from rsip.scenario import scenario_from_dict
+
+        data = tomllib.loads((files("rsip") / "scenarios" / "pick_place.toml").read_text())
+        data["task"].update(t_act=8.0, t_hold=15.0)
+        data["simulation"].update(rtol=1e-6, atol=1e-8)
+        scn = scenario_from_dict(data, where="pick_place (quick)")
     results = {}
     info = {}
     for lab, model in models.items():
@@ -213,7 +227,7 @@ def stage_pick_place(ctx: _Ctx) -> None:
     plan = cp_res.plan
     t_snap = cp_res.snap_time
     model = models["CP"]
-    times = [plan.t_act - 5.0, t_snap if np.isfinite(t_snap) else plan.t_act + 10, tr.t[-1]]
+    times = [max(0.0, plan.t_act - 5.0), t_snap if np.isfinite(t_snap) else plan.t_act + 10, tr.t[-1]]
     snaps = []
     for t in times:
         i = int(np.argmin(np.abs(tr.t - t)))
@@ -297,7 +311,7 @@ def stage_videos(ctx: _Ctx) -> None:
         plan = pp["CP"].plan
         t_end = pp["CP"].trajectory.t[-1]
         speed = 8.0 if ctx.quick else 4.0
-        times = np.arange(plan.t_act - 8.0, t_end, speed / fps)
+        times = np.arange(max(0.0, plan.t_act - 8.0), t_end, speed / fps)
         tracks = [track_from_model(models[lab], r.trajectory, label=lab, times=times) for lab, r in pp.items()]
         release = float(pp["CP"].trajectory.t[-1] - 1.0)
         obj = PickPlace(release_time=release, pick=tuple(plan.pick), place=tuple(plan.place))
@@ -398,7 +412,7 @@ def _findings(ctx: _Ctx) -> list[str]:
     f3 = s.get("fig3")
     if f3:
         lines.append("- **Conditioning** (max cond M over the grid): " + "; ".join(
-            f"{k}: " + ", ".join(f"{kk} {_fmt(vv, 3)}" for kk, vv in v.items()) for k, v in f3["cond_max"].items())
+            f"{k} {_fmt(v['max'], 3)}" for k, v in f3["cond_max"].items())
             + ". The tip-mass M is singular on a curve through q = 0 in every route (null vector [1, -4, 6]): the "
               "huge numbers of Fig. 3(a) are the model's, not the formula's; with a rod density they drop to ~1e5.")
     f5 = s.get("fig5")
@@ -407,8 +421,9 @@ def _findings(ctx: _Ctx) -> list[str]:
             if key in f5:
                 lines.append(f"- Fig. 5 {key}: final tip {np.round(f5[key]['tip_final'], 4).tolist()} m, snaps at "
                              f"{[round(t, 3) for t in f5[key]['snap_times']]} s.")
-        if "step CP-SP final state difference" in f5:
-            lines.append(f"- CP vs SP final state (step): max difference {_fmt(f5['step CP-SP final state difference'], 3)}.")
+        if "step CP-SP state difference" in f5:
+            d = f5["step CP-SP state difference"]
+            lines.append(f"- CP vs SP state (step run, t = {_fmt(d['t'])} s): max difference {_fmt(d['max_abs'], 3)} rad.")
     pp = s.get("pick_place")
     if pp:
         for lab, v in pp.items():

@@ -656,8 +656,8 @@ def run_pick_and_place(
     rcond_warn: float = 1e-4,
     rcond_tol: float = 1e-9,
     dt_out: float = 0.01,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
+    rtol: float = 1e-7,
+    atol: float = 1e-9,
     progress: bool = False,
 ) -> PickPlaceResult:
     """Simulate ``plan`` with :func:`rsip.simulate` under the collocated PFL.
