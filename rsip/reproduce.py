@@ -213,18 +213,32 @@ def stage_pick_place(ctx: _Ctx) -> None:
         scn = scenario_from_dict(data, where="pick_place (quick)")
     results = {}
     info = {}
-    for lab, model in models.items():
-        if ctx.quick and lab == "SP":
-            continue
-        ctx.log(f"  pick and place on {lab}")
-        res = run_scenario(scn, model=model)
-        results[lab] = res
-        res.trajectory.save(ctx.out / f"pick_place_{lab}.npz")
-        info[lab] = res.summary()
+    # CP plans and runs; SP equals CP on this task to ~1e-12 (tests/test_planning.py) at 2.5x the
+    # cost, so the main job runs the plan on the MuJoCo chain instead, as the independent check.
+    ctx.log("  pick and place on CP")
+    res = run_scenario(scn, model=models["CP"])
+    results["CP"] = res
+    res.trajectory.save(ctx.out / "pick_place_CP.npz")
+    info["CP"] = res.summary()
     ctx.runs["pick_place"] = results
     cp_res = results["CP"]
-    tr = cp_res.trajectory
     plan = cp_res.plan
+    from rsip.control.pfl import lqr_gains
+    from rsip.mujoco import Chain
+    from rsip.planning import detect_snaps
+
+    chain = Chain(p, n_links=21)
+    kp, kd = lqr_gains()
+    ctx.log(f"  the same plan on the MuJoCo chain (N = {chain.n_links}, exact PFL, kp = {kp:.3g}, kd = {kd:.3g})")
+    ct = chain.simulate(t_final=round(float(cp_res.trajectory.t[-1]), 2), reference=plan.reference, kp=kp, kd=kd,
+                        payload=plan.payload, q0=plan.x0[:3], dt_out=0.01)
+    ct.save(ctx.out / "pick_place_chain.npz")
+    chain_snaps = detect_snaps(ct)
+    ctx.runs["pick_place_chain"] = (chain, ct)
+    info["chain"] = {"snap_times": [s.time for s in chain_snaps],
+                     "place_error": float(np.linalg.norm(ct.tip[-1] - np.asarray(plan.place))),
+                     "final_tip": ct.tip[-1].tolist()}
+    tr = cp_res.trajectory
     t_snap = cp_res.snap_time
     model = models["CP"]
     times = [max(0.0, plan.t_act - 5.0), t_snap if np.isfinite(t_snap) else plan.t_act + 10, tr.t[-1]]
@@ -233,7 +247,7 @@ def stage_pick_place(ctx: _Ctx) -> None:
         i = int(np.argmin(np.abs(tr.t - t)))
         snaps.append((float(tr.t[i]), model.backbone(tr.q[i], np.linspace(0, 1, 41)), tr.tip[i]))
     events = {"pick": tuple(plan.pick), "place": tuple(plan.place), "t_act": plan.t_act, "snap": t_snap}
-    fig, data = fig6_pick_place({k: r.trajectory for k, r in results.items()}, snapshots={"CP": snaps},
+    fig, data = fig6_pick_place({"CP": tr, "chain": ct}, snapshots={"CP": snaps},
                                 events=events)
     ctx.save(fig, data, "fig6_pick_place",
              f"Fig. 6: snap pick and place (m_obj = {plan.m_obj} kg, a = {plan.a}, t_act = {plan.t_act} s): "
@@ -313,6 +327,9 @@ def stage_videos(ctx: _Ctx) -> None:
         speed = 8.0 if ctx.quick else 4.0
         times = np.arange(max(0.0, plan.t_act - 8.0), t_end, speed / fps)
         tracks = [track_from_model(models[lab], r.trajectory, label=lab, times=times) for lab, r in pp.items()]
+        if "pick_place_chain" in ctx.runs:
+            chain, ct = ctx.runs["pick_place_chain"]
+            tracks.append(Track("MuJoCo chain", ct.t, np.array([chain.backbone(qp) for qp in ct.qpos]), dm=ct.dm))
         release = float(pp["CP"].trajectory.t[-1] - 1.0)
         obj = PickPlace(release_time=release, pick=tuple(plan.pick), place=tuple(plan.place))
         path = ctx.out / "video_pick_place.mp4"
