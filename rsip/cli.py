@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--only", default="", help="comma-separated stages (fig2,fig3,fig4,fig5,pick_place,"
                     "convergence,videos); default all")
     rp.set_defaults(func=_cmd_reproduce)
+    sw = sub.add_parser("sweep", help="run a parameter sweep (TOML) on local processes or a Dask cluster",
+                        add_help=False)
+    sw.set_defaults(func=None)
     bp = sub.add_parser("bench", help="print the benchmark table; write bench.json/bench.csv")
     bp.add_argument("--out", default="out", help="output folder (default out/)")
     bp.add_argument("--quick", action="store_true", help="tiny batch and a 2 s run (for tests)")
@@ -115,6 +118,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "sweep":
+        # the sweep command owns its arguments, exit codes and interrupt handling
+        from rsip.sweep import sweep_main
+
+        return int(sweep_main(argv[1:]))
     ap = build_parser()
     args = ap.parse_args(argv)
     try:

@@ -174,13 +174,13 @@ def fig6_pick_place(results: dict, *, snapshots: dict, events: dict):
     data = {}
     for lab, tr in results.items():
         c = MODEL_COLORS.get(lab, "k")
-        for k, ls in zip(range(3), ("-", "--", ":")):
-            ax.plot(tr.t, tr.q[:, k], ls, color=c, label=f"{lab} $q_{k}$" if k else f"{lab} $\\theta_r$")
+        for k, ls, nm in zip(range(3), ("-", "--", ":"), ("\\theta_r", "\\theta_0", "\\theta_1")):
+            ax.plot(tr.t, tr.q[:, k], ls, color=c, label=f"{lab} ${nm}$")
         data[lab] = np.column_stack([tr.t, tr.q, tr.dm])
     for key, c in (("t_act", "gray"), ("snap", "r")):
         if events.get(key) is not None and np.isfinite(events[key]):
             ax.axvline(events[key], color=c, lw=0.8, ls="-.", label=key)
-    ax.set(xlabel="t [s]", ylabel="q [rad]", title="(d) coordinates (q_1, q_2 = $\\theta_0, \\theta_1$)")
+    ax.set(xlabel="t [s]", ylabel="q [rad]", title="(d) coordinates (chain: fitted affine-curvature coordinates)")
     ax.legend(ncol=4, frameon=False)
     ax.grid(alpha=0.3)
     return fig, data

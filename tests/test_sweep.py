@@ -1,0 +1,401 @@
+"""Parameter sweeps (rsip.sweep): validation, expansion, executors, resumption, lost workers.
+
+Kept fast: tiny sweeps of cheap recorders (the chain's blue-sky angle, ~0.05 s a run; CP's
+critical angle, ~0.5 s a run).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from rsip.sweep import (
+    RECORDERS,
+    execute_run,
+    load_spec,
+    parse_spec,
+    read_table,
+    register_recorder,
+    run_key,
+    run_sweep,
+    sweep_main,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHAIN_SPEC = {
+    "name": "chain_small",
+    "record": ["theta_star", "n_equilibria_at"],
+    "base": {"model": "chain", "options": {"n_links": 11}},
+    "axes": [{"name": "dm", "start": 0.0, "stop": 0.4, "num": 5}, {"name": "k", "values": [0.8, 1.2]}],
+}
+
+# CP's critical angle; k = 5 has no fold: a NumericalError row (the sweep goes on)
+CP_SPEC = {
+    "name": "cp_small",
+    "record": ["theta_star", "n_stable_at"],
+    "base": {"model": "cp", "options": {"theta_rd": 0.5}},
+    "axes": [{"name": "dm", "values": [0.0, 0.3]}, {"name": "k", "values": [1.0, 5.0]}],
+}
+
+
+def cp_grid(n: int, name: str = "cp_grid") -> dict:
+    return {"name": name, "record": ["theta_star"], "base": {"model": "cp"},
+            "axes": [{"name": "dm", "start": 0.0, "stop": 0.5, "num": n}]}
+
+
+def table(path: Path, drop=("wall_s",)) -> list[tuple]:
+    """The CSV's rows (strings, without the wall-time column), sorted: a table up to row order."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return sorted(tuple((k, v) for k, v in r.items() if k not in drop) for r in rows)
+
+
+def write_toml(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=logging.ERROR) as c:
+        yield c
+
+
+# --- the description --------------------------------------------------------------------------
+def test_expansion_grids_lists_random_groups():
+    data = {
+        "name": "x", "seed": 3, "record": ["theta_star"],
+        "base": {"model": "cp", "params": {"beta": 0.2}, "options": {"theta_rd": 1.2}},
+        "axes": [
+            {"name": "dm", "start": 0.0, "stop": 0.2, "step": 0.05},
+            {"name": "k", "start": 0.5, "stop": 2.0, "num": 3, "spacing": "log"},
+            {"name": "m", "random": "uniform", "low": 0.9, "high": 1.1, "num": 4, "group": "mc"},
+            {"name": "beta_r", "random": "normal", "mean": 0.5, "std": 0.01, "num": 4, "group": "mc"},
+        ],
+    }
+    spec = parse_spec(data)
+    dm, k, m, br = spec.axes
+    assert dm.values == pytest.approx((0.0, 0.05, 0.1, 0.15, 0.2))
+    assert k.values == pytest.approx((0.5, 1.0, 2.0))
+    assert len(m) == len(br) == 4 and all(0.9 <= v <= 1.1 for v in m.values)
+    assert len(spec.runs) == 5 * 3 * 4  # the "mc" group is zipped
+    # the zipped axes move together; the last block varies fastest
+    assert [(r.values["m"], r.values["beta_r"]) for r in spec.runs[:4]] == list(zip(m.values, br.values))
+    # seeded draws: the same file gives the same runs and keys; another seed other draws
+    assert [r.run_id for r in parse_spec(data).runs] == [r.run_id for r in spec.runs]
+    assert parse_spec({**data, "seed": 4}).axes[2].values != m.values
+    assert len({r.run_id for r in spec.runs}) == len(spec.runs)
+    # the key is the hash of the full scenario: base values and defaults are in it
+    r0 = spec.runs[0]
+    assert r0.scenario["params"]["beta"] == 0.2 and r0.scenario["options"]["theta_rd"] == 1.2
+    assert r0.scenario["options"]["n_links"] >= 2  # a default filled in
+    assert r0.run_id == run_key(r0.scenario)
+    changed = parse_spec({**data, "base": {"model": "cp", "params": {"beta": 0.3}}})
+    assert not {r.run_id for r in changed.runs} & {r.run_id for r in spec.runs}
+
+
+def test_integer_axes_and_model_axis():
+    spec = parse_spec({"name": "i", "record": ["theta_star"],
+                       "axes": [{"name": "model", "values": ["cp", "chain"]},
+                                {"name": "n_links", "start": 5, "stop": 20, "num": 4}]})
+    assert spec.axes[1].values == (5, 10, 15, 20)
+    assert [r.scenario["model"] for r in spec.runs] == ["cp"] * 4 + ["chain"] * 4
+    assert all(isinstance(r.scenario["options"]["n_links"], int) for r in spec.runs)
+
+
+BAD = [
+    ({"axes": [{"name": "kk", "values": [1.0]}]}, "unknown axis 'kk'"),
+    ({"axes": [{"name": "dm", "start": 0.0, "stop": 1.0, "num": 0}]}, "empty range"),
+    ({"axes": [{"name": "dm", "start": 0.5, "stop": 0.5, "num": 3}]}, "empty range"),
+    ({"axes": [{"name": "dm", "start": 0.0, "stop": 1.0, "step": -0.1}]}, "empty range"),
+    ({"axes": [{"name": "dm", "values": []}]}, "empty range"),
+    ({"axes": [{"name": "beta", "random": "uniform", "low": 0.2, "high": 0.1, "num": 3, "seed": 1}]},
+     "empty range"),
+    ({"axes": [{"name": "dm", "values": [0.1, "heavy"]}]}, "values[1]"),
+    ({"axes": [{"name": "dm", "start": "0", "stop": 1.0, "num": 3}]}, "'start'"),
+    ({"axes": [{"name": "dm", "start": 0.0, "stop": 1.0, "num": 2.5}]}, "'num'"),
+    ({"axes": [{"name": "n_links", "values": [10.5]}]}, "n_links"),
+    ({"axes": [{"name": "dm", "values": [-0.5]}]}, "Params.dm"),
+    ({"axes": [{"name": "theta_rd", "values": [7.0]}]}, "theta_rd"),
+    ({"axes": [{"name": "dm", "values": [0.0], "colour": "red"}]}, "'colour'"),
+    ({"axes": [{"name": "dm", "random": "uniform", "low": 0.0, "high": 1.0, "num": 3}]}, "seed"),
+    ({"axes": [{"name": "dm", "values": [0.0, 0.0]}]}, "twice"),
+    ({"axes": [{"name": "dm", "values": [0.0]}, {"name": "dm", "values": [0.1]}]}, "'dm' is given twice"),
+    ({"axes": [{"name": "dm", "values": [0.0, 0.1], "group": "g"}, {"name": "k", "values": [1.0], "group": "g"}]},
+     "group 'g'"),
+    ({"record": ["theta_starr"]}, "unknown recorder 'theta_starr'"),
+    ({"record": "theta_star"}, "'record'"),
+    ({"record": ["chain_tip_error"], "base": {"model": "chain"}}, "'chain_tip_error'"),
+    ({"record": ["snap_time"], "axes": [{"name": "dm", "values": [0.1]}]}, "m_obj"),
+    ({"base": {"model": "cpp"}}, "base.model"),
+    ({"base": {"params": {"kk": 1.0}}}, "base.params.kk"),
+    ({"base": {"params": {"k": "one"}}}, "base.params.k"),
+    ({"base": {"params": {"k": -1.0}}}, "Params.k"),
+    ({"base": {"options": {"n_links": "many"}}}, "base.options.n_links"),
+    ({"base": {"options": {"nlinks": 3}}}, "base.options.nlinks"),
+    ({"base": {"solver": "x"}}, "base.solver"),
+    ({"sweeps": 1}, "unknown key 'sweeps'"),
+    ({"axes": []}, "axes"),
+    ({"name": ""}, "'name'"),
+]
+
+
+@pytest.mark.parametrize("change, message", BAD, ids=[m for _, m in BAD])
+def test_bad_sweeps_are_rejected_before_running(tmp_path, change, message):
+    data = {"name": "bad", "record": ["theta_star"], "base": {"model": "cp"},
+            "axes": [{"name": "dm", "values": [0.0]}], **change}
+    with pytest.raises(ValueError, match=None) as info:
+        run_sweep(data, out=tmp_path / "out", progress=False)
+    assert message in str(info.value), str(info.value)
+    assert not (tmp_path / "out").exists()  # nothing ran, nothing written
+
+
+def test_bad_file_on_the_command_line(tmp_path, capsys):
+    f = write_toml(tmp_path / "s.toml", 'name = "s"\nrecord = ["theta_star"]\n[[axes]]\nname = "dmm"\n'
+                   'values = [0.0]\n')
+    assert sweep_main([str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown axis 'dmm'" in err and str(f) in err
+    g = write_toml(tmp_path / "t.toml", 'name = "s"\nrecord = [\n')
+    assert sweep_main([str(g)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_example_sweeps_are_valid():
+    fig4 = load_spec(ROOT / "scripts" / "sweep_fig4_payload.toml")
+    assert fig4.axes[0].name == "dm" and len(fig4.axes[0]) >= 100 and "theta_star" in fig4.record
+    planner = load_spec(ROOT / "scripts" / "sweep_planner.toml")
+    assert {a.name for a in planner.axes} == {"m_obj", "k"} and "planner_success" in planner.record
+
+
+# --- running ----------------------------------------------------------------------------------
+def test_local_run_writes_table_plots_and_resumes(tmp_path, capsys):
+    out = tmp_path / "o"
+    res = run_sweep(CHAIN_SPEC, out=out, workers=2)
+    err = capsys.readouterr().err
+    assert "10/10 done" in err and "runs/s" in err and "ETA" in err
+    assert res.complete and res.n_done_now == 10 and res.n_error == 0
+    rows = read_table(out / "results.csv")
+    assert [r["index"] for r in rows] == list(range(10))
+    assert list(rows[0]) == ["run_id", "index", "dm", "k", "theta_star", "n_equilibria_at", "status", "error",
+                             "wall_s"]
+    assert all(r["status"] == "ok" and r["wall_s"] > 0 for r in rows)
+    assert all(1.2 < r["theta_star"] < 2.5 for r in rows)
+    assert {p.name for p in res.plots} == {"dm.png", "k.png"}
+    assert all(p.stat().st_size > 5000 for p in res.plots)
+    before = table(out / "results.csv", drop=())
+    again = run_sweep(CHAIN_SPEC, out=out, workers=2, progress=False)
+    assert again.n_done_now == 0 and again.n_skipped == 10
+    assert table(out / "results.csv", drop=()) == before  # nothing run again, wall times kept
+
+
+def test_failed_runs_record_their_error(tmp_path):
+    res = run_sweep(CP_SPEC, out=tmp_path, workers=2, progress=False)
+    assert res.complete
+    by = {(r["dm"], r["k"]): r for r in res.rows}
+    assert by[(0.0, 1.0)]["status"] == "ok" and by[(0.0, 1.0)]["theta_star"] == pytest.approx(1.5838501152, abs=1e-8)
+    bad = by[(0.0, 5.0)]
+    assert bad["status"] == "error" and bad["theta_star"] is None
+    assert "theta_star: NumericalError" in bad["error"] and "no snap" in bad["error"]
+    assert bad["n_stable_at"] == 1  # the other recorder of that run still recorded
+    assert res.n_error == 1  # (dm = 0.3, k = 5) has a fold near theta_rd = 0
+
+
+def test_processes_and_dask_give_identical_tables(tmp_path, cluster):
+    a = run_sweep(CP_SPEC, out=tmp_path / "proc", executor="processes", workers=2, progress=False)
+    b = run_sweep(CP_SPEC, out=tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
+    assert a.complete and b.complete and b.n_done_now == 4
+    assert table(a.csv_path) == table(b.csv_path)
+    assert [r["status"] for r in a.rows].count("error") == 1  # the error row is the same too
+
+
+def test_killed_sweep_resumes_without_duplicates(tmp_path):
+    spec = write_toml(tmp_path / "s.toml", """
+name = "kill"
+record = ["theta_star"]
+[base]
+model = "cp"
+[[axes]]
+name = "dm"
+start = 0.0
+stop = 0.35
+num = 8
+""")
+    out = tmp_path / "out"
+    code = ("import sys; from rsip.sweep import sweep_main; "
+            f"sys.exit(sweep_main([{str(spec)!r}, '--out', {str(out)!r}, '--workers', '1', '--quiet']))")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    runs = out / "runs"
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if runs.is_dir() and len(list(runs.glob("*.json"))) >= 2:
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, proc.stderr.read().decode()
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the sweep, its forkserver and its workers
+        proc.wait()
+    done = {p.stem for p in runs.glob("*.json")}
+    assert 2 <= len(done) < 8
+    assert not (out / "results.csv").exists()
+    # a torn write cannot pass for a row: temporaries are ignored, a truncated file is redone
+    (runs / ".deadbeef.123.tmp").write_text('{"run_id": "dead')
+    victim = min(done)
+    (runs / f"{victim}.json").write_text('{"run_id": "' + victim + '", "stat')
+    res = run_sweep(spec, out=out, workers=2, progress=False)
+    assert res.complete and res.n_skipped == len(done) - 1 and res.n_done_now == 8 - len(done) + 1
+    rows = read_table(out / "results.csv")
+    ids = [r["run_id"] for r in rows]
+    assert len(ids) == len(set(ids)) == 8
+    assert ids == [r.run_id for r in load_spec(spec).runs]
+    assert all(r["status"] == "ok" for r in rows)
+    assert sorted(r["dm"] for r in rows) == pytest.approx([0.05 * i for i in range(8)])
+
+
+def test_lost_dask_worker_loses_no_runs(tmp_path):
+    from distributed import Client, LocalCluster
+
+    spec = parse_spec(cp_grid(10, "lost_worker"))
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=logging.CRITICAL) as cl, Client(cl) as client:
+        client.wait_for_workers(2)
+        pids = client.run(os.getpid)
+        killed = {}
+
+        def killer():
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                if (out / "runs").is_dir() and len(list((out / "runs").glob("*.json"))) >= 2:
+                    addr, pid = min(pids.items())
+                    os.kill(pid, signal.SIGKILL)  # a worker process of our LocalCluster
+                    killed[addr] = pid
+                    return
+                time.sleep(0.02)
+
+        th = threading.Thread(target=killer, daemon=True)
+        th.start()
+        res = run_sweep(spec, out=out, scheduler=cl.scheduler_address, progress=False, retries=2)
+        th.join()
+    assert killed, "the worker was not killed"
+    assert res.complete and res.n_error == 0, [r["error"] for r in res.rows if r["error"]]
+    ids = [r["run_id"] for r in read_table(out / "results.csv")]
+    assert ids == [r.run_id for r in spec.runs]
+
+
+CRASH_DIR = Path(tempfile.gettempdir())
+
+
+@register_recorder("test_crash", kinds=("chain",))
+def crash_recorder(ctx):
+    """Test only: kills its worker process at dm = 0.3 always and at dm = 0.2 once (marker file
+    named by the option seed); else returns dm."""
+    marker = CRASH_DIR / f"rsip_sweep_test_crash_{ctx.options['seed']}"
+    if ctx.dm == 0.3 or (ctx.dm == 0.2 and not marker.exists()):
+        marker.touch()
+        os._exit(3)
+    return ctx.dm
+
+
+def test_crashed_worker_process_is_replaced(tmp_path):
+    """A worker process that dies breaks the pool: the runs in flight are retried alone, the
+    crashing one becomes an error row, no run is lost. The recorder travels to the workers by
+    reference (this module)."""
+    seed = int.from_bytes(os.urandom(4), "little")
+    marker = CRASH_DIR / f"rsip_sweep_test_crash_{seed}"
+    spec = {"name": "crash", "record": ["test_crash", "n_equilibria_at"],
+            "base": {"model": "chain", "options": {"n_links": 6, "seed": seed}},
+            "axes": [{"name": "dm", "start": 0.0, "stop": 0.5, "num": 6}]}
+    try:
+        res = run_sweep(spec, out=tmp_path, workers=2, retries=1, progress=False)
+    finally:
+        marker.unlink(missing_ok=True)
+    assert res.complete
+    by = {r["dm"]: r for r in res.rows}
+    assert by[0.3]["status"] == "error" and "worker process died" in by[0.3]["error"]
+    for dm, r in by.items():
+        if dm != 0.3:
+            assert r["status"] == "ok" and r["test_crash"] == dm, r
+
+
+# --- recorders --------------------------------------------------------------------------------
+def run_one(spec: dict) -> dict:
+    s = parse_spec(spec)
+    run = s.runs[0]
+    return execute_run({"run_id": run.run_id, "index": 0, "values": run.values, "scenario": run.scenario,
+                        "record": list(s.record)})
+
+
+def test_chain_recorders_through_mujoco_rollout():
+    row = run_one({"name": "c", "record": ["chain_tip_error", "chain_theta_star_error", "chain_drift",
+                                           "n_equilibria_at"],
+                   "base": {"model": "cp", "options": {"n_links": 11, "theta_rd": 2.0, "rollout_batch": 4,
+                                                        "rollout_steps": 200, "rollout_threads": 2}},
+                   "axes": [{"name": "dm", "values": [0.1]}]})
+    assert row["status"] == "ok", row["error"]
+    rec = row["record"]
+    assert 0.0 <= rec["chain_tip_error"] < 0.1  # CP's affine curvature against an 11-link chain
+    assert abs(rec["chain_theta_star_error"]) < 0.2
+    assert math.isfinite(rec["chain_drift"]) and rec["chain_drift"] >= 0.0
+    assert rec["n_equilibria_at"] == 1
+
+
+def test_planner_recorders_on_a_rejected_plan():
+    # theta_rd1 = 1.0 lies inside the multi-equilibrium region: the planner refuses
+    row = run_one({"name": "p", "record": ["plan_ok", "planner_success", "place_error"],
+                   "base": {"model": "cp", "options": {"theta_rd1": 1.0, "theta_rd2": -2.2}},
+                   "axes": [{"name": "m_obj", "values": [0.3]}]})
+    assert row["record"]["plan_ok"] == 0 and row["record"]["planner_success"] == 0
+    assert row["status"] == "error" and "place_error: ValueError" in row["error"]
+    assert "multi-equilibrium region" in row["error"]
+
+
+def test_every_recorder_is_documented():
+    for name, rec in RECORDERS.items():
+        assert rec.doc, name
+        if name.startswith("test_"):
+            continue
+        assert set(rec.kinds) <= {"cp", "sp", "chain"}
+
+
+def test_check_option(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text(json_to_toml(CHAIN_SPEC))
+    assert sweep_main([str(f), "--check"]) == 0
+    assert "10 runs" in capsys.readouterr().out
+
+
+def json_to_toml(d: dict) -> str:
+    """Enough TOML for the specs above."""
+    def val(v):
+        return json.dumps(v)
+
+    lines = [f"name = {val(d['name'])}", f"record = {val(d['record'])}", "[base]",
+             f"model = {val(d['base']['model'])}"]
+    if "options" in d["base"]:
+        lines.append("[base.options]")
+        lines += [f"{k} = {val(v)}" for k, v in d["base"]["options"].items()]
+    for a in d["axes"]:
+        lines.append("[[axes]]")
+        lines += [f"{k} = {val(v)}" for k, v in a.items()]
+    return "\n".join(lines) + "\n"
