@@ -444,8 +444,9 @@ def _findings(ctx: _Ctx) -> list[str]:
     pp = s.get("pick_place")
     if pp:
         for lab, v in pp.items():
-            lines.append(f"- Pick and place on {lab}: " + ", ".join(f"{k} = {_fmt(val)}" for k, val in v.items()
-                                                                 if not isinstance(val, (list, dict))))
+            lines.append(f"- Pick and place on {lab}: " + ", ".join(
+                f"{k} = {_fmt(val) if not isinstance(val, list) else [round(float(x), 4) for x in val]}"
+                for k, val in v.items() if not isinstance(val, dict)))
     cv = s.get("convergence")
     if cv:
         lines.append(f"- Chain statics converge to the elastica with observed order {cv['observed_order']}.")
