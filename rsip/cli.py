@@ -87,6 +87,90 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _model(name: str, **params):
+    from rsip.models.cp import CurvatureModel
+    from rsip.models.sp import StrainModel
+    from rsip.params import Params
+
+    kinds = {"CP": CurvatureModel, "SP": StrainModel}
+    if name not in kinds:
+        raise ValueError(f"--model must be one of {sorted(kinds)}, got {name!r}")
+    return kinds[name](Params(**params))
+
+
+def _cmd_equilibria(args) -> int:
+    import numpy as np
+
+    from rsip.analysis import critical_angle, trace_zero_dynamics, zero_dynamics_equilibria
+    from rsip.figures import save_figure
+
+    out = _out_dir(args.out)
+    model = _model(args.model)
+    emap = trace_zero_dynamics(model, dm=args.dm)
+    stem = out / f"equilibria_{args.model}_dm{args.dm:g}"
+    emap.save(f"{stem}.npz")
+    emap.to_csv(f"{stem}.csv")
+    save_figure(emap.plot(), stem)
+    summary = {"model": args.model, "dm": args.dm, "theta_star": critical_angle(model, dm=args.dm),
+               "files": [f"{stem}.npz", f"{stem}.csv", f"{stem}.png"]}
+    if args.theta_rd is not None:
+        eqs = zero_dynamics_equilibria(model, args.theta_rd, dm=args.dm)
+        summary["theta_rd"] = args.theta_rd
+        summary["equilibria"] = [{"q": np.asarray(e.q).tolist(), "stable": bool(e.stable), "kind": e.kind,
+                                  "eigenvalues": np.asarray(e.eigenvalues).tolist()} for e in eqs]
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"theta_rd*({args.dm:g} kg) = {summary['theta_star']:.10f} rad ({args.model}); wrote {stem}.*")
+        for e in summary.get("equilibria", []):
+            print(f"  q = {np.round(e['q'], 6).tolist()}  {e['kind']}")
+    return 0
+
+
+def _cmd_pick_place(args) -> int:
+    from rsip.figures import save_figure
+    from rsip.scenario import run_scenario
+
+    out = _out_dir(args.out)
+    res = run_scenario(args.scenario, model=args.model, progress=not args.json)
+    res.trajectory.save(out / f"pick_place_{args.model}.npz")
+    save_figure(res.plot(), out / f"pick_place_{args.model}")
+    summary = res.summary()
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        print(f"snap at {res.snap_time:.3f} s, place error {res.place_error * 1e3:.2f} mm; wrote "
+              f"{out / f'pick_place_{args.model}.npz'}")
+    return 0
+
+
+def _cmd_render(args) -> int:
+    from rsip.render import render_trajectory
+    from rsip.simulate import Trajectory
+
+    try:
+        traj = Trajectory.load(args.trajectory)
+    except (OSError, KeyError, ValueError) as exc:
+        raise ValueError(f"cannot read trajectory {args.trajectory}: {exc}") from None
+    model = _model(args.model, **{k: v for k, v in traj.meta.get("params", {}).items()})
+    out = Path(args.video)
+    _out_dir(str(out.parent))
+    res = render_trajectory(model, traj, path=out, fps=args.fps, speed=args.speed, label=args.model)
+    msg = {"path": str(res.path), "frames": res.n_frames, "width": res.width, "height": res.height}
+    print(json.dumps(msg) if args.json else f"wrote {res.path} ({res.n_frames} frames)")
+    return 0
+
+
+def _cmd_models(args) -> int:
+    from rsip.mujoco import write_models
+
+    out = _out_dir(args.out)
+    paths = write_models(out, n_links=args.n_links)
+    print(json.dumps({k: str(v) for k, v in paths.items()}) if args.json else
+          "wrote " + ", ".join(str(v) for v in paths.values()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rsip", description="R-Soft Inverted Pendulum toolkit")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -106,6 +190,36 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--only", default="", help="comma-separated stages (fig2,fig3,fig4,fig5,pick_place,"
                     "convergence,videos); default all")
     rp.set_defaults(func=_cmd_reproduce)
+    ep = sub.add_parser("equilibria", help="zero-dynamics equilibria map and blue-sky angle")
+    ep.add_argument("--model", default="CP", help="CP or SP (default CP)")
+    ep.add_argument("--dm", type=float, default=0.0, help="payload at the tip [kg]")
+    ep.add_argument("--theta-rd", type=float, default=None, help="also list the equilibria at this angle [rad]")
+    ep.add_argument("--out", default="out", help="output folder (default out/)")
+    ep.add_argument("--json", action="store_true", help="print key numbers as JSON")
+    ep.set_defaults(func=_cmd_equilibria)
+
+    pp = sub.add_parser("pick-place", help="plan and simulate the snap pick and place (a scenario file)")
+    pp.add_argument("scenario", nargs="?", default="pick_place", help="scenario name or TOML path")
+    pp.add_argument("--model", default="CP", help="CP or SP (default CP)")
+    pp.add_argument("--out", default="out", help="output folder (default out/)")
+    pp.add_argument("--json", action="store_true", help="print key numbers as JSON")
+    pp.set_defaults(func=_cmd_pick_place)
+
+    rn = sub.add_parser("render", help="render a stored trajectory (.npz) to mp4 off-screen (EGL)")
+    rn.add_argument("trajectory", help="trajectory .npz written by rsip")
+    rn.add_argument("--model", default="CP", help="model that produced it: CP or SP")
+    rn.add_argument("--video", default="out/video.mp4", help="output mp4 path")
+    rn.add_argument("--fps", type=float, default=30.0)
+    rn.add_argument("--speed", type=float, default=1.0, help="playback speed")
+    rn.add_argument("--json", action="store_true")
+    rn.set_defaults(func=_cmd_render)
+
+    mp = sub.add_parser("models", help="regenerate the MuJoCo chain and scene MJCF files")
+    mp.add_argument("--out", default="models", help="folder (default models/)")
+    mp.add_argument("--n-links", type=int, default=21, help="links of the chain (default 21)")
+    mp.add_argument("--json", action="store_true")
+    mp.set_defaults(func=_cmd_models)
+
     sw = sub.add_parser("sweep", help="run a parameter sweep (TOML) on local processes or a Dask cluster",
                         add_help=False)
     sw.set_defaults(func=None)
