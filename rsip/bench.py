@@ -1,30 +1,67 @@
-"""Benchmarks: one table of per-call costs and simulation real-time factors, measured in one run.
+"""Benchmarks: one table of per-call costs, simulation real-time factors and peers, in one run.
 
-Each figure is the median of repeated timings with min and max. Nothing here is asserted in
-tests: the machines are shared and noisy.
+``rsip bench`` (and ``scripts/bench.py``) measure, in one process and one run:
+
+* microseconds per call of ``M``, ``C``, ``G`` and the forward dynamics of CP (quadrature and
+  closed-form routes) and SP, one state and batched;
+* wall time, real-time factor and peak memory of the Fig. 5 step run (60 s, the packaged scenario
+  ``fig5_step``: collocated PFL, ``theta_rd = pi/2 step(t - 15)``) for CP, SP and the MuJoCo chain
+  (``N = 20, 50`` links, its exact PFL with the scenario's gains), and of a 60 s open-loop run from
+  ``theta_r = 0.3`` at rest;
+* the zero-dynamics sweep (:func:`rsip.analysis.zero_dynamics_sweep`, 721 angles) and the quick
+  reproduction (``rsip reproduce --quick`` in a subprocess);
+* peers side by side (``scripts/peers/``, run as subprocesses with a separate interpreter, never
+  imported): PyElastica on the clamped rod against the MuJoCo chain at matched accuracy (tip error
+  against the exact elastica, :mod:`rsip.elastica`), SoRoMoX's GVS on the same open-loop run, jsrm.
+  Ratios are ``rsip time / peer time`` (below 1: rsip is faster).
+
+Each figure is the median of ``repeat`` runs with min and max (peers: the runs stated in the note).
+Peak memory is the peak resident set size of the run above the RSS before it (Linux ``VmHWM``,
+reset through ``/proc/self/clear_refs``; it includes MuJoCo's and BLAS's C allocations), or the
+``tracemalloc`` peak where ``/proc`` is not available. Nothing here is asserted in tests: the
+machines are shared and noisy, so the table's metadata records the load average before and after.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
+import os
+import platform
 import statistics
+import subprocess
+import sys
+import tempfile
+import threading
 import time
 import tracemalloc
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any
 
 import numpy as np
 
 from rsip.io import atomic_write_text
 
-__all__ = ["BenchRow", "time_call", "run_benchmarks", "format_table"]
+__all__ = ["BenchRow", "BenchTable", "format_markdown", "format_table", "peers_python", "run_benchmarks", "time_call",
+           "write_results"]
+
+NAN = math.nan
+REPO = Path(__file__).resolve().parent.parent
+PEERS_DIR = REPO / "scripts" / "peers"
+PEERS_VENV_CANDIDATES = ("/work/peers-venv", str(REPO / ".peers-venv"))
+SETTLE_THETA = 1.0  # base angle of the clamped-rod settle [rad]
+SETTLE_TOL = 1e-4  # m: settled once the tip stays this close to its final position
 
 
 @dataclass(frozen=True)
 class BenchRow:
-    """One measurement: ``value`` (median) with ``lo``/``hi`` (min/max) in ``unit``."""
+    """One measurement: ``value`` (median) with ``lo``/``hi`` (min/max) in ``unit``.
+
+    ``value`` is NaN for a row that reports a state (``not available: ...``) in ``note``."""
 
     name: str
     value: float
@@ -32,6 +69,27 @@ class BenchRow:
     hi: float
     unit: str
     note: str = ""
+    group: str = ""
+
+
+class BenchTable(list):
+    """The rows of one run, with its metadata in :attr:`meta` (machine, load, versions)."""
+
+    def __init__(self, rows=(), meta: dict | None = None):
+        super().__init__(rows)
+        self.meta: dict[str, Any] = dict(meta or {})
+
+
+def _row(name, values, unit, note="", group="", scale=1.0) -> BenchRow:
+    """A row from a list of samples (median, min, max), scaled."""
+    v = [float(x) * scale for x in values]
+    if not v:
+        return BenchRow(name, NAN, NAN, NAN, unit, note, group)
+    return BenchRow(name, statistics.median(v), min(v), max(v), unit, note, group)
+
+
+def _na(name, reason, group="", unit="-") -> BenchRow:
+    return BenchRow(name, NAN, NAN, NAN, unit, reason, group)
 
 
 def time_call(fn: Callable[[], object], *, repeat: int = 7, min_time: float = 0.05) -> tuple[float, float, float]:
@@ -55,54 +113,445 @@ def time_call(fn: Callable[[], object], *, repeat: int = 7, min_time: float = 0.
     return statistics.median(per), min(per), max(per)
 
 
-def _us_rows(prefix: str, model, q, qd, *, batch: int, rng) -> list[BenchRow]:
+# --------------------------------------------------------------------------------------------
+# memory
+# --------------------------------------------------------------------------------------------
+def _status_kib(key: str) -> float | None:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith(key + ":"):
+                    return float(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _reset_peak() -> bool:
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return _status_kib("VmHWM") is not None
+    except OSError:
+        return False
+
+
+class _PeakMemory:
+    """Peak memory of a block [MiB] above the resident size at its start (see module docs)."""
+
+    def __enter__(self):
+        self.proc = _reset_peak()
+        if self.proc:
+            self.base = _status_kib("VmRSS") or 0.0
+        else:
+            tracemalloc.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.proc:
+            self.mib = max((_status_kib("VmHWM") or 0.0) - self.base, 0.0) / 1024.0
+        else:
+            self.mib = tracemalloc.get_traced_memory()[1] / 2**20
+            tracemalloc.stop()
+        return False
+
+    @property
+    def how(self) -> str:
+        return "peak RSS above start" if self.proc else "tracemalloc peak"
+
+
+def _measure(run: Callable[[], Any], repeat: int):
+    """``(walls [s], peak memory [MiB], how, last result)`` of ``repeat`` runs."""
+    walls, peaks, out, how = [], [], None, ""
+    for _ in range(max(1, repeat)):
+        with _PeakMemory() as pm:
+            t0 = time.perf_counter()
+            out = run()
+            walls.append(time.perf_counter() - t0)
+        peaks.append(pm.mib)
+        how = pm.how
+    return walls, max(peaks), how, out
+
+
+def _sim_rows(name: str, walls, peak, how, t_sim: float, group: str, note: str = "") -> list[BenchRow]:
+    n = len(walls)
+    runs = f"{n} run{'s' if n > 1 else ''}"
+    return [
+        _row(f"{name}: wall time", walls, "s", f"{t_sim:g} s simulated, {runs}" + (f"; {note}" if note else ""),
+             group),
+        BenchRow(f"{name}: real-time factor", t_sim / statistics.median(walls), t_sim / max(walls),
+                 t_sim / min(walls), "x", "simulated s per wall s", group),
+        BenchRow(f"{name}: peak memory", peak, peak, peak, "MiB", how, group),
+    ]
+
+
+# --------------------------------------------------------------------------------------------
+# per-call costs
+# --------------------------------------------------------------------------------------------
+def _us_rows(prefix: str, model, q, qd, *, batch: int, rng, group: str, repeat: int = 7) -> list[BenchRow]:
     rows = []
     qb = rng.uniform(-2, 2, (batch, model.nq))
     qdb = rng.normal(size=(batch, model.nq))
     taub = rng.normal(size=batch)
+    # forward_dynamics memoizes the terms of the last state (DynamicsModel.cached_terms): alternate
+    # between two states (two batches) so that every timed call evaluates them
+    qds = [np.asarray(qd, dtype=float), np.asarray(qd, dtype=float) * 1.01]
+    qdbs = [qdb, qdb * 1.01]
+    k = [0]
+
+    def fd_one():
+        k[0] ^= 1
+        return model.forward_dynamics(q, qds[k[0]], 0.1)
+
+    def fd_batch():
+        k[0] ^= 1
+        return model.forward_dynamics(qb, qdbs[k[0]], taub)
+
     calls = {
         "M": (lambda: model.mass_matrix(q), lambda: model.mass_matrix(qb)),
         "C": (lambda: model.coriolis_matrix(q, qd), lambda: model.coriolis_matrix(qb, qdb)),
         "G": (lambda: model.gravity(q), lambda: model.gravity(qb)),
-        "forward dynamics": (lambda: model.forward_dynamics(q, qd, 0.1),
-                             lambda: model.forward_dynamics(qb, qdb, taub)),
+        "forward dynamics": (fd_one, fd_batch),
     }
     for name, (single, batched) in calls.items():
-        med, lo, hi = time_call(single)
-        rows.append(BenchRow(f"{prefix} {name}, one state", med * 1e6, lo * 1e6, hi * 1e6, "us"))
-        med, lo, hi = time_call(batched, repeat=5)
-        rows.append(BenchRow(f"{prefix} {name}, batch of {batch}, per state", med * 1e6 / batch,
-                             lo * 1e6 / batch, hi * 1e6 / batch, "us"))
+        med, lo, hi = time_call(single, repeat=repeat)
+        rows.append(BenchRow(f"{prefix}: {name}, one state", med * 1e6, lo * 1e6, hi * 1e6, "us", "", group))
+        med, lo, hi = time_call(batched, repeat=max(3, repeat // 2))
+        rows.append(BenchRow(f"{prefix}: {name}, batch of {batch}, per state", med * 1e6 / batch,
+                             lo * 1e6 / batch, hi * 1e6 / batch, "us", "", group))
     return rows
 
 
-def _sim_row(name: str, run: Callable[[], object], t_sim: float, *, repeat: int) -> list[BenchRow]:
-    walls = []
-    peak = 0
-    for i in range(repeat):
-        if i == 0:
-            tracemalloc.start()
+# --------------------------------------------------------------------------------------------
+# peers (subprocesses of a separate interpreter)
+# --------------------------------------------------------------------------------------------
+def peers_python() -> str | None:
+    """The peers' interpreter: ``$RSIP_PEERS_PYTHON``, else ``/work/peers-venv`` or ``.peers-venv``
+    (made by ``scripts/peers/setup_peers.sh``); None if there is none."""
+    env = os.environ.get("RSIP_PEERS_PYTHON")
+    if env:
+        return env if Path(env).exists() else None
+    for venv in PEERS_VENV_CANDIDATES:
+        py = Path(venv) / "bin" / "python"
+        if py.exists():
+            return str(py)
+    return None
+
+
+def _run_child(cmd: list[str], timeout: float) -> dict:
+    """Run ``cmd``; ``{rc, wall_s, maxrss_mib, stdout, stderr, timed_out}`` (rusage of that child)."""
+    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
         t0 = time.perf_counter()
-        run()
-        walls.append(time.perf_counter() - t0)
-        if i == 0:
-            peak = tracemalloc.get_traced_memory()[1]
-            tracemalloc.stop()
-    walls.sort()
-    med = statistics.median(walls)
-    # the traced run is slower; report the untraced ones where there are any
-    untraced = walls if repeat == 1 else sorted(walls[1:] if len(walls) > 1 else walls)
-    med = statistics.median(untraced)
-    return [
-        BenchRow(f"{name}: wall time", med, min(untraced), max(untraced), "s", f"{t_sim:g} s simulated"),
-        BenchRow(f"{name}: real-time factor", t_sim / med, t_sim / max(untraced), t_sim / min(untraced), "x"),
-        BenchRow(f"{name}: peak Python memory", peak / 2**20, peak / 2**20, peak / 2**20, "MiB", "tracemalloc"),
-    ]
+        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, cwd=str(REPO))
+        timed_out = threading.Event()
+
+        def kill():
+            timed_out.set()
+            proc.kill()
+
+        timer = threading.Timer(timeout, kill)
+        timer.start()
+        try:
+            _, status, ru = os.wait4(proc.pid, 0)
+        finally:
+            timer.cancel()
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        fo.seek(0)
+        fe.seek(0)
+        return {"rc": proc.returncode, "wall_s": wall, "maxrss_mib": ru.ru_maxrss / 1024.0,
+                "stdout": fo.read().decode(errors="replace"), "stderr": fe.read().decode(errors="replace"),
+                "timed_out": timed_out.is_set()}
+
+
+def _err_text(res: dict) -> str:
+    if res.get("timed_out"):
+        return f"timed out after {res['wall_s']:.0f} s"
+    lines = [ln for ln in (res.get("stderr") or "").strip().splitlines() if ln.strip()]
+    return (lines[-1] if lines else f"exit status {res.get('rc')}")[:300]
+
+
+def _peer_json(py: str, script: str, args: list[str], timeout: float) -> tuple[dict | None, dict]:
+    """Run ``scripts/peers/<script>`` with ``args`` and ``--out``; ``(result or None, child info)``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "res.json"
+        res = _run_child([py, str(PEERS_DIR / script), *args, "--out", str(out)], timeout)
+        data = None
+        if res["rc"] == 0 and out.exists():
+            try:
+                data = json.loads(out.read_text())
+            except ValueError as exc:
+                res["stderr"] += f"\nunparseable peer output: {exc}"
+        return data, res
+
+
+def _peer_version(py: str, dist: str, module: str) -> tuple[str | None, str]:
+    """``(version, "")`` if ``module`` imports in the peers' interpreter, else ``(None, error)``."""
+    code = (f"import importlib.metadata as m, importlib.util as u\n"
+            f"assert u.find_spec({module!r}) is not None, 'No module named {module}'\n"
+            f"print(m.version({dist!r}))")
+    res = _run_child([py, "-c", code], 120)
+    if res["rc"] != 0:
+        return None, _err_text(res)
+    return res["stdout"].strip(), ""
+
+
+def _settle_time(t: np.ndarray, tip: np.ndarray, tol: float) -> float:
+    """First sample time after which the tip stays within ``tol`` of its final position (NaN if
+    the last second still moves by more)."""
+    d = np.linalg.norm(tip - tip[-1], axis=1)
+    out = np.nonzero(d > tol)[0]
+    if len(out) == 0:
+        return float(t[0])
+    k = out[-1] + 1
+    if k >= len(t) or t[-1] - t[k] < 1.0 - 1e-9:
+        return NAN
+    return float(t[k])
+
+
+def _elastica_error(tip, sols) -> float:
+    return float(min(np.linalg.norm(np.asarray(tip) - s.tip) for s in sols if s.stable))
+
+
+def _chain_settle(n_links: int, *, t_final: float, repeat: int, params) -> dict:
+    """The chain clamped at ``SETTLE_THETA`` by its exact PFL, settling from straight (damping
+    ``params.beta``); statics do not depend on the damping."""
+    from rsip.mujoco.chain import Chain
+    from rsip.references import constant_reference
+
+    ch = Chain(params, n_links)
+    ref = constant_reference(SETTLE_THETA)
+
+    def run():
+        return ch.simulate(t_final=t_final, reference=ref, kp=400.0, kd=40.0,
+                           qpos0=[SETTLE_THETA] + [0.0] * (n_links - 1))
+
+    walls, peak, how, tr = _measure(run, repeat)
+    ts = _settle_time(tr.t, tr.tip, SETTLE_TOL)
+    med, lo, hi = time_call(lambda: ch.static_equilibria(SETTLE_THETA), repeat=3, min_time=0.02)
+    return {"walls": walls, "peak": peak, "how": how, "t_settle": ts, "t_final": t_final,
+            "tip": tr.tip[-1], "static_s": (med, lo, hi), "rho": ch.rho,
+            "static_tip": min((e.tip for e in ch.static_equilibria(SETTLE_THETA) if e.stable),
+                              key=lambda tip: float(np.linalg.norm(tip - tr.tip[-1])))}
+
+
+def _pyelastica_rows(py, version, params, quick, repeat, log) -> list[BenchRow]:
+    from rsip.elastica import elastica_equilibria
+
+    grp = "peers: clamped rod settle vs exact elastica"
+    rows: list[BenchRow] = []
+    settle_params = params.replace(beta=1.0)  # chain: 10x the bending damping, to settle quickly
+    chain_ns = (20,) if quick else (20, 50)
+    pe_ns = () if quick else (20, 50, 100)
+    chain_res = {}
+    for n in chain_ns:
+        log(f"chain N={n} clamped settle")
+        chain_res[n] = _chain_settle(n, t_final=12.0, repeat=repeat, params=settle_params)
+    rho = next(iter(chain_res.values()))["rho"]
+    sols = elastica_equilibria(params, SETTLE_THETA, rho=rho)
+    desc = (f"base clamped at {SETTLE_THETA:g} rad, settle from straight to |tip - final| < "
+            f"{SETTLE_TOL:g} m; error vs the exact elastica (rho = {rho:g} kg/m)")
+    for n, c in chain_res.items():
+        per_s = np.asarray(c["walls"]) / c["t_final"]
+        ts = c["t_settle"]
+        name = f"chain N={n} settle"
+        if math.isfinite(ts):
+            rows.append(_row(f"{name}: wall time to settle", per_s * ts, "s",
+                             f"{ts:.2f} s simulated (beta = 1: 10x damping), {len(per_s)} runs; {desc}", grp))
+        else:
+            rows.append(_na(f"{name}: wall time to settle", f"not settled within {c['t_final']:g} s", grp))
+        rows.append(BenchRow(f"{name}: tip error vs elastica", *(3 * [_elastica_error(c["tip"], sols) * 1e3]),
+                             "mm", "end of the settle run", grp))
+        s_med, s_lo, s_hi = c["static_s"]
+        rows.append(BenchRow(f"chain N={n} static solve: wall time", s_med, s_lo, s_hi, "s",
+                             "Chain.static_equilibria (all equilibria, exact chain statics)", grp))
+        rows.append(BenchRow(f"chain N={n} static solve: tip error vs elastica",
+                             *(3 * [_elastica_error(c["static_tip"], sols) * 1e3]), "mm",
+                             "the stable equilibrium nearest the settle's end", grp))
+    if py is None or version is None:
+        return rows
+    if quick:
+        rows.append(_na("peer PyElastica settle", f"pyelastica {version} installed; not run in --quick", grp))
+        return rows
+    pe = {}
+    for n in pe_ns:
+        log(f"PyElastica n={n} settle (subprocess)")
+        data, res = _peer_json(py, "pyelastica_settle.py",
+                               ["--n-elems", str(n), "--theta", str(SETTLE_THETA), "--t-final", "6",
+                                "--stretch-factor", "10", "--inertia-density", "1", "--damping", "6"],
+                               timeout=900)
+        name = f"peer PyElastica n={n} settle"
+        if data is None:
+            rows.append(_na(f"{name}: wall time to settle", f"failed: {_err_text(res)}", grp))
+            continue
+        arr = np.asarray(data["samples"])
+        ts = _settle_time(arr[:, 0], arr[:, 1:], SETTLE_TOL)
+        err = _elastica_error(data["tip"], sols)
+        pe[n] = (data, ts, err)
+        note = (f"pyelastica {version}, 1 run, dt = {data['dt']:.2g} s, {data['n_steps']} steps in "
+                f"{data['t_final']:.1f} s; mass-scaled inertia 1 kg/m, shear/stretch x10, damping 6/s")
+        if math.isfinite(ts):
+            rows.append(BenchRow(f"{name}: wall time to settle", *(3 * [data["wall_s"] * ts / data["t_final"]]),
+                                 "s", f"{ts:.2f} s simulated; " + note, grp))
+        else:
+            rows.append(BenchRow(f"{name}: wall time to settle", NAN, NAN, NAN, "s",
+                                 f"not settled in {data['t_final']:.1f} s (wall {data['wall_s']:.1f} s); " + note,
+                                 grp))
+        rows.append(BenchRow(f"{name}: tip error vs elastica", err * 1e3, err * 1e3, err * 1e3, "mm",
+                             f"stretch {data['stretch']:.1e}", grp))
+        rows.append(BenchRow(f"{name}: peak memory", res["maxrss_mib"], res["maxrss_mib"], res["maxrss_mib"],
+                             "MiB", "peak RSS of the subprocess", grp))
+    # ratios at equal or better accuracy of the peer
+    for n, c in chain_res.items():
+        ts = c["t_settle"]
+        if not math.isfinite(ts):
+            continue
+        t_rsip = statistics.median(c["walls"]) / c["t_final"] * ts
+        e_rsip = _elastica_error(c["tip"], sols)
+        ok = {k: v for k, v in pe.items() if math.isfinite(v[1])}
+        if not ok:
+            continue
+        better = {k: v for k, v in ok.items() if v[2] <= e_rsip}
+        if better:
+            k = min(better, key=lambda j: better[j][0]["wall_s"] * better[j][1] / better[j][0]["t_final"])
+            how = "cheapest PyElastica run at equal or better accuracy"
+        else:
+            k = min(ok, key=lambda j: ok[j][2])
+            how = (f"no PyElastica run reached the chain's {e_rsip * 1e3:.2g} mm; vs its most accurate "
+                   f"({ok[k][2] * 1e3:.3g} mm): rsip is faster and more accurate")
+        d, tsp, _ = ok[k]
+        t_peer = d["wall_s"] * tsp / d["t_final"]
+        r = t_rsip / t_peer
+        rows.append(BenchRow(f"ratio chain N={n} / PyElastica n={k} (settle time)", r, r, r, "x", how, grp))
+    return rows
+
+
+def _soromox_rows(py, version, models, quick, log, t_peer: float) -> list[BenchRow]:
+    """SoRoMoX's GVS on the open-loop run against rsip's ``models`` (``[(name, model)]``) at the
+    peer's tolerances; errors are the largest tip distance from CP at ``rtol = 1e-11``."""
+    from rsip.simulate import simulate
+
+    grp = "peers: SoRoMoX GVS (JAX, CPU), same open-loop run"
+    if quick:
+        return [_na("peer SoRoMoX open loop", f"soromox {version} installed; not run in --quick", grp)]
+    log(f"SoRoMoX open loop {t_peer:g} s (subprocess; a warm-up run compiles first)")
+    data, res = _peer_json(py, "soromox_rsip.py", ["--t-final", str(t_peer)], timeout=3600)
+    if data is None:
+        return [_na("peer SoRoMoX open loop", f"failed: {_err_text(res)}", grp)]
+    rows = []
+    med, lo, hi = data["fd_one_us"]
+    rows.append(BenchRow("peer SoRoMoX: forward dynamics, one state", med, lo, hi, "us",
+                         f"soromox {version}, jax {data['jax']}, jit (compile {data['fd_compile_s']:.1f} s)", grp))
+    med, lo, hi = data["fd_batch_us_per_state"]
+    rows.append(BenchRow(f"peer SoRoMoX: forward dynamics, batch of {data['fd_batch']}, per state",
+                         med, lo, hi, "us", "jit(vmap)", grp))
+    x0 = np.zeros(6)
+    x0[0] = 0.3
+    log(f"reference CP open loop {t_peer:g} s at rtol 1e-11")
+    ref = simulate(models[0][1], t_final=t_peer, x0=x0, rtol=1e-11, atol=1e-13)
+    tip_p = np.asarray(data["tip"])
+    n = min(len(tip_p), len(ref.tip))
+    e_peer = float(np.max(np.linalg.norm(tip_p[:n] - ref.tip[:n], axis=1)))
+    peer_s = data["run_s"]
+    rows.append(BenchRow(f"peer SoRoMoX open loop {t_peer:g} s: wall time", peer_s, peer_s, peer_s, "s",
+                         f"diffrax {data['solver']} rtol {data['rtol']:g}, 1 run after a compiling warm-up "
+                         f"({data['warmup_s']:.0f} s); max tip difference {e_peer * 1e3:.3g} mm from the "
+                         "reference (model mismatch: 1 mm rigid tip disc, uniform light rod)", grp))
+    rows.append(BenchRow(f"peer SoRoMoX open loop {t_peer:g} s: real-time factor", t_peer / peer_s,
+                         t_peer / peer_s, t_peer / peer_s, "x", "", grp))
+    rows.append(BenchRow("peer SoRoMoX: peak memory", res["maxrss_mib"], res["maxrss_mib"], res["maxrss_mib"],
+                         "MiB", "peak RSS of the subprocess", grp))
+    for name, model in models:
+        log(f"{name} open loop {t_peer:g} s at the peer's tolerances")
+        walls, _, _, tr = _measure(lambda model=model: simulate(model, t_final=t_peer, x0=x0, rtol=data["rtol"],
+                                                                atol=data["atol"]), 3)
+        e_rsip = float(np.max(np.linalg.norm(tr.tip - ref.tip, axis=1)))
+        rows.append(_row(f"{name} open loop {t_peer:g} s (rtol {data['rtol']:g}): wall time", walls, "s",
+                         f"3 runs; max tip error {e_rsip * 1e3:.2g} mm from the reference", grp))
+        r = statistics.median(walls) / peer_s
+        rows.append(BenchRow(f"ratio {name} / SoRoMoX (open loop {t_peer:g} s)", r, min(walls) / peer_s,
+                             max(walls) / peer_s, "x",
+                             f"rsip at {e_rsip * 1e3:.2g} mm, peer at {e_peer * 1e3:.2g} mm from the reference",
+                             grp))
+    return rows
+
+
+def _jsrm_row(version) -> BenchRow:
+    return _na("peer jsrm", f"jsrm {version} installs and imports, but none of its planar systems (planar_pcs, "
+               "planar_hsa, pendulum) has an actuated revolute base joint with a tip mass: the R-SIP run "
+               "cannot be posed; not run", "peers: jsrm")
+
+
+def _peer_rows(models, params, *, quick, repeat, log, t_sim: float = 60.0) -> list[BenchRow]:
+    py = peers_python()
+    rows: list[BenchRow] = []
+    versions: dict[str, str | None] = {}
+    if py is None:
+        why = ("not available: no peers interpreter ($RSIP_PEERS_PYTHON, /work/peers-venv or .peers-venv; "
+               "make one with scripts/peers/setup_peers.sh)")
+        for dist in ("pyelastica", "soromox", "jsrm"):
+            rows.append(_na(f"peer {dist}", why, "peers"))
+            versions[dist] = None
+    else:
+        for dist, module in (("pyelastica", "elastica"), ("soromox", "soromox"), ("jsrm", "jsrm")):
+            v, err = _peer_version(py, dist, module)
+            versions[dist] = v
+            if v is None:
+                rows.append(_na(f"peer {dist}", f"not available: {err}", "peers"))
+    rows += _pyelastica_rows(py, versions["pyelastica"], params, quick, repeat, log)
+    if versions["soromox"] is not None:
+        rows += _soromox_rows(py, versions["soromox"], models, quick, log, t_peer=t_sim)
+    if versions["jsrm"] is not None:
+        rows.append(_jsrm_row(versions["jsrm"]))
+    return rows
+
+
+# --------------------------------------------------------------------------------------------
+# the table
+# --------------------------------------------------------------------------------------------
+def _meta(quick: bool) -> dict:
+    import scipy
+
+    meta = {
+        "started": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+        "quick": quick,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "machine": platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "cpu": _cpu_name(),
+        "loadavg_start": list(os.getloadavg()),
+    }
+    try:
+        import mujoco
+
+        meta["mujoco"] = mujoco.__version__
+    except ImportError:  # pragma: no cover - a hard dependency
+        pass
+    try:
+        meta["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                                     text=True, timeout=10, check=False).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return meta
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 60.0,
-                   repeat: int = 3, progress: bool = True) -> list[BenchRow]:
-    """Measure the table. ``quick`` shortens the simulation rows (for tests of the command)."""
+                   repeat: int = 3, progress: bool = True, peers: bool = True) -> BenchTable:
+    """Measure the table (see the module docstring). ``quick``: small batches, 2 s runs, one
+    repetition, the slow rows and the peer runs reported as not run (for the command's test)."""
     from rsip.models.cp import CurvatureModel
     from rsip.params import Params
     from rsip.simulate import simulate
@@ -111,54 +560,277 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     p = Params()
     q = np.array([0.3, 0.8, -0.6])
     qd = np.array([0.2, -0.4, 0.5])
+    sp_batch = 1000
     if quick:
-        batch, t_sim, repeat = 500, 2.0, 1
-    rows: list[BenchRow] = []
+        batch, sp_batch, t_sim, repeat = 500, 100, 2.0, 1
+    table = BenchTable(meta=_meta(quick))
+    t_start = time.perf_counter()
 
     def log(msg):
         if progress:
-            print(f"  bench: {msg}", flush=True)
+            print(f"  bench [{time.perf_counter() - t_start:6.0f} s]: {msg}", file=sys.stderr, flush=True)
 
+    def guarded(name, group, fn):
+        """Rows of ``fn()``, or one 'failed' row naming the exception (never a silent skip)."""
+        try:
+            return fn()
+        except Exception as exc:  # noqa: BLE001 - reported in the table
+            return [_na(name, f"failed: {type(exc).__name__}: {exc}"[:300], group)]
+
+    # --- per-call costs ----------------------------------------------------------------------
+    g_calls = "per call"
+    rep_calls = 3 if quick else 7
     cp = CurvatureModel(p)
     log("CP per-call costs")
-    rows += _us_rows("CP quadrature", cp, q, qd, batch=batch, rng=rng)
-    rows += _us_rows("CP closed form", CurvatureModel(p, route="closed_form"), q, qd, batch=batch, rng=rng)
+    table += _us_rows("CP quadrature", cp, q, qd, batch=batch, rng=rng, group=g_calls, repeat=rep_calls)
+    table += _us_rows("CP closed form", CurvatureModel(p, route="closed_form"), q, qd, batch=batch, rng=rng,
+                      group=g_calls, repeat=rep_calls)
     try:
         from rsip.models.sp import StrainModel
     except ImportError as exc:  # reported, not hidden
-        rows.append(BenchRow("SP", math.nan, math.nan, math.nan, "-", f"not available: {exc}"))
+        table.append(_na("SP", f"not available: {exc}", g_calls))
         sp = None
     else:
         sp = StrainModel(p)
         log("SP per-call costs")
-        qs = q.copy()
-        rows += _us_rows("SP", sp, qs, qd, batch=batch, rng=rng)
+        table += _us_rows("SP", sp, q.copy(), qd, batch=sp_batch, rng=rng, group=g_calls, repeat=rep_calls)
+
+    # --- Fig. 5 step run ---------------------------------------------------------------------
+    g_step = f"Fig. 5 step run ({t_sim:g} s, collocated PFL)"
+    try:
+        from rsip.control import CollocatedPFL  # noqa: F401
+        from rsip.references import step_reference  # noqa: F401
+        from rsip.scenario import load_scenario
+
+        scn = load_scenario("fig5_step")
+        pfl_err = None
+    except ImportError as exc:
+        pfl_err = f"not available: {exc}"
+    x0_cache = []
+
+    def x0_step():
+        # the scenario's initial equilibrium, from CP (SP has the same statics: eq. 42, L = 1)
+        if not x0_cache:
+            x0_cache.append(scn.initial_state(cp, scn.build_reference()))
+        return x0_cache[0]
+
+    for name, model in (("CP", cp), ("SP", sp)):
+        label = f"Fig. 5 step {t_sim:g} s, {name}"
+        if pfl_err is not None or model is None:
+            table.append(_na(label, pfl_err or "not available: SP model", g_step))
+            continue
+        log(f"{label} ({repeat} runs)")
+
+        def step_rows(model=model, label=label):
+            outs = []
+
+            def run():
+                outs.append(_step_run(scn, model, x0_step(), t_sim))
+
+            _, peak, how, _ = _measure(run, repeat)
+            walls = [o[0] for o in outs]  # the simulation alone (not the initial equilibrium)
+            return _sim_rows(label, walls, peak, how, t_sim, g_step,
+                             note=f"scenario fig5_step (x0: its CP equilibrium), Radau rtol 1e-8; {outs[-1][1]} snap(s)")
+
+        table += guarded(label, g_step, step_rows)
+    chain_ns = (20,) if quick else (20, 50)
+    for n in chain_ns:
+        label = f"Fig. 5 step {t_sim:g} s, chain N={n}"
+        if pfl_err is not None:
+            table.append(_na(label, pfl_err, g_step))
+            continue
+        log(f"{label} ({repeat} runs)")
+        table += guarded(label, g_step, lambda n=n, label=label: _chain_step_rows(n, p, scn, t_sim, repeat,
+                                                                                     label, g_step))
+
+    # --- open loop ---------------------------------------------------------------------------
+    g_open = f"open loop ({t_sim:g} s from theta_r = 0.3 at rest)"
     x0 = np.zeros(6)
     x0[0] = 0.3
-    log(f"CP open-loop {t_sim:g} s run")
-    rows += _sim_row(f"CP open loop {t_sim:g} s", lambda: simulate(cp, t_final=t_sim, x0=x0), t_sim,
-                     repeat=repeat)
-    if sp is not None:
-        log(f"SP open-loop {t_sim:g} s run")
-        rows += _sim_row(f"SP open loop {t_sim:g} s", lambda: simulate(sp, t_final=t_sim, x0=x0), t_sim,
-                         repeat=repeat)
-    return rows
+    for name, model in (("CP", cp), ("SP", sp)):
+        label = f"open loop {t_sim:g} s, {name}"
+        if model is None:
+            table.append(_na(label, "not available: SP model", g_open))
+            continue
+        log(f"{label} ({repeat} runs)")
+
+        def open_rows(model=model, label=label):
+            walls, peak, how, _ = _measure(lambda: simulate(model, t_final=t_sim, x0=x0), repeat)
+            return _sim_rows(label, walls, peak, how, t_sim, g_open, note="Radau, rtol 1e-8")
+
+        table += guarded(label, g_open, open_rows)
+    for n in chain_ns:
+        label = f"open loop {t_sim:g} s, chain N={n}"
+        log(f"{label} ({repeat} runs)")
+
+        def chain_open(n=n, label=label):
+            from rsip.mujoco.chain import Chain
+
+            ch = Chain(p, n)
+            walls, peak, how, _ = _measure(lambda: ch.simulate(t_final=t_sim, q0=[0.3, 0.0, 0.0]), repeat)
+            return _sim_rows(label, walls, peak, how, t_sim, g_open, note="MuJoCo implicitfast, 1 ms")
+
+        table += guarded(label, g_open, chain_open)
+
+    # --- analysis and the reproduction ---------------------------------------------------------
+    g_ana = "analysis and reproduction"
+    try:
+        from rsip.analysis import zero_dynamics_sweep
+    except ImportError as exc:
+        table.append(_na("zero-dynamics sweep", f"not available: {exc}", g_ana))
+    else:
+        for name, model in (("CP", cp), ("SP", sp)):
+            label = f"zero-dynamics sweep (721 angles), {name}"
+            if model is None:
+                table.append(_na(label, "not available: SP model", g_ana))
+                continue
+            if quick and name == "SP":
+                table.append(_na(label, "not run in --quick (about a minute)", g_ana))
+                continue
+            log(label)
+
+            def zd_rows(model=model, label=label):
+                walls, peak, how, out = _measure(lambda: zero_dynamics_sweep(model, n_angles=721), repeat)
+                return [_row(f"{label}: wall time", walls, "s", f"{len(walls)} runs; folds {len(out.meta['folds'])}",
+                             g_ana),
+                        BenchRow(f"{label}: peak memory", peak, peak, peak, "MiB", how, g_ana)]
+
+            table += guarded(label, g_ana, zd_rows)
+    if quick:
+        table.append(_na("quick reproduction (rsip reproduce --quick)", "not run in --quick", g_ana))
+    else:
+        log("quick reproduction (subprocess)")
+        table += guarded("quick reproduction", g_ana, lambda: _reproduce_rows(g_ana))
+
+    # --- peers -------------------------------------------------------------------------------
+    if peers:
+        models = [(n, m) for n, m in (("CP", cp), ("SP", sp)) if m is not None]
+        table += guarded("peers", "peers", lambda: _peer_rows(models, p, quick=quick, repeat=repeat, log=log,
+                                                              t_sim=t_sim))
+    else:
+        table.append(_na("peers", "not run (peers=False)", "peers"))
+    table.meta["loadavg_end"] = list(os.getloadavg())
+    table.meta["wall_s"] = time.perf_counter() - t_start
+    return table
+
+
+def _step_run(scn, model, x0, t_sim: float) -> tuple[float, int]:
+    """:func:`rsip.scenario.run_scenario` with a given ``x0``: ``(simulation wall [s], snaps)``."""
+    from rsip.planning import detect_snaps
+    from rsip.simulate import simulate
+
+    ref = scn.build_reference()
+    ctrl = scn.build_controller(model, ref)
+    sim = dict(scn.simulation, t_final=t_sim)
+    t0 = time.perf_counter()
+    traj = simulate(model, x0=x0, controller=ctrl, **sim)
+    return time.perf_counter() - t0, len(detect_snaps(traj))
+
+
+def _chain_step_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, group: str) -> list[BenchRow]:
+    """The chain on the Fig. 5 step: its exact PFL with the scenario's gains, from the stable
+    ``theta_0 < 0`` equilibrium at ``theta_rd = 0`` (the scenario's initial state)."""
+    from rsip.control import lqr_gains
+    from rsip.mujoco.chain import Chain
+
+    ctrl = scn.controller_options()
+    if "kp" in ctrl:
+        kp, kd = ctrl["kp"], ctrl["kd"]
+    else:
+        kp, kd = lqr_gains(ctrl.get("Q"), ctrl.get("R", 1.0))
+    ref = scn.build_reference()
+    ch = Chain(p, n)
+    th0 = float(ref(0.0)[0])
+    eqs = [e for e in ch.static_equilibria(th0) if e.stable and e.reduced[1] < 0.0]
+    if not eqs:
+        raise RuntimeError("no stable theta_0 < 0 chain equilibrium at theta_rd(0)")
+    qpos0 = eqs[0].qpos
+    walls, peak, how, tr = _measure(lambda: ch.simulate(t_final=t_sim, reference=ref, kp=kp, kd=kd,
+                                                        qpos0=qpos0), repeat)
+    return _sim_rows(label, walls, peak, how, t_sim, group,
+                     note=f"exact PFL kp = {kp:.3g}, kd = {kd:.3g}; theta_r end {tr.q[-1, 0]:.4f}")
+
+
+def _reproduce_rows(group: str) -> list[BenchRow]:
+    with tempfile.TemporaryDirectory() as tmp:
+        res = _run_child([sys.executable, "-m", "rsip.cli", "reproduce", "--quick", "--out", tmp], 1800)
+    label = "quick reproduction (rsip reproduce --quick)"
+    if res["rc"] != 0:
+        return [_na(label, f"failed: {_err_text(res)}", group)]
+    return [BenchRow(f"{label}: wall time", res["wall_s"], res["wall_s"], res["wall_s"], "s",
+                     "1 run, subprocess incl. start-up", group),
+            BenchRow(f"{label}: peak memory", res["maxrss_mib"], res["maxrss_mib"], res["maxrss_mib"], "MiB",
+                     "peak RSS of the subprocess", group)]
+
+
+def _fmt(x: float) -> str:
+    return "" if not math.isfinite(x) else f"{x:.4g}"
 
 
 def format_table(rows: list[BenchRow]) -> str:
-    w = max(len(r.name) for r in rows)
-    lines = [f"{'benchmark':<{w}}  {'median':>11}  {'min':>11}  {'max':>11}  unit  note",
-             "-" * (w + 50)]
+    """The table as text: metadata lines, then one block per group."""
+    meta = getattr(rows, "meta", {}) or {}
+    w = max([len(r.name) for r in rows] + [20])
+    lines = []
+    if meta:
+        la0 = ", ".join(f"{x:.2f}" for x in meta.get("loadavg_start", []))
+        la1 = ", ".join(f"{x:.2f}" for x in meta.get("loadavg_end", []))
+        lines.append(f"# rsip bench {'--quick ' if meta.get('quick') else ''}{meta.get('started', '')}"
+                     f"  git {meta.get('git', '?')}")
+        lines.append(f"# {meta.get('cpu', '?')}, {meta.get('cpu_count', '?')} cores; Python {meta.get('python')}, "
+                     f"numpy {meta.get('numpy')}, scipy {meta.get('scipy')}, mujoco {meta.get('mujoco', '?')}")
+        lines.append(f"# load average (1, 5, 15 min): start {la0}; end {la1}"
+                     + (f"; total {meta['wall_s']:.0f} s" if "wall_s" in meta else ""))
+    lines.append(f"{'benchmark':<{w}}  {'median':>10}  {'min':>10}  {'max':>10}  {'unit':<4}  note")
+    lines.append("-" * (w + 52))
+    group = None
     for r in rows:
-        lines.append(f"{r.name:<{w}}  {r.value:11.4g}  {r.lo:11.4g}  {r.hi:11.4g}  {r.unit:<4}  {r.note}")
+        if r.group != group:
+            group = r.group
+            if group:
+                lines.append(f"[{group}]")
+        lines.append(f"{r.name:<{w}}  {_fmt(r.value):>10}  {_fmt(r.lo):>10}  {_fmt(r.hi):>10}  {r.unit:<4}  {r.note}")
     return "\n".join(lines)
 
 
+def format_markdown(rows: list[BenchRow]) -> str:
+    """The table as Markdown (for the README): a metadata line, then one table per group."""
+    meta = getattr(rows, "meta", {}) or {}
+    lines = []
+    if meta:
+        la0 = ", ".join(f"{x:.2f}" for x in meta.get("loadavg_start", []))
+        la1 = ", ".join(f"{x:.2f}" for x in meta.get("loadavg_end", []))
+        lines.append(f"Measured {meta.get('started', '')} (git {meta.get('git', '?')}) on {meta.get('cpu', '?')}, "
+                     f"{meta.get('cpu_count', '?')} cores, shared: load average {la0} at the start, {la1} at "
+                     f"the end; Python {meta.get('python')}, numpy {meta.get('numpy')}, mujoco "
+                     f"{meta.get('mujoco', '?')}. Median (min - max) of the runs in the note.")
+    group = None
+    for r in rows:
+        if r.group != group:
+            group = r.group
+            lines += ["", f"**{group}**", "", "| benchmark | median | min - max | unit | note |",
+                      "| --- | ---: | ---: | --- | --- |"]
+        rng = "" if not math.isfinite(r.lo) else (_fmt(r.lo) if r.lo == r.hi else f"{_fmt(r.lo)} - {_fmt(r.hi)}")
+        note = r.note.replace("|", "/")
+        lines.append(f"| {r.name} | {_fmt(r.value) or 'n/a'} | {rng} | {r.unit} | {note} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_results(rows: list[BenchRow], out: Path) -> None:
-    """``bench.json`` and ``bench.csv`` in ``out`` (atomically)."""
+    """``bench.json`` (``{"meta": ..., "rows": [...]}``), ``bench.csv`` and ``bench.md`` in ``out``
+    (atomically)."""
     out = Path(out)
-    atomic_write_text(out / "bench.json", json.dumps([asdict(r) for r in rows], indent=2))
-    csv = ["name,value,min,max,unit,note"] + [
-        f'"{r.name}",{r.value:.6g},{r.lo:.6g},{r.hi:.6g},{r.unit},"{r.note}"' for r in rows
-    ]
-    atomic_write_text(out / "bench.csv", "\n".join(csv) + "\n")
+    meta = getattr(rows, "meta", {}) or {}
+
+    def clean(x):
+        return None if isinstance(x, float) and not math.isfinite(x) else x
+
+    data = {"meta": meta, "rows": [{k: clean(v) for k, v in asdict(r).items()} for r in rows]}
+    atomic_write_text(out / "bench.json", json.dumps(data, indent=2))
+    buf = io.StringIO()
+    wr = csv.writer(buf, lineterminator="\n")
+    wr.writerow(["group", "name", "value", "min", "max", "unit", "note"])
+    for r in rows:
+        wr.writerow([r.group, r.name, _fmt(r.value), _fmt(r.lo), _fmt(r.hi), r.unit, r.note])
+    atomic_write_text(out / "bench.csv", buf.getvalue())
+    atomic_write_text(out / "bench.md", format_markdown(rows))
