@@ -435,7 +435,8 @@ def _soromox_rows(py, version, models, quick, log, t_peer: float) -> list[BenchR
     if quick:
         return [_na("peer SoRoMoX open loop", f"soromox {version} installed; not run in --quick", grp)]
     log(f"SoRoMoX open loop {t_peer:g} s (subprocess; a warm-up run compiles first)")
-    data, res = _peer_json(py, "soromox_rsip.py", ["--t-final", str(t_peer)], timeout=3600)
+    data, res = _peer_json(py, "soromox_rsip.py", ["--t-final", str(t_peer), "--max-wall", "900"],
+                           timeout=3600)
     if data is None:
         return [_na("peer SoRoMoX open loop", f"failed: {_err_text(res)}", grp)]
     rows = []
@@ -449,14 +450,21 @@ def _soromox_rows(py, version, models, quick, log, t_peer: float) -> list[BenchR
     x0[0] = 0.3
     log(f"reference CP open loop {t_peer:g} s at rtol 1e-11")
     ref = simulate(models[0][1], t_final=t_peer, x0=x0, rtol=1e-11, atol=1e-13)
-    tip_p = np.asarray(data["tip"])
-    n = min(len(tip_p), len(ref.tip))
-    e_peer = float(np.max(np.linalg.norm(tip_p[:n] - ref.tip[:n], axis=1)))
-    peer_s = data["run_s"]
+    # the peer's tip at the reference's sample times (over the part it simulated)
+    tp, tip_p = np.asarray(data["t"]), np.asarray(data["tip"])
+    inside = ref.t <= tp[-1] + 1e-9
+    tip_i = np.stack([np.interp(ref.t[inside], tp, tip_p[:, j]) for j in range(2)], axis=-1)
+    e_peer = float(np.max(np.linalg.norm(tip_i - ref.tip[inside], axis=1)))
+    t_r = float(data.get("t_reached", t_peer))
+    # the peer's wall time for the whole run (extrapolated at its rate if it stopped early)
+    peer_s = data["run_s"] * t_peer / t_r
+    reached = "" if t_r >= t_peer - 1e-9 else (f"stopped at its wall budget after {t_r:g} s simulated "
+                                               f"({data['run_s']:.0f} s): extrapolated; ")
     rows.append(BenchRow(f"peer SoRoMoX open loop {t_peer:g} s: wall time", peer_s, peer_s, peer_s, "s",
-                         f"diffrax {data['solver']} rtol {data['rtol']:g}, 1 run after a compiling warm-up "
-                         f"({data['warmup_s']:.0f} s); max tip difference {e_peer * 1e3:.3g} mm from the "
-                         "reference (model mismatch: 1 mm rigid tip disc, uniform light rod)", grp))
+                         f"{reached}diffrax {data['solver']} rtol {data['rtol']:g} in {data['chunk']:g} s solves, "
+                         f"1 run after a compiling warm-up ({data['warmup_s']:.0f} s); max tip difference "
+                         f"{e_peer * 1e3:.3g} mm from the reference (model mismatch: 1 mm rigid tip disc, "
+                         "uniform light rod)", grp))
     rows.append(BenchRow(f"peer SoRoMoX open loop {t_peer:g} s: real-time factor", t_peer / peer_s,
                          t_peer / peer_s, t_peer / peer_s, "x", "", grp))
     rows.append(BenchRow("peer SoRoMoX: peak memory", res["maxrss_mib"], res["maxrss_mib"], res["maxrss_mib"],

@@ -16,7 +16,9 @@ The base pose rotates SoRoMoX's local x axis onto +y; gravity is -y.
 Measures (after JIT compilation, which is reported separately: a warm-up run of
 ``--warmup`` s with the same array shapes compiles the solver): microseconds per call of the
 forward dynamics (one state; a ``vmap`` batch), and the open-loop run from ``theta_r = 0.3`` at
-rest over ``--t-final`` seconds with diffrax (``--solver``, adaptive, ``--rtol``/``--atol``).
+rest over ``--t-final`` seconds with diffrax (``--solver``, adaptive, ``--rtol``/``--atol``), in solves
+of ``--chunk`` s (each restarts the step-size controller from the previous end state), stopping early
+once the run has taken ``--max-wall`` seconds (``t_reached`` then says how far it got).
 Writes one JSON object to ``--out`` (or stdout): timings, versions and tip samples every 10 ms.
 """
 
@@ -40,6 +42,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rho-line", type=float, default=1e-3)
     ap.add_argument("--tip-length", type=float, default=1e-3)
     ap.add_argument("--warmup", type=float, default=0.01, help="simulated s of the compiling warm-up")
+    ap.add_argument("--chunk", type=float, default=1.0, help="simulated s per diffrax solve")
+    ap.add_argument("--max-wall", type=float, default=900.0, help="stop after the chunk that passes this [s]")
     ap.add_argument("--calls-only", action="store_true", help="skip the run")
     ap.add_argument("--out", default="")
     a = ap.parse_args(argv)
@@ -107,29 +111,40 @@ def main(argv=None) -> int:
         solver = getattr(diffrax, a.solver)()
         ctrl = diffrax.PIDController(rtol=a.rtol, atol=a.atol)
         y0 = jnp.zeros(2 * nq).at[0].set(a.theta0)
-        st = SystemState(t=0.0, y=y0)
+        chunk = min(a.chunk, a.t_final)
+        n_save = round(chunk / 0.01) + 1
 
-        n_save = round(a.t_final / 0.01) + 1
-
-        def run(t1: float):
-            # t1 and the save times as arrays of one shape: the warm-up compiles what the run uses
-            tr = robot.rollout_to(initial_state=st, u=jnp.zeros(robot.num_actuators), t1=jnp.asarray(t1),
-                                  solver_dt=1e-4, save_ts=jnp.linspace(0.0, t1, n_save), solver=solver,
+        def run(t_a: float, y, t_b: float):
+            # times and save times as arrays of one shape: the warm-up compiles what the chunks use
+            st = SystemState(t=jnp.asarray(t_a), y=y)
+            tr = robot.rollout_to(initial_state=st, u=jnp.zeros(robot.num_actuators), t1=jnp.asarray(t_b),
+                                  solver_dt=1e-4, save_ts=jnp.linspace(t_a, t_b, n_save), solver=solver,
                                   stepsize_controller=ctrl, max_steps=50_000_000)
             jax.block_until_ready(tr.y)
             return tr
 
         t0 = time.perf_counter()
-        run(a.warmup)
+        run(0.0, y0, a.warmup)
         first = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        tr = run(a.t_final)
-        wall = time.perf_counter() - t0
-        q_ts = np.asarray(tr.y)[:, :nq]
+        ts, ys, wall, t_a, y = [np.zeros(1)], [np.asarray(y0)[None]], 0.0, 0.0, y0
+        n_chunks = max(1, math.ceil(a.t_final / chunk - 1e-9))
+        for i in range(n_chunks):
+            t_b = a.t_final if i == n_chunks - 1 else (i + 1) * chunk
+            t0 = time.perf_counter()
+            tr = run(t_a, y, t_b)
+            wall += time.perf_counter() - t0
+            ts.append(np.asarray(tr.t)[1:])
+            ys.append(np.asarray(tr.y)[1:])
+            t_a, y = t_b, tr.y[-1]
+            print(f"soromox: t = {t_b:g} s, wall {wall:.1f} s", file=sys.stderr, flush=True)
+            if wall > a.max_wall and i < n_chunks - 1:
+                break
+        q_ts = np.concatenate(ys)[:, :nq]
         tips = np.asarray(tipfk(jnp.asarray(q_ts)))
         res.update({"solver": a.solver, "rtol": a.rtol, "atol": a.atol, "t_final": a.t_final,
-                    "warmup_t": a.warmup, "warmup_s": first, "run_s": wall,
-                    "t": np.asarray(tr.t).tolist(), "tip": tips.tolist(), "q_final": q_ts[-1].tolist()})
+                    "t_reached": float(t_a), "chunk": chunk, "warmup_t": a.warmup, "warmup_s": first,
+                    "run_s": wall, "t": np.concatenate(ts).tolist(), "tip": tips.tolist(),
+                    "q_final": q_ts[-1].tolist()})
     text = json.dumps(res)
     if a.out:
         with open(a.out, "w") as fh:
