@@ -87,3 +87,57 @@ def test_quick_bench_writes_json_and_csv(quick_run):
     # no row failed outright
     failed = [r for r in rows if r["note"].startswith("failed")]
     assert not failed, failed
+
+
+# --- peer helpers (the peers themselves are never run in tests) -----------------------------------
+import numpy as np  # noqa: E402
+
+from rsip import bench  # noqa: E402
+
+
+def test_settle_time_and_tolerance():
+    t = np.arange(0.0, 6.0 + 1e-9, 0.01)
+    tip = np.stack([np.exp(-3.0 * t), np.zeros_like(t)], axis=-1)
+    ts = bench._settle_time(t, tip, 1e-4)
+    # |tip - tip[-1]| = exp(-3 t) - exp(-18) drops below 1e-4 at t = ln(1e4) / 3
+    assert abs(ts - math.log(1e4) / 3.0) <= 0.011
+    # still moving by more than tol within the last second: not settled
+    assert math.isnan(bench._settle_time(t, tip, 1e-8))
+    assert bench._settle_tol(1.1e-3) == bench.SETTLE_TOL
+    assert bench._settle_tol(1.7e-4) == pytest.approx(1.7e-5)
+    assert bench._settle_tol(math.nan) == bench.SETTLE_TOL
+
+
+def test_pe_settle_scales_wall_time_and_measures_error():
+    class Sol:
+        stable = True
+        tip = np.array([0.0, -1.0])
+
+    t = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    samples = np.stack([t, 1e-3 * np.exp(-4.0 * t), -1.0 + 0 * t], axis=-1)
+    data = {"samples": samples.tolist(), "wall_s": 8.0, "t_final": 4.0, "tip": [3e-4, -1.0]}
+    ts, wall, err = bench._pe_settle(data, [Sol()], 1e-4)
+    assert 0.5 < ts < 0.7 and wall == pytest.approx(2.0 * ts) and err == pytest.approx(3e-4)
+
+
+def test_peer_failure_is_reported_not_skipped(tmp_path):
+    import sys
+
+    data, res = bench._peer_json(sys.executable, "no_such_peer_script.py", [], timeout=60)
+    assert data is None and res["rc"] != 0
+    assert "no_such_peer_script" in bench._err_text(res)
+
+
+def test_peer_rows_without_peers_interpreter(monkeypatch):
+    monkeypatch.setenv("RSIP_PEERS_PYTHON", "/nonexistent/python")
+    assert bench.peers_python() is None
+    monkeypatch.setattr(bench, "_pyelastica_rows", lambda *a, **k: [])
+    rows = bench._peer_rows([], None, quick=True, repeat=1, log=lambda m: None)
+    assert {r.name for r in rows} == {"peer pyelastica", "peer soromox", "peer jsrm"}
+    assert all(r.note.startswith("not available") and math.isnan(r.value) for r in rows)
+
+
+def test_peer_quick_rows_say_not_run():
+    (row,) = bench._soromox_rows("python", "0.5.0", [], True, lambda m: None, 60.0)
+    assert "not run in --quick" in row.note and math.isnan(row.value)
+    assert "not run" in bench._jsrm_row("0.0.18").note

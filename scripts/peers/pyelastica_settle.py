@@ -32,6 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--theta", type=float, default=1.0, help="base angle [rad] from +y, ccw")
     ap.add_argument("--t-final", type=float, default=10.0)
     ap.add_argument("--dt", type=float, default=0.0, help="time step [s] (0: from a CFL estimate)")
+    ap.add_argument("--cfl", type=float, default=0.25, help="dt = cfl * the wave estimate (if --dt is 0)")
     ap.add_argument("--damping", type=float, default=4.0, help="uniform damping constant [1/s]")
     ap.add_argument("--stretch-factor", type=float, default=100.0)
     ap.add_argument("--inertia-density", type=float, default=0.1, help="rod inertia [kg/m]")
@@ -42,6 +43,10 @@ def main(argv=None) -> int:
     ap.add_argument("--tip-mass", type=float, default=1.0)
     ap.add_argument("--g", type=float, default=9.81)
     ap.add_argument("--nu", type=float, default=0.5, help="Poisson ratio for G = E / (2 (1 + nu))")
+    ap.add_argument("--clamp", default="centred", choices=("centred", "plain"),
+                    help="plain: the rod starts at the clamp, its whole first element held (the "
+                         "clamp acts at dl / 2: O(dl) tip error); centred: the first element straddles it")
+    ap.add_argument("--sample-dt", type=float, default=0.02, help="tip sampling interval [s]")
     ap.add_argument("--out", default="")
     a = ap.parse_args(argv)
 
@@ -67,12 +72,19 @@ def main(argv=None) -> int:
     J = math.pi * a.D**4 / 64.0
     E = a.EJ / J
     n = a.n_elems
-    dl = a.L / n
     th = a.theta
     direction = np.array([-math.sin(th), math.cos(th), 0.0])
     normal = np.array([math.cos(th), math.sin(th), 0.0])
+    if a.clamp == "centred":
+        # the clamped first element straddles the clamp: it starts dl / 2 behind it, so that its
+        # director (held by the BC) sits at X = 0 and the free rod from the clamp to the tip is L
+        dl = a.L / (n - 0.5)
+        start = -0.5 * dl * direction
+    else:
+        dl = a.L / n
+        start = np.zeros(3)
     rod = CosseratRod.straight_rod(
-        n_elements=n, start=np.zeros(3), direction=direction, normal=normal, base_length=a.L,
+        n_elements=n, start=start, direction=direction, normal=normal, base_length=n * dl,
         base_radius=r, density=a.inertia_density / area, youngs_modulus=E,
         shear_modulus=E / (2.0 * (1.0 + a.nu)),
     )
@@ -80,7 +92,7 @@ def main(argv=None) -> int:
     rod.mass[-1] += a.tip_mass
     # physical weights at the nodes: the light rod (lumped like PyElastica's own masses) + tip
     w = np.full(n + 1, a.rho_line * dl)
-    w[0] = w[-1] = a.rho_line * dl / 2.0
+    w[0] = w[-1] = a.rho_line * dl / 2.0  # (node 0 is clamped: its weight does nothing)
     w[-1] += a.tip_mass
     weight = np.zeros((3, n + 1))
     weight[1] = -a.g * w
@@ -97,12 +109,12 @@ def main(argv=None) -> int:
     m_node = a.inertia_density * dl
     ea = a.stretch_factor * E * area
     dt_cfl = min(dl * math.sqrt(m_node / dl / ea), dl * dl * math.sqrt(a.inertia_density / a.EJ))
-    dt = a.dt if a.dt > 0 else 0.25 * dt_cfl
+    dt = a.dt if a.dt > 0 else a.cfl * dt_cfl
     sim.dampen(rod).using(AnalyticalLinearDamper, uniform_damping_constant=a.damping, time_step=dt)
     sim.finalize()
     stepper = PositionVerlet()
     n_steps = round(a.t_final / dt)
-    every = max(1, round(0.1 / dt))
+    every = max(1, round(a.sample_dt / dt))
     samples = []
     t = 0.0
     wall0 = time.perf_counter()
@@ -118,10 +130,10 @@ def main(argv=None) -> int:
     arr = np.array(samples)
     last = arr[arr[:, 0] >= arr[-1, 0] - 1.0]
     residual = float(np.max(np.linalg.norm(last[:, 1:] - tip, axis=1))) if len(last) else math.nan
-    stretch = float(np.sum(rod.lengths) / a.L - 1.0)
+    stretch = float(np.sum(rod.lengths) / (n * dl) - 1.0)
     res = {
         "peer": "PyElastica", "version": getattr(elastica, "__version__", "") or _version("pyelastica"),
-        "n_elems": n, "theta": th, "t_final": t, "dt": dt, "n_steps": n_steps, "wall_s": wall,
+        "n_elems": n, "clamp": a.clamp, "dl": dl, "theta": th, "t_final": t, "dt": dt, "n_steps": n_steps, "wall_s": wall, "cfl": a.cfl,
         "damping": a.damping, "stretch_factor": a.stretch_factor, "inertia_density": a.inertia_density,
         "rho_line": a.rho_line, "tip": tip.tolist(), "residual_motion_last_1s": residual,
         "stretch": stretch, "finite": bool(np.all(np.isfinite(rod.position_collection))),

@@ -9,8 +9,11 @@ which is the formulation of rsip's SP model: segment 1 is a revolute joint about
 ``beta_r``, no stiffness) followed by the soft link (L = 1 m, circular D = 0.1 m, E = k L / J,
 material damping ``beta L / (3 J)``, bending ``kappa_z`` only with a monomial basis of order 1:
 ``kappa(X) = q_1 + q_2 X``, the coordinates of CP/SP for L = 1); segment 2 is a fixed joint and a
-rigid 1 mm disc of 1 kg (the tip mass). The rod itself carries the light line density
-``--rho-line`` (rsip regularizes the tip-mass rod with the same total mass, lumped at 4 points).
+rigid disc of 1 kg (the tip mass), ``--tip-length`` thick (0.1 mm) and of radius ``D / sqrt(3)``,
+so that its rotational inertia about z, ``m r^2 / 4``, is CP's section spread ``m D^2 / 12``
+(eq. 6). The rod itself carries the light line density ``--rho-line`` (rsip regularizes the
+tip-mass rod with the same total mass, lumped at 4 points). The tip reported is the rod's end
+``s = L`` (where CP's tip mass sits; the disc's centre is ``tip-length / 2`` beyond it).
 The base pose rotates SoRoMoX's local x axis onto +y; gravity is -y.
 
 Measures (after JIT compilation, which is reported separately: a warm-up run of
@@ -40,7 +43,8 @@ def main(argv=None) -> int:
     ap.add_argument("--atol", type=float, default=1e-10)
     ap.add_argument("--batch", type=int, default=10_000)
     ap.add_argument("--rho-line", type=float, default=1e-3)
-    ap.add_argument("--tip-length", type=float, default=1e-3)
+    ap.add_argument("--tip-length", type=float, default=1e-4)
+    ap.add_argument("--tip-radius", type=float, default=0.0, help="0: D / sqrt(3) (CP's section inertia)")
     ap.add_argument("--warmup", type=float, default=0.01, help="simulated s of the compiling warm-up")
     ap.add_argument("--chunk", type=float, default=1.0, help="simulated s per diffrax solve")
     ap.add_argument("--max-wall", type=float, default=900.0, help="stop after the chunk that passes this [s]")
@@ -69,7 +73,8 @@ def main(argv=None) -> int:
     rod = LinkSpec.circular(length=L, radius=r, density=a.rho_line / area,
                             reference_strain=[0, 0, 0, 1, 0, 0], young_modulus=E, poisson_ratio=0.49,
                             material_damping_coefficient=eta)
-    tip = LinkSpec.circular(length=a.tip_length, radius=r, density=m / (area * a.tip_length),
+    r_tip = a.tip_radius if a.tip_radius > 0 else D / math.sqrt(3.0)
+    tip = LinkSpec.circular(length=a.tip_length, radius=r_tip, density=m / (math.pi * r_tip**2 * a.tip_length),
                             reference_strain=[0, 0, 0, 1, 0, 0], young_modulus=E, poisson_ratio=0.49)
     segs = [
         GVSSegment(link=rod, joint=JointSpec(type="revolute", axis="z", damping=[[beta_r]]),
@@ -85,7 +90,9 @@ def main(argv=None) -> int:
     t_build = time.perf_counter() - t_build
     nq = robot.num_coordinates
     res: dict = {"peer": "SoRoMoX", "version": _version("soromox"), "jax": jax.__version__,
-                 "model": "GVS: revolute base + kappa_z monomial order 1 + rigid 1 mm tip disc",
+                 "model": (f"GVS: revolute base + kappa_z monomial order 1 + rigid tip disc "
+                           f"({a.tip_length * 1e3:g} mm, r = {r_tip * 1e3:.3g} mm)"),
+                 "tip_length": a.tip_length, "tip_radius": r_tip, "rho_line": a.rho_line,
                  "nq": int(nq), "build_s": t_build}
 
     # per-call forward dynamics
@@ -104,7 +111,8 @@ def main(argv=None) -> int:
     res["fd_batch"] = a.batch
     res["fd_batch_us_per_state"] = [v / a.batch for v in _time_us(lambda: jax.block_until_ready(fdb(yb)),
                                                                   repeat=3)]
-    tipfk = jax.jit(jax.vmap(lambda q: robot.forward_kinematics(q, s=robot.length)[:2, 3]))
+    tipfk = jax.jit(jax.vmap(lambda q: robot.forward_kinematics(q, s=L)[:2, 3]))
+    res["M0"] = np.asarray(robot.inertia_matrix(jnp.zeros(nq))).tolist()
     res["fd_value"] = np.asarray(fd(y1)).tolist()
 
     if not a.calls_only:
@@ -127,12 +135,14 @@ def main(argv=None) -> int:
         run(0.0, y0, a.warmup)
         first = time.perf_counter() - t0
         ts, ys, wall, t_a, y = [np.zeros(1)], [np.asarray(y0)[None]], 0.0, 0.0, y0
+        chunk_walls = []
         n_chunks = max(1, math.ceil(a.t_final / chunk - 1e-9))
         for i in range(n_chunks):
             t_b = a.t_final if i == n_chunks - 1 else (i + 1) * chunk
             t0 = time.perf_counter()
             tr = run(t_a, y, t_b)
-            wall += time.perf_counter() - t0
+            chunk_walls.append(time.perf_counter() - t0)
+            wall += chunk_walls[-1]
             ts.append(np.asarray(tr.t)[1:])
             ys.append(np.asarray(tr.y)[1:])
             t_a, y = t_b, tr.y[-1]
@@ -143,7 +153,7 @@ def main(argv=None) -> int:
         tips = np.asarray(tipfk(jnp.asarray(q_ts)))
         res.update({"solver": a.solver, "rtol": a.rtol, "atol": a.atol, "t_final": a.t_final,
                     "t_reached": float(t_a), "chunk": chunk, "warmup_t": a.warmup, "warmup_s": first,
-                    "run_s": wall, "t": np.concatenate(ts).tolist(), "tip": tips.tolist(),
+                    "run_s": wall, "chunk_walls": chunk_walls, "t": np.concatenate(ts).tolist(), "tip": tips.tolist(),
                     "q_final": q_ts[-1].tolist()})
     text = json.dumps(res)
     if a.out:
