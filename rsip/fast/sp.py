@@ -299,7 +299,7 @@ def terms(q, qd, dm, data, M, c, G):
     Ar = np.zeros((nt, S))
     Ai = np.zeros((nt, S))
     _poly(q, qd, I, Cr, Ci, Ar, Ai, Ne)
-    R = np.zeros((23 + 2 * nq, S))  # per-step scratch rows
+    R = np.zeros((15, S))  # per-step scratch rows
     w, wd, ad = R[0], R[1], R[2]
     for i in range(nq):
         qi = q[i]
@@ -310,6 +310,7 @@ def terms(q, qd, dm, data, M, c, G):
             w[j] += zr[j] * qi
             wd[j] += zr[j] * qdi
             ad[j] += ar[j] * qdi
+    o_ms = HEADER
     P = R[3:11]
     _phi_rows(w, P)
     p0r, p0i, p1r, p1i, p2r, p2i = P[0], P[1], P[2], P[3], P[4], P[5]
@@ -323,49 +324,7 @@ def terms(q, qd, dm, data, M, c, G):
         for j in range(S):
             zdr[j] += qdi * gr[j]
             zdi[j] += qdi * gi[j]
-    # per-step coefficients of F_j: i u dp (times A), u phi (times grad), u zv phi' (times Zw)
-    car, cai, cbr, cbi, ccr, cci = R[15], R[16], R[17], R[18], R[19], R[20]
-    fdr, fdi = R[21], R[22]
     zvr, zvi, hhr, hhi = Ar[0], Ai[0], Ar[1], Ai[1]
-    for j in range(S):
-        xr, xi = ur[j], ui[j]
-        vr, vi = zvr[j], zvi[j]
-        dpr = vr * p0r[j] - vi * p0i[j]
-        dpi = vr * p0i[j] + vi * p0r[j]
-        car[j] = -(xr * dpi + xi * dpr)  # i u dp
-        cai[j] = xr * dpr - xi * dpi
-        cbr[j] = xr * p0r[j] - xi * p0i[j]  # u phi
-        cbi[j] = xr * p0i[j] + xi * p0r[j]
-        tr = vr * p1r[j] - vi * p1i[j]  # zv phi'
-        ti = vr * p1i[j] + vi * p1r[j]
-        ccr[j] = xr * tr - xi * ti
-        cci[j] = xr * ti + xi * tr
-        wdj = wd[j]
-        adj = ad[j]
-        # dpd = phi zvd + zv phi' wd
-        dr = p0r[j] * zdr[j] - p0i[j] * zdi[j] + tr * wdj
-        di = p0r[j] * zdi[j] + p0i[j] * zdr[j] + ti * wdj
-        # ddq = phi zvhh + (2 phi' zvd + zv phi'' wd) wd
-        sr = 2.0 * (p1r[j] * zdr[j] - p1i[j] * zdi[j]) + (vr * p2r[j] - vi * p2i[j]) * wdj
-        si = 2.0 * (p1r[j] * zdi[j] + p1i[j] * zdr[j]) + (vr * p2i[j] + vi * p2r[j]) * wdj
-        hr = p0r[j] * hhr[j] - p0i[j] * hhi[j] + sr * wdj
-        hi = p0r[j] * hhi[j] + p0i[j] * hhr[j] + si * wdj
-        # 2 i ad dpd - ad^2 dp + ddq, times u
-        a2 = adj * adj
-        br = -2.0 * adj * di - a2 * dpr + hr
-        bi = 2.0 * adj * dr - a2 * dpi + hi
-        fdr[j] = xr * br - xi * bi
-        fdi[j] = xr * bi + xi * br
-    for i in range(nq):
-        Fr = R[23 + 2 * i]
-        Fi = R[24 + 2 * i]
-        ar = As[i]
-        zr = Zw[i]
-        gr = Ar[2 + i]
-        gi = Ai[2 + i]
-        for j in range(S):
-            Fr[j] = car[j] * ar[j] + cbr[j] * gr[j] - cbi[j] * gi[j] + ccr[j] * zr[j]
-            Fi[j] = cai[j] * ar[j] + cbr[j] * gi[j] + cbi[j] * gr[j] + cci[j] * zr[j]
     for i in range(nq):
         c[i] = 0.0
         G[i] = 0.0
@@ -377,13 +336,45 @@ def terms(q, qd, dm, data, M, c, G):
     jdi = 0.0
     gx, gy = F[0], F[1]
     mtip = F[2] + dm
-    o_ms = HEADER
-    for j in range(S):
-        for i in range(nq):
-            Jr[i] += R[23 + 2 * i, j]
-            Ji[i] += R[24 + 2 * i, j]
-        jdr += fdr[j]
-        jdi += fdi[j]
+    for j in range(S):  # complex arithmetic written out in (re, im)
+        xr, xi = ur[j], ui[j]  # u
+        vr, vi = zvr[j], zvi[j]  # Omega_v
+        ar0, ai0 = p0r[j], p0i[j]
+        ar1, ai1 = p1r[j], p1i[j]
+        dpr = vr * ar0 - vi * ai0
+        dpi = vr * ai0 + vi * ar0
+        car = -(xr * dpi + xi * dpr)  # i u dp
+        cai = xr * dpr - xi * dpi
+        cbr = xr * ar0 - xi * ai0  # u phi
+        cbi = xr * ai0 + xi * ar0
+        tr = vr * ar1 - vi * ai1  # zv phi'
+        ti = vr * ai1 + vi * ar1
+        ccr = xr * tr - xi * ti
+        cci = xr * ti + xi * tr
+        wdj = wd[j]
+        adj = ad[j]
+        zr_ = zdr[j]
+        zi_ = zdi[j]
+        # dpd = phi zvd + zv phi' wd;  ddq = phi zvhh + (2 phi' zvd + zv phi'' wd) wd
+        dr = ar0 * zr_ - ai0 * zi_ + tr * wdj
+        di = ar0 * zi_ + ai0 * zr_ + ti * wdj
+        sr = 2.0 * (ar1 * zr_ - ai1 * zi_) + (vr * p2r[j] - vi * p2i[j]) * wdj
+        si = 2.0 * (ar1 * zi_ + ai1 * zr_) + (vr * p2i[j] + vi * p2r[j]) * wdj
+        hr = ar0 * hhr[j] - ai0 * hhi[j] + sr * wdj
+        hi = ar0 * hhi[j] + ai0 * hhr[j] + si * wdj
+        # d^2 (u dp) / dt^2 at qdd = 0: u (2 i ad dpd - ad^2 dp + ddq)
+        a2 = adj * adj
+        br = -2.0 * adj * di - a2 * dpr + hr
+        bi = 2.0 * adj * dr - a2 * dpi + hi
+        jdr += xr * br - xi * bi
+        jdi += xr * bi + xi * br
+        for i in range(nq):  # F_j = i u dp A_j + u phi grad Omega_v + u Omega_v phi' Zw_j
+            a_ = As[i, j]
+            z_ = Zw[i, j]
+            gr = Ar[2 + i, j]
+            gi = Ai[2 + i, j]
+            Jr[i] += car * a_ + cbr * gr - cbi * gi + ccr * z_
+            Ji[i] += cai * a_ + cbr * gi + cbi * gr + cci * z_
         k = I[o_ms + j]
         if k >= 0:
             mu = F[3 + k]
