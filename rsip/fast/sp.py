@@ -22,11 +22,15 @@ monomials of ``q`` once (``mono[k] = mono[parent[k]] * q[var[k]]``) and accumula
 ``acc[target, :] += coef[entry, :] * mono`` with the inner loop over the steps (contiguous,
 vectorised). ``d Omega_v / dt = grad . qd`` follows per step.
 
-``phi(w) = (e^{iw} - 1) / (i w)`` and its two derivatives (see :func:`_phi`): a Taylor series for
-``|w| <= 1`` (truncation < 1e-17), the closed form (as :func:`rsip.lie.se2_phi`) beyond (rounding a
+``phi(w) = (e^{iw} - 1) / (i w)`` and its two derivatives (see :func:`_phi_rows`): a Taylor series
+of ``phi_3`` for ``|w| <= 1`` (truncation < 1e-17), the closed form (as :func:`rsip.lie.se2_phi`) beyond (rounding a
 few 1e-16 at ``|w| = 1``). The section's direction ``u_j = exp(i a_j)`` follows the recurrence
 ``u_{j+1} = u_j e^{i w_j}`` (``a_{j+1} = a_j + w_j``), restarted from ``cos, sin`` every
-``U_RESET`` steps.
+``U_RESET`` steps. The per-step work is written in real arithmetic; phases without a recurrence are
+separate loops over the steps (vectorisable), the prefix sums one fused loop.
+
+Cost (default model, ``S = 160`` steps, 23 entries): ~9-10 us per ``terms`` call from Python on a
+shared 2-core machine, against ~230 us for the numpy engine; agreement ~1e-15 relative.
 
 Packed data (``pack``)
 ----------------------
