@@ -344,10 +344,14 @@ def _chain_settle(n_links: int, *, t_final: float, repeat: int, params) -> dict:
 # PyElastica settle runs (scripts/peers/pyelastica_settle.py): mass-scaled rod inertia 1 kg/m,
 # uniform damping 6/s, dt = the wave estimate (cfl 1; 2 is unstable), tip sampled every 10 ms.
 # For each chain N the search runs these (elements, shear/stretch stiffness factor) in order of
-# cost and stops at the first whose tip error is equal to or better than the chain's.
+# cost (steps x elements ~ n^2 sqrt(factor)) and stops at the first whose tip error is equal to or
+# better than the chain's. The factor stiffens the extensible, shearable Cosserat rod towards the
+# inextensible elastica; a low one leaves a stretch error that partly cancels the discretisation
+# error (the search takes that as it comes: it is the cheapest run at the accuracy, in the peer's favour).
 _PE_COMMON = ("--t-final", "6", "--inertia-density", "1", "--damping", "6", "--cfl", "1", "--sample-dt", "0.01")
 _PE_SEARCH = {20: ((16, 10.0), (17, 10.0), (18, 10.0), (20, 10.0), (24, 10.0), (30, 30.0), (40, 100.0)),
-              50: ((40, 100.0), (45, 100.0), (50, 100.0), (60, 100.0), (80, 100.0))}
+              50: ((40, 50.0), (45, 50.0), (40, 100.0), (50, 50.0), (45, 100.0), (50, 100.0), (60, 100.0),
+                   (80, 100.0))}
 _PE_RUN_TIMEOUT = 300.0  # s per PyElastica subprocess
 _PE_BUDGET = 1500.0  # s of PyElastica subprocess wall time in one bench run (later runs: 'budget spent')
 
@@ -439,6 +443,10 @@ def _pyelastica_rows(py, version, params, quick, repeat, log) -> list[BenchRow]:
             if data is None:
                 rows.append(_na(f"{label}: tip error vs elastica", f"failed: {_err_text(res)}", grp, "mm"))
                 break
+            if abs(data["stretch"]) > 0.05:  # the explicit step blew up (finite, but meaningless)
+                rows.append(_na(f"{label}: tip error vs elastica", f"unstable: mean stretch {data['stretch']:.2g} "
+                                f"at dt {data['dt']:.2g} s", grp, "mm"))
+                continue
             ts_p, w_p, err_p = _pe_settle(data, sols, tol)
             ok = err_p <= e and math.isfinite(ts_p)
             verdict = "equal or better than" if err_p <= e else "worse than"
@@ -533,6 +541,14 @@ def _soromox_rows(py, version, models, quick, log, t_peer: float) -> list[BenchR
     inside = ref.t <= tp[-1] + 1e-9
     tip_i = np.stack([np.interp(ref.t[inside], tp, tip_p[:, j]) for j in range(2)], axis=-1)
     e_peer = float(np.max(np.linalg.norm(tip_i - ref.tip[inside], axis=1)))
+    # how much of that is the mass model: CP with the peer's uniform light rod (rho distributed)
+    from rsip.models.cp import CurvatureModel
+
+    rho_p = float(data.get("rho_line", 1e-3))
+    cp_u = CurvatureModel(models[0][1].params.replace(rho=rho_p))
+    ref_u = simulate(cp_u, t_final=t_r, x0=x0, rtol=1e-11, atol=1e-13)
+    e_peer_u = float(np.max(np.linalg.norm(tip_i - ref_u.tip[inside], axis=1)))
+    e_models = float(np.max(np.linalg.norm(ref_u.tip - ref.tip, axis=1)))
     m_note = ""
     if "M0" in data:
         try:
@@ -550,7 +566,9 @@ def _soromox_rows(py, version, models, quick, log, t_peer: float) -> list[BenchR
     rows.append(BenchRow(f"peer SoRoMoX open loop (first {hz}): wall time", peer_s, peer_s, peer_s, "s",
                          f"{stop}diffrax {data['solver']} rtol {data['rtol']:g} atol {data['atol']:g} in "
                          f"{data['chunk']:g} s solves, 1 run after a compiling warm-up ({data['warmup_s']:.0f} s)"
-                         f"{rates}; max tip difference {e_peer * 1e3:.3g} mm from the reference. Model: "
+                         f"{rates}; max tip difference {e_peer * 1e3:.3g} mm from the reference, "
+                         f"{e_peer_u * 1e3:.3g} mm from CP with the peer's uniform rod (rho = {rho_p:g} kg/m "
+                         f"distributed; it differs from the reference by {e_models * 1e3:.3g} mm). Model: "
                          f"{data.get('model', 'GVS')}, light rod {data.get('rho_line', 1e-3):g} kg/m uniform "
                          f"(rsip: lumped at 4 points){m_note}", grp))
     rows.append(BenchRow(f"peer SoRoMoX open loop (first {hz}): real-time factor", t_r / peer_s, t_r / peer_s,
@@ -563,12 +581,14 @@ def _soromox_rows(py, version, models, quick, log, t_peer: float) -> list[BenchR
     rows.append(BenchRow("peer SoRoMoX: peak memory", res["maxrss_mib"], res["maxrss_mib"], res["maxrss_mib"],
                          "MiB", "peak RSS of the subprocess", grp))
     for name, model in models:
-        log(f"{name} open loop {hz} at the peer's tolerances (3 runs)")
+        log(f"{name} open loop {hz} at the peer's tolerances (a warm-up, then 3 runs)")
+        simulate(model, t_final=min(t_r, 0.1), x0=x0, rtol=data["rtol"], atol=data["atol"])  # as the peer's
         walls, _, _, tr = _measure(lambda model=model: simulate(model, t_final=t_r, x0=x0, rtol=data["rtol"],
                                                                 atol=data["atol"]), 3)
         e_rsip = float(np.max(np.linalg.norm(tr.tip - ref.tip, axis=1)))
         rows.append(_row(f"{name} open loop {hz} (rtol {data['rtol']:g}): wall time", walls, "s",
-                         f"3 runs, Radau; max tip error {e_rsip * 1e3:.2g} mm from the reference", grp))
+                         f"3 runs after a warm-up, Radau; max tip error {e_rsip * 1e3:.2g} mm from the reference",
+                         grp))
         r = statistics.median(walls) / peer_s
         rows.append(BenchRow(f"ratio {name} / SoRoMoX (open loop, first {hz})", r, min(walls) / peer_s,
                              max(walls) / peer_s, "x",

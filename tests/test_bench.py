@@ -4,8 +4,10 @@ import csv
 import json
 import math
 
+import numpy as np
 import pytest
 
+from rsip import bench
 from rsip.cli import main
 
 EXPECTED = [
@@ -90,9 +92,6 @@ def test_quick_bench_writes_json_and_csv(quick_run):
 
 
 # --- peer helpers (the peers themselves are never run in tests) -----------------------------------
-import numpy as np  # noqa: E402
-
-from rsip import bench  # noqa: E402
 
 
 def test_settle_time_and_tolerance():

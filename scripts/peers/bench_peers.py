@@ -1,0 +1,67 @@
+"""Run only the peer group of ``rsip bench`` (with rsip's interpreter) and write its table.
+
+    .venv/bin/python scripts/peers/bench_peers.py [--out out/bench_peers] [--repeat 3] [--t-sim 60]
+
+Prints the text table and writes ``<out>.md`` (Markdown, as in ``bench.md``) and ``<out>.json``.
+The peers run as subprocesses of the peers' interpreter (``rsip.bench.peers_python``); the SoRoMoX
+wall budget is ``$RSIP_BENCH_SOROMOX_WALL`` (default ``rsip.bench._SOROMOX_WALL``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="out/bench_peers")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--t-sim", type=float, default=60.0)
+    a = ap.parse_args(argv)
+
+    from rsip import bench
+    from rsip.models.cp import CurvatureModel
+    from rsip.params import Params
+
+    p = Params()
+    models = [("CP", CurvatureModel(p))]
+    try:
+        from rsip.models.sp import StrainModel
+
+        models.append(("SP", StrainModel(p)))
+    except ImportError as exc:  # reported, not hidden
+        print(f"bench_peers: SP not available: {exc}", file=sys.stderr)
+    table = bench.BenchTable(meta=bench._meta(False))
+    t0 = time.perf_counter()
+
+    def log(msg):
+        print(f"  peers [{time.perf_counter() - t0:6.0f} s]: {msg}", file=sys.stderr, flush=True)
+
+    try:
+        table += bench._peer_rows(models, p, quick=False, repeat=a.repeat, log=log, t_sim=a.t_sim)
+    except Exception as exc:  # noqa: BLE001 - reported in the table, as run_benchmarks does
+        table.append(bench._na("peers", f"failed: {type(exc).__name__}: {exc}"[:300], "peers"))
+    table.meta["loadavg_end"] = list(os.getloadavg())
+    table.meta["wall_s"] = time.perf_counter() - t0
+    print(bench.format_table(table))
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".md").write_text(bench.format_markdown(table))
+
+    def clean(x):
+        return None if isinstance(x, float) and not math.isfinite(x) else x
+
+    rows = [{k: clean(v) for k, v in asdict(r).items()} for r in table]
+    out.with_suffix(".json").write_text(json.dumps({"meta": table.meta, "rows": rows}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
