@@ -18,6 +18,7 @@ from rsip.io import atomic_path
 __all__ = ["Trajectory", "simulate", "constant_payload"]
 
 _METHODS = ("Radau", "BDF", "LSODA", "RK45", "DOP853")
+_ENGINES = ("auto", "compiled", "scipy")
 
 
 def constant_payload(dm: float) -> Callable[[float], float]:
@@ -137,6 +138,7 @@ def simulate(
     breakpoints: Sequence[float] = (),
     events: Sequence[Callable] = (),
     progress: bool | Callable[[float, float], None] = False,
+    engine: str = "auto",
 ) -> Trajectory:
     """Integrate ``M qdd + C qd + G + K q + D qd = A tau`` from ``x0 = [q0, qd0]``.
 
@@ -155,6 +157,11 @@ def simulate(
       events: callables ``e(t, x)`` (solve_ivp convention: attributes ``terminal``,
         ``direction``, optional ``name``); zero crossings are located on the dense output.
       progress: True prints a line every ~10 % of the horizon; a callable gets ``(t, t_final)``.
+      engine: ``"scipy"`` (scipy's integrators around the model's numpy terms: the reference),
+        ``"compiled"`` (rsip's compiled Radau IIA around the numba kernels, :mod:`rsip.fast`; raises
+        ``ValueError`` naming what it does not cover: events, custom controllers/payloads, models
+        without a kernel, methods other than Radau), or ``"auto"`` (default: compiled when it
+        covers the run, scipy otherwise). ``traj.meta["engine"]`` says which ran.
 
     Returns:
       A :class:`Trajectory` sampled every ``dt_out`` (plus ``t_final``, or the terminal event).
@@ -179,7 +186,22 @@ def simulate(
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     if not (rtol > 0 and atol > 0):
         raise ValueError("rtol and atol must be > 0")
-    dm_of_t = _as_payload(payload)
+    if engine not in _ENGINES:
+        raise ValueError(f"engine must be one of {_ENGINES}, got {engine!r}")
+    dm_of_t = _as_payload(payload)  # validates a constant payload for both engines
+    if engine != "scipy":
+        from rsip.fast import UnsupportedModel
+        from rsip.fast.engine import compiled_plan, simulate_compiled
+
+        try:
+            plan = compiled_plan(model, controller=controller, payload=payload, events=events, method=method)
+        except UnsupportedModel as exc:
+            if engine == "compiled":
+                raise ValueError(f"engine='compiled' cannot run this: {exc}") from None
+        else:
+            return simulate_compiled(model, t_final=t_final, x0=x0, controller=controller, payload=payload,
+                                     t0=t0, dt_out=dt_out, rtol=rtol, atol=atol, max_step=max_step,
+                                     breakpoints=breakpoints, progress=progress, plan=plan)
     if dm_of_t is None:
         dm0 = model.params.dm
         dm_of_t = constant_payload(dm0)
@@ -309,7 +331,7 @@ def simulate(
         i_out += 1
     traj = _assemble(model, samples, control, dm_of_t, found, ev_names)
     object.__setattr__(traj, "meta", {**traj.meta, "wall_s": time.perf_counter() - wall0,
-                                      "method": method, "rtol": rtol, "atol": atol})
+                                      "method": method, "rtol": rtol, "atol": atol, "engine": "scipy"})
     return traj
 
 

@@ -58,6 +58,18 @@ def solve_spd(M: np.ndarray, b: np.ndarray, *, where: str) -> np.ndarray:
     return x
 
 
+_FAST_FORWARD = []
+
+
+def _fast_forward():
+    """:func:`rsip.fast.engine.forward_dynamics`, imported once (it pulls in numba)."""
+    if not _FAST_FORWARD:
+        from rsip.fast.engine import forward_dynamics
+
+        _FAST_FORWARD.append(forward_dynamics)
+    return _FAST_FORWARD[0]
+
+
 class DynamicsModel(abc.ABC):
     """Abstract base: the dynamics contract plus what every model shares.
 
@@ -174,18 +186,45 @@ class DynamicsModel(abc.ABC):
             f_in = np.einsum("...ij,...j->...i", A, tau)
         return f_in - q @ self.stiffness_matrix().T - qd @ self.damping_matrix().T
 
-    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None) -> np.ndarray:
+    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, engine: str = "auto") -> np.ndarray:
         """Accelerations ``qdd`` from eq. (9)/(25), ``(..., nq)``.
 
         Integrates :attr:`regularized` (see there). Raises :class:`NumericalError` if the mass
-        matrix is singular or the result non-finite.
+        matrix is singular or the result non-finite. ``engine``: ``"numpy"`` (the model's own
+        terms, the reference), ``"compiled"`` (the numba kernel of :mod:`rsip.fast`; ValueError
+        if the model has none) or ``"auto"`` (compiled when available).
         """
         model = self.regularized
         q = check_state("q", q, self.nq)
         qd = check_state("qd", qd, self.nq)
+        if engine != "numpy":
+            if engine not in ("auto", "compiled"):
+                raise ValueError(f"engine must be 'auto', 'compiled' or 'numpy', got {engine!r}")
+            if model._has_kernel(required=engine == "compiled"):
+                return _fast_forward()(model, q, qd, tau, dm)
         M, c, G = model.cached_terms(q, qd, dm=dm)
         rhs = model.generalized_force(q, qd, tau) - c - G
         return solve_spd(M, rhs, where=f"{self.name}.forward_dynamics")
+
+    def _has_kernel(self, *, required: bool = False) -> bool:
+        """Whether :mod:`rsip.fast` has a compiled kernel for exactly this model (memoised)."""
+        ok = self.__dict__.get("_kernel_ok")
+        if ok is None:
+            from rsip.fast import UnsupportedModel, available
+
+            reason = "numba is not importable"
+            ok = available()
+            if ok:
+                try:
+                    from rsip.fast.engine import _cached_kernel
+
+                    _cached_kernel(self)
+                except UnsupportedModel as exc:
+                    ok, reason = False, str(exc)
+            self._kernel_ok, self._kernel_reason = ok, reason
+        if required and not ok:
+            raise ValueError(f"engine='compiled': {self._kernel_reason}")
+        return ok
 
     def kinetic_energy(self, q, qd, *, dm: float | None = None) -> np.ndarray:
         """``T = qd^T M qd / 2`` [J], ``(...,)``."""

@@ -1,0 +1,374 @@
+"""Compiled closed-loop right-hand side: plant + collocated PFL + reference, see :mod:`rsip.fast`.
+
+The same mathematics as :func:`rsip.simulate` with :class:`rsip.control.CollocatedPFL` and the
+references of :mod:`rsip.references`, for one state
+
+    y = [q, qd, W_in, W_diss],   M qdd = A[:, 0] tau - C qd - G - K q - D qd   (eqs. 9 / 25)
+
+with ``tau`` from eq. (44)-(45) (Tikhonov-damped ``M22^-1`` as in the Python controller) or zero.
+
+``ctx`` (a tuple, built by :mod:`rsip.fast.engine`)::
+
+    (kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts)
+
+* ``kinds`` int64: ``[plant_kind, ctrl_kind, ctrl_model_kind, ctrl_same, ref_kind, nq]`` with
+  model kinds 0 = CP (:mod:`rsip.fast.cp`), 1 = SP planar (:mod:`rsip.fast.sp`); ``ctrl_kind`` 0
+  = no input, 1 = collocated PFL; ``ctrl_same`` 1 when the controller's model is the plant;
+  ``ref_kind`` 0 constant, 1 arctan, 2 step, 3 sine, 4 ramp.
+* ``cf`` float64: ``[kp, kd, rcond_tol, rcond_warn, torque_limit (inf: none), payload_kind, dm,
+  m_obj, a, t_act]``: payload kind 0 is the constant ``dm``, 1 the pick-and-place sigmoid
+  ``m_obj / (1 + exp(-a (t - t_act)))`` (:class:`rsip.planning.pick_place.SigmoidPayload`).
+* ``mats`` float64 ``(5, nq, nq)``: plant ``K``, ``D``, controller ``K``, ``D``, and row 0 of
+  slice 4 the plant's base-torque column ``A[:, 0]``.
+* ``log_stats`` float64 ``[n_calls, n_near, n_damped, min_rcond, t_min_rcond, n_saturated]``,
+  ``log_times (3, cap)`` and ``log_counts (3,)``: near-singular, damped, saturated times (the
+  controller's :class:`~rsip.control.pfl.ControllerLog`).
+
+Status codes: 0 ok, 2 non-finite, 3 singular mass matrix (:data:`rsip.fast.radau.STATUS_TEXT`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from rsip.fast import cp as _cp
+from rsip.fast import sp as _sp
+
+__all__ = ["rhs", "control", "model_terms", "model_potential", "SINGULAR_RCOND"]
+
+SINGULAR_RCOND = 1e-13  # as rsip.models.base.SINGULAR_RCOND
+
+
+@njit(cache=True)
+def model_terms(kind, q, qd, dm, data, M, c, G):
+    if kind == 0:
+        _cp.terms(q, qd, dm, data, M, c, G)
+    else:
+        _sp.terms(q, qd, dm, data, M, c, G)
+
+
+@njit(cache=True)
+def model_potential(kind, q, dm, data):
+    if kind == 0:
+        return _cp.gravity_potential(q, dm, data)
+    return _sp.gravity_potential(q, dm, data)
+
+
+@njit(cache=True)
+def payload(cf, t):
+    """Tip payload ``dm(t)`` [kg]."""
+    if cf[5] == 0.0:
+        return cf[6]
+    z = cf[8] * (t - cf[9])
+    if z >= 0.0:
+        return cf[7] / (1.0 + math.exp(-z))
+    e = math.exp(z)
+    return cf[7] * e / (1.0 + e)
+
+
+@njit(cache=True)
+def reference(kind, par, t):
+    """``(th, thd, thdd)`` of :mod:`rsip.references` (same formulas)."""
+    if kind == 0:
+        return par[0], 0.0, 0.0
+    if kind == 1:
+        a, ts, r, off = par[0], par[1], par[2], par[3]
+        z = r * (t - ts)
+        d = 1.0 / (1.0 + z * z)
+        return off + a * math.atan(z), a * r * d, -2.0 * a * r * r * z * d * d
+    if kind == 2:
+        a, ts, init, T = par[0], par[1], par[2], par[3]
+        if T == 0.0:
+            return init + (a if t >= ts else 0.0), 0.0, 0.0
+        u = min(max((t - ts) / T + 0.5, 0.0), 1.0)
+        s = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+        if 0.0 < u < 1.0:
+            ds = 30.0 * u * u * (1.0 - u) ** 2 / T
+            dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (T * T)
+        else:
+            ds = 0.0
+            dds = 0.0
+        return init + a * s, a * ds, a * dds
+    if kind == 3:
+        a, f, off, ph0, t0 = par[0], par[1], par[2], par[3], par[4]
+        w = 2.0 * math.pi * f
+        if t >= t0:
+            ph = w * (t - t0) + ph0
+            return off + a * math.sin(ph), a * w * math.cos(ph), -a * w * w * math.sin(ph)
+        return off + a * math.sin(ph0), 0.0, 0.0
+    # ramp: [start, end, t_start, rate, t_end, direction]
+    start, t0, rate, t_end, dr = par[0], par[2], par[3], par[4], par[5]
+    th = start + dr * rate * min(max(t - t0, 0.0), t_end - t0)
+    thd = dr * rate if (t > t0 and t < t_end) else 0.0
+    return th, thd, 0.0
+
+
+@njit(cache=True)
+def _sym_eig(A, w, V):
+    """Eigenvalues ascending ``w`` and vectors (columns of ``V``) of a small symmetric matrix."""
+    n = A.shape[0]
+    if n == 1:
+        w[0] = A[0, 0]
+        V[0, 0] = 1.0
+    elif n == 2:
+        a, b, d = A[0, 0], A[0, 1], A[1, 1]
+        mean = 0.5 * (a + d)
+        r = math.hypot(0.5 * (a - d), b)
+        w1 = mean + r
+        w[1] = w1
+        w[0] = (a * d - b * b) / w1 if w1 != 0.0 else mean - r
+        th = 0.5 * math.atan2(2.0 * b, a - d)
+        ct, st = math.cos(th), math.sin(th)
+        V[0, 1], V[1, 1] = ct, st
+        V[0, 0], V[1, 0] = -st, ct
+    else:
+        ww, vv = np.linalg.eigh(A)
+        for i in range(n):
+            w[i] = ww[i]
+            for j in range(n):
+                V[i, j] = vv[i, j]
+
+
+@njit(cache=True)
+def _log_time(log_times, log_counts, j, t):
+    n = log_counts[j]
+    if n < log_times.shape[1] and (n == 0 or log_times[j, n - 1] != t):
+        log_times[j, n] = t
+        log_counts[j] = n + 1
+
+
+@njit(cache=True)
+def control(t, q, qd, dm, ctx, work, record):
+    """Base torque of the collocated PFL (eq. 44-45) at one state; logs when ``record``."""
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
+    Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
+    nq = kinds[5]
+    if kinds[1] == 0:
+        return 0.0
+    if kinds[3] == 1:
+        Mu, cu, Gu = Mp, cp, Gp  # the plant's terms, already evaluated by the caller
+    else:
+        model_terms(kinds[2], q, qd, dm, ctrl_data, Mc, cc, Gc)
+        Mu, cu, Gu = Mc, cc, Gc
+    Kc = mats[2]
+    Dc = mats[3]
+    for i in range(nq):
+        s = cu[i]
+        for j in range(nq):
+            s += Kc[i, j] * q[j] + Dc[i, j] * qd[j]
+        hv[i] = s
+    m = nq - 1
+    for i in range(m):
+        for j in range(m):
+            M22[i, j] = Mu[i + 1, j + 1]
+    _sym_eig(M22, w, V)
+    w_max = max(abs(w[m - 1]), 2.2250738585072014e-308)
+    lam = cf[2] * w_max
+    schur = Mu[0, 0]
+    bias = hv[0] + Gu[0]
+    for k in range(m):
+        y1 = 0.0
+        y2 = 0.0
+        for i in range(m):
+            y1 += V[i, k] * Mu[0, i + 1]
+            y2 += V[i, k] * (hv[i + 1] + Gu[i + 1])
+        winv = w[k] / (w[k] * w[k] + lam * lam)
+        schur -= winv * y1 * y1
+        bias -= winv * y1 * y2
+    rc = w[0] / w_max
+    th, thd, thdd = reference(kinds[4], ref_par, t)
+    v = thdd + cf[1] * (thd - qd[0]) + cf[0] * (th - q[0])
+    tau = schur * v + bias
+    if record:
+        log_stats[0] += 1
+        if rc < log_stats[3]:
+            log_stats[3] = rc
+            log_stats[4] = t
+        if rc < cf[3]:
+            log_stats[1] += 1
+            _log_time(log_times, log_counts, 0, t)
+            if rc < cf[2]:
+                log_stats[2] += 1
+                _log_time(log_times, log_counts, 1, t)
+    lim = cf[4]
+    if abs(tau) > lim:
+        if record:
+            log_stats[5] += 1
+            _log_time(log_times, log_counts, 2, t)
+        tau = lim if tau > 0.0 else -lim
+    return tau
+
+
+@njit(cache=True)
+def rhs(t, y, dy, ctx, work):
+    """``dy = f(t, y)`` of the closed loop; returns a status code (0 ok)."""
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
+    Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
+    nq = kinds[5]
+    for i in range(2 * nq + 2):
+        if not math.isfinite(y[i]):
+            return 2
+    q = y[0:nq]
+    qd = y[nq:2 * nq]
+    dm = payload(cf, t)
+    model_terms(kinds[0], q, qd, dm, plant_data, Mp, cp, Gp)
+    tau = control(t, q, qd, dm, ctx, work, True)
+    if not math.isfinite(tau):
+        return 2
+    Kp = mats[0]
+    Dp = mats[1]
+    a0 = mats[4][0]
+    w_in = 0.0
+    w_d = 0.0
+    for i in range(nq):
+        f = a0[i] * tau - cp[i] - Gp[i]
+        dq = 0.0
+        for j in range(nq):
+            f -= Kp[i, j] * q[j] + Dp[i, j] * qd[j]
+            dq += Dp[i, j] * qd[j]
+        dy[nq + i] = f
+        w_in += a0[i] * tau * qd[i]
+        w_d += qd[i] * dq
+        dy[i] = qd[i]
+    st = _chol_solve(Mp, dy, nq)  # overwrites Mp: the controller is done with it
+    if st != 0:
+        return st
+    dy[2 * nq] = w_in
+    dy[2 * nq + 1] = w_d
+    for i in range(nq, 2 * nq + 2):
+        if not math.isfinite(dy[i]):
+            return 2
+    return 0
+
+
+@njit(cache=True)
+def _chol_solve(M, dy, nq):
+    """Solve ``M x = dy[nq:2nq]`` in place by Cholesky (``M`` is overwritten), with the
+    ``rsip.models.base.solve_spd`` checks: not positive definite or ``rcond < 1e-13`` -> 3."""
+    for j in range(nq):
+        s = M[j, j]
+        for k in range(j):
+            s -= M[j, k] * M[j, k]
+        if not s > 0.0:
+            return 3
+        d = math.sqrt(s)
+        M[j, j] = d
+        for i in range(j + 1, nq):
+            s2 = M[i, j]
+            for k in range(j):
+                s2 -= M[i, k] * M[j, k]
+            M[i, j] = s2 / d
+    dmin = M[0, 0]
+    dmax = M[0, 0]
+    for j in range(1, nq):
+        dmin = min(dmin, M[j, j])
+        dmax = max(dmax, M[j, j])
+    if not (dmin / dmax) ** 2 > SINGULAR_RCOND:
+        return 3
+    for i in range(nq):
+        s = dy[nq + i]
+        for k in range(i):
+            s -= M[i, k] * dy[nq + k]
+        dy[nq + i] = s / M[i, i]
+    for i in range(nq - 1, -1, -1):
+        s = dy[nq + i]
+        for k in range(i + 1, nq):
+            s -= M[k, i] * dy[nq + k]
+        dy[nq + i] = s / M[i, i]
+    return 0
+
+
+@njit(cache=True)
+def post(t_out, Y, n, ctx, work, tau_out, kin, pot):
+    """Input, kinetic and potential energy at the first ``n`` samples (no controller logging)."""
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
+    Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
+    nq = kinds[5]
+    Kp = mats[0]
+    for s in range(n):
+        q = Y[s, 0:nq].copy()
+        qd = Y[s, nq:2 * nq].copy()
+        dm = payload(cf, t_out[s])
+        model_terms(kinds[0], q, qd, dm, plant_data, Mp, cp, Gp)
+        tau_out[s] = control(t_out[s], q, qd, dm, ctx, work, False)
+        e = 0.0
+        u = 0.0
+        for i in range(nq):
+            for j in range(nq):
+                e += qd[i] * Mp[i, j] * qd[j]
+                u += q[i] * Kp[i, j] * q[j]
+        kin[s] = 0.5 * e
+        pot[s] = model_potential(kinds[0], q, dm, plant_data) + 0.5 * u
+
+
+@njit(cache=True)
+def _forward_one(kind, data, q, qd, tau, dm, A, K, D, M, c, G, x):
+    nq = q.shape[0]
+    model_terms(kind, q, qd, dm, data, M, c, G)
+    for i in range(nq):
+        f = -c[i] - G[i]
+        for j in range(tau.shape[0]):
+            f += A[i, j] * tau[j]
+        for j in range(nq):
+            f -= K[i, j] * q[j] + D[i, j] * qd[j]
+        x[nq + i] = f
+    st = _chol_solve(M, x, nq)
+    if st == 0:
+        for i in range(nq):
+            if not math.isfinite(x[nq + i]):
+                st = 2
+    return st
+
+
+@njit(cache=True)
+def forward_batch(kind, data, Q, QD, T, DM, A, K, D, out):
+    """``qdd`` for each row (eq. 9/25); returns the first failing row, or -1."""
+    n, nq = Q.shape
+    M = np.empty((nq, nq))
+    c = np.empty(nq)
+    G = np.empty(nq)
+    x = np.empty(2 * nq)
+    for s in range(n):
+        if _forward_one(kind, data, Q[s], QD[s], T[s], DM[s], A, K, D, M, c, G, x) != 0:
+            return s
+        for i in range(nq):
+            out[s, i] = x[nq + i]
+    return -1
+
+
+@njit(cache=True, parallel=True)
+def forward_batch_parallel(kind, data, Q, QD, T, DM, A, K, D, out):
+    """:func:`forward_batch` over all cores."""
+    n, nq = Q.shape
+    fail = np.full(n, -1, dtype=np.int64)
+    for s in prange(n):
+        M = np.empty((nq, nq))
+        c = np.empty(nq)
+        G = np.empty(nq)
+        x = np.empty(2 * nq)
+        if _forward_one(kind, data, Q[s], QD[s], T[s], DM[s], A, K, D, M, c, G, x) != 0:
+            fail[s] = s
+        else:
+            for i in range(nq):
+                out[s, i] = x[nq + i]
+    for s in range(n):
+        if fail[s] >= 0:
+            return s
+    return -1
+
+
+@njit(cache=True)
+def forward_single(kind, data, q, qd, tau, dm, A, K, D, out):
+    """``qdd`` of one state into ``out``; returns a status code (0 ok)."""
+    nq = q.shape[0]
+    M = np.empty((nq, nq))
+    c = np.empty(nq)
+    G = np.empty(nq)
+    x = np.empty(2 * nq)
+    st = _forward_one(kind, data, q, qd, tau, dm, A, K, D, M, c, G, x)
+    for i in range(nq):
+        out[i] = x[nq + i]
+    return st

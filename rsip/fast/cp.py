@@ -1,0 +1,218 @@
+"""Compiled terms of the Curvature Parametrization (quadrature route), see :mod:`rsip.fast`.
+
+The same formulas as :class:`rsip.models.cp.CurvatureModel` (paper eqs. 10-13; the module
+docstring there derives them), written as loops over the Gauss nodes for one state:
+
+* lumped point masses at the panel ends ``s_j = j / P`` (the tip mass ``m + dm`` at ``s = 1``;
+  in the regularized model also the light rod ``reg L / P`` at every panel end), whose
+  Jacobians are the partial sums ``J_j = -L int_0^{s_j} [cos, sin](alpha) Phi``, and
+  ``Jdot_j qd = L [int sin(alpha) om^2, -int cos(alpha) om^2]``, ``om = Phi . qd``;
+* the distributed rod (``rho > 0``) through the node Jacobians and the cumulative integration
+  matrix, as in the numpy model.
+
+``M = sum mu (J^T J + D^2/12 a a^T)``, ``c = sum mu J^T (Jdot qd)``, ``G = g sum mu J^T gdir``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rsip.fast import UnsupportedModel
+from rsip.fast.mathx import FASTMATH, SINCOS_MAX, sincos
+
+__all__ = ["pack", "terms", "gravity_potential"]
+
+_EMPTY = np.zeros((1, 1))
+
+
+def pack(model) -> tuple:
+    """Constants of a quadrature-route :class:`~rsip.models.cp.CurvatureModel` (exactly this one)."""
+    from rsip.models.cp import CurvatureModel
+
+    if not isinstance(model, CurvatureModel):
+        raise UnsupportedModel(f"rsip.fast.cp packs a CurvatureModel, got {type(model).__name__}")
+    if model.route != "quadrature":
+        raise UnsupportedModel(f"the compiled CP kernel implements the quadrature route, not {model.route!r}")
+    p = model.params
+    nodes = model.nodes
+    F = np.array([p.L, p.g, p.phi, p.D, p.m, p.rho, model._reg_density], dtype=float)
+    I = np.array([model.nq, nodes.panels, nodes.per_panel], dtype=np.int64)
+    PhiT = np.ascontiguousarray(model._Phi.T, dtype=float)  # (nq, K): node loops innermost
+    w = np.ascontiguousarray(nodes.w, dtype=float).reshape(1, -1)
+    Q = np.ascontiguousarray(nodes.Q, dtype=float) if p.rho > 0.0 else _EMPTY
+    ends = np.ascontiguousarray(model._Phi_ends, dtype=float)
+    wr = np.ascontiguousarray(nodes.w * model._rod_weight, dtype=float).reshape(1, -1)
+    rod_rot = (np.ascontiguousarray(np.tensordot(nodes.w, model._PhiPhi, axes=(0, 0)), dtype=float)
+               if p.rho > 0.0 else _EMPTY)
+    return (F, I, PhiT, w, Q, ends, wr, rod_rot)
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def _node_trig(q, qd, PhiT, al, om, co, si):
+    """Node angles ``alpha_k = Phi_k . q`` (eq. 2), rates ``om_k = Phi_k . qd`` and
+    ``cos, sin(alpha_k)``; loops laid out so that LLVM vectorises them."""
+    nq, K = PhiT.shape
+    for k in range(K):
+        al[k] = PhiT[0, k] * q[0]
+        om[k] = PhiT[0, k] * qd[0]
+    for i in range(1, nq):
+        qi = q[i]
+        qdi = qd[i]
+        for k in range(K):
+            al[k] += PhiT[i, k] * qi
+            om[k] += PhiT[i, k] * qdi
+    amax = 0.0
+    for k in range(K):
+        amax = max(amax, abs(al[k]))
+    if amax <= SINCOS_MAX:
+        for k in range(K):
+            si[k], co[k] = sincos(al[k])
+    else:  # beyond the reduction's exact range (|q| ~ 1e5: only for nonsense states)
+        for k in range(K):
+            co[k] = math.cos(al[k])
+            si[k] = math.sin(al[k])
+
+
+@njit(cache=True)
+def terms(q, qd, dm, data, M, c, G):
+    F, I, PhiT, w2, Q, ends, wr2, rod_rot = data
+    L, g, phi, Dth, m, rho, reg = F[0], F[1], F[2], F[3], F[4], F[5], F[6]
+    nq, P, N = I[0], I[1], I[2]
+    K = P * N
+    w = w2[0]
+    rot = Dth * Dth / 12.0
+    gx, gy = math.sin(phi), math.cos(phi)
+    scratch = np.empty((4, K))
+    al, om, co, si = scratch[0], scratch[1], scratch[2], scratch[3]
+    _node_trig(q, qd, PhiT, al, om, co, si)
+    for i in range(nq):
+        c[i] = 0.0
+        G[i] = 0.0
+        for j in range(nq):
+            M[i, j] = 0.0
+    acc = np.zeros((4, nq))  # Ac, As (partial sums up to the panel end), Jx, Jy
+    Ac, As, Jx, Jy = acc[0], acc[1], acc[2], acc[3]
+    bc = 0.0  # int cos(alpha) om^2, int sin(alpha) om^2 (Jdot qd needs only these)
+    bs = 0.0
+    for pnl in range(P):
+        k0 = pnl * N
+        for k in range(k0, k0 + N):
+            wc = w[k] * co[k]
+            ws = w[k] * si[k]
+            o2 = om[k] * om[k]
+            bc += wc * o2
+            bs += ws * o2
+            co[k] = wc
+            si[k] = ws
+        for i in range(nq):
+            sc = 0.0
+            ss = 0.0
+            for k in range(k0, k0 + N):
+                sc += co[k] * PhiT[i, k]
+                ss += si[k] * PhiT[i, k]
+            Ac[i] += sc
+            As[i] += ss
+        if reg > 0.0 or pnl == P - 1:
+            mu = reg * L / P
+            if pnl == P - 1:
+                mu += m + dm
+            e = pnl if reg > 0.0 else P - 1
+            for i in range(nq):
+                Jx[i] = -L * Ac[i]
+                Jy[i] = -L * As[i]
+            jdx = L * bs
+            jdy = -L * bc
+            for i in range(nq):
+                ai = ends[e, i]
+                for j in range(i, nq):
+                    M[i, j] += mu * (Jx[i] * Jx[j] + Jy[i] * Jy[j] + rot * ai * ends[e, j])
+                c[i] += mu * (Jx[i] * jdx + Jy[i] * jdy)
+                G[i] += g * mu * (Jx[i] * gx + Jy[i] * gy)
+    if rho > 0.0:
+        # the rod needs cos/sin again (co/si now hold the weighted values)
+        _node_trig(q, qd, PhiT, al, om, co, si)
+        _rod_terms(q, qd, PhiT, w, Q, wr2[0], rod_rot, al, om, co, si, L, g, phi, rho * L, rot, K, nq, M, c, G)
+    for i in range(nq):
+        for j in range(i):
+            M[i, j] = M[j, i]
+
+
+@njit(cache=True)
+def _rod_terms(q, qd, PhiT, w, Q, wr, rod_rot, al, om, co, si, L, g, phi, mu_r, rot, K, nq, M, c, G):
+    """The distributed rod: node Jacobians ``J_k = -L Q (cos, sin) Phi`` (eq. 10 integrand)."""
+    fc = np.empty((K, nq))
+    fs = np.empty((K, nq))
+    for k in range(K):
+        for i in range(nq):
+            fc[k, i] = co[k] * PhiT[i, k]
+            fs[k, i] = si[k] * PhiT[i, k]
+    Jx = np.empty(nq)
+    Jy = np.empty(nq)
+    for k in range(K):
+        for i in range(nq):
+            Jx[i] = 0.0
+            Jy[i] = 0.0
+        ax = 0.0
+        ay = 0.0
+        for l in range(K):
+            qkl = Q[k, l]
+            if qkl != 0.0:
+                for i in range(nq):
+                    Jx[i] += qkl * fc[l, i]
+                    Jy[i] += qkl * fs[l, i]
+                o2 = om[l] * om[l]
+                ax += qkl * si[l] * o2
+                ay += qkl * co[l] * o2
+        hx = L * ax  # Jdot_k qd = L [int_0^{s_k} sin om^2, -int_0^{s_k} cos om^2]
+        hy = -L * ay
+        wk = mu_r * w[k]
+        for i in range(nq):
+            jxi = -L * Jx[i]
+            jyi = -L * Jy[i]
+            for j in range(i, nq):
+                M[i, j] += wk * (jxi * (-L * Jx[j]) + jyi * (-L * Jy[j]))
+            c[i] += wk * (jxi * hx + jyi * hy)
+    for i in range(nq):
+        for j in range(i, nq):
+            M[i, j] += mu_r * rot * rod_rot[i, j]
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    for k in range(K):
+        sk = (si[k] * cphi + co[k] * sphi) * mu_r * wr[k]  # sin(alpha + phi)
+        for i in range(nq):
+            G[i] -= g * L * sk * PhiT[i, k]
+
+
+@njit(cache=True)
+def gravity_potential(q, dm, data):
+    F, I, PhiT, w2, Q, ends, wr2, rod_rot = data
+    L, g, phi, m, rho, reg = F[0], F[1], F[2], F[4], F[5], F[6]
+    nq, P, N = I[0], I[1], I[2]
+    K = P * N
+    w = w2[0]
+    wr = wr2[0]
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    u = 0.0
+    ac = 0.0
+    as_ = 0.0
+    rod = 0.0
+    for pnl in range(P):
+        for kk in range(N):
+            k = pnl * N + kk
+            a = 0.0
+            for i in range(nq):
+                a += PhiT[i, k] * q[i]
+            ac += w[k] * math.cos(a)
+            as_ += w[k] * math.sin(a)
+            if rho > 0.0:
+                rod += math.cos(a + phi) * wr[k]
+        if reg > 0.0 or pnl == P - 1:
+            mu = reg * L / P
+            if pnl == P - 1:
+                mu += m + dm
+            u += L * mu * (cphi * ac - sphi * as_)
+    if rho > 0.0:
+        u += rho * L * L * rod
+    return g * u

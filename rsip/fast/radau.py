@@ -1,0 +1,436 @@
+"""A compiled Radau IIA (order 5) integrator for the closed-loop R-SIP, see :mod:`rsip.fast`.
+
+The method is the one of Hairer & Wanner, *Solving ODEs II*, Section IV.8 (``RADAU5``), which is
+also scipy's ``Radau``: three-stage collocation at the Radau points, simplified Newton iterations
+on the stages with the linear system block-diagonalised by the eigenvectors of ``A^-1`` (one
+real ``n x n`` and one complex ``n x n`` LU), the embedded error estimate
+``(gamma/h - J) err = f(y0) + Z^T e / h`` (refined once after a rejection), the standard step-size
+controller ``h_new = h min(10, fac err^-1/4)``, and Jacobian reuse while Newton converges fast.
+The right-hand side is :func:`rsip.fast.closed_loop.rhs` (plant + controller + reference); its
+Jacobian is taken by forward differences inside the compiled code (``n`` extra evaluations).
+
+Everything here works on one state vector ``y (ny,)``; the caller (:mod:`rsip.fast.engine`)
+splits the horizon at breakpoints and output chunks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rsip.fast.closed_loop import rhs
+
+__all__ = ["TABLEAU", "integrate_segment", "STATUS_TEXT"]
+
+_S6 = math.sqrt(6.0)
+_A = np.array([
+    [(88 - 7 * _S6) / 360, (296 - 169 * _S6) / 1800, (-2 + 3 * _S6) / 225],
+    [(296 + 169 * _S6) / 1800, (88 + 7 * _S6) / 360, (-2 - 3 * _S6) / 225],
+    [(16 - _S6) / 36, (16 + _S6) / 36, 1.0 / 9.0],
+])
+_C = np.array([(4 - _S6) / 10, (4 + _S6) / 10, 1.0])
+_E = np.array([-13 - 7 * _S6, -13 + 7 * _S6, -1.0]) / 3.0
+
+
+def _tableau() -> np.ndarray:
+    """Real Schur-like form of ``A^-1 = T diag(gamma, [[a, b], [-b, a]]) T^-1``, packed as
+    ``(7, 3)``: rows 0-2 ``T``, rows 3-5 ``T^-1``, row 6 ``[gamma, Re mu, Im mu]`` with the complex
+    block acting as multiplication by ``mu`` on ``w2 + i w3``. Computed, then checked."""
+    Ai = np.linalg.inv(_A)
+    w, V = np.linalg.eig(Ai)
+    i_r = int(np.argmin(np.abs(w.imag)))
+    i_c = [k for k in range(3) if w[k].imag > 0][0]
+    T = np.stack([V[:, i_r].real, V[:, i_c].real, V[:, i_c].imag], axis=1)
+    TI = np.linalg.inv(T)
+    Lam = TI @ Ai @ T
+    gamma, a, b = Lam[0, 0], Lam[1, 1], Lam[2, 1]
+    expect = np.array([[gamma, 0, 0], [0, a, -b], [0, b, a]])
+    if not np.allclose(Lam, expect, atol=1e-12):  # pragma: no cover - linear algebra sanity
+        raise AssertionError("Radau tableau decomposition failed")
+    out = np.zeros((7, 3))
+    out[0:3], out[3:6], out[6] = T, TI, (gamma, a, b)
+    return out
+
+
+TABLEAU = _tableau()
+"""Constants for :func:`integrate_segment` (see :func:`_tableau`)."""
+
+STATUS_TEXT = {
+    0: "ok",
+    1: "step size fell below the minimum (the system is too stiff or discontinuous here)",
+    2: "non-finite state or right-hand side",
+    3: "mass matrix not positive definite or numerically singular",
+    4: "maximum number of steps reached",
+}
+
+_NEWTON_MAXITER = 6
+_MIN_FACTOR = 0.2
+_MAX_FACTOR = 10.0
+
+
+@njit(cache=True)
+def _lu(a, piv):
+    """In-place LU with partial pivoting (real or complex); returns False if singular."""
+    n = a.shape[0]
+    for k in range(n):
+        p = k
+        best = abs(a[k, k])
+        for i in range(k + 1, n):
+            v = abs(a[i, k])
+            if v > best:
+                best = v
+                p = i
+        piv[k] = p
+        if best == 0.0:
+            return False
+        if p != k:
+            for j in range(n):
+                tmp = a[k, j]
+                a[k, j] = a[p, j]
+                a[p, j] = tmp
+        inv = 1.0 / a[k, k]
+        for i in range(k + 1, n):
+            a[i, k] *= inv
+            f = a[i, k]
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    a[i, j] -= f * a[k, j]
+    return True
+
+
+@njit(cache=True)
+def _lu_solve(a, piv, b):
+    """Solve in place with the factors of :func:`_lu`."""
+    n = a.shape[0]
+    for k in range(n):
+        p = piv[k]
+        if p != k:
+            tmp = b[k]
+            b[k] = b[p]
+            b[p] = tmp
+    for i in range(n):
+        s = b[i]
+        for j in range(i):
+            s -= a[i, j] * b[j]
+        b[i] = s
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= a[i, j] * b[j]
+        b[i] = s / a[i, i]
+
+
+@njit(cache=True)
+def _norm(x, scale):
+    s = 0.0
+    for i in range(x.shape[0]):
+        v = x[i] / scale[i]
+        s += v * v
+    return math.sqrt(s / x.shape[0])
+
+
+@njit(cache=True)
+def _jacobian(t, y, f0, ctx, work, J, n_x):
+    """Forward-difference Jacobian of the closed loop; columns beyond ``n_x`` (the work
+    integrals, which feed nothing back) are zero. Returns the rhs status."""
+    ny = y.shape[0]
+    yp = y.copy()
+    fp = np.empty(ny)
+    for j in range(ny):
+        for i in range(ny):
+            J[i, j] = 0.0
+    for j in range(n_x):
+        h = 1.5e-8 * max(1.0, abs(y[j]))
+        yp[j] = y[j] + h
+        st = rhs(t, yp, fp, ctx, work)
+        if st != 0:
+            return st
+        yp[j] = y[j]
+        for i in range(ny):
+            J[i, j] = (fp[i] - f0[i]) / h
+    return 0
+
+
+@njit(cache=True)
+def _counted_jacobian(t, y, f0, ctx, work, J, n_x, stats):
+    stats[3] += 1
+    stats[2] += n_x
+    return _jacobian(t, y, f0, ctx, work, J, n_x)
+
+
+@njit(cache=True)
+def _dense(tau, c1, c2, Z, i):
+    """Collocation polynomial through (0, 0), (c1, Z0), (c2, Z1), (1, Z2) at ``tau``, row ``i``."""
+    l1 = tau * (tau - c2) * (tau - 1.0) / (c1 * (c1 - c2) * (c1 - 1.0))
+    l2 = tau * (tau - c1) * (tau - 1.0) / (c2 * (c2 - c1) * (c2 - 1.0))
+    l3 = tau * (tau - c1) * (tau - c2) / ((1.0 - c1) * (1.0 - c2))
+    return l1 * Z[0, i] + l2 * Z[1, i] + l3 * Z[2, i]
+
+
+@njit(cache=True)
+def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
+                      t_out, Y_out, i_out, stats, max_steps):
+    """Integrate ``y`` (in place) from ``t0`` to ``t1``; write dense output at ``t_out[i_out:]``
+    ``<= t1`` into ``Y_out``. ``h``: proposed first step (<= 0: choose). ``stats`` (float64):
+    ``[steps, rejected, fev, jev, lu, t_reached]`` accumulated.
+
+    Returns ``(status, i_out, h_next)``; on failure ``y`` holds the last accepted state and
+    ``stats[5]`` its time.
+    """
+    ny = y.shape[0]
+    T = tab[0:3]
+    TI = tab[3:6]
+    gam, mre, mim = tab[6, 0], tab[6, 1], tab[6, 2]
+    S6 = math.sqrt(6.0)
+    c1 = (4.0 - S6) / 10.0
+    c2 = (4.0 + S6) / 10.0
+    e0 = (-13.0 - 7.0 * S6) / 3.0
+    e1 = (-13.0 + 7.0 * S6) / 3.0
+    e2 = -1.0 / 3.0
+    cc = np.array([c1, c2, 1.0])
+    eps = 2.220446049250313e-16
+    newton_tol = max(10.0 * eps / rtol, min(0.03, math.sqrt(rtol)))
+
+    f0 = np.empty(ny)
+    st = rhs(t0, y, f0, ctx, work)
+    stats[2] += 1
+    if st != 0:
+        stats[5] = t0
+        return st, i_out, h
+    J = np.empty((ny, ny))
+    st = _counted_jacobian(t0, y, f0, ctx, work, J, n_x, stats)
+    if st != 0:
+        stats[5] = t0
+        return st, i_out, h
+    current_jac = True
+    scale = np.empty(ny)
+    for i in range(ny):
+        scale[i] = atol + abs(y[i]) * rtol
+    span = t1 - t0
+    if h <= 0.0:
+        # Hairer's starting step from the local scale of y and f
+        d0 = _norm(y, scale)
+        d1 = _norm(f0, scale)
+        h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+        h0 = min(h0, span)
+        y1 = y + h0 * f0
+        f1 = np.empty(ny)
+        st = rhs(t0 + h0, y1, f1, ctx, work)
+        stats[2] += 1
+        if st != 0:
+            h = h0 * 0.01
+        else:
+            d2 = _norm(f1 - f0, scale) / h0
+            if d1 <= 1e-15 and d2 <= 1e-15:
+                h1 = max(1e-6, h0 * 1e-3)
+            else:
+                h1 = (0.01 / max(d1, d2)) ** 0.25
+            h = min(100.0 * h0, h1)
+    h = min(h, max_step, span)
+
+    Z = np.zeros((3, ny))
+    W = np.zeros((3, ny))
+    F = np.zeros((3, ny))
+    Zprev = np.zeros((3, ny))
+    have_prev = False
+    h_prev = 1.0
+    LUr = np.empty((ny, ny))
+    LUc = np.empty((ny, ny), dtype=np.complex128)
+    piv_r = np.empty(ny, dtype=np.int64)
+    piv_c = np.empty(ny, dtype=np.int64)
+    lu_h = -1.0
+    ys = np.empty(ny)
+    fs = np.empty(ny)
+    rr = np.empty(ny)
+    rc = np.empty(ny, dtype=np.complex128)
+    err = np.empty(ny)
+    ynew = np.empty(ny)
+    t = t0
+    min_step_abs = 10.0 * eps * max(abs(t0), abs(t1), 1.0)
+    n_steps = 0
+    last_fail = 0
+    rejected_last = False
+    while t < t1:
+        if n_steps >= max_steps:
+            stats[5] = t
+            return 4, i_out, h
+        if h < min_step_abs:
+            stats[5] = t
+            return (last_fail if last_fail != 0 else 1), i_out, h
+        if t + h > t1 or t1 - (t + h) < min_step_abs:
+            h = t1 - t
+        # factorise (gamma/h I - J) and (mu/h I - J)
+        if lu_h != h:
+            for i in range(ny):
+                for j in range(ny):
+                    LUr[i, j] = -J[i, j]
+                    LUc[i, j] = -J[i, j]
+                LUr[i, i] += gam / h
+                LUc[i, i] += complex(mre / h, mim / h)
+            ok_r = _lu(LUr, piv_r)
+            ok_c = _lu(LUc, piv_c)
+            stats[4] += 1
+            lu_h = h
+            if not (ok_r and ok_c):
+                h *= 0.5
+                lu_h = -1.0
+                continue
+        # starting guess: the previous step's collocation polynomial, extrapolated
+        for k in range(3):
+            for i in range(ny):
+                if have_prev:
+                    tau = 1.0 + cc[k] * h / h_prev
+                    Z[k, i] = _dense(tau, c1, c2, Zprev, i) - Zprev[2, i]
+                else:
+                    Z[k, i] = 0.0
+        for k in range(3):
+            for i in range(ny):
+                W[k, i] = TI[k, 0] * Z[0, i] + TI[k, 1] * Z[1, i] + TI[k, 2] * Z[2, i]
+        converged = False
+        rate = 0.0
+        dw_old = 0.0
+        n_iter = 0
+        failed_rhs = 0
+        for it in range(_NEWTON_MAXITER):
+            n_iter = it + 1
+            for k in range(3):
+                for i in range(ny):
+                    ys[i] = y[i] + Z[k, i]
+                st = rhs(t + cc[k] * h, ys, fs, ctx, work)
+                stats[2] += 1
+                if st != 0:
+                    failed_rhs = st
+                    break
+                for i in range(ny):
+                    F[k, i] = fs[i]
+            if failed_rhs != 0:
+                break
+            # transformed residuals: TI F - Lambda W / h
+            dw2 = 0.0
+            for i in range(ny):
+                g0 = TI[0, 0] * F[0, i] + TI[0, 1] * F[1, i] + TI[0, 2] * F[2, i]
+                g1 = TI[1, 0] * F[0, i] + TI[1, 1] * F[1, i] + TI[1, 2] * F[2, i]
+                g2 = TI[2, 0] * F[0, i] + TI[2, 1] * F[1, i] + TI[2, 2] * F[2, i]
+                rr[i] = g0 - gam / h * W[0, i]
+                wc = complex(W[1, i], W[2, i])
+                gc = complex(g1, g2) - complex(mre, mim) / h * wc
+                rc[i] = gc
+            _lu_solve(LUr, piv_r, rr)
+            _lu_solve(LUc, piv_c, rc)
+            for i in range(ny):
+                W[0, i] += rr[i]
+                W[1, i] += rc[i].real
+                W[2, i] += rc[i].imag
+                s = scale[i]
+                dw2 += (rr[i] / s) ** 2 + (rc[i].real / s) ** 2 + (rc[i].imag / s) ** 2
+            dw = math.sqrt(dw2 / (3 * ny))
+            for k in range(3):
+                for i in range(ny):
+                    Z[k, i] = T[k, 0] * W[0, i] + T[k, 1] * W[1, i] + T[k, 2] * W[2, i]
+            if not math.isfinite(dw):
+                break
+            if it > 0:
+                rate = dw / dw_old
+                if rate >= 1.0 or rate ** (_NEWTON_MAXITER - it) / (1.0 - rate) * dw > newton_tol:
+                    break
+            if dw == 0.0 or (it > 0 and rate / (1.0 - rate) * dw < newton_tol):
+                converged = True
+                break
+            dw_old = dw
+        if not converged:
+            if failed_rhs != 0:
+                last_fail = failed_rhs
+            if not current_jac and failed_rhs == 0:
+                st = _counted_jacobian(t, y, f0, ctx, work, J, n_x, stats)
+                if st != 0:
+                    stats[5] = t
+                    return st, i_out, h
+                current_jac = True
+                lu_h = -1.0
+                continue
+            h *= 0.5
+            lu_h = -1.0
+            have_prev = False
+            rejected_last = True
+            stats[1] += 1
+            continue
+        # error estimate
+        for i in range(ny):
+            ynew[i] = y[i] + Z[2, i]
+            scale[i] = atol + max(abs(y[i]), abs(ynew[i])) * rtol
+        for i in range(ny):
+            err[i] = f0[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
+        _lu_solve(LUr, piv_r, err)
+        en = _norm(err, scale)
+        if en > 1.0 and (n_steps == 0 or rejected_last):
+            for i in range(ny):
+                ys[i] = y[i] + err[i]
+            st = rhs(t, ys, fs, ctx, work)
+            stats[2] += 1
+            if st == 0:
+                for i in range(ny):
+                    err[i] = fs[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
+                _lu_solve(LUr, piv_r, err)
+                en = _norm(err, scale)
+        safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
+        if not math.isfinite(en):
+            h *= 0.25
+            lu_h = -1.0
+            have_prev = False
+            rejected_last = True
+            stats[1] += 1
+            continue
+        if en > 1.0:
+            fac = max(_MIN_FACTOR, safety * en ** -0.25)
+            h *= fac
+            lu_h = -1.0
+            have_prev = False
+            rejected_last = True
+            stats[1] += 1
+            continue
+        rejected_last = False
+        # accepted: dense output for the samples in (t, t + h]
+        t_new = t + h
+        while i_out < t_out.shape[0] and t_out[i_out] <= t_new + 1e-12 * max(1.0, abs(t_new)):
+            tau = (t_out[i_out] - t) / h
+            for i in range(ny):
+                Y_out[i_out, i] = y[i] + _dense(tau, c1, c2, Z, i)
+            i_out += 1
+        for i in range(ny):
+            y[i] = ynew[i]
+        t = t_new
+        n_steps += 1
+        stats[0] += 1
+        for k in range(3):
+            for i in range(ny):
+                Zprev[k, i] = Z[k, i]
+        have_prev = True
+        h_prev = h
+        st = rhs(t, y, f0, ctx, work)
+        stats[2] += 1
+        if st != 0:
+            stats[5] = t
+            return st, i_out, h
+        if en == 0.0:
+            fac = _MAX_FACTOR
+        else:
+            fac = min(_MAX_FACTOR, safety * en ** -0.25)
+        h_next = min(h * fac, max_step)
+        recompute = n_iter > 2 and rate > 1e-3
+        if recompute:
+            st = _counted_jacobian(t, y, f0, ctx, work, J, n_x, stats)
+            if st != 0:
+                stats[5] = t
+                return st, i_out, h
+            current_jac = True
+            lu_h = -1.0
+        else:
+            current_jac = False
+        # keep the factorisation when the step barely changes (Hairer: 1 <= ratio < 1.2)
+        if not recompute and 1.0 <= h_next / h < 1.2:
+            h_next = h
+        h = h_next
+        stats[5] = t
+    return 0, i_out, h

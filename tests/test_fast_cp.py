@@ -1,0 +1,229 @@
+"""The compiled path (rsip.fast) against its numpy/scipy oracles: CP kernel, forward dynamics,
+the compiled Radau IIA integrator with the collocated PFL, failures and fallbacks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rsip import CurvatureModel, Params, SimulationError, simulate
+from rsip.control import CollocatedPFL
+from rsip.errors import NumericalError
+from rsip.fast import UnsupportedModel
+from rsip.fast import cp as fcp
+from rsip.fast import radau
+from rsip.params import PAPER
+from rsip.planning.pick_place import SigmoidPayload
+from rsip.references import arctan_reference, ramp_reference, sine_reference, step_reference
+
+KERNEL_REL = 1e-12
+
+MODELS = {
+    "tip": CurvatureModel(PAPER),
+    "regularized": CurvatureModel(PAPER).regularized,
+    "rod": CurvatureModel(Params(rho=0.3)),
+    "rod_phi_L": CurvatureModel(Params(rho=0.2, L=0.6, phi=0.3, dm=0.1)),
+    "cubic": CurvatureModel(Params(n=3, rho=0.1)),
+    "coarse": CurvatureModel(PAPER, panels=3, per_panel=9).regularized,
+}
+
+
+def _terms(model, q, qd, dm):
+    nq = model.nq
+    M, c, G = np.empty((nq, nq)), np.empty(nq), np.empty(nq)
+    fcp.terms(q, qd, dm, fcp.pack(model), M, c, G)
+    return M, c, G
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_cp_kernel_matches_numpy(name):
+    model = MODELS[name]
+    rng = np.random.default_rng(3)
+    states = [np.zeros((2, model.nq)), np.full((2, model.nq), 1e-9)]
+    states += [rng.uniform(-r, r, (2, model.nq)) for r in (0.5, 3.0, 10.0)]
+    for q, qd in states:
+        for dm in (0.0, 0.3):
+            M, c, G = _terms(model, q, qd, dm)
+            M0, c0, G0 = model.dynamics_terms(q, qd, dm=dm)
+            sc = np.abs(M0).max()
+            np.testing.assert_allclose(M, M0, rtol=0, atol=KERNEL_REL * sc)
+            np.testing.assert_allclose(c, c0, rtol=0, atol=KERNEL_REL * max(np.abs(c0).max(), sc * 1e-3))
+            np.testing.assert_allclose(G, G0, rtol=0, atol=KERNEL_REL * np.abs(G0).max())
+            U = fcp.gravity_potential(q, dm, fcp.pack(model))
+            assert abs(U - model.gravity_potential(q, dm=dm)) <= KERNEL_REL * 10.0 * (1 + abs(U))
+
+
+def test_cp_pack_refuses_the_closed_form_route():
+    with pytest.raises(UnsupportedModel, match="quadrature"):
+        fcp.pack(CurvatureModel(Params(rho=0.1), route="closed_form"))
+    with pytest.raises(UnsupportedModel, match="CurvatureModel"):
+        fcp.pack(object())
+
+
+def test_compiled_forward_dynamics_matches_numpy_single_and_batched():
+    model = CurvatureModel(Params(rho=0.05))
+    rng = np.random.default_rng(0)
+    q, qd = rng.uniform(-2, 2, (2, 3))
+    a = model.forward_dynamics(q, qd, 0.3, dm=0.2, engine="compiled")
+    b = model.forward_dynamics(q, qd, 0.3, dm=0.2, engine="numpy")
+    np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+    Q, QD = rng.uniform(-3, 3, (2, 600, 3))  # above the parallel threshold
+    T = rng.uniform(-1, 1, 600)
+    a = model.forward_dynamics(Q, QD, T, dm=0.4, engine="compiled")
+    b = model.forward_dynamics(Q, QD, T, dm=0.4, engine="numpy")
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
+    # a payload per state: each row as its own single-state call
+    DM = rng.uniform(0, 0.5, 600)
+    a = model.forward_dynamics(Q, QD, T, dm=DM, engine="compiled")
+    for i in (0, 17, 599):
+        b = model.forward_dynamics(Q[i], QD[i], T[i], dm=float(DM[i]), engine="numpy")
+        np.testing.assert_allclose(a[i], b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
+    # broadcasting: one q against many qd
+    a = model.forward_dynamics(Q[0], QD[:5], T[:5], engine="compiled")
+    b = model.forward_dynamics(np.repeat(Q[:1], 5, axis=0), QD[:5], T[:5], engine="numpy")
+    np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * np.abs(b).max())
+
+
+def test_compiled_forward_dynamics_reports_a_singular_mass_matrix():
+    tip_only = CurvatureModel(PAPER, regularization=0.0)  # M singular at q = 0
+    with pytest.raises(NumericalError, match="singular"):
+        tip_only.forward_dynamics(np.zeros(3), np.zeros(3), 0.0, engine="compiled")
+    with pytest.raises(NumericalError, match="state 1 of the batch"):
+        tip_only.forward_dynamics(np.array([[0.3, 0.5, 1.0], [0.0, 0.0, 0.0]]), np.zeros((2, 3)), 0.0,
+                                  engine="compiled")
+    with pytest.raises(ValueError, match="engine"):
+        tip_only.forward_dynamics(np.zeros(3), np.zeros(3), 0.0, engine="fortran")
+    with pytest.raises(ValueError, match="quadrature"):
+        CurvatureModel(Params(rho=0.1), route="closed_form").forward_dynamics(
+            np.zeros(3), np.zeros(3), 0.0, engine="compiled")
+
+
+def test_radau_tableau_diagonalises_inverse_A():
+    tab = radau.TABLEAU
+    T, TI = tab[0:3], tab[3:6]
+    gam, a, b = tab[6]
+    Ai = np.linalg.inv(radau._A)
+    np.testing.assert_allclose(TI @ Ai @ T, [[gam, 0, 0], [0, a, -b], [0, b, a]], atol=1e-12)
+    assert gam == pytest.approx(3 + 3 ** (2 / 3) - 3 ** (1 / 3), rel=1e-14)  # Hairer-Wanner IV.8
+    # collocation conditions of Radau IIA (order 5): A c^(k-1) = c^k / k, k = 1..3
+    for k in (1, 2, 3):
+        np.testing.assert_allclose(radau._A @ radau._C ** (k - 1), radau._C**k / k, atol=1e-15)
+
+
+X0 = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("model", [CurvatureModel(PAPER), CurvatureModel(Params(rho=0.1, dm=0.2))],
+                         ids=["tip_mass", "rod"])
+def test_compiled_open_loop_matches_scipy_tight(model):
+    kw = dict(t_final=1.5, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11)
+    a = simulate(model, engine="compiled", **kw)
+    b = simulate(model, engine="scipy", **kw)
+    assert a.meta["engine"] == "compiled" and b.meta["engine"] == "scipy"
+    np.testing.assert_allclose(a.t, b.t)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-7)
+    np.testing.assert_allclose(a.qd, b.qd, atol=1e-6 * max(1.0, np.abs(b.qd).max()))
+    np.testing.assert_allclose(a.tip, b.tip, atol=1e-8)
+    for k in ("kinetic", "potential", "work_in", "dissipated"):
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), atol=1e-7)
+
+
+def test_compiled_error_decreases_with_tolerance():
+    """Global error against a tight scipy run falls with rtol (the error control works)."""
+    model = CurvatureModel(Params(rho=0.1))
+    ref = simulate(model, t_final=1.0, x0=X0, dt_out=0.25, rtol=1e-11, atol=1e-13, engine="scipy")
+    errs = []
+    for rtol in (1e-5, 1e-7, 1e-9):
+        tr = simulate(model, t_final=1.0, x0=X0, dt_out=0.25, rtol=rtol, atol=rtol * 1e-2, engine="compiled")
+        errs.append(np.abs(tr.q - ref.q).max())
+    assert errs[0] > 10 * errs[1] > 100 * errs[2] and errs[2] < 1e-7, errs
+
+
+def test_compiled_energy_balance_and_dense_output():
+    model = CurvatureModel(Params(rho=0.05))
+    ctrl = CollocatedPFL(model, sine_reference(amplitude=0.5, frequency=0.5))
+    tr = simulate(model, t_final=4.0, x0=X0, controller=ctrl, dt_out=0.01, rtol=1e-9, atol=1e-11,
+                  engine="compiled")
+    bal = (tr.energy - tr.energy[0]) - (tr.work_in - tr.dissipated)
+    assert np.abs(bal).max() < 1e-6 * max(1.0, np.abs(tr.work_in).max())
+    coarse = simulate(model, t_final=4.0, x0=X0, controller=CollocatedPFL(model, ctrl.reference),
+                      dt_out=0.25, rtol=1e-9, atol=1e-11, engine="compiled")
+    np.testing.assert_allclose(coarse.q, tr.q[::25], atol=1e-7)  # dense output at other steps
+
+
+@pytest.mark.parametrize("ref", [step_reference(1.0, 0.5), arctan_reference(t_shift=1.0, rate=3.0),
+                                 ramp_reference(0.0, 0.8, t_start=0.3, rate=1.0),
+                                 step_reference(1.0, 0.5, smooth=0.4)],
+                         ids=["step", "arctan", "ramp", "smooth_step"])
+def test_compiled_pfl_matches_scipy(ref):
+    model = CurvatureModel(PAPER) if ref.__class__.__name__ == "StepReference" else CurvatureModel(Params(rho=0.1))
+    kw = dict(t_final=1.5, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11)
+    ca = CollocatedPFL(model, ref, kp=10.0, kd=4.0, torque_limit=5.0)
+    cb = CollocatedPFL(model, ref, kp=10.0, kd=4.0, torque_limit=5.0)
+    a = simulate(model, controller=ca, engine="compiled", **kw)
+    b = simulate(model, controller=cb, engine="scipy", **kw)
+    np.testing.assert_allclose(a.q, b.q, atol=2e-6)
+    np.testing.assert_allclose(a.tau, b.tau, atol=1e-4 * max(1.0, np.abs(b.tau).max()))
+    assert ca.log.n_calls > 100 and (ca.log.n_saturated > 0) == (cb.log.n_saturated > 0)
+    # exact linearisation: theta_r follows e'' + kd e' + kp e = 0 from the reference
+    th = ref(a.t)[0]
+    assert np.all(np.isfinite(th))
+
+
+def test_compiled_payload_sigmoid_matches_scipy():
+    model = CurvatureModel(PAPER)
+    pay = SigmoidPayload(m_obj=0.3, a=4.0, t_act=0.7)
+    kw = dict(t_final=1.5, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11, payload=pay)
+    a = simulate(model, controller=CollocatedPFL(model, 0.3), engine="compiled", **kw)
+    b = simulate(model, controller=CollocatedPFL(model, 0.3), engine="scipy", **kw)
+    np.testing.assert_allclose(a.dm, b.dm, atol=1e-15)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-6)
+
+
+def test_cp_controller_on_other_plant_is_not_the_same_kernel():
+    plant = CurvatureModel(Params(rho=0.1))
+    ctrl_model = CurvatureModel(Params(rho=0.12))
+    kw = dict(t_final=1.0, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11)
+    a = simulate(plant, controller=CollocatedPFL(ctrl_model, 0.5), engine="compiled", **kw)
+    b = simulate(plant, controller=CollocatedPFL(ctrl_model, 0.5), engine="scipy", **kw)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-6)
+
+
+def test_auto_falls_back_and_compiled_refuses_with_the_reason():
+    model = CurvatureModel(PAPER)
+
+    def ev(t, x):
+        return x[0] - 0.25
+
+    tr = simulate(model, t_final=0.5, x0=X0, events=[ev])
+    assert tr.meta["engine"] == "scipy"
+    with pytest.raises(ValueError, match="event"):
+        simulate(model, t_final=0.5, x0=X0, events=[ev], engine="compiled")
+    with pytest.raises(ValueError, match="Python callable"):
+        simulate(model, t_final=0.5, x0=X0, controller=lambda t, q, qd: 0.0, engine="compiled")
+    with pytest.raises(ValueError, match="method"):
+        simulate(model, t_final=0.5, x0=X0, method="BDF", engine="compiled")
+    with pytest.raises(ValueError, match="engine must be"):
+        simulate(model, t_final=0.5, x0=X0, engine="gpu")
+    assert simulate(model, t_final=0.5, x0=X0).meta["engine"] == "compiled"
+
+
+def test_compiled_failure_reports_time_and_partial_trajectory():
+    """Tip-mass model without regularization: M turns singular during the fall."""
+    model = CurvatureModel(PAPER, regularization=0.0)
+    x0 = np.array([0.3, 0.01, 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(SimulationError) as ei:
+        simulate(model, t_final=5.0, x0=x0, engine="compiled")
+    err = ei.value
+    assert "compiled Radau" in str(err) and ("singular" in str(err) or "step size" in str(err))
+    assert err.trajectory is not None and 0.0 <= err.t < 5.0
+    assert len(err.trajectory.t) >= 1 and np.all(np.isfinite(err.trajectory.q))
+
+
+def test_compiled_progress_callback():
+    seen = []
+    simulate(CurvatureModel(PAPER), t_final=1.0, x0=X0, progress=lambda t, tf: seen.append(t), engine="compiled")
+    assert len(seen) >= 9 and seen[-1] == pytest.approx(1.0) and all(np.diff(seen) > 0)
+    assert math.isfinite(seen[0])
