@@ -42,7 +42,7 @@ __all__ = ["rhs", "control", "model_terms", "model_potential", "SINGULAR_RCOND"]
 SINGULAR_RCOND = 1e-13  # as rsip.models.base.SINGULAR_RCOND
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def model_terms(kind, q, qd, dm, data, M, c, G):
     if kind == 0:
         _cp.terms(q, qd, dm, data, M, c, G)
@@ -50,14 +50,14 @@ def model_terms(kind, q, qd, dm, data, M, c, G):
         _sp.terms(q, qd, dm, data, M, c, G)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def model_potential(kind, q, dm, data):
     if kind == 0:
         return _cp.gravity_potential(q, dm, data)
     return _sp.gravity_potential(q, dm, data)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def payload(cf, t):
     """Tip payload ``dm(t)`` [kg]."""
     if cf[5] == 0.0:
@@ -69,7 +69,7 @@ def payload(cf, t):
     return cf[7] * e / (1.0 + e)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def reference(kind, par, t):
     """``(th, thd, thdd)`` of :mod:`rsip.references` (same formulas)."""
     if kind == 0:
@@ -106,7 +106,7 @@ def reference(kind, par, t):
     return th, thd, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _sym_eig(A, w, V):
     """Eigenvalues ascending ``w`` and vectors (columns of ``V``) of a small symmetric matrix."""
     n = A.shape[0]
@@ -132,7 +132,7 @@ def _sym_eig(A, w, V):
                 V[i, j] = vv[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _log_time(log_times, log_counts, j, t):
     n = log_counts[j]
     if n < log_times.shape[1] and (n == 0 or log_times[j, n - 1] != t):
@@ -140,7 +140,7 @@ def _log_time(log_times, log_counts, j, t):
         log_counts[j] = n + 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def control(t, q, qd, dm, ctx, work, record):
     """Base torque of the collocated PFL (eq. 44-45) at one state; logs when ``record``."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
@@ -202,7 +202,7 @@ def control(t, q, qd, dm, ctx, work, record):
     return tau
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rhs(t, y, dy, ctx, work):
     """``dy = f(t, y)`` of the closed loop; returns a status code (0 ok)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
@@ -244,7 +244,7 @@ def rhs(t, y, dy, ctx, work):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _chol_solve(M, dy, nq):
     """Solve ``M x = dy[nq:2nq]`` in place by Cholesky (``M`` is overwritten), with the
     ``rsip.models.base.solve_spd`` checks: not positive definite or ``rcond < 1e-13`` -> 3."""
@@ -282,17 +282,25 @@ def _chol_solve(M, dy, nq):
 
 
 @njit(cache=True)
-def post(t_out, Y, n, ctx, work, tau_out, kin, pot):
-    """Input, kinetic and potential energy at the first ``n`` samples (no controller logging)."""
+def post(t_out, Y, n, ctx, work, tau_out, kin, pot, tip):
+    """Input, kinetic and potential energy (and, for CP, the tip ``(n, 2)``; NaN otherwise) at the
+    first ``n`` samples (no controller logging)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
     nq = kinds[5]
     Kp = mats[0]
+    extra = np.empty(3)
     for s in range(n):
         q = Y[s, 0:nq].copy()
         qd = Y[s, nq:2 * nq].copy()
         dm = payload(cf, t_out[s])
-        model_terms(kinds[0], q, qd, dm, plant_data, Mp, cp, Gp)
+        if kinds[0] == 0:
+            _cp.terms_extra(q, qd, dm, plant_data, Mp, cp, Gp, extra)
+        else:
+            _sp.terms(q, qd, dm, plant_data, Mp, cp, Gp)
+            extra[0] = _sp.gravity_potential(q, dm, plant_data)
+            extra[1] = math.nan
+            extra[2] = math.nan
         tau_out[s] = control(t_out[s], q, qd, dm, ctx, work, False)
         e = 0.0
         u = 0.0
@@ -301,7 +309,9 @@ def post(t_out, Y, n, ctx, work, tau_out, kin, pot):
                 e += qd[i] * Mp[i, j] * qd[j]
                 u += q[i] * Kp[i, j] * q[j]
         kin[s] = 0.5 * e
-        pot[s] = model_potential(kinds[0], q, dm, plant_data) + 0.5 * u
+        pot[s] = extra[0] + 0.5 * u
+        tip[s, 0] = extra[1]
+        tip[s, 1] = extra[2]
 
 
 @njit(cache=True)

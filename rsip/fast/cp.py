@@ -50,7 +50,7 @@ def pack(model) -> tuple:
     return (F, I, PhiT, w, Q, ends, wr, rod_rot)
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def _node_trig(q, qd, PhiT, al, om, co, si):
     """Node angles ``alpha_k = Phi_k . q`` (eq. 2), rates ``om_k = Phi_k . qd`` and
     ``cos, sin(alpha_k)``; loops laid out so that LLVM vectorises them."""
@@ -78,6 +78,19 @@ def _node_trig(q, qd, PhiT, al, om, co, si):
 
 @njit(cache=True)
 def terms(q, qd, dm, data, M, c, G):
+    _terms_impl(q, qd, dm, data, M, c, G, np.empty(0))
+
+
+@njit(cache=True)
+def terms_extra(q, qd, dm, data, M, c, G, extra):
+    """:func:`terms` plus ``extra = [U_g, tip_x, tip_y]`` from the same integrals (for sampling)."""
+    _terms_impl(q, qd, dm, data, M, c, G, extra)
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _terms_impl(q, qd, dm, data, M, c, G, extra):
+    want = extra.shape[0] > 0
+    u = 0.0
     F, I, PhiT, w2, Q, ends, wr2, rod_rot = data
     L, g, phi, Dth, m, rho, reg = F[0], F[1], F[2], F[3], F[4], F[5], F[6]
     nq, P, N = I[0], I[1], I[2]
@@ -131,10 +144,22 @@ def terms(q, qd, dm, data, M, c, G):
                     M[i, j] += mu * (Jx[i] * Jx[j] + Jy[i] * Jy[j] + rot * ai * ends[e, j])
                 c[i] += mu * (Jx[i] * jdx + Jy[i] * jdy)
                 G[i] += g * mu * (Jx[i] * gx + Jy[i] * gy)
-    if rho > 0.0:
-        # the rod needs cos/sin again (co/si now hold the weighted values)
+            if want:  # point positions L [-As_0, Ac_0] (Phi_0 = 1)
+                u += L * mu * (gy * Ac[0] - gx * As[0])
+    if want:
+        extra[1] = -L * As[0]
+        extra[2] = L * Ac[0]
+    if rho > 0.0 or want:
+        # the rod and U_g need cos/sin again (co/si now hold the weighted values)
         _node_trig(q, qd, PhiT, al, om, co, si)
+    if rho > 0.0:
         _rod_terms(q, qd, PhiT, w, Q, wr2[0], rod_rot, al, om, co, si, L, g, phi, rho * L, rot, K, nq, M, c, G)
+        if want:
+            wr = wr2[0]
+            for k in range(K):
+                u += rho * L * L * (co[k] * gy - si[k] * gx) * wr[k]  # cos(alpha + phi)
+    if want:
+        extra[0] = g * u
     for i in range(nq):
         for j in range(i):
             M[i, j] = M[j, i]

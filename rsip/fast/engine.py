@@ -212,13 +212,14 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
 
 def _trajectory(model, plan, ctx, work, t, Y, Trajectory):
     nq, n = plan["nq"], len(t)
-    tau0, kin, pot = np.zeros(n), np.zeros(n), np.zeros(n)
+    tau0, kin, pot, tip = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2))
     if n:
-        closed_loop.post(t, Y, n, ctx, work, tau0, kin, pot)
+        closed_loop.post(t, Y, n, ctx, work, tau0, kin, pot, tip)
     tau = np.zeros((n, plan["nu"]))
     tau[:, 0] = tau0
     q, qd = Y[:, :nq].copy(), Y[:, nq:2 * nq].copy()
-    tip = model.tip_position(q) if n else np.zeros((0, 2))
+    if n and plan["kinds"][0] != 0:  # the SP kernel has no tip output: numpy
+        tip = model.tip_position(q)
     cf = plan["cf"]
     if cf[5] == 0.0:
         dm = np.full(n, cf[6])
