@@ -227,3 +227,26 @@ def test_compiled_progress_callback():
     simulate(CurvatureModel(PAPER), t_final=1.0, x0=X0, progress=lambda t, tf: seen.append(t), engine="compiled")
     assert len(seen) >= 9 and seen[-1] == pytest.approx(1.0) and all(np.diff(seen) > 0)
     assert math.isfinite(seen[0])
+
+
+def test_batch_major_cp_kernel_matches_per_state_kernel():
+    """The blocked batch kernel (rho = 0) against the per-state kernel, ragged last block."""
+    from rsip.fast import closed_loop
+
+    dyn = CurvatureModel(Params(dm=0.1, phi=0.2)).regularized
+    rng = np.random.default_rng(5)
+    n = 1000 + 7
+    Q, QD = rng.uniform(-4, 4, (2, n, 3))
+    T = rng.normal(size=(n, 1))
+    DM = rng.uniform(0, 0.4, n)
+    dyn.forward_dynamics(Q[:2], QD[:2], T[:2, 0])  # builds the packed constants
+    kind, data, A, K, D = dyn._fast_consts
+    a, b = np.empty((n, 3)), np.empty((n, 3))
+    assert fcp.forward_batch_blocks(data, Q, QD, T, DM, A, K, D, a) == -1
+    assert closed_loop.forward_batch(kind, data, Q, QD, T, DM, A, K, D, b) == -1
+    np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * np.abs(b).max())
+    tip = CurvatureModel(PAPER, regularization=0.0)
+    Q[500] = 0.0
+    tip.forward_dynamics(Q[:2], QD[:2], T[:2, 0])
+    kind, data, A, K, D = tip._fast_consts
+    assert fcp.forward_batch_blocks(data, Q, QD, T, DM, A, K, D, a) == 500  # singular M at q = 0

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from rsip.fast import UnsupportedModel
 from rsip.fast.mathx import FASTMATH, SINCOS_MAX, sincos
@@ -241,3 +241,166 @@ def gravity_potential(q, dm, data):
     if rho > 0.0:
         u += rho * L * L * rod
     return g * u
+
+
+_BLOCK = 32  # states per block of the batch-major kernel
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _block_forward(data, Qm, QDm, T, DM, A, K, D, out, fail, b0, nb):
+    """Forward dynamics (eq. 9) of the states ``b0 .. b0 + nb`` with the batch index innermost,
+    so that the node loops vectorise across states (lumped masses only: ``rho = 0``)."""
+    F, I, PhiT, w2, Q, ends, wr2, rod_rot = data
+    L, g, phi, Dth, m, rho, reg = F[0], F[1], F[2], F[3], F[4], F[5], F[6]
+    nq, P, N = I[0], I[1], I[2]
+    nu = A.shape[1]
+    w = w2[0]
+    rot = Dth * Dth / 12.0
+    gx, gy = math.sin(phi), math.cos(phi)
+    B = _BLOCK
+    q = np.empty((nq, B))
+    qd = np.empty((nq, B))
+    for i in range(nq):
+        for b in range(B):
+            bb = b0 + min(b, nb - 1)
+            q[i, b] = Qm[bb, i]
+            qd[i, b] = QDm[bb, i]
+    al = np.empty(B)
+    om = np.empty(B)
+    sn = np.empty(B)
+    cs = np.empty(B)
+    Ac = np.zeros((nq, B))
+    As = np.zeros((nq, B))
+    bc = np.zeros(B)
+    bs = np.zeros(B)
+    Mb = np.zeros((nq, nq, B))
+    cb = np.zeros((nq, B))
+    Gb = np.zeros((nq, B))
+    mt = np.empty(B)
+    for b in range(B):
+        mt[b] = m + DM[b0 + min(b, nb - 1)]
+    for pnl in range(P):
+        for k in range(pnl * N, (pnl + 1) * N):
+            for b in range(B):
+                al[b] = PhiT[0, k] * q[0, b]
+                om[b] = PhiT[0, k] * qd[0, b]
+            for i in range(1, nq):
+                pik = PhiT[i, k]
+                for b in range(B):
+                    al[b] += pik * q[i, b]
+                    om[b] += pik * qd[i, b]
+            big = False
+            for b in range(B):
+                big = big or abs(al[b]) > SINCOS_MAX
+            if big:
+                for b in range(B):
+                    sn[b] = math.sin(al[b])
+                    cs[b] = math.cos(al[b])
+            else:
+                for b in range(B):
+                    sn[b], cs[b] = sincos(al[b])
+            wk = w[k]
+            for b in range(B):
+                wc = wk * cs[b]
+                ws = wk * sn[b]
+                o2 = om[b] * om[b]
+                bc[b] += wc * o2
+                bs[b] += ws * o2
+                cs[b] = wc
+                sn[b] = ws
+            for i in range(nq):
+                pik = PhiT[i, k]
+                for b in range(B):
+                    Ac[i, b] += cs[b] * pik
+                    As[i, b] += sn[b] * pik
+        if reg > 0.0 or pnl == P - 1:
+            e = pnl if reg > 0.0 else P - 1
+            mu0 = reg * L / P
+            for i in range(nq):
+                ai = ends[e, i]
+                for j in range(i, nq):
+                    aij = rot * ai * ends[e, j]
+                    for b in range(B):
+                        mu = mu0 + (mt[b] if pnl == P - 1 else 0.0)
+                        Mb[i, j, b] += mu * (L * L * (Ac[i, b] * Ac[j, b] + As[i, b] * As[j, b]) + aij)
+                for b in range(B):
+                    mu = mu0 + (mt[b] if pnl == P - 1 else 0.0)
+                    # J = -L [Ac; As], Jdot qd = L [bs, -bc]
+                    cb[i, b] += mu * L * L * (-Ac[i, b] * bs[b] + As[i, b] * bc[b])
+                    Gb[i, b] -= g * mu * L * (Ac[i, b] * gx + As[i, b] * gy)
+    # right-hand side and a Cholesky solve per state, the batch index innermost
+    f = np.empty((nq, B))
+    for i in range(nq):
+        for b in range(B):
+            f[i, b] = -cb[i, b] - Gb[i, b]
+        for j in range(nu):
+            aij = A[i, j]
+            if aij != 0.0:
+                for b in range(B):
+                    f[i, b] += aij * T[b0 + min(b, nb - 1), j]
+        for j in range(nq):
+            kij = K[i, j]
+            dij = D[i, j]
+            for b in range(B):
+                f[i, b] -= kij * q[j, b] + dij * qd[j, b]
+    for i in range(nq):
+        for j in range(i):
+            for b in range(B):
+                Mb[i, j, b] = Mb[j, i, b]
+    Lc = np.zeros((nq, nq, B))
+    ok = np.ones(B, dtype=np.bool_)
+    for j in range(nq):
+        for b in range(B):
+            s = Mb[j, j, b]
+            for k in range(j):
+                s -= Lc[j, k, b] * Lc[j, k, b]
+            ok[b] = ok[b] and s > 0.0
+            Lc[j, j, b] = math.sqrt(s) if s > 0.0 else 1.0
+        for i in range(j + 1, nq):
+            for b in range(B):
+                s = Mb[i, j, b]
+                for k in range(j):
+                    s -= Lc[i, k, b] * Lc[j, k, b]
+                Lc[i, j, b] = s / Lc[j, j, b]
+    for b in range(B):
+        dmin = Lc[0, 0, b]
+        dmax = Lc[0, 0, b]
+        for j in range(1, nq):
+            dmin = min(dmin, Lc[j, j, b])
+            dmax = max(dmax, Lc[j, j, b])
+        ok[b] = ok[b] and (dmin / dmax) ** 2 > 1e-13
+    for i in range(nq):
+        for b in range(B):
+            s = f[i, b]
+            for k in range(i):
+                s -= Lc[i, k, b] * f[k, b]
+            f[i, b] = s / Lc[i, i, b]
+    for i in range(nq - 1, -1, -1):
+        for b in range(B):
+            s = f[i, b]
+            for k in range(i + 1, nq):
+                s -= Lc[k, i, b] * f[k, b]
+            f[i, b] = s / Lc[i, i, b]
+    for b in range(nb):
+        good = ok[b]
+        for i in range(nq):
+            out[b0 + b, i] = f[i, b]
+            good = good and math.isfinite(f[i, b])
+        if not good:
+            fail[b0 + b] = 1
+
+
+@njit(cache=True, parallel=True)
+def forward_batch_blocks(data, Qm, QDm, T, DM, A, K, D, out):
+    """Compiled forward dynamics of a batch (``rho = 0`` models) in blocks of 32 states over all
+    cores; returns the first failing row or -1 (see :func:`rsip.fast.closed_loop.forward_batch`)."""
+    n = Qm.shape[0]
+    nblk = (n + _BLOCK - 1) // _BLOCK
+    fail = np.zeros(n, dtype=np.int64)
+    for blk in prange(nblk):
+        b0 = blk * _BLOCK
+        _block_forward(data, Qm, QDm, T, DM, A, K, D, out, fail, b0, min(_BLOCK, n - b0))
+    for s in range(n):
+        if fail[s]:
+            return s
+    return -1

@@ -298,8 +298,14 @@ def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
     dmv = dyn._dm(dm)
     DM = np.broadcast_to(np.asarray(dmv, dtype=float), lead).reshape(n)
     out = np.empty((n, nq))
-    fn = closed_loop.forward_batch_parallel if n >= _PARALLEL_MIN else closed_loop.forward_batch
-    bad = fn(kind, data, Qb, QDb, np.ascontiguousarray(T), np.ascontiguousarray(DM), A, K, D, out)
+    T, DM = np.ascontiguousarray(T), np.ascontiguousarray(DM)
+    if kind == 0 and data[0][5] == 0.0 and n >= _PARALLEL_MIN:  # CP, lumped masses: batch-major blocks
+        from rsip.fast import cp
+
+        bad = cp.forward_batch_blocks(data, Qb, QDb, T, DM, A, K, D, out)
+    else:
+        fn = closed_loop.forward_batch_parallel if n >= _PARALLEL_MIN else closed_loop.forward_batch
+        bad = fn(kind, data, Qb, QDb, T, DM, A, K, D, out)
     if bad >= 0:
         raise NumericalError("mass matrix is not positive definite or numerically singular (rcond < 1e-13), "
                              "or the accelerations are not finite; use the model's regularization or a rod "
