@@ -46,17 +46,18 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+from numba import njit
 
 from rsip.fast import UnsupportedModel
+from rsip.fast.mathx import FASTMATH, SINCOS_MAX, sincos
 
 __all__ = ["gravity_potential", "pack", "terms"]
 
-HEADER = 9
+HEADER = 10
+LANES = 16  # partial sums per reduction (a run-time value in I, so that LLVM vectorises rather than unrolls)
 PHI_SERIES_THRESHOLD = 1.0
 PHI_TERMS = 10
-U_RESET = 32  # steps between direct evaluations of the section angle's cos / sin
 
 
 def _phi3_series() -> np.ndarray:
@@ -155,22 +156,32 @@ def pack(model) -> tuple:
         v = max(i for i, x in enumerate(e) if x > 0)
         p = tuple(x - (i == v) for i, x in enumerate(e))
         parent[k], var[k] = mid[p], v
-    entries.sort(key=lambda t: (t[0], mid[t[1]], t[2], t[3]))
-    Ne = len(entries)
-    nval = sum(1 for t in entries if t[0] == 0)
-    et = np.array([t[0] for t in entries], np.int64)
-    em = np.array([mid[t[1]] for t in entries], np.int64)
-    ei = np.array([t[2] for t in entries], np.int64)
-    el = np.array([t[3] for t in entries], np.int64)
-    coef = np.array([t[4] for t in entries]).reshape(Ne, S)
+    # split into real rows: the real part feeds row 2 t, the imaginary part row 2 t + 1 of target t;
+    # all-zero rows dropped (bending-only models: every coefficient is real or imaginary)
+    rows = []
+    for t, e, i, l, c in entries:
+        for part, row in ((0, c.real), (1, c.imag)):
+            if np.any(row != 0.0):
+                rows.append((2 * t + part, mid[e], i, l, row))
+    rows.sort(key=lambda t: t[:4])
+    Ne = len(rows)
+    nt = 2 + nq
+    et = np.array([t[0] for t in rows], np.int64)
+    em = np.array([t[1] for t in rows], np.int64)
+    ei = np.array([t[2] for t in rows], np.int64)
+    el = np.array([t[3] for t in rows], np.int64)
+    coef = np.array([t[4] for t in rows], dtype=float).reshape(Ne, S)
+    tstart = np.searchsorted(et, np.arange(2 * nt + 1)).astype(np.int64)
+    nval = int(tstart[2])
     Km = mk.size
-    mstep = -np.ones(S, np.int64)
-    mstep[mk - 1] = np.arange(Km)
     tip = int(model._tip_pos)
-    header = [nq, S, r, Km, tip, Nm, Ne, nval, 2 + nq]
-    I = np.concatenate([np.array(header, np.int64), mstep, parent, var, et, em, ei, el])
+    header = [nq, S, r, Km, tip, Nm, Ne, nval, nt, LANES]
+    I = np.concatenate([np.array(header, np.int64), mk, parent, var, tstart, em, ei, el])
     g = np.asarray(model._gvec, dtype=float)
-    F = np.concatenate([[g[0], g[1], float(model.params.m)], np.asarray(model._mu0, dtype=float)])
+    mu0 = np.asarray(model._mu0, dtype=float)
+    # Mu_j: the mass (tip mass m + dm excepted) at the nodes beyond step j, i.e. mk > j
+    Mu = np.array([mu0[mk > j].sum() for j in range(S)], dtype=float)
+    F = np.concatenate([[g[0], g[1], float(model.params.m)], mu0, Mu])
 
     def c2(a):
         return np.ascontiguousarray(np.asarray(a, dtype=np.float64).reshape(np.shape(a)[0], -1))
@@ -180,15 +191,39 @@ def pack(model) -> tuple:
         np.ascontiguousarray(I, dtype=np.int64),
         c2(np.asarray(model._Zw1).T),
         c2(np.asarray(model._A_steps).T),
-        c2(coef.real),
-        c2(coef.imag),
+        c2(coef),
+        np.zeros((1, 1)),
         c2(model._Irot0),
         c2(model._Irot_tip),
     )
 
 
 # --- kernels -------------------------------------------------------------------------------------
-@numba.njit(cache=True)
+@njit(cache=True, inline="always")
+def _phi_series(x):
+    """``phi, phi', phi''`` of one step angle ``|x| <= PHI_SERIES_THRESHOLD`` (re, im of each) from the
+    series of ``phi_3``: ``phi_n = 1/n! + i x phi_{n+1}``, rearranged so that nothing cancels at
+    ``x -> 0``: ``phi = phi_1``, ``phi' = i/2 - x (phi_2 - phi_3)``,
+    ``phi'' = -(2 phi_3 + i x (phi_2 - 2 phi_3))``."""
+    C = _PHI3
+    n = C.shape[1]
+    z = x * x
+    sr = C[0, n - 1]
+    si = C[1, n - 1]
+    for k in range(n - 2, -1, -1):
+        sr = sr * z + C[0, k]
+        si = si * z + C[1, k]
+    si *= x
+    # f3 = sr + i si; f2 = 1/2 + i x f3; f1 = 1 + i x f2
+    f2r = 0.5 - x * si
+    f2i = x * sr
+    f1r = 1.0 - x * f2i
+    f1i = x * f2r
+    return (f1r, f1i, -x * (f2r - sr), 0.5 - x * (f2i - si),
+            -(2.0 * sr - x * (f2i - 2.0 * si)), -(2.0 * si + x * (f2r - 2.0 * sr)))
+
+
+@njit(cache=True)
 def _phi_closed(w):
     """``phi(w), phi'(w), phi''(w)`` and ``e^{iw}`` by the closed forms (``|w|`` not small)."""
     e = complex(math.cos(w), math.sin(w))
@@ -198,239 +233,374 @@ def _phi_closed(w):
     return p0, p1, p2, e
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
+def _phi_any(x):
+    """:func:`_phi_series` inside its range, the closed forms beyond (re, im of ``phi, phi', phi''``)."""
+    if abs(x) <= PHI_SERIES_THRESHOLD:
+        return _phi_series(x)
+    p0, p1, p2, _ = _phi_closed(x)
+    return p0.real, p0.imag, p1.real, p1.imag, p2.real, p2.imag
+
+
+@njit(cache=True)
 def _phi_rows(w, P):
     """``phi, phi', phi''`` and ``e^{iw}`` of every step angle ``w (S,)`` into the rows of ``P``
-    (re, im of each: rows 0..7), accurate to ~1e-16 including ``w = 0``.
+    (re, im of each: rows 0..7), accurate to ~1e-16 including ``w = 0``: :func:`_phi_series` for
+    ``|w| <= PHI_SERIES_THRESHOLD`` (``e^{iw} = 1 + i w phi``), the closed forms of
+    :func:`rsip.lie.se2_phi` beyond."""
+    for j in range(w.shape[0]):
+        x = w[j]
+        if abs(x) <= PHI_SERIES_THRESHOLD:
+            a, b, c, d, e, f = _phi_series(x)
+            P[0, j], P[1, j], P[2, j], P[3, j], P[4, j], P[5, j] = a, b, c, d, e, f
+            P[6, j] = 1.0 - x * b
+            P[7, j] = x * a
+        else:
+            a0, a1, a2, e = _phi_closed(x)
+            P[0, j], P[1, j] = a0.real, a0.imag
+            P[2, j], P[3, j] = a1.real, a1.imag
+            P[4, j], P[5, j] = a2.real, a2.imag
+            P[6, j], P[7, j] = e.real, e.imag
 
-    ``|w| <= PHI_SERIES_THRESHOLD``: ``phi_3 = sum (i w)^k / (k + 3)!`` by its series (a loop over
-    the steps that vectorises), then ``phi_n = 1/n! + i w phi_{n+1}`` and
-    ``phi_n' = i (phi_n - n phi_{n+1})`` rearranged so that nothing cancels at ``w -> 0``:
-    ``phi = phi_1``, ``phi' = i/2 - w (phi_2 - phi_3)``, ``phi'' = -(2 phi_3 + i w (phi_2 - 2 phi_3))``,
-    ``e^{iw} = 1 + i w phi_1``. Larger ``|w|``: the closed forms of :func:`rsip.lie.se2_phi`."""
-    S = w.shape[0]
-    C = _PHI3
-    n = C.shape[1]
-    p0r, p0i, p1r, p1i, p2r, p2i, er, ei = P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7]
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _poly(q, qd, I, Cr, R, nt, rx):
+    """Targets ``0..nt-1`` of the Magnus polynomials into their rows of ``R`` (``0, 1``: Omega_v;
+    ``2, 3``: ``qd^T H qd``; ``4 + i``, ``4 + nq + i``: ``d Omega_v / d q_i``; real, imaginary
+    part): ``out = sum_e coef[e] x_e`` over the row's entries, two entries per pass over the steps.
+    Row ``rx`` of ``R`` holds the monomials and entry weights (``Nm + Ne``). Rows are indexed in
+    place (no views, so no reference counting in the loops)."""
+    nq, S, Nm, Ne = I[0], I[1], I[5], I[6]
+    o_par = HEADER + I[3]
+    o_ts = o_par + 2 * Nm
+    o_em = o_ts + 2 * I[8] + 1
+    R[rx, 0] = 1.0
+    for k in range(1, Nm):
+        R[rx, k] = R[rx, I[o_par + k]] * q[I[o_par + Nm + k]]
+    for e in range(I[o_ts + 2 * nt]):
+        v = R[rx, I[o_em + e]]
+        i = I[o_em + Ne + e]
+        if i >= 0:
+            v *= qd[i] * qd[I[o_em + 2 * Ne + e]]
+        R[rx, Nm + e] = v
+    for t2 in range(2 * nt):
+        t = t2 >> 1
+        if t < 2:
+            rr = t2
+        else:
+            rr = 4 + (t - 2) + (nq if t2 & 1 else 0)
+        e = I[o_ts + t2]
+        e1 = I[o_ts + t2 + 1]
+        n = e1 - e
+        if n == 0:
+            for j in range(S):
+                R[rr, j] = 0.0
+            continue
+        if n % 2 == 1:
+            xa = R[rx, Nm + e]
+            for j in range(S):
+                R[rr, j] = Cr[e, j] * xa
+            e += 1
+        else:
+            xa, xb = R[rx, Nm + e], R[rx, Nm + e + 1]
+            for j in range(S):
+                R[rr, j] = Cr[e, j] * xa + Cr[e + 1, j] * xb
+            e += 2
+        while e < e1:
+            xa, xb = R[rx, Nm + e], R[rx, Nm + e + 1]
+            for j in range(S):
+                R[rr, j] += Cr[e, j] * xa + Cr[e + 1, j] * xb
+            e += 2
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _angles(q, qd, Zw, As, R, o, rates):
+    """Rows ``o``, ``o + 1``: step angles ``w = Zw q``, section angles ``a = pi/2 + A q``; with
+    ``rates`` also rows ``o + 2``, ``o + 3``: their rates ``wd``, ``ad``."""
+    nq, S = Zw.shape
+    q0 = q[0]
+    for j in range(S):
+        R[o, j] = Zw[0, j] * q0
+        R[o + 1, j] = As[0, j] * q0 + 0.5 * math.pi
+    if rates:
+        qd0 = qd[0]
+        for j in range(S):
+            R[o + 2, j] = Zw[0, j] * qd0
+            R[o + 3, j] = As[0, j] * qd0
+    for i in range(1, nq):
+        qi = q[i]
+        for j in range(S):
+            R[o, j] += Zw[i, j] * qi
+            R[o + 1, j] += As[i, j] * qi
+        if rates:
+            qdi = qd[i]
+            for j in range(S):
+                R[o + 2, j] += Zw[i, j] * qdi
+                R[o + 3, j] += As[i, j] * qdi
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _step(xr, xi, vr, vi, ar0, ai0, ar1, ai1, a2r, a2i, wdj, adj, zr_, zi_, hr_, hi_):
+    """Per-step coefficients of ``F_j = ca A_j + cb grad Omega_v + cc Zw_j`` (``ca = i u dp``,
+    ``cb = u phi``, ``cc = u Omega_v phi'``) and ``b = d^2 (u dp) / dt^2`` at ``qdd = 0``
+    (complex arithmetic written out in (re, im))."""
+    dpr = vr * ar0 - vi * ai0  # dp = Omega_v phi
+    dpi = vr * ai0 + vi * ar0
+    car = -(xr * dpi + xi * dpr)
+    cai = xr * dpr - xi * dpi
+    cbr = xr * ar0 - xi * ai0
+    cbi = xr * ai0 + xi * ar0
+    tr = vr * ar1 - vi * ai1  # Omega_v phi'
+    ti = vr * ai1 + vi * ar1
+    ccr = xr * tr - xi * ti
+    cci = xr * ti + xi * tr
+    # dpd = phi zvd + zv phi' wd;  ddq = phi zvhh + (2 phi' zvd + zv phi'' wd) wd
+    dr = ar0 * zr_ - ai0 * zi_ + tr * wdj
+    di = ar0 * zi_ + ai0 * zr_ + ti * wdj
+    sr = 2.0 * (ar1 * zr_ - ai1 * zi_) + (vr * a2r - vi * a2i) * wdj
+    si = 2.0 * (ar1 * zi_ + ai1 * zr_) + (vr * a2i + vi * a2r) * wdj
+    hr = ar0 * hr_ - ai0 * hi_ + sr * wdj
+    hi = ar0 * hi_ + ai0 * hr_ + si * wdj
+    # u (2 i ad dpd - ad^2 dp + ddq)
+    a2 = adj * adj
+    br = -2.0 * adj * di - a2 * dpr + hr
+    bi = 2.0 * adj * dr - a2 * dpi + hi
+    return car, cai, cbr, cbi, ccr, cci, xr * br - xi * bi, xr * bi + xi * br
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _wdot(Y, m, a, b, c, d, n, ra, V):
+    """``sum_k Y[m,k] (Y[a,k] Y[b,k] + Y[c,k] Y[d,k])``, ``k < n``: ``V`` partial sums in row
+    ``ra`` of ``Y`` (an element-wise inner loop, which LLVM vectorises), then their sum."""
+    for v in range(V):
+        Y[ra, v] = 0.0
+    nb = n // V
+    for bk in range(nb):
+        k0 = bk * V
+        for v in range(V):
+            k = k0 + v
+            Y[ra, v] += Y[m, k] * (Y[a, k] * Y[b, k] + Y[c, k] * Y[d, k])
+    s = 0.0
+    for v in range(V):
+        s += Y[ra, v]
+    for k in range(nb * V, n):
+        s += Y[m, k] * (Y[a, k] * Y[b, k] + Y[c, k] * Y[d, k])
+    return s
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _wlin(Y, m, a, b, ga, gb, n, ra, V):
+    """``sum_k Y[m,k] (ga Y[a,k] + gb Y[b,k])``, ``k < n``, as :func:`_wdot`."""
+    for v in range(V):
+        Y[ra, v] = 0.0
+    nb = n // V
+    for bk in range(nb):
+        k0 = bk * V
+        for v in range(V):
+            k = k0 + v
+            Y[ra, v] += Y[m, k] * (ga * Y[a, k] + gb * Y[b, k])
+    s = 0.0
+    for v in range(V):
+        s += Y[ra, v]
+    for k in range(nb * V, n):
+        s += Y[m, k] * (ga * Y[a, k] + gb * Y[b, k])
+    return s
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _prefix(R, r0, nr, Y, y0, I, o_ends, Km):
+    """Prefix sums of rows ``r0 .. r0+nr-1`` of ``R`` taken at the step ends ``I[o_ends + k]``
+    into the columns ``k`` of rows ``y0 .. y0+nr-1`` of ``Y``: eight, then four, then single rows
+    per pass (independent dependency chains)."""
+    r = 0
+    while r + 8 <= nr:
+        a = r0 + r
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
+        s4 = 0.0
+        s5 = 0.0
+        s6 = 0.0
+        s7 = 0.0
+        j = 0
+        for k in range(Km):
+            e = I[o_ends + k]
+            while j < e:
+                s0 += R[a, j]
+                s1 += R[a + 1, j]
+                s2 += R[a + 2, j]
+                s3 += R[a + 3, j]
+                s4 += R[a + 4, j]
+                s5 += R[a + 5, j]
+                s6 += R[a + 6, j]
+                s7 += R[a + 7, j]
+                j += 1
+            y = y0 + r
+            Y[y, k] = s0
+            Y[y + 1, k] = s1
+            Y[y + 2, k] = s2
+            Y[y + 3, k] = s3
+            Y[y + 4, k] = s4
+            Y[y + 5, k] = s5
+            Y[y + 6, k] = s6
+            Y[y + 7, k] = s7
+        r += 8
+    while r + 4 <= nr:
+        a = r0 + r
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
+        j = 0
+        for k in range(Km):
+            e = I[o_ends + k]
+            while j < e:
+                s0 += R[a, j]
+                s1 += R[a + 1, j]
+                s2 += R[a + 2, j]
+                s3 += R[a + 3, j]
+                j += 1
+            y = y0 + r
+            Y[y, k] = s0
+            Y[y + 1, k] = s1
+            Y[y + 2, k] = s2
+            Y[y + 3, k] = s3
+        r += 4
+    while r < nr:
+        a = r0 + r
+        s0 = 0.0
+        j = 0
+        for k in range(Km):
+            e = I[o_ends + k]
+            while j < e:
+                s0 += R[a, j]
+                j += 1
+            Y[y0 + r, k] = s0
+        r += 1
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def terms(q, qd, dm, data, M, c, G):
+    """Fill ``M (nq, nq)``, ``c = C(q, qd) qd (nq,)`` and ``G (nq,)`` for one state (the formulas
+    of ``StrainModel._se2_terms``: ``F_j = d(u_j dp_j)/dq``, ``Fdq_j = d^2(u_j dp_j)/dt^2`` at
+    ``qdd = 0``; ``J_k``, ``dJ_k/dt qd`` their prefix sums at the mass nodes)."""
+    F, I, Zw, As, Cr, _, Ir0, Irt = data
+    nq, S, Km, tip, Nm, Ne, nt = I[0], I[1], I[3], I[4], I[5], I[6], I[8]
+    nr = 2 * nq + 2  # prefix rows: Re F_i, Im F_i, Re b, Im b
+    NR = 16 + nr  # rows 0..3, the prefix rows, w, a, wd, ad, zd (2), ca, cb, cc (2 each)
+    # one scratch block: per-step rows, then (from row NR) J at the mass nodes and the masses
+    # (columns < Km <= S), then the monomials and entry weights (last row)
+    V = I[9]
+    R = np.empty((NR + nr + 3, max(S, Nm + Ne, V)))
+    _poly(q, qd, I, Cr, R, nt, NR + nr + 1)
+    o = 4 + nr
+    _angles(q, qd, Zw, As, R, o, True)
+    W, A, WD, AD, ZR, ZI = o, o + 1, o + 2, o + 3, o + 4, o + 5
+    o_ts = HEADER + Km + 2 * Nm  # row starts: grad i has entries iff ts[4 + 2 i] < ts[6 + 2 i]
+    for j in range(S):
+        R[ZR, j] = 0.0
+        R[ZI, j] = 0.0
+    for i in range(nq):  # d Omega_v / dt = grad . qd
+        if I[o_ts + 6 + 2 * i] > I[o_ts + 4 + 2 * i]:
+            qdi = qd[i]
+            for j in range(S):
+                R[ZR, j] += qdi * R[4 + i, j]
+                R[ZI, j] += qdi * R[4 + nq + i, j]
+    o += 6
+    CAR, CAI, CBR, CBI, CCR, CCI = o, o + 1, o + 2, o + 3, o + 4, o + 5
+    BR, BI = 4 + 2 * nq, 5 + 2 * nq
     big = False
     for j in range(S):
-        x = w[j]
-        z = x * x
-        sr = C[0, n - 1]
-        si = C[1, n - 1]
-        for k in range(n - 2, -1, -1):
-            sr = sr * z + C[0, k]
-            si = si * z + C[1, k]
-        si *= x
-        # f3 = sr + i si; f2 = 1/2 + i x f3; f1 = 1 + i x f2
-        f2r = 0.5 - x * si
-        f2i = x * sr
-        f1r = 1.0 - x * f2i
-        f1i = x * f2r
-        p0r[j] = f1r
-        p0i[j] = f1i
-        p1r[j] = -x * (f2r - sr)
-        p1i[j] = 0.5 - x * (f2i - si)
-        # -(2 f3 + i x (f2 - 2 f3))
-        p2r[j] = -(2.0 * sr - x * (f2i - 2.0 * si))
-        p2i[j] = -(2.0 * si + x * (f2r - 2.0 * sr))
-        er[j] = 1.0 - x * f1i
-        ei[j] = x * f1r
-        big |= abs(x) > PHI_SERIES_THRESHOLD
-    if big:
+        x_ = R[W, j]
+        aj = R[A, j]
+        big |= (abs(x_) > PHI_SERIES_THRESHOLD) | (abs(aj) > SINCOS_MAX)
+        p0r, p0i, p1r, p1i, p2r, p2i = _phi_series(x_)
+        ui, ur = sincos(aj)
+        (R[CAR, j], R[CAI, j], R[CBR, j], R[CBI, j], R[CCR, j], R[CCI, j], R[BR, j], R[BI, j]) = _step(
+            ur, ui, R[0, j], R[1, j], p0r, p0i, p1r, p1i, p2r, p2i, R[WD, j], R[AD, j], R[ZR, j], R[ZI, j],
+            R[2, j], R[3, j])
+    if big:  # closed-form phi beyond the series' range; libm beyond sincos's
         for j in range(S):
-            if abs(w[j]) > PHI_SERIES_THRESHOLD:
-                a0, a1, a2, e = _phi_closed(w[j])
-                p0r[j], p0i[j] = a0.real, a0.imag
-                p1r[j], p1i[j] = a1.real, a1.imag
-                p2r[j], p2i[j] = a2.real, a2.imag
-                er[j], ei[j] = e.real, e.imag
-
-
-@numba.njit(cache=True)
-def _directions(q, As, er, ei, ur, ui):
-    """``u_j = exp(i a_j)``, ``a_j = pi/2 + A_j q``, by ``u_{j+1} = u_j e^{i w_j}`` restarted from
-    ``cos, sin`` every ``U_RESET`` steps."""
-    nq, S = As.shape
-    xr = 0.0
-    xi = 0.0
-    for j in range(S):
-        if j % U_RESET == 0:
-            a = 0.5 * math.pi
-            for i in range(nq):
-                a += As[i, j] * q[i]
-            xr = math.cos(a)
-            xi = math.sin(a)
-        ur[j] = xr
-        ui[j] = xi
-        t = xr * er[j] - xi * ei[j]
-        xi = xr * ei[j] + xi * er[j]
-        xr = t
-
-
-@numba.njit(cache=True)
-def _poly(q, qd, I, Cr, Ci, Ar, Ai, n_entries):
-    """Accumulate the first ``n_entries`` polynomial entries into the target rows ``Ar, Ai``."""
-    S = I[1]
-    Nm, Ne = I[5], I[6]
-    o_par = HEADER + S
-    o_et = o_par + 2 * Nm
-    o_em = o_et + Ne
-    o_ei = o_em + Ne
-    o_el = o_ei + Ne
-    mono = np.empty(Nm)
-    mono[0] = 1.0
-    for k in range(1, Nm):
-        mono[k] = mono[I[o_par + k]] * q[I[o_par + Nm + k]]
-    for e in range(n_entries):
-        x = mono[I[o_em + e]]
-        i = I[o_ei + e]
-        if i >= 0:
-            x *= qd[i] * qd[I[o_el + e]]
-        t = I[o_et + e]
-        for j in range(S):
-            Ar[t, j] += Cr[e, j] * x
-            Ai[t, j] += Ci[e, j] * x
-
-
-@numba.njit(cache=True)
-def terms(q, qd, dm, data, M, c, G):
-    """Fill ``M (nq, nq)``, ``c = C(q, qd) qd (nq,)`` and ``G (nq,)`` for one state (the loops of
-    ``StrainModel._se2_terms``: ``F_j = d(u_j dp_j)/dq``, ``Fdq_j = d^2(u_j dp_j)/dt^2`` at
-    ``qdd = 0``; ``J_k``, ``dJ_k/dt qd`` their prefix sums at the mass nodes)."""
-    F, I, Zw, As, Cr, Ci, Ir0, Irt = data
-    nq, S, tip, Ne, nt = I[0], I[1], I[4], I[6], I[8]
-    Ar = np.zeros((nt, S))
-    Ai = np.zeros((nt, S))
-    _poly(q, qd, I, Cr, Ci, Ar, Ai, Ne)
-    R = np.zeros((15, S))  # per-step scratch rows
-    w, wd, ad = R[0], R[1], R[2]
-    for i in range(nq):
-        qi = q[i]
-        qdi = qd[i]
-        zr = Zw[i]
-        ar = As[i]
-        for j in range(S):
-            w[j] += zr[j] * qi
-            wd[j] += zr[j] * qdi
-            ad[j] += ar[j] * qdi
-    o_ms = HEADER
-    P = R[3:11]
-    _phi_rows(w, P)
-    p0r, p0i, p1r, p1i, p2r, p2i = P[0], P[1], P[2], P[3], P[4], P[5]
-    ur, ui = R[11], R[12]
-    _directions(q, As, P[6], P[7], ur, ui)
-    zdr, zdi = R[13], R[14]  # d Omega_v / dt = grad . qd
-    for i in range(nq):
-        qdi = qd[i]
-        gr = Ar[2 + i]
-        gi = Ai[2 + i]
-        for j in range(S):
-            zdr[j] += qdi * gr[j]
-            zdi[j] += qdi * gi[j]
-    zvr, zvi, hhr, hhi = Ar[0], Ai[0], Ar[1], Ai[1]
-    for i in range(nq):
-        c[i] = 0.0
-        G[i] = 0.0
-        for l in range(nq):
-            M[i, l] = 0.0
-    Jr = np.zeros(nq)
-    Ji = np.zeros(nq)
-    jdr = 0.0
-    jdi = 0.0
-    gx, gy = F[0], F[1]
+            x_ = R[W, j]
+            aj = R[A, j]
+            if abs(x_) > PHI_SERIES_THRESHOLD or abs(aj) > SINCOS_MAX:
+                p0r, p0i, p1r, p1i, p2r, p2i = _phi_any(x_)
+                if abs(aj) <= SINCOS_MAX:
+                    ui, ur = sincos(aj)
+                else:
+                    ur, ui = math.cos(aj), math.sin(aj)
+                (R[CAR, j], R[CAI, j], R[CBR, j], R[CBI, j], R[CCR, j], R[CCI, j], R[BR, j], R[BI, j]) = _step(
+                    ur, ui, R[0, j], R[1, j], p0r, p0i, p1r, p1i, p2r, p2i, R[WD, j], R[AD, j], R[ZR, j],
+                    R[ZI, j], R[2, j], R[3, j])
+    for i in range(nq):  # F_j = i u dp A_j + u phi grad Omega_v + u Omega_v phi' Zw_j (in place)
+        fr = 4 + i
+        fi = 4 + nq + i
+        if I[o_ts + 6 + 2 * i] > I[o_ts + 4 + 2 * i]:
+            for j in range(S):
+                gr = R[fr, j]
+                gi = R[fi, j]
+                R[fr, j] = R[CAR, j] * As[i, j] + R[CBR, j] * gr - R[CBI, j] * gi + R[CCR, j] * Zw[i, j]
+                R[fi, j] = R[CAI, j] * As[i, j] + R[CBR, j] * gi + R[CBI, j] * gr + R[CCI, j] * Zw[i, j]
+        else:
+            for j in range(S):
+                R[fr, j] = R[CAR, j] * As[i, j] + R[CCR, j] * Zw[i, j]
+                R[fi, j] = R[CAI, j] * As[i, j] + R[CCI, j] * Zw[i, j]
+    Y = NR  # first row of J
+    _prefix(R, 4, nr, R, Y, I, HEADER, Km)
     mtip = F[2] + dm
-    for j in range(S):  # complex arithmetic written out in (re, im)
-        xr, xi = ur[j], ui[j]  # u
-        vr, vi = zvr[j], zvi[j]  # Omega_v
-        ar0, ai0 = p0r[j], p0i[j]
-        ar1, ai1 = p1r[j], p1i[j]
-        dpr = vr * ar0 - vi * ai0
-        dpi = vr * ai0 + vi * ar0
-        car = -(xr * dpi + xi * dpr)  # i u dp
-        cai = xr * dpr - xi * dpi
-        cbr = xr * ar0 - xi * ai0  # u phi
-        cbi = xr * ai0 + xi * ar0
-        tr = vr * ar1 - vi * ai1  # zv phi'
-        ti = vr * ai1 + vi * ar1
-        ccr = xr * tr - xi * ti
-        cci = xr * ti + xi * tr
-        wdj = wd[j]
-        adj = ad[j]
-        zr_ = zdr[j]
-        zi_ = zdi[j]
-        # dpd = phi zvd + zv phi' wd;  ddq = phi zvhh + (2 phi' zvd + zv phi'' wd) wd
-        dr = ar0 * zr_ - ai0 * zi_ + tr * wdj
-        di = ar0 * zi_ + ai0 * zr_ + ti * wdj
-        sr = 2.0 * (ar1 * zr_ - ai1 * zi_) + (vr * p2r[j] - vi * p2i[j]) * wdj
-        si = 2.0 * (ar1 * zi_ + ai1 * zr_) + (vr * p2i[j] + vi * p2r[j]) * wdj
-        hr = ar0 * hhr[j] - ai0 * hhi[j] + sr * wdj
-        hi = ar0 * hhi[j] + ai0 * hhr[j] + si * wdj
-        # d^2 (u dp) / dt^2 at qdd = 0: u (2 i ad dpd - ad^2 dp + ddq)
-        a2 = adj * adj
-        br = -2.0 * adj * di - a2 * dpr + hr
-        bi = 2.0 * adj * dr - a2 * dpi + hi
-        jdr += xr * br - xi * bi
-        jdi += xr * bi + xi * br
-        for i in range(nq):  # F_j = i u dp A_j + u phi grad Omega_v + u Omega_v phi' Zw_j
-            a_ = As[i, j]
-            z_ = Zw[i, j]
-            gr = Ar[2 + i, j]
-            gi = Ai[2 + i, j]
-            Jr[i] += car * a_ + cbr * gr - cbi * gi + ccr * z_
-            Ji[i] += cai * a_ + cbr * gi + cbi * gr + cci * z_
-        k = I[o_ms + j]
-        if k >= 0:
-            mu = F[3 + k]
-            if k == tip:
-                mu += mtip
-            for i in range(nq):
-                jr = Jr[i]
-                ji = Ji[i]
-                for l in range(i + 1):
-                    M[i, l] += mu * (jr * Jr[l] + ji * Ji[l])
-                c[i] += mu * (jdr * jr + jdi * ji)
-                G[i] -= mu * (gx * jr + gy * ji)
+    m_ = Y + nr
+    for k in range(Km):
+        R[m_, k] = F[3 + k]
+    R[m_, tip] += mtip
+    gx, gy = F[0], F[1]
+    ra = m_ + 2  # partial sums (row m_ + 1 holds the monomials)
     for i in range(nq):
         for l in range(i + 1):
-            v = M[i, l] + Ir0[i, l] + mtip * Irt[i, l]
+            v = _wdot(R, m_, Y + i, Y + l, Y + nq + i, Y + nq + l, Km, ra, V) + Ir0[i, l] + mtip * Irt[i, l]
             M[i, l] = v
             M[l, i] = v
+        c[i] = _wdot(R, m_, Y + i, Y + 2 * nq, Y + nq + i, Y + 2 * nq + 1, Km, ra, V)
+        G[i] = -_wlin(R, m_, Y + i, Y + nq + i, gx, gy, Km, ra, V)
 
 
-@numba.njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def gravity_potential(q, dm, data):
-    """``U_g(q) = -sum_k mu_k g . p_k`` [J] for one state (``p_k = sum_{j < k} u_j Omega_v,j phi_j``)."""
-    F, I, Zw, As, Cr, Ci = data[0], data[1], data[2], data[3], data[4], data[5]
-    nq, S, tip, nval = I[0], I[1], I[4], I[7]
-    Ar = np.zeros((1, S))
-    Ai = np.zeros((1, S))
-    _poly(q, q, I, Cr, Ci, Ar, Ai, nval)
-    R = np.zeros((11, S))
-    w = R[0]
-    for i in range(nq):
-        qi = q[i]
-        zr = Zw[i]
-        for j in range(S):
-            w[j] += zr[j] * qi
-    P = R[1:9]
-    _phi_rows(w, P)
-    ur, ui = R[9], R[10]
-    _directions(q, As, P[6], P[7], ur, ui)
-    p0r, p0i = P[0], P[1]
-    gx, gy = F[0], F[1]
-    xr = 0.0
-    xi = 0.0
-    U = 0.0
+    """``U_g(q) = -sum_k mu_k g . p_k`` [J] for one state: ``p_k = sum_{j < k} u_j dp_j`` summed as
+    ``-g . sum_j Mu_j u_j dp_j`` with ``Mu_j`` the mass beyond step ``j``."""
+    F, I, Zw, As, Cr = data[0], data[1], data[2], data[3], data[4]
+    nq, S, Km = I[0], I[1], I[3]
+    V = I[9]
+    R = np.empty((9, max(S, I[5] + I[6], V)))
+    _poly(q, q, I, Cr, R, 1, 7)  # rows 0, 1: Omega_v
+    _angles(q, q, Zw, As, R, 2, False)  # rows 2, 3: w, a
+    big = False
     for j in range(S):
-        dpr = Ar[0, j] * p0r[j] - Ai[0, j] * p0i[j]
-        dpi = Ar[0, j] * p0i[j] + Ai[0, j] * p0r[j]
-        xr += ur[j] * dpr - ui[j] * dpi
-        xi += ur[j] * dpi + ui[j] * dpr
-        k = I[HEADER + j]
-        if k >= 0:
-            mu = F[3 + k]
-            if k == tip:
-                mu += F[2] + dm
-            U -= mu * (gx * xr + gy * xi)
-    return U
+        x = R[2, j]
+        aj = R[3, j]
+        big |= (abs(x) > PHI_SERIES_THRESHOLD) | (abs(aj) > SINCOS_MAX)
+        p0r, p0i, _, _, _, _ = _phi_series(x)
+        ui, ur = sincos(aj)
+        dpr = R[0, j] * p0r - R[1, j] * p0i
+        dpi = R[0, j] * p0i + R[1, j] * p0r
+        R[4, j] = ur * dpr - ui * dpi
+        R[5, j] = ur * dpi + ui * dpr
+    if big:
+        for j in range(S):
+            x = R[2, j]
+            aj = R[3, j]
+            if abs(x) > PHI_SERIES_THRESHOLD or abs(aj) > SINCOS_MAX:
+                p0r, p0i, _, _, _, _ = _phi_any(x)
+                if abs(aj) <= SINCOS_MAX:
+                    ui, ur = sincos(aj)
+                else:
+                    ur, ui = math.cos(aj), math.sin(aj)
+                dpr = R[0, j] * p0r - R[1, j] * p0i
+                dpi = R[0, j] * p0i + R[1, j] * p0r
+                R[4, j] = ur * dpr - ui * dpi
+                R[5, j] = ur * dpi + ui * dpr
+    mt = F[2] + dm
+    o = 3 + Km
+    for j in range(S):
+        R[6, j] = F[o + j] + mt  # mass beyond step j
+    return -_wlin(R, 6, 4, 5, F[0], F[1], S, 8, V)
