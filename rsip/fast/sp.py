@@ -316,27 +316,33 @@ def _poly(q, qd, I, Cr, R, nt, rx):
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def _angles(q, qd, Zw, As, R, o, rates):
     """Rows ``o``, ``o + 1``: step angles ``w = Zw q``, section angles ``a = pi/2 + A q``; with
-    ``rates`` also rows ``o + 2``, ``o + 3``: their rates ``wd``, ``ad``."""
+    ``rates`` also rows ``o + 2``, ``o + 3``: their rates ``wd``, ``ad`` (one pass per coordinate)."""
     nq, S = Zw.shape
     q0 = q[0]
-    for j in range(S):
-        R[o, j] = Zw[0, j] * q0
-        R[o + 1, j] = As[0, j] * q0 + 0.5 * math.pi
     if rates:
         qd0 = qd[0]
         for j in range(S):
+            R[o, j] = Zw[0, j] * q0
+            R[o + 1, j] = As[0, j] * q0 + 0.5 * math.pi
             R[o + 2, j] = Zw[0, j] * qd0
             R[o + 3, j] = As[0, j] * qd0
-    for i in range(1, nq):
-        qi = q[i]
-        for j in range(S):
-            R[o, j] += Zw[i, j] * qi
-            R[o + 1, j] += As[i, j] * qi
-        if rates:
+        for i in range(1, nq):
+            qi = q[i]
             qdi = qd[i]
             for j in range(S):
+                R[o, j] += Zw[i, j] * qi
+                R[o + 1, j] += As[i, j] * qi
                 R[o + 2, j] += Zw[i, j] * qdi
                 R[o + 3, j] += As[i, j] * qdi
+    else:
+        for j in range(S):
+            R[o, j] = Zw[0, j] * q0
+            R[o + 1, j] = As[0, j] * q0 + 0.5 * math.pi
+        for i in range(1, nq):
+            qi = q[i]
+            for j in range(S):
+                R[o, j] += Zw[i, j] * qi
+                R[o + 1, j] += As[i, j] * qi
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -488,7 +494,7 @@ def terms(q, qd, dm, data, M, c, G):
     F, I, Zw, As, Cr, _, Ir0, Irt = data
     nq, S, Km, tip, Nm, Ne, nt = I[0], I[1], I[3], I[4], I[5], I[6], I[8]
     nr = 2 * nq + 2  # prefix rows: Re F_i, Im F_i, Re b, Im b
-    NR = 16 + nr  # rows 0..3, the prefix rows, w, a, wd, ad, zd (2), ca, cb, cc (2 each)
+    NR = 10 + nr  # rows 0..3, the prefix rows, w, a, wd, ad, zd (2) overwritten by ca, cb, cc (2 each)
     # one scratch block: per-step rows, then (from row NR) J at the mass nodes and the masses
     # (columns < Km <= S), then the monomials and entry weights (last row)
     V = I[9]
@@ -507,8 +513,7 @@ def terms(q, qd, dm, data, M, c, G):
             for j in range(S):
                 R[ZR, j] += qdi * R[4 + i, j]
                 R[ZI, j] += qdi * R[4 + nq + i, j]
-    o += 6
-    CAR, CAI, CBR, CBI, CCR, CCI = o, o + 1, o + 2, o + 3, o + 4, o + 5
+    CAR, CAI, CBR, CBI, CCR, CCI = W, A, WD, AD, ZR, ZI  # in place
     BR, BI = 4 + 2 * nq, 5 + 2 * nq
     big = False
     for j in range(S):
@@ -522,17 +527,30 @@ def terms(q, qd, dm, data, M, c, G):
             R[2, j], R[3, j])
     if big:  # closed-form phi beyond the series' range; libm beyond sincos's
         for j in range(S):
-            x_ = R[W, j]
-            aj = R[A, j]
+            # the inputs of step j again (their rows now hold its outputs), summed in the same order
+            x_ = Zw[0, j] * q[0]
+            aj = As[0, j] * q[0] + 0.5 * math.pi
+            wdj = Zw[0, j] * qd[0]
+            adj = As[0, j] * qd[0]
+            for i in range(1, nq):
+                x_ += Zw[i, j] * q[i]
+                aj += As[i, j] * q[i]
+                wdj += Zw[i, j] * qd[i]
+                adj += As[i, j] * qd[i]
             if abs(x_) > PHI_SERIES_THRESHOLD or abs(aj) > SINCOS_MAX:
+                zr_ = 0.0
+                zi_ = 0.0
+                for i in range(nq):
+                    if I[o_ts + 6 + 2 * i] > I[o_ts + 4 + 2 * i]:
+                        zr_ += qd[i] * R[4 + i, j]
+                        zi_ += qd[i] * R[4 + nq + i, j]
                 p0r, p0i, p1r, p1i, p2r, p2i = _phi_any(x_)
                 if abs(aj) <= SINCOS_MAX:
                     ui, ur = sincos(aj)
                 else:
                     ur, ui = math.cos(aj), math.sin(aj)
                 (R[CAR, j], R[CAI, j], R[CBR, j], R[CBI, j], R[CCR, j], R[CCI, j], R[BR, j], R[BI, j]) = _step(
-                    ur, ui, R[0, j], R[1, j], p0r, p0i, p1r, p1i, p2r, p2i, R[WD, j], R[AD, j], R[ZR, j],
-                    R[ZI, j], R[2, j], R[3, j])
+                    ur, ui, R[0, j], R[1, j], p0r, p0i, p1r, p1i, p2r, p2i, wdj, adj, zr_, zi_, R[2, j], R[3, j])
     for i in range(nq):  # F_j = i u dp A_j + u phi grad Omega_v + u Omega_v phi' Zw_j (in place)
         fr = 4 + i
         fi = 4 + nq + i
