@@ -395,6 +395,41 @@ def _wdot(Y, m, a, b, c, d, n, ra, V):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
+def _wdiag(Y, m, a, b, cr, ci, ga, gb, n, ra, V):
+    """One pass for the three sums of coordinate ``i`` (rows ``a, b`` = Re, Im J_i):
+    ``sum mu (J_r^2 + J_i^2)``, ``sum mu (J_r Jd_r + J_i Jd_i)`` (rows ``cr, ci``) and
+    ``sum mu (ga J_r + gb J_i)``, with ``V`` partial sums each in rows ``ra .. ra + 2``."""
+    for v in range(V):
+        Y[ra, v] = 0.0
+        Y[ra + 1, v] = 0.0
+        Y[ra + 2, v] = 0.0
+    nb = n // V
+    for bk in range(nb):
+        k0 = bk * V
+        for v in range(V):
+            k = k0 + v
+            xr = Y[m, k] * Y[a, k]
+            xi = Y[m, k] * Y[b, k]
+            Y[ra, v] += xr * Y[a, k] + xi * Y[b, k]
+            Y[ra + 1, v] += xr * Y[cr, k] + xi * Y[ci, k]
+            Y[ra + 2, v] += ga * xr + gb * xi
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for v in range(V):
+        s0 += Y[ra, v]
+        s1 += Y[ra + 1, v]
+        s2 += Y[ra + 2, v]
+    for k in range(nb * V, n):
+        xr = Y[m, k] * Y[a, k]
+        xi = Y[m, k] * Y[b, k]
+        s0 += xr * Y[a, k] + xi * Y[b, k]
+        s1 += xr * Y[cr, k] + xi * Y[ci, k]
+        s2 += ga * xr + gb * xi
+    return s0, s1, s2
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def _wlin(Y, m, a, b, ga, gb, n, ra, V):
     """``sum_k Y[m,k] (ga Y[a,k] + gb Y[b,k])``, ``k < n``, as :func:`_wdot`."""
     for v in range(V):
@@ -498,7 +533,7 @@ def terms(q, qd, dm, data, M, c, G):
     # one scratch block: per-step rows, then (from row NR) J at the mass nodes and the masses
     # (columns < Km <= S), then the monomials and entry weights (last row)
     V = I[9]
-    R = np.empty((NR + nr + 3, max(S, Nm + Ne, V)))
+    R = np.empty((NR + nr + 5, max(S, Nm + Ne, V)))
     _poly(q, qd, I, Cr, R, nt, NR + nr + 1)
     o = 4 + nr
     _angles(q, qd, Zw, As, R, o, True)
@@ -572,14 +607,16 @@ def terms(q, qd, dm, data, M, c, G):
         R[m_, k] = F[3 + k]
     R[m_, tip] += mtip
     gx, gy = F[0], F[1]
-    ra = m_ + 2  # partial sums (row m_ + 1 holds the monomials)
+    ra = m_ + 2  # partial sums, rows ra .. ra + 2 (row m_ + 1 holds the monomials)
     for i in range(nq):
-        for l in range(i + 1):
+        for l in range(i):
             v = _wdot(R, m_, Y + i, Y + l, Y + nq + i, Y + nq + l, Km, ra, V) + Ir0[i, l] + mtip * Irt[i, l]
             M[i, l] = v
             M[l, i] = v
-        c[i] = _wdot(R, m_, Y + i, Y + 2 * nq, Y + nq + i, Y + 2 * nq + 1, Km, ra, V)
-        G[i] = -_wlin(R, m_, Y + i, Y + nq + i, gx, gy, Km, ra, V)
+        mii, ci, gi = _wdiag(R, m_, Y + i, Y + nq + i, Y + 2 * nq, Y + 2 * nq + 1, gx, gy, Km, ra, V)
+        M[i, i] = mii + Ir0[i, i] + mtip * Irt[i, i]
+        c[i] = ci
+        G[i] = -gi
 
 
 @njit(cache=True, fastmath=FASTMATH)
