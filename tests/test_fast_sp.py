@@ -94,6 +94,37 @@ def test_kernel_matches_numpy(name):
     assert worst[4] == 0.0  # M filled symmetric
 
 
+def test_kernel_beyond_sincos_range():
+    """theta_r beyond SINCOS_MAX (libm branch of the section angle), with step angles both inside
+    and beyond the series threshold; 1e-9: the angle itself carries ~1e-11 of rounding there."""
+    from rsip.fast.mathx import SINCOS_MAX
+
+    for name in ("default", "coarse"):
+        model = _model(name)
+        data = fsp.pack(model)
+        rng = np.random.default_rng(7)
+        for k in range(3):
+            q = rng.uniform(-3.0, 3.0, model.nq)
+            q[0] += (1.0 + 0.5 * k) * SINCOS_MAX
+            qd = rng.uniform(-3.0, 3.0, model.nq)
+            err = _errors(model, data, q, qd, 0.2)
+            assert np.all(np.isfinite(err))
+            assert max(err[:4]) < 1e-9, (name, err)
+
+
+def test_pack_rows_are_real_and_nonzero():
+    """The complex Magnus entries are split into real rows without all-zero rows, grouped by
+    output row (real / imaginary part of value, qd^T H qd, gradient)."""
+    model = _model("default")
+    F, I, Zw, As, C, *_ = fsp.pack(model)
+    nq, S, Km, Nm, Ne, nval, nt = I[0], I[1], I[3], I[5], I[6], I[7], I[8]
+    assert C.shape == (Ne, S) and np.all(np.any(C != 0.0, axis=1))
+    start = I[fsp.HEADER + Km + 2 * Nm: fsp.HEADER + Km + 2 * Nm + 2 * nt + 1]
+    assert start[0] == 0 and start[-1] == Ne and np.all(np.diff(start) >= 0) and start[2] == nval
+    assert start[5] == start[4]  # theta_r never enters the strain: no gradient rows for q_0
+    np.testing.assert_allclose(F[3 + Km:], [model._mu0[model._mk > j].sum() for j in range(S)], rtol=1e-15)
+
+
 def test_payload_enters_tip_mass_and_rotary_inertia():
     """dm = 0.3 in the kernel equals a model whose tip mass is m + 0.3 (and differs from dm = 0)."""
     model = _model("rho")

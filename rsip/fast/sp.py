@@ -17,29 +17,49 @@ differentiates it symbolically:
   factor ``qd_i qd_l`` (and 2 for ``i != l``) applied at run time;
 * target ``2 + i``: the gradient ``d Omega_v / d q_i``.
 
-Each *entry* is (target, monomial, coefficient row over the ``S`` steps); the kernel computes the
-monomials of ``q`` once (``mono[k] = mono[parent[k]] * q[var[k]]``) and accumulates
-``acc[target, :] += coef[entry, :] * mono`` with the inner loop over the steps (contiguous,
-vectorised). ``d Omega_v / dt = grad . qd`` follows per step.
+Each complex entry is split into real *rows* (real part into the target's real row, imaginary
+part into its imaginary row), dropping rows that are zero at every step (in bending-only models
+each coefficient is real or imaginary, which halves the rows). Each row is (output row, monomial,
+coefficient row over the ``S`` steps); the kernel computes the monomials of ``q`` once
+(``mono[k] = mono[parent[k]] * q[var[k]]``) and accumulates ``out[row, :] += coef[e, :] * x_e``,
+two entries per pass, with the inner loop over the steps (contiguous, vectorised).
+``d Omega_v / dt = grad . qd`` follows per step.
 
-``phi(w) = (e^{iw} - 1) / (i w)`` and its two derivatives (see :func:`_phi_rows`): a Taylor series
-of ``phi_3`` for ``|w| <= 1`` (truncation < 1e-17), the closed form (as :func:`rsip.lie.se2_phi`) beyond (rounding a
-few 1e-16 at ``|w| = 1``). The section's direction ``u_j = exp(i a_j)`` follows the recurrence
-``u_{j+1} = u_j e^{i w_j}`` (``a_{j+1} = a_j + w_j``), restarted from ``cos, sin`` every
-``U_RESET`` steps. The per-step work is written in real arithmetic; phases without a recurrence are
-separate loops over the steps (vectorisable), the prefix sums one fused loop.
+Per-step phase
+--------------
+``phi(w) = (e^{iw} - 1) / (i w)`` and its two derivatives (see :func:`_phi_series`): a Taylor
+series of ``phi_3`` for ``|w| <= 1`` (truncation < 1e-17), the closed form (as
+:func:`rsip.lie.se2_phi`) beyond (rounding a few 1e-16 at ``|w| = 1``). The section's direction
+``u_j = exp(i a_j)`` comes from :func:`rsip.fast.mathx.sincos` at every step (no recurrence, so
+the steps are independent); libm beyond :data:`~rsip.fast.mathx.SINCOS_MAX`. All per-step work is
+one element-wise loop (LLVM vectorises it; the rare closed-form / libm steps are redone after it).
 
-Cost (default model, ``S = 160`` steps, 23 entries): ~9-10 us per ``terms`` call from Python on a
-shared 2-core machine, against ~230 us for the numpy engine; agreement ~1e-15 relative.
+Scratch rows are indexed in one 2-D block allocated once per call (no row views: views cost a
+reference count each). LLVM's loop vectoriser does not vectorise floating-point reductions
+without ``reassoc`` (not in :data:`~rsip.fast.mathx.FASTMATH`) and numba runs no SLP vectoriser,
+so the mass sums use ``LANES`` explicit partial sums (an element-wise inner loop of run-time
+length) and the prefix sums at the mass nodes run eight independent chains per pass.
+
+``M = sum_k mu_k Re(J_k^H J_k)``, ``c = sum_k mu_k Re(J_k^H Jdq_k)``, ``G = -sum_k mu_k Re(conj(g) J_k)``
+(``J_k``, ``Jdq_k`` the prefix sums at the mass nodes); the potential needs no prefix sums:
+``U = -Re(conj(g) sum_j Mu_j u_j dp_j)`` with ``Mu_j`` the mass beyond step ``j``.
+
+Cost (default ``StrainModel(PAPER)``, ``S = 160`` steps, 23 rows; inside numba on a shared 2-core
+machine, minimum of repeated runs): ~4.4 us per ``terms`` (rho = 0.3: ~5.6 us; the previous loop
+port: ~9.5 / ~11 us), ~1.4 us per ``gravity_potential``; agreement ~1e-15 relative with numpy.
 
 Packed data (``pack``)
 ----------------------
-``F = [g_x, g_y, params.m, mu0[0..Km-1]]``;
-``I = [nq, S, r, Km, tip_pos, Nm, Ne, n_value_entries, ntarget]`` followed by the blocks
-``mstep (S)`` (mass index whose node ends step ``j``, else -1), ``parent (Nm)``, ``var (Nm)``,
-``target (Ne)``, ``monomial (Ne)``, ``hess_i (Ne)``, ``hess_l (Ne)`` (-1 where not a Hessian entry);
+``F = [g_x, g_y, params.m, mu0[0..Km-1], Mu[0..S-1]]`` (``Mu_j``: ``mu0`` at nodes beyond step ``j``);
+``I = [nq, S, r, Km, tip_pos, Nm, Ne, n_value_rows, ntarget, LANES]`` followed by the blocks
+``ends (Km)`` (mass node indices = exclusive step ends), ``parent (Nm)``, ``var (Nm)``,
+``row_start (2 ntarget + 1)`` (rows of output row ``2 t`` (real) / ``2 t + 1`` (imaginary) of
+target ``t``), ``monomial (Ne)``, ``hess_i (Ne)``, ``hess_l (Ne)`` (-1 where not a Hessian entry);
 ``A0 = Zw1^T (nq, S)`` (step angle Jacobian), ``A1 = A_steps^T (nq, S)`` (node angle Jacobian),
-``A2, A3`` = real and imaginary coefficient rows ``(Ne, S)``, ``A4 = Irot0``, ``A5 = Irot_tip``.
+``A2`` = coefficient rows ``(Ne, S)``, ``A3`` unused, ``A4 = Irot0``, ``A5 = Irot_tip``.
+
+Numba caches callers with the callee compiled in and does not track this module: after changing
+it, clear the caches of :mod:`rsip.fast.closed_loop` / :mod:`rsip.fast.radau` (``__pycache__``).
 """
 
 from __future__ import annotations
