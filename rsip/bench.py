@@ -207,12 +207,24 @@ def _us_rows(prefix: str, model, q, qd, *, batch: int, rng, group: str, repeat: 
         k[0] ^= 1
         return model.forward_dynamics(qb, qdbs[k[0]], taub)
 
+    def fd_one_np():
+        k[0] ^= 1
+        return model.forward_dynamics(q, qds[k[0]], 0.1, engine="numpy")
+
+    def fd_batch_np():
+        k[0] ^= 1
+        return model.forward_dynamics(qb, qdbs[k[0]], taub, engine="numpy")
+
+    compiled = model.regularized._has_kernel()
     calls = {
         "M": (lambda: model.mass_matrix(q), lambda: model.mass_matrix(qb)),
         "C": (lambda: model.coriolis_matrix(q, qd), lambda: model.coriolis_matrix(qb, qdb)),
         "G": (lambda: model.gravity(q), lambda: model.gravity(qb)),
-        "forward dynamics": (fd_one, fd_batch),
+        "forward dynamics" + (" (compiled)" if compiled else ""): (fd_one, fd_batch),
     }
+    if compiled:
+        calls["forward dynamics (numpy)"] = (fd_one_np, fd_batch_np)
+        fd_one(), fd_batch()  # compile / load the kernels outside the timing
     for name, (single, batched) in calls.items():
         med, lo, hi = time_call(single, repeat=repeat)
         rows.append(BenchRow(f"{prefix}: {name}, one state", med * 1e6, lo * 1e6, hi * 1e6, "us", "", group))
@@ -745,16 +757,30 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
             continue
         log(f"{label} ({repeat} runs)")
 
-        def step_rows(model=model, label=label):
+        def step_rows(model=model, label=label, name=name):
             outs = []
 
             def run():
                 outs.append(_step_run(scn, model, x0_step(), t_sim))
 
+            _step_run(scn, model, x0_step(), min(t_sim, 1.0))  # compile / load the kernels first
             _, peak, how, _ = _measure(run, repeat)
             walls = [o[0] for o in outs]  # the simulation alone (not the initial equilibrium)
-            return _sim_rows(label, walls, peak, how, t_sim, g_step,
-                             note=f"scenario fig5_step (x0: its CP equilibrium), Radau rtol 1e-8; {outs[-1][1]} snap(s)")
+            meta = outs[-1][2]
+            rows = _sim_rows(label, walls, peak, how, t_sim, g_step,
+                             note=f"scenario fig5_step (x0: its CP equilibrium), {meta.get('engine')} Radau rtol "
+                                  f"{meta.get('rtol'):g}, {meta.get('steps', '?')} steps; {outs[-1][1]} snap(s)")
+            if meta.get("engine") == "compiled" and not quick:
+                log(f"{label} on the scipy engine (1 run)")
+                w_s, n_s, meta_s = _step_run(scn, model, x0_step(), t_sim, engine="scipy")
+                dq = float(np.max(np.abs(np.subtract(meta_s["q_final"], meta["q_final"]))))
+                rows.append(BenchRow(f"{label}, scipy engine: wall time", w_s, w_s, w_s, "s",
+                                     f"1 run; scipy Radau around the numpy terms; {n_s} snap(s); final state "
+                                     f"differs from the compiled run by {dq:.1e} rad", g_step))
+                r = w_s / statistics.median(walls)
+                rows.append(BenchRow(f"ratio {name} scipy / compiled (Fig. 5 step)", r, w_s / max(walls),
+                                     w_s / min(walls), "x", "speed-up of the compiled path", g_step))
+            return rows
 
         table += guarded(label, g_step, step_rows)
     chain_ns = (20,) if quick else (20, 50)
@@ -779,8 +805,10 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
         log(f"{label} ({repeat} runs)")
 
         def open_rows(model=model, label=label):
-            walls, peak, how, _ = _measure(lambda: simulate(model, t_final=t_sim, x0=x0), repeat)
-            return _sim_rows(label, walls, peak, how, t_sim, g_open, note="Radau, rtol 1e-8")
+            simulate(model, t_final=min(t_sim, 0.5), x0=x0)  # compile / load the kernels first
+            walls, peak, how, tr = _measure(lambda: simulate(model, t_final=t_sim, x0=x0), repeat)
+            return _sim_rows(label, walls, peak, how, t_sim, g_open,
+                             note=f"{tr.meta.get('engine')} Radau, rtol {tr.meta.get('rtol'):g}")
 
         table += guarded(label, g_open, open_rows)
     for n in chain_ns:
@@ -838,8 +866,8 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     return table
 
 
-def _step_run(scn, model, x0, t_sim: float) -> tuple[float, int]:
-    """:func:`rsip.scenario.run_scenario` with a given ``x0``: ``(simulation wall [s], snaps)``."""
+def _step_run(scn, model, x0, t_sim: float, engine: str = "auto") -> tuple[float, int, dict]:
+    """:func:`rsip.scenario.run_scenario` with a given ``x0``: ``(simulation wall [s], snaps, meta)``."""
     from rsip.planning import detect_snaps
     from rsip.simulate import simulate
 
@@ -847,8 +875,8 @@ def _step_run(scn, model, x0, t_sim: float) -> tuple[float, int]:
     ctrl = scn.build_controller(model, ref)
     sim = dict(scn.simulation, t_final=t_sim)
     t0 = time.perf_counter()
-    traj = simulate(model, x0=x0, controller=ctrl, **sim)
-    return time.perf_counter() - t0, len(detect_snaps(traj))
+    traj = simulate(model, x0=x0, controller=ctrl, engine=engine, **sim)
+    return time.perf_counter() - t0, len(detect_snaps(traj)), dict(traj.meta, q_final=traj.q[-1].tolist())
 
 
 def _chain_step_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, group: str) -> list[BenchRow]:

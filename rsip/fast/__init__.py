@@ -24,7 +24,45 @@ The uniform tuple type lets one compiled closed-loop right-hand side
 
 from __future__ import annotations
 
-__all__ = ["UnsupportedModel", "available"]
+import hashlib
+import os
+from pathlib import Path
+
+__all__ = ["UnsupportedModel", "available", "cache_dir"]
+
+
+def cache_dir() -> Path:
+    """Where numba caches the compiled kernels: one folder per version of this package's kernel
+    sources (``$NUMBA_CACHE_DIR`` or ``$XDG_CACHE_HOME/rsip``, default ``~/.cache/rsip``).
+
+    Numba's own cache is keyed on each function's file only: a cached closed loop would keep the
+    machine code of an older kernel it inlined from another module. Keying the folder on a hash
+    of every kernel source (and numba's version) makes any edit start a fresh cache.
+    """
+    h = hashlib.sha1()
+    for f in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    try:
+        import numba
+
+        h.update(numba.__version__.encode())
+    except Exception:  # pragma: no cover - guarded by available()
+        pass
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "rsip")
+    return Path(base) / f"kernels-{h.hexdigest()[:16]}"
+
+
+def _configure_cache() -> None:
+    try:
+        import numba
+    except Exception:  # pragma: no cover
+        return
+    numba.config.CACHE_DIR = str(cache_dir())
+
+
+_configure_cache()
 
 
 class UnsupportedModel(ValueError):
