@@ -220,17 +220,19 @@ def _us_rows(prefix: str, model, q, qd, *, batch: int, rng, group: str, repeat: 
         "M": (lambda: model.mass_matrix(q), lambda: model.mass_matrix(qb)),
         "C": (lambda: model.coriolis_matrix(q, qd), lambda: model.coriolis_matrix(qb, qdb)),
         "G": (lambda: model.gravity(q), lambda: model.gravity(qb)),
-        "forward dynamics" + (" (compiled)" if compiled else ""): (fd_one, fd_batch),
+        "forward dynamics": (fd_one, fd_batch),
     }
     if compiled:
         calls["forward dynamics (numpy)"] = (fd_one_np, fd_batch_np)
         fd_one(), fd_batch()  # compile / load the kernels outside the timing
     for name, (single, batched) in calls.items():
+        note = ("compiled kernel (rsip.fast), the default" if compiled and name == "forward dynamics" else
+                "numpy terms" if compiled and name.startswith("forward") else "")
         med, lo, hi = time_call(single, repeat=repeat)
-        rows.append(BenchRow(f"{prefix}: {name}, one state", med * 1e6, lo * 1e6, hi * 1e6, "us", "", group))
+        rows.append(BenchRow(f"{prefix}: {name}, one state", med * 1e6, lo * 1e6, hi * 1e6, "us", note, group))
         med, lo, hi = time_call(batched, repeat=max(3, repeat // 2))
         rows.append(BenchRow(f"{prefix}: {name}, batch of {batch}, per state", med * 1e6 / batch,
-                             lo * 1e6 / batch, hi * 1e6 / batch, "us", "", group))
+                             lo * 1e6 / batch, hi * 1e6 / batch, "us", note, group))
     return rows
 
 

@@ -404,3 +404,16 @@ def forward_batch_blocks(data, Qm, QDm, T, DM, A, K, D, out):
         if fail[s]:
             return s
     return -1
+
+
+@njit(cache=True)
+def forward_batch_blocks_serial(data, Qm, QDm, T, DM, A, K, D, out):
+    """:func:`forward_batch_blocks` on one core (no thread start-up; for mid-size batches)."""
+    n = Qm.shape[0]
+    fail = np.zeros(n, dtype=np.int64)
+    for b0 in range(0, n, _BLOCK):
+        _block_forward(data, Qm, QDm, T, DM, A, K, D, out, fail, b0, min(_BLOCK, n - b0))
+    for s in range(n):
+        if fail[s]:
+            return s
+    return -1

@@ -251,6 +251,7 @@ def _merge_log(controller, ctx) -> None:
 
 
 _PARALLEL_MIN = 256  # states per call above which the batch runs on all cores
+_PARALLEL_BLOCKS_MIN = 4096  # the blocked CP kernel: ~0.4 us a state on one core, threads pay off later
 
 
 def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
@@ -299,10 +300,11 @@ def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
     DM = np.broadcast_to(np.asarray(dmv, dtype=float), lead).reshape(n)
     out = np.empty((n, nq))
     T, DM = np.ascontiguousarray(T), np.ascontiguousarray(DM)
-    if kind == 0 and data[0][5] == 0.0 and n >= _PARALLEL_MIN:  # CP, lumped masses: batch-major blocks
+    if kind == 0 and data[0][5] == 0.0 and n >= 64:  # CP, lumped masses: batch-major blocks
         from rsip.fast import cp
 
-        bad = cp.forward_batch_blocks(data, Qb, QDb, T, DM, A, K, D, out)
+        fn = cp.forward_batch_blocks if n >= _PARALLEL_BLOCKS_MIN else cp.forward_batch_blocks_serial
+        bad = fn(data, Qb, QDb, T, DM, A, K, D, out)
     else:
         fn = closed_loop.forward_batch_parallel if n >= _PARALLEL_MIN else closed_loop.forward_batch
         bad = fn(kind, data, Qb, QDb, T, DM, A, K, D, out)
