@@ -59,7 +59,17 @@ def _configure_cache() -> None:
         import numba
     except Exception:  # pragma: no cover
         return
-    numba.config.CACHE_DIR = str(cache_dir())
+    path = cache_dir()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError:  # unwritable home: a per-user temporary folder (compiles once per boot)
+        import tempfile
+
+        path = Path(tempfile.gettempdir()) / f"rsip-{os.getuid() if hasattr(os, 'getuid') else 0}" / path.name
+    numba.config.CACHE_DIR = str(path)
 
 
 _configure_cache()
