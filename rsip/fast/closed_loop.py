@@ -202,7 +202,7 @@ def control(t, q, qd, dm, ctx, work, record):
     return tau
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def rhs(t, y, dy, ctx, work):
     """``dy = f(t, y)`` of the closed loop; returns a status code (0 ok)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx

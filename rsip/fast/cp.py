@@ -47,7 +47,9 @@ def pack(model) -> tuple:
     wr = np.ascontiguousarray(nodes.w * model._rod_weight, dtype=float).reshape(1, -1)
     rod_rot = (np.ascontiguousarray(np.tensordot(nodes.w, model._PhiPhi, axes=(0, 0)), dtype=float)
                if p.rho > 0.0 else _EMPTY)
-    return (F, I, PhiT, w, Q, ends, wr, rod_rot)
+    # fresh writable C arrays: numba types read-only arrays apart, and one tuple type for every
+    # model kind keeps the closed loop to a single compilation
+    return tuple(np.array(a, order="C", copy=True) for a in (F, I, PhiT, w, Q, ends, wr, rod_rot))
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")

@@ -48,7 +48,10 @@ def model_kernel(model) -> tuple[int, tuple]:
 def _cached_kernel(model) -> tuple[int, tuple]:
     k = getattr(model, "_fast_kernel", None)
     if k is None:
-        k = model_kernel(model)
+        kind, data = model_kernel(model)
+        # writable C copies: numba types read-only arrays apart, and one tuple type for all models
+        # keeps each compiled function (closed loop, integrator) to a single specialisation
+        k = (kind, tuple(np.array(a, order="C", copy=True) for a in data))
         model._fast_kernel = k
     return k
 
