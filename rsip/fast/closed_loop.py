@@ -36,10 +36,9 @@ from numba import njit, prange
 
 from rsip.fast import cp as _cp
 from rsip.fast import sp as _sp
+from rsip.models.base import SINGULAR_RCOND
 
 __all__ = ["rhs", "control", "model_terms", "model_potential", "SINGULAR_RCOND"]
-
-SINGULAR_RCOND = 1e-13  # as rsip.models.base.SINGULAR_RCOND
 
 
 @njit(cache=True, inline="always")

@@ -22,6 +22,7 @@ from numba import njit, prange
 
 from rsip.fast import UnsupportedModel
 from rsip.fast.mathx import FASTMATH, SINCOS_MAX, sincos
+from rsip.models.base import SINGULAR_RCOND
 
 __all__ = ["pack", "terms", "gravity_potential"]
 
@@ -370,7 +371,7 @@ def _block_forward(data, Qm, QDm, T, DM, A, K, D, out, fail, b0, nb):
         for j in range(1, nq):
             dmin = min(dmin, Lc[j, j, b])
             dmax = max(dmax, Lc[j, j, b])
-        ok[b] = ok[b] and (dmin / dmax) ** 2 > 1e-13
+        ok[b] = ok[b] and (dmin / dmax) ** 2 > SINGULAR_RCOND
     for i in range(nq):
         for b in range(B):
             s = f[i, b]

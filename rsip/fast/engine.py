@@ -26,7 +26,6 @@ from rsip.fast import UnsupportedModel, closed_loop, radau
 
 __all__ = ["model_kernel", "compiled_plan", "simulate_compiled", "forward_dynamics"]
 
-_LOG_CAP = 100_000  # as rsip.control.pfl._MAX_LOGGED_TIMES
 
 
 def model_kernel(model) -> tuple[int, tuple]:
@@ -136,7 +135,7 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
     mats[4, 0] = A[:, 0]
     return {"kinds": kinds, "plant_data": p_data, "ctrl_data": c_data,
             "cf": np.concatenate([cf, pay]), "ref_par": np.asarray(ref_par, dtype=float),
-            "mats": mats, "nq": nq, "nu": A.shape[1], "dyn": dyn}
+            "mats": mats, "nq": nq, "nu": A.shape[1], "dyn": dyn, "payload": payload}
 
 
 def _work(nq: int) -> tuple:
@@ -146,9 +145,11 @@ def _work(nq: int) -> tuple:
 
 
 def _ctx(plan: dict) -> tuple:
+    from rsip.control.pfl import _MAX_LOGGED_TIMES
+
     log_stats = np.array([0.0, 0.0, 0.0, math.inf, math.nan, 0.0])
     return (plan["kinds"], plan["plant_data"], plan["ctrl_data"], plan["cf"], plan["ref_par"], plan["mats"],
-            log_stats, np.zeros((3, _LOG_CAP)), np.zeros(3, dtype=np.int64))
+            log_stats, np.zeros((3, _MAX_LOGGED_TIMES)), np.zeros(3, dtype=np.int64))
 
 
 def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rtol, atol, max_step,
@@ -224,10 +225,8 @@ def _trajectory(model, plan, ctx, work, t, Y, Trajectory):
     if n and plan["kinds"][0] != 0:  # the SP kernel has no tip output: numpy
         tip = model.tip_position(q)
     cf = plan["cf"]
-    if cf[5] == 0.0:
-        dm = np.full(n, cf[6])
-    else:
-        dm = cf[7] / (1.0 + np.exp(-cf[8] * (t - cf[9])))
+    pay = plan["payload"]
+    dm = np.full(n, cf[6]) if cf[5] == 0.0 else np.asarray(pay(np.asarray(t, dtype=float)), dtype=float)
     meta = {"model": getattr(model, "name", type(model).__name__)}
     params = getattr(model, "params", None)
     if params is not None and hasattr(params, "to_dict"):
@@ -253,6 +252,14 @@ def _merge_log(controller, ctx) -> None:
             log._add_time(lst, float(tt))
 
 
+def _singular(dyn, detail: str):
+    from rsip.errors import NumericalError
+
+    return NumericalError("mass matrix is not positive definite or numerically singular (rcond < 1e-13), or the "
+                          "accelerations are not finite; use the model's regularization or a rod density rho > 0 "
+                          f"({detail})", where=f"{dyn.name}.forward_dynamics (compiled)")
+
+
 _PARALLEL_MIN = 256  # states per call above which the batch runs on all cores
 _PARALLEL_BLOCKS_MIN = 4096  # the blocked CP kernel: ~0.4 us a state on one core, threads pay off later
 
@@ -261,8 +268,6 @@ def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
     """Compiled ``qdd`` of ``dyn`` (the integrated model) for ``q, qd (..., nq)``; ``tau`` as in
     :meth:`~rsip.models.base.DynamicsModel.generalized_force`, ``dm`` a float or ``(...)``.
     Raises UnsupportedModel when ``dyn`` has no kernel, NumericalError like ``solve_spd``."""
-    from rsip.errors import NumericalError
-
     consts = dyn.__dict__.get("_fast_consts")
     if consts is None:
         kind, data = _cached_kernel(dyn)
@@ -282,9 +287,7 @@ def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
         dmv = dyn.params.dm if dm is None else dyn._dm(dm)
         out = np.empty(nq)
         if closed_loop.forward_single(kind, data, q, qd, tv, float(dmv), A, K, D, out) != 0:
-            raise NumericalError("mass matrix is not positive definite or numerically singular (rcond < 1e-13), "
-                                 "or the accelerations are not finite; use the model's regularization or a rod "
-                                 f"density rho > 0 (q = {q})", where=f"{dyn.name}.forward_dynamics (compiled)")
+            raise _singular(dyn, f"q = {q}")
         return out
     lead = np.broadcast_shapes(q.shape[:-1], qd.shape[:-1])
     n = math.prod(lead)
@@ -312,8 +315,5 @@ def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
         fn = closed_loop.forward_batch_parallel if n >= _PARALLEL_MIN else closed_loop.forward_batch
         bad = fn(kind, data, Qb, QDb, T, DM, A, K, D, out)
     if bad >= 0:
-        raise NumericalError("mass matrix is not positive definite or numerically singular (rcond < 1e-13), "
-                             "or the accelerations are not finite; use the model's regularization or a rod "
-                             f"density rho > 0 (state {bad} of the batch: q = {Qb[bad]})",
-                             where=f"{dyn.name}.forward_dynamics (compiled)")
+        raise _singular(dyn, f"state {bad} of the batch: q = {Qb[bad]}")
     return out.reshape(lead + (nq,))
