@@ -60,18 +60,96 @@ def _stability_segments(ax, x, y, stable, *, color, label=None):
         ax.plot(x[seg], y[seg], "-" if st else "--", color=color, alpha=1.0 if st else 0.7, label=lab)
 
 
-def fig4_zero_dynamics(maps: dict, *, critical: dict):
-    """Fig. 4: ``theta_0`` of the zero-dynamics equilibria vs ``theta_rd`` for several payloads.
+def _term_label(term: str) -> str:
+    """``"qdd (compiled)"`` -> a two-line axis label; ``M``/``G``/``C`` as they are."""
+    if term.startswith("qdd (") and term.endswith(")"):
+        return f"$\\ddot q$\n{term[5:-1]}"
+    return f"${term}$"
+
+
+def fig3b_cost(cost, *, paper_ratios: dict | None = None, paper_note: str = ""):
+    """Fig. 3(b): cost of one evaluation per model and term, and each model's ratio to the first.
 
     Args:
-      maps: ``{dm: EquilibriumMap}`` (zero-dynamics problem).
-      critical: ``{label: {dm: theta_rd*}}`` blue-sky angles to mark (e.g. CP, chain, elastica).
+      cost: :class:`rsip.analysis.CostTable` (``seconds (k, nterms)``; NaN where not timed, e.g.
+        ``qdd (compiled)`` of a model without a kernel).
+      paper_ratios: ``{label: {term: ratio}}``: the paper's ratios to the first model, drawn as
+        stars beside rsip's bars (the paper's Fig. 3(b) is MATLAB, so only ratios compare).
+      paper_note: legend text for those stars.
     Returns ``(fig, data)``.
     """
     import numpy as np
 
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(7.0, 2.8), constrained_layout=True)
+    fig, (ax, axr) = plt.subplots(1, 2, figsize=(8.0, 3.0), constrained_layout=True,
+                                  gridspec_kw={"width_ratios": [1.5, 1]})
+    k = len(cost.labels)
+    x = np.arange(len(cost.terms))
+    w = 0.8 / k
+    us = 1e6 * np.asarray(cost.seconds, dtype=float)
+    for i, lab in enumerate(cost.labels):
+        xi = x + (i - (k - 1) / 2) * w
+        ok = np.isfinite(us[i])
+        ax.bar(xi[ok], us[i, ok], w, color=f"C{i}", label=lab)
+        for xx, v in zip(xi[ok], us[i, ok]):
+            ax.text(xx, v * 1.08, f"{v:.3g}", ha="center", va="bottom", fontsize=5.5, rotation=90)
+    ax.set_yscale("log")
+    ax.set_ylim(top=np.nanmax(us) * 8.0)
+    ax.set_xticks(x, [_term_label(t) for t in cost.terms])
+    ax.set(ylabel="time per call [$\\mu$s]", title="one configuration per call (numpy terms; $\\ddot q$ by engine)")
+    ax.legend(frameon=False, loc="upper left", ncol=k)
+    ax.grid(alpha=0.3, axis="y")
+    ratio = np.asarray(cost.ratio, dtype=float)
+    others = list(range(1, k))
+    w2 = 0.8 / max(1, len(others))
+    starred = False
+    for n, i in enumerate(others):
+        xi = x + (n - (len(others) - 1) / 2) * w2
+        ok = np.isfinite(ratio[i])
+        axr.bar(xi[ok], ratio[i, ok], w2, color=f"C{i}", label=f"{cost.labels[i]} / {cost.labels[0]}")
+        for term, val in (paper_ratios or {}).get(cost.labels[i], {}).items():
+            if term in cost.terms:
+                j = cost.terms.index(term)
+                axr.plot(xi[j], val, "*", color="k", ms=7, zorder=5,
+                         label=(paper_note or "paper") if not starred else None)
+                axr.annotate(f"{val:.3g}", (xi[j], val), textcoords="offset points", xytext=(5, 2), fontsize=6)
+                starred = True
+    axr.axhline(1.0, color="k", lw=0.6)
+    axr.set_xticks(x, [_term_label(t) for t in cost.terms])
+    axr.set(ylabel=f"time / time of {cost.labels[0]}", title="ratios (rsip bars, paper stars)")
+    top = np.nanmax(np.concatenate([ratio[1:].ravel(), [v for d in (paper_ratios or {}).values() for v in d.values()],
+                                    [1.0]]))
+    axr.set_ylim(0, top * 1.35)
+    axr.legend(frameon=False, loc="upper left", fontsize=6)
+    axr.grid(alpha=0.3, axis="y")
+    data = {"seconds": np.asarray(cost.seconds, dtype=float), "ratio": ratio,
+            "labels": np.array(cost.labels, dtype="U64"), "terms": np.array(cost.terms, dtype="U32")}
+    return fig, data
+
+
+FOLD_MARKERS = {"CP": dict(marker="o", ms=7, mfc="none", mew=1.3),
+                "SP": dict(marker="s", ms=3, mew=0.0),
+                "chain": dict(marker="^", ms=5, mfc="none", mew=1.1),
+                "elastica": dict(marker="x", ms=5, mew=1.2)}
+
+
+def fig4_zero_dynamics(maps: dict, *, critical: dict, folds: dict | None = None):
+    """Fig. 4: ``theta_0`` and ``theta_1`` of the zero-dynamics equilibria vs ``theta_rd`` for
+    several payloads, with each model's folds (blue-sky points) marked where they lie.
+
+    Args:
+      maps: ``{dm: EquilibriumMap}`` (zero-dynamics problem).
+      critical: ``{label: {dm: theta_rd*}}`` blue-sky angles [rad] (e.g. CP, SP, chain, elastica).
+      folds: ``{label: {dm: [(theta_rd, theta_0, theta_1), ...]}}``: the fold points in the
+        axes' coordinates (CP coordinates; fitted ones for the chain and the elastica). A label of
+        ``critical`` without fold points gets its ``+-theta_rd*`` marked on the bottom edge.
+    Returns ``(fig, data)``; the legend sits below the axes, clear of the branches.
+    """
+    import numpy as np
+
+    plt = _plt()
+    folds = {} if folds is None else folds
+    fig, axes = plt.subplots(1, 2, figsize=(7.0, 3.3), constrained_layout=True)
     cmap = plt.get_cmap(PAYLOAD_CMAP)
     dms = sorted(maps)
     data = {}
@@ -83,33 +161,42 @@ def fig4_zero_dynamics(maps: dict, *, critical: dict):
                 _stability_segments(ax, th, b.q[:, k], b.stable, color=color,
                                     label=(f"$\\Delta m$ = {dm:g} kg" if (k == 1 and b is maps[dm].branches[0]) else None))
             data[f"dm{dm:g}_branch{len(data)}"] = np.column_stack([th, b.q[:, 1:], b.stable])
-    marks = {"CP": "o", "SP": "s", "chain": "^", "elastica": "x"}
     for label, per_dm in critical.items():
-        for dm, th in per_dm.items():
-            for ax in axes:
-                for sgn in (-1, 1):
-                    ax.axvline(sgn * th, color=MODEL_COLORS.get(label, "k"), lw=0.5, ls=":", alpha=0.6)
-            # markers in (data x, axes y): a row per model along the bottom edge
-            row = list(critical).index(label)
-            axes[0].plot([th], [0.04 + 0.06 * row], marks.get(label, "o"), color=MODEL_COLORS.get(label, "k"),
-                         ms=4, transform=axes[0].get_xaxis_transform(),
-                         label=f"$\\theta_{{rd}}^*$ {label}" if dm == min(per_dm) else None)
+        style = dict(FOLD_MARKERS.get(label, dict(marker="o", ms=4)), ls="none", color=MODEL_COLORS.get(label, "k"),
+                     zorder=5)
+        name = f"fold $\\theta_{{rd}}^*$, {label}"
+        pts = [pt for dm in per_dm for pt in folds.get(label, {}).get(dm, ())]
+        if pts:
+            P = np.asarray(pts, dtype=float).reshape(-1, 3)
+            axes[0].plot(P[:, 0], P[:, 1], label=name, **style)
+            axes[1].plot(P[:, 0], P[:, 2], **style)
+            data[f"folds_{label}"] = P
+        else:  # only the angle is known: mark it on the theta_rd axis
+            th = np.array([v for v in per_dm.values() if np.isfinite(v)], dtype=float)
+            x = np.concatenate([-th, th])
+            for n, ax in enumerate(axes):
+                ax.plot(x, np.full_like(x, 0.03), transform=ax.get_xaxis_transform(), clip_on=False,
+                        label=name if n == 0 else None, **style)
     for ax, nm in zip(axes, ("$\\theta_0$ [rad]", "$\\theta_1$ [rad]")):
         ax.set(xlabel="$\\theta_{rd}$ [rad]", ylabel=nm, xlim=(-np.pi, np.pi))
         ax.set_xticks([-np.pi, -np.pi / 2, 0, np.pi / 2, np.pi], ["$-\\pi$", "$-\\pi/2$", "0", "$\\pi/2$", "$\\pi$"])
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper left", ncol=1, frameon=False)
-    axes[0].set_title("zero-dynamics equilibria (solid: stable, dashed: unstable)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=4, frameon=False)
+    fig.suptitle("zero-dynamics equilibria (solid: stable, dashed: unstable) and their folds")
     return fig, data
 
 
-def fig5_closed_loop(runs: dict, *, finals: dict):
+def fig5_closed_loop(runs: dict, *, finals: dict, final_times: dict | None = None):
     """Fig. 5: closed-loop ``q(t)`` for the arctan and step references, CP vs SP vs chain, and the
-    final shapes.
+    shapes at one time.
 
     Args:
       runs: ``{(reference, model_label): Trajectory}``.
-      finals: ``{(reference, model_label): backbone (ns, 2)}`` at the end of each run.
+      finals: ``{(reference, model_label): backbone (ns, 2)}`` [m], every model of a reference at
+        the same time (see ``final_times``).
+      final_times: ``{reference: t}`` [s], the time of that reference's shapes (stated in the
+        panel title); without it the panel says "final shapes".
     """
     import numpy as np
 
@@ -138,8 +225,9 @@ def fig5_closed_loop(runs: dict, *, finals: dict):
         axes[i, 0].legend(frameon=False)
         ax = axes[i, 3]
         ax.plot([0], [0], "ks", ms=5)
+        t_shape = (final_times or {}).get(ref)
         ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", xlim=(-1.1, 1.1), ylim=(-1.1, 1.1),
-               title="final shapes")
+               title="final shapes" if t_shape is None else f"shapes at t = {t_shape:g} s")
         ax.grid(alpha=0.3)
     return fig, data
 

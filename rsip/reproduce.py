@@ -8,8 +8,6 @@ status at the end; the other stages still run.
 
 from __future__ import annotations
 
-import base64
-import html
 import json
 import math
 import sys
@@ -96,13 +94,70 @@ def stage_fig3(ctx: _Ctx) -> None:
     cost_models = {"CP default": models["CP"], "CP closed form": CurvatureModel(p, route="closed_form")}
     if "SP" in models:
         cost_models["SP"] = models["SP"]
-    cost = evaluation_cost(cost_models, n_configs=30 if ctx.quick else 200, repeat=3 if ctx.quick else 5)
+    from rsip.analysis.conditioning import FORWARD_ENGINES
+    from rsip.figures import fig3b_cost
+    from rsip.report import PAPER
+
+    # forward dynamics by engine for the models whose forward_dynamics is their own formulation (the
+    # closed form's integrates the regularized quadrature route)
+    engines = {lab: FORWARD_ENGINES for lab in cost_models if lab != "CP closed form"}
+    cost = evaluation_cost(cost_models, n_configs=30 if ctx.quick else 200, repeat=3 if ctx.quick else 5,
+                           engines=engines)
     cost.save(ctx.out / "fig3b_cost.npz")
     cost.to_csv(ctx.out / "fig3b_cost.csv")
-    ctx.save(cost.plot(), None, "fig3b_cost", "Fig. 3(b): time per evaluation of M, G, C (one configuration).")
+    paper = {"SP": {"M": PAPER["sp_cost_ratio_M"].value, "G": PAPER["sp_cost_ratio_G"].value}}
+    fig, _ = fig3b_cost(cost, paper_ratios=paper, paper_note="paper, SP / CP (MATLAB tic/toc, Sec. III-D)")
+    ctx.save(fig, None, "fig3b_cost",
+             "Fig. 3(b): time per call of M, G, C (numpy terms) and of the forward dynamics with the numpy and "
+             "the compiled engine (one configuration per call), and each model's ratio to CP default; stars: the "
+             "paper's SP / CP ratios (M +86.49 %, G +138.25 %, MATLAB), which give no absolute times in the text.")
+
+    def finite(v):
+        return float(v) if np.isfinite(v) else None
+
     ctx.summary["fig3"] = {"cond_max": grid.maxima(), "cost_us": {
-        name: dict(zip(cost.terms, (1e6 * cost.seconds[i]).tolist())) for i, name in enumerate(cost.labels)},
-        "cost_ratio_to_cp": {name: dict(zip(cost.terms, cost.ratio[i].tolist())) for i, name in enumerate(cost.labels)}}
+        name: {t: finite(1e6 * v) for t, v in zip(cost.terms, cost.seconds[i])} for i, name in enumerate(cost.labels)},
+        "cost_ratio_to_cp": {name: {t: finite(v) for t, v in zip(cost.terms, cost.ratio[i])}
+                             for i, name in enumerate(cost.labels)}}
+
+
+FOLD_OFFSET = 1e-4  # [rad] inside the fold: the merging pair is resolved by the root bracketing
+
+
+def _merging_pair(theta: np.ndarray, coords: np.ndarray) -> np.ndarray | None:
+    """Midpoint of the two equilibria closest in tip angle ``theta (n,)`` (coordinates
+    ``coords (n, d)``): just inside a fold they are the pair about to merge, and their midpoint is
+    the fold point to ``O(FOLD_OFFSET)``. ``None`` with fewer than two equilibria."""
+    if len(theta) < 2:
+        return None
+    order = np.argsort(theta)
+    j = int(np.argmin(np.diff(theta[order])))
+    return 0.5 * (coords[order[j]] + coords[order[j + 1]])
+
+
+def _fold_points_chain(chain, theta_star: float, dm: float) -> list[tuple[float, float, float]]:
+    """The chain's two folds ``(+-theta_rd*, theta_0, theta_1)`` in its fitted CP coordinates."""
+    out = []
+    for sgn in (1.0, -1.0):
+        eqs = chain.static_equilibria(sgn * (theta_star - FOLD_OFFSET), dm)
+        mid = _merging_pair(np.array([e.tip_angle for e in eqs]), np.array([e.reduced[1:3] for e in eqs]))
+        if mid is not None:
+            out.append((sgn * theta_star, float(mid[0]), float(mid[1])))
+    return out
+
+
+def _fold_points_elastica(params, theta_star: float, dm: float) -> list[tuple[float, float, float]]:
+    """The exact elastica's folds ``(+-theta_rd*, theta_0, theta_1)`` in fitted CP coordinates."""
+    from rsip.elastica import elastica_equilibria
+
+    out = []
+    for sgn in (1.0, -1.0):
+        eqs = elastica_equilibria(params, sgn * (theta_star - FOLD_OFFSET), dm=dm)
+        mid = _merging_pair(np.array([e.tip_angle for e in eqs]),
+                            np.array([e.curvature_coefficients(2) for e in eqs]))
+        if mid is not None:
+            out.append((sgn * theta_star, float(mid[0]), float(mid[1])))
+    return out
 
 
 def stage_fig4(ctx: _Ctx) -> None:
@@ -115,34 +170,53 @@ def stage_fig4(ctx: _Ctx) -> None:
     maps = {dm: trace_zero_dynamics(models["CP"], dm=dm) for dm in dms}
     ctx.runs["zd_maps"] = maps
     critical: dict[str, dict[float, float]] = {"CP": {dm: critical_angle(models["CP"], dm=dm) for dm in dms}}
+    # each fold where it lies: (theta_rd*, theta_0, theta_1) in CP coordinates (fitted ones for the
+    # chain and the elastica, whose shapes are not affine-curvature)
+    folds: dict[str, dict[float, list]] = {
+        "CP": {dm: [(float(f.value), float(f.q[1]), float(f.q[2])) for f in maps[dm].folds] for dm in dms}}
     if "SP" in models:
         # SP's fold by Newton on its own extended system (F = 0, det dF/dq = 0), started from CP's
         # fold mapped by q_i = theta_i / L^(i+1): an independent solve, not a copy of CP's number
         from rsip.analysis import solve_fold
-        from rsip.models.sp import sp_from_cp
+        from rsip.models.sp import cp_from_sp, sp_from_cp
 
-        critical["SP"] = {}
+        critical["SP"], folds["SP"] = {}, {}
         for dm in (0.0, M_OBJ):
-            fold_cp = max((f for f in maps[dm].folds if f.value > 0), key=lambda f: f.value)
-            critical["SP"][dm] = solve_fold(models["SP"], sp_from_cp(fold_cp.q, p.L), dm=dm).value
+            sp_folds = [solve_fold(models["SP"], sp_from_cp(f.q, p.L), dm=dm) for f in maps[dm].folds]
+            critical["SP"][dm] = max(f.value for f in sp_folds)
+            folds["SP"][dm] = [(float(f.value), *map(float, cp_from_sp(f.q, p.L)[1:3])) for f in sp_folds]
     chain = Chain(p, n_links=21 if ctx.quick else 51)
     critical["chain"] = {dm: chain.blue_sky_angle(dm) for dm in (0.0, M_OBJ)}
+    folds["chain"] = {dm: _fold_points_chain(chain, th, dm) for dm, th in critical["chain"].items() if np.isfinite(th)}
     try:
         from rsip.elastica import blue_sky_angle as elastica_bsa
     except ImportError:
         elastica_bsa = None
     if elastica_bsa is not None:
         critical["elastica"] = {dm: float(elastica_bsa(p, dm=dm)) for dm in (0.0, M_OBJ)}
-    fig, data = fig4_zero_dynamics(maps, critical=critical)
+        folds["elastica"] = {dm: _fold_points_elastica(p, th, dm) for dm, th in critical["elastica"].items()
+                             if np.isfinite(th)}
+    fig, data = fig4_zero_dynamics(maps, critical=critical, folds=folds)
     ctx.save(fig, data, "fig4_zero_dynamics",
-             "Fig. 4: zero-dynamics equilibria (eq. 46 at rest) vs theta_rd for several payloads; "
-             "dotted lines: blue-sky angles theta_rd* of CP, SP, the MuJoCo chain and the exact elastica.")
+             "Fig. 4: zero-dynamics equilibria (eq. 46 at rest) vs theta_rd for the payloads dm = "
+             + ", ".join(f"{dm:g}" for dm in dms) + " kg; markers: the folds (blue-sky points, theta_rd*) of CP, SP "
+             "(with and without the 0.3 kg object), the MuJoCo chain and the exact elastica (0 and 0.3 kg), each at "
+             "its own (theta_rd*, theta_0, theta_1); the chain's and the elastica's in fitted affine-curvature "
+             "coordinates.")
     ctx.summary["fig4"] = {"theta_star": {lab: {f"{dm:g}": v for dm, v in d.items()} for lab, d in critical.items()},
-                           "paper_claim_theta_star_0": math.pi / 2, "chain_links": chain.n_links}
+                           "paper_claim_theta_star_0": math.pi / 2, "chain_links": chain.n_links,
+                           "fold_points": {lab: {f"{dm:g}": pts for dm, pts in d.items()} for lab, d in folds.items()}}
 
 
 def _final_backbone(model, q):
     return model.backbone(q, np.linspace(0, 1, 41))
+
+
+def _sample_at(t: np.ndarray, t_want: float) -> int:
+    """Index of the last sample of ``t`` at or before ``t_want`` (all of Fig. 5's runs share the
+    output grid, so this is ``t_want`` itself whenever a run reached it)."""
+    i = int(np.searchsorted(t, t_want + 1e-9 * max(1.0, abs(t_want)), side="right")) - 1
+    return max(i, 0)
 
 
 def stage_fig5(ctx: _Ctx) -> None:
@@ -164,26 +238,40 @@ def stage_fig5(ctx: _Ctx) -> None:
             tr = res.trajectory
             tr.save(ctx.out / f"fig5_{ref}_{lab}.npz")
             runs[(ref, lab)] = tr
-            finals[(ref, lab)] = _final_backbone(model, tr.q[-1])
-            info[f"{ref}/{lab}"] = {"q_final": tr.q[-1].tolist(), "tip_final": tr.tip[-1].tolist(),
-                                    "snap_times": [s.time for s in res.snaps], "wall_s": res.wall_s}
+            info[f"{ref}/{lab}"] = {"t_final": float(tr.t[-1]), "q_final": tr.q[-1].tolist(),
+                                    "tip_final": tr.tip[-1].tolist(), "snap_times": [s.time for s in res.snaps],
+                                    "wall_s": res.wall_s}
         ctx.log(f"  fig5 {ref} on the chain (N = {chain.n_links}, exact PFL)")
         ctrl = scn.build_controller(models["CP"], scn.build_reference())
         x0 = scn.initial_state(models["CP"], scn.build_reference())
         ct = chain.simulate(t_final=t_final, reference=scn.build_reference(), kp=ctrl.kp, kd=ctrl.kd, q0=x0[:3])
         ct.save(ctx.out / f"fig5_{ref}_chain.npz")
         runs[(ref, "chain")] = ct
-        finals[(ref, "chain")] = chain.backbone(ct.qpos[-1])
         from rsip.planning import detect_snaps
 
-        info[f"{ref}/chain"] = {"q_final": ct.q[-1].tolist(), "tip_final": ct.tip[-1].tolist(),
-                                "snap_times": [s.time for s in detect_snaps(ct)]}
+        info[f"{ref}/chain"] = {"t_final": float(ct.t[-1]), "q_final": ct.q[-1].tolist(),
+                                "tip_final": ct.tip[-1].tolist(), "snap_times": [s.time for s in detect_snaps(ct)]}
     ctx.runs["fig5"] = runs
     ctx.runs["fig5_chain"] = chain
-    fig, data = fig5_closed_loop(runs, finals=finals)
+    # shapes compared at one time per reference: the latest that every run of it reached (quick
+    # runs SP for 20 s only)
+    shape_t = {}
+    for ref in {r for r, _ in runs}:
+        t_c = min(float(tr.t[-1]) for (r, _), tr in runs.items() if r == ref)
+        shape_t[ref] = t_c
+        for (r, lab), tr in runs.items():
+            if r != ref:
+                continue
+            i = _sample_at(tr.t, t_c)
+            finals[(r, lab)] = (chain.backbone(tr.qpos[i]) if lab == "chain"
+                                else _final_backbone(models[lab], tr.q[i]))
+    fig, data = fig5_closed_loop(runs, finals=finals, final_times=shape_t)
     ctx.save(fig, data, "fig5_closed_loop",
              f"Fig. 5: collocated PFL (eq. 44, LQR gains kp = {ctrl.kp:.3g}, kd = {ctrl.kd:.3g}) with the arctan "
-             "and the step reference on CP, SP and the MuJoCo chain (N = 21), and the final shapes.")
+             "and the step reference on CP, SP and the MuJoCo chain (N = 21), and the shapes of all models at one "
+             "time per reference, the latest that all its runs reached ("
+             + ", ".join(f"{ref}: t = {t:g} s" for ref, t in sorted(shape_t.items())) + ").")
+    info["shapes_t"] = dict(sorted(shape_t.items()))
     if ("step", "SP") in runs:
         a, b = runs[("step", "CP")], runs[("step", "SP")]
         t_common = min(a.t[-1], b.t[-1])
@@ -408,86 +496,22 @@ def _fmt(x, nd=4):
         return str(x)
 
 
-def _findings(ctx: _Ctx) -> list[str]:
-    s = ctx.summary
-    lines = []
-    f4 = s.get("fig4", {}).get("theta_star", {})
-    if f4:
-        cp0 = f4.get("CP", {}).get("0")
-        lines.append(
-            f"- **Blue-sky angle** theta_rd*(0): the paper states pi/2 = {math.pi / 2:.4f} rad; CP gives "
-            f"{_fmt(cp0, 10)} rad" + (f", SP {_fmt(f4['SP'].get('0'), 10)}" if "SP" in f4 else "")
-            + (f", the MuJoCo chain {_fmt(f4['chain'].get('0'), 6)}" if "chain" in f4 else "")
-            + (f" and the exact elastica {_fmt(f4['elastica'].get('0'), 6)}" if "elastica" in f4 else "")
-            + " rad. With the object (0.3 kg): CP " + _fmt(f4.get("CP", {}).get("0.3"), 6)
-            + (f", chain {_fmt(f4['chain'].get('0.3'), 6)}" if "chain" in f4 else "") + " rad."
-            " The affine-curvature truncation, not the formula, moves the angle above the exact rod's.")
-    f2 = s.get("fig2")
-    if f2:
-        lines.append(f"- **Fig. 2**: within [-5, 5] N m there are {len(f2['folds_in_window'])} folds; the torque "
-                     f"folds lie at {', '.join(_fmt(v, 8) for v in f2['fold_torques_wide_window'])} N m.")
-    f3 = s.get("fig3")
-    if f3:
-        lines.append("- **Conditioning** (max cond M over the grid): " + "; ".join(
-            f"{k} {_fmt(v['max'], 3)}" for k, v in f3["cond_max"].items())
-            + ". The tip-mass M is singular on a curve through q = 0 in every route (null vector [1, -4, 6]): the "
-              "huge numbers of Fig. 3(a) are the model's, not the formula's; with a rod density they drop to ~1e5.")
-    f5 = s.get("fig5")
-    if f5:
-        for key in ("step/CP", "step/SP", "step/chain", "arctan/CP", "arctan/chain"):
-            if key in f5:
-                lines.append(f"- Fig. 5 {key}: final tip {np.round(f5[key]['tip_final'], 4).tolist()} m, snaps at "
-                             f"{[round(t, 3) for t in f5[key]['snap_times']]} s.")
-        if "step CP-SP state difference" in f5:
-            d = f5["step CP-SP state difference"]
-            lines.append(f"- CP vs SP state (step run, t = {_fmt(d['t'])} s): max difference {_fmt(d['max_abs'], 3)} rad.")
-    pp = s.get("pick_place")
-    if pp:
-        for lab, v in pp.items():
-            lines.append(f"- Pick and place on {lab}: " + ", ".join(
-                f"{k} = {_fmt(val) if not isinstance(val, list) else [round(float(x), 4) for x in val]}"
-                for k, val in v.items() if not isinstance(val, dict)))
-    cv = s.get("convergence")
-    if cv:
-        lines.append(f"- Chain statics converge to the elastica with observed order {cv['observed_order']}.")
-    return lines
+def _findings(ctx: _Ctx) -> list:
+    """The key numbers beside the paper's: :func:`rsip.report.key_numbers` of the summary."""
+    from rsip.report import key_numbers
+
+    return key_numbers(ctx.summary)
 
 
 def _report_md(ctx: _Ctx) -> str:
-    parts = ["# rsip reproduction report", "",
-             f"Mode: {'quick' if ctx.quick else 'full'}. Stage timings [s]: "
-             + ", ".join(f"{k} {v:.1f}" for k, v in ctx.summary.get("timings_s", {}).items()), ""]
-    if ctx.failures:
-        parts += ["## Failed stages", ""] + [f"- {k}: {v}" for k, v in ctx.failures.items()] + [""]
-    parts += ["## Key numbers and differences from the paper", ""] + _findings(ctx) + [""]
-    parts += ["## Figures", ""]
-    for stem, cap in ctx.figures:
-        parts += [f"![{stem}]({stem}.png)", "", cap, ""]
-    if ctx.videos:
-        parts += ["## Videos", ""] + [f"- [{p}]({p}): {c}" for p, c in ctx.videos] + [""]
-    parts += ["All numbers: `summary.json`.", ""]
-    return "\n".join(parts)
+    from rsip.report import report_md
+
+    return report_md(summary=ctx.summary, quick=ctx.quick, failures=ctx.failures, figures=ctx.figures,
+                     videos=ctx.videos)
 
 
 def _report_html(ctx: _Ctx) -> str:
-    body = [f"<h1>rsip reproduction report</h1><p>Mode: {'quick' if ctx.quick else 'full'}.</p>"]
-    if ctx.failures:
-        body.append("<h2>Failed stages</h2><ul>" + "".join(
-            f"<li>{html.escape(k)}: {html.escape(v)}</li>" for k, v in ctx.failures.items()) + "</ul>")
-    body.append("<h2>Key numbers and differences from the paper</h2><ul>" + "".join(
-        f"<li>{html.escape(line[2:])}</li>" for line in _findings(ctx)) + "</ul>")
-    body.append("<h2>Figures</h2>")
-    for stem, cap in ctx.figures:
-        png = (ctx.out / f"{stem}.png").read_bytes()
-        b64 = base64.b64encode(png).decode()
-        body.append(f'<figure><img alt="{stem}" style="max-width:100%" src="data:image/png;base64,{b64}">'
-                    f"<figcaption>{html.escape(cap)}</figcaption></figure>")
-    if ctx.videos:
-        body.append("<h2>Videos</h2>")
-        for p, cap in ctx.videos:
-            b64 = base64.b64encode((ctx.out / p).read_bytes()).decode()
-            body.append(f'<figure><video controls muted style="max-width:100%" src="data:video/mp4;base64,{b64}">'
-                        f"</video><figcaption>{html.escape(cap)}</figcaption></figure>")
-    return ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>rsip report</title>"
-            "<style>body{font-family:sans-serif;max-width:1000px;margin:auto;padding:1em}"
-            "figcaption{font-size:90%;color:#444}</style></head><body>" + "".join(body) + "</body></html>")
+    from rsip.report import report_html
+
+    return report_html(summary=ctx.summary, quick=ctx.quick, failures=ctx.failures, figures=ctx.figures,
+                       videos=ctx.videos, out=ctx.out)

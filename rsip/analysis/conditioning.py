@@ -274,7 +274,7 @@ class CostTable:
         return 100.0 * (self.ratio - 1.0)
 
     def save(self, path) -> None:
-        save_npz(path, {"labels": np.array(self.labels, dtype="U64"), "terms": np.array(self.terms, dtype="U8"),
+        save_npz(path, {"labels": np.array(self.labels, dtype="U64"), "terms": np.array(self.terms, dtype="U32"),
                         "seconds": self.seconds, "spread": self.spread}, self.meta)
 
     @classmethod
@@ -306,13 +306,24 @@ class CostTable:
         return fig
 
 
+FORWARD_ENGINES = ("numpy", "compiled")
+
+
 def evaluation_cost(models: Mapping[str, Any], *, n_configs: int = 200, repeat: int = 5,
                     rng: np.random.Generator | None = None, scale: float = 3.0,
-                    coordinates: Mapping[str, Callable] | None = None) -> CostTable:
+                    coordinates: Mapping[str, Callable] | None = None,
+                    engines: tuple[str, ...] | Mapping[str, tuple[str, ...]] = ()) -> CostTable:
     """Time per evaluation of ``M(q)``, ``G(q)`` and ``C(q, qd)`` for each model, one configuration
     per call, on the same ``n_configs`` random states (CP coordinates uniform in
     ``[-scale, scale]``, mapped by ``coordinates`` as in :func:`condition_grid`), ``repeat`` rounds
-    with the models interleaved; the median round is reported. A measurement, not a test."""
+    with the models interleaved; the median round is reported. A measurement, not a test.
+
+    ``engines``: also time ``forward_dynamics(q, qd, 0, engine=e)`` for each ``e`` in
+    :data:`FORWARD_ENGINES` given (term ``"qdd (e)"``): ``M``, ``G``, ``C`` are the numpy terms,
+    while a simulation runs the compiled kernel where the model has one. A tuple applies to every
+    model, a mapping ``{label: engines}`` to those labels only (e.g. not to the CP closed form,
+    whose ``forward_dynamics`` integrates the regularized quadrature route). A model without that
+    engine, or not asked for it, gets NaN there, with the reason in ``meta["unavailable"]``."""
     if not models:
         raise ValueError("models must be a non-empty {label: model} mapping")
     for m in models.values():
@@ -322,6 +333,15 @@ def evaluation_cost(models: Mapping[str, Any], *, n_configs: int = 200, repeat: 
     for name, v, lo in (("n_configs", n_configs, 1), ("repeat", repeat, 1)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    per_model = ({lab: tuple(engines.get(lab, ())) for lab in models} if isinstance(engines, Mapping)
+                 else {lab: tuple(engines) for lab in models})
+    if isinstance(engines, Mapping) and set(engines) - set(models):
+        raise ValueError(f"engines: unknown model label(s) {sorted(set(engines) - set(models))}; "
+                         f"valid: {list(models)}")
+    for lab, es in per_model.items():
+        if any(e not in FORWARD_ENGINES for e in es) or len(set(es)) != len(es):
+            raise ValueError(f"engines[{lab!r}] must be distinct names from {FORWARD_ENGINES}, got {es!r}")
+    engines = tuple(e for e in FORWARD_ENGINES if any(e in es for es in per_model.values()))
     rng = np.random.default_rng(0) if rng is None else rng
     nq = next(iter(models.values())).nq
     th = rng.uniform(-scale, scale, (n_configs, nq))
@@ -332,8 +352,18 @@ def evaluation_cost(models: Mapping[str, Any], *, n_configs: int = 200, repeat: 
     for lab in labels:
         f = coordinates.get(lab, _default_coordinates)
         states[lab] = (np.ascontiguousarray(f(th)), np.ascontiguousarray(f(thd)))
-    terms = ("M", "G", "C")
-    times = np.zeros((repeat, len(labels), 3))
+    terms = ("M", "G", "C") + tuple(f"qdd ({e})" for e in engines)
+    unavailable: dict[str, str] = {}
+    for lab in labels:
+        for e in engines:
+            if e not in per_model[lab]:
+                unavailable[f"{lab} / {e}"] = "not timed (not asked for)"
+                continue
+            try:  # also compiles (or loads) the kernel outside the timed loops
+                models[lab].forward_dynamics(states[lab][0][0], states[lab][1][0], 0.0, engine=e)
+            except ValueError as exc:  # the model has no such engine (e.g. the closed-form route)
+                unavailable[f"{lab} / {e}"] = str(exc)
+    times = np.zeros((repeat, len(labels), len(terms)))
     for r in range(repeat):
         for i, lab in enumerate(labels):
             m = models[lab]
@@ -351,8 +381,16 @@ def evaluation_cost(models: Mapping[str, Any], *, n_configs: int = 200, repeat: 
             for j in range(n_configs):
                 m.coriolis_matrix(Q[j], Qd[j])
             times[r, i, 2] = (time.perf_counter() - t) / n_configs
+            for k, e in enumerate(engines, start=3):
+                if f"{lab} / {e}" in unavailable:
+                    times[r, i, k] = np.nan
+                    continue
+                t = time.perf_counter()
+                for j in range(n_configs):
+                    m.forward_dynamics(Q[j], Qd[j], 0.0, engine=e)
+                times[r, i, k] = (time.perf_counter() - t) / n_configs
     med = np.median(times, axis=0)
     spread = (times.max(axis=0) - times.min(axis=0)) / med
     meta = {"n_configs": n_configs, "repeat": repeat, "models": {lab: repr(models[lab]) for lab in labels},
-                "note": "single-configuration calls, median of interleaved rounds"}
+                "note": "single-configuration calls, median of interleaved rounds", "unavailable": unavailable}
     return CostTable(labels=labels, terms=terms, seconds=med, spread=spread, meta=meta)
