@@ -92,7 +92,11 @@ def fig3b_cost(cost, *, paper_ratios: dict | None = None, paper_note: str = ""):
         ok = np.isfinite(us[i])
         ax.bar(xi[ok], us[i, ok], w, color=f"C{i}", label=lab)
         for xx, v in zip(xi[ok], us[i, ok]):
-            ax.text(xx, v * 1.08, f"{v:.3g}", ha="center", va="bottom", fontsize=5.5, rotation=90)
+            ax.text(xx, v * 1.08, f"{v:.0f}" if v >= 100 else f"{v:.3g}", ha="center", va="bottom", fontsize=5.5,
+                    rotation=90)
+        for xx in xi[~ok]:  # e.g. the closed form's forward dynamics (it integrates the quadrature route)
+            ax.text(xx, 0.02, "not timed", transform=ax.get_xaxis_transform(), ha="center", va="bottom",
+                    fontsize=5, rotation=90, color="0.4")
     ax.set_yscale("log")
     ax.set_ylim(top=np.nanmax(us) * 8.0)
     ax.set_xticks(x, [_term_label(t) for t in cost.terms])
@@ -218,14 +222,16 @@ def fig5_closed_loop(runs: dict, *, finals: dict, final_times: dict | None = Non
             bb = finals[(r, lab)]
             axes[i, 3].plot(bb[:, 0], bb[:, 1], color=c, lw=2, ls="-" if lab != "SP" else "--", label=lab)
             axes[i, 3].plot(bb[-1, 0], bb[-1, 1], "o", color=c, ms=4)
+        t_shape = (final_times or {}).get(ref)
         for k in range(3):
             axes[i, k].set(xlabel="t [s]", ylabel=names[k])
             axes[i, k].grid(alpha=0.3)
+            if t_shape is not None:
+                axes[i, k].axvline(t_shape, color="0.5", lw=0.6, ls=":")
         axes[i, 0].set_title(f"{ref} reference")
         axes[i, 0].legend(frameon=False)
         ax = axes[i, 3]
         ax.plot([0], [0], "ks", ms=5)
-        t_shape = (final_times or {}).get(ref)
         ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", xlim=(-1.1, 1.1), ylim=(-1.1, 1.1),
                title="final shapes" if t_shape is None else f"shapes at t = {t_shape:g} s")
         ax.grid(alpha=0.3)

@@ -146,15 +146,21 @@ def _fold_points_chain(chain, theta_star: float, dm: float) -> list[tuple[float,
     return out
 
 
-def _fold_points_elastica(params, theta_star: float, dm: float) -> list[tuple[float, float, float]]:
-    """The exact elastica's folds ``(+-theta_rd*, theta_0, theta_1)`` in fitted CP coordinates."""
+def _fold_points_elastica(params, theta_star: float, dm: float, chain) -> list[tuple[float, float, float]]:
+    """The exact elastica's folds ``(+-theta_rd*, theta_0, theta_1)`` in the chain's fitted CP
+    coordinates (the same fit as the chain's, of the section angles at the chain's nodes)."""
     from rsip.elastica import elastica_equilibria
+
+    nodes = np.arange(chain.n_links) / (chain.n_links - 1) * params.L
+
+    def fitted(e):
+        a = np.interp(nodes, e.X, e.alpha)
+        return chain.reduced_coordinates(np.concatenate([a[:1], np.diff(a)]))[1:3]
 
     out = []
     for sgn in (1.0, -1.0):
         eqs = elastica_equilibria(params, sgn * (theta_star - FOLD_OFFSET), dm=dm)
-        mid = _merging_pair(np.array([e.tip_angle for e in eqs]),
-                            np.array([e.curvature_coefficients(2) for e in eqs]))
+        mid = _merging_pair(np.array([e.tip_angle for e in eqs]), np.array([fitted(e) for e in eqs]))
         if mid is not None:
             out.append((sgn * theta_star, float(mid[0]), float(mid[1])))
     return out
@@ -194,15 +200,15 @@ def stage_fig4(ctx: _Ctx) -> None:
         elastica_bsa = None
     if elastica_bsa is not None:
         critical["elastica"] = {dm: float(elastica_bsa(p, dm=dm)) for dm in (0.0, M_OBJ)}
-        folds["elastica"] = {dm: _fold_points_elastica(p, th, dm) for dm, th in critical["elastica"].items()
+        folds["elastica"] = {dm: _fold_points_elastica(p, th, dm, chain) for dm, th in critical["elastica"].items()
                              if np.isfinite(th)}
     fig, data = fig4_zero_dynamics(maps, critical=critical, folds=folds)
     ctx.save(fig, data, "fig4_zero_dynamics",
              "Fig. 4: zero-dynamics equilibria (eq. 46 at rest) vs theta_rd for the payloads dm = "
              + ", ".join(f"{dm:g}" for dm in dms) + " kg; markers: the folds (blue-sky points, theta_rd*) of CP, SP "
              "(with and without the 0.3 kg object), the MuJoCo chain and the exact elastica (0 and 0.3 kg), each at "
-             "its own (theta_rd*, theta_0, theta_1); the chain's and the elastica's in fitted affine-curvature "
-             "coordinates.")
+             "its own (theta_rd*, theta_0, theta_1); the chain's and the elastica's in affine-curvature coordinates "
+             "fitted to their shapes (the same least-squares fit for both).")
     ctx.summary["fig4"] = {"theta_star": {lab: {f"{dm:g}": v for dm, v in d.items()} for lab, d in critical.items()},
                            "paper_claim_theta_star_0": math.pi / 2, "chain_links": chain.n_links,
                            "fold_points": {lab: {f"{dm:g}": pts for dm, pts in d.items()} for lab, d in folds.items()}}
@@ -219,6 +225,24 @@ def _sample_at(t: np.ndarray, t_want: float) -> int:
     return max(i, 0)
 
 
+def _common_shapes(runs: dict, models: dict, chain) -> tuple[dict, dict]:
+    """Fig. 5's shapes compared at one time per reference: the latest that every run of that
+    reference reached (the quick job runs SP for 20 s only, the others for 24 s).
+
+    Returns ``({(reference, label): backbone (ns, 2)}, {reference: t})``; the chain's backbone from
+    its joint angles, the models' from their coordinates at that sample."""
+    finals, shape_t = {}, {}
+    for ref in sorted({r for r, _ in runs}):
+        t_c = min(float(tr.t[-1]) for (r, _), tr in runs.items() if r == ref)
+        shape_t[ref] = t_c
+        for (r, lab), tr in runs.items():
+            if r == ref:
+                i = _sample_at(tr.t, t_c)
+                finals[(r, lab)] = (chain.backbone(tr.qpos[i]) if lab == "chain"
+                                    else _final_backbone(models[lab], tr.q[i]))
+    return finals, shape_t
+
+
 def stage_fig5(ctx: _Ctx) -> None:
     from rsip.figures import fig5_closed_loop
     from rsip.mujoco import Chain
@@ -226,7 +250,7 @@ def stage_fig5(ctx: _Ctx) -> None:
 
     p, models = _models(ctx.quick)
     t_final = 24.0 if ctx.quick else 60.0
-    runs, finals, info = {}, {}, {}
+    runs, info = {}, {}
     chain = Chain(p, n_links=21)
     for ref in ("arctan", "step"):
         scn = load_scenario(f"fig5_{ref}")
@@ -253,18 +277,7 @@ def stage_fig5(ctx: _Ctx) -> None:
                                 "tip_final": ct.tip[-1].tolist(), "snap_times": [s.time for s in detect_snaps(ct)]}
     ctx.runs["fig5"] = runs
     ctx.runs["fig5_chain"] = chain
-    # shapes compared at one time per reference: the latest that every run of it reached (quick
-    # runs SP for 20 s only)
-    shape_t = {}
-    for ref in {r for r, _ in runs}:
-        t_c = min(float(tr.t[-1]) for (r, _), tr in runs.items() if r == ref)
-        shape_t[ref] = t_c
-        for (r, lab), tr in runs.items():
-            if r != ref:
-                continue
-            i = _sample_at(tr.t, t_c)
-            finals[(r, lab)] = (chain.backbone(tr.qpos[i]) if lab == "chain"
-                                else _final_backbone(models[lab], tr.q[i]))
+    finals, shape_t = _common_shapes(runs, models, chain)
     fig, data = fig5_closed_loop(runs, finals=finals, final_times=shape_t)
     ctx.save(fig, data, "fig5_closed_loop",
              f"Fig. 5: collocated PFL (eq. 44, LQR gains kp = {ctrl.kp:.3g}, kd = {ctrl.kd:.3g}) with the arctan "
