@@ -131,10 +131,10 @@ def fig3b_cost(cost, *, paper_ratios: dict | None = None, paper_note: str = ""):
     return fig, data
 
 
-FOLD_MARKERS = {"CP": dict(marker="o", ms=7, mfc="none", mew=1.3),
-                "SP": dict(marker="s", ms=3, mew=0.0),
-                "chain": dict(marker="^", ms=5, mfc="none", mew=1.1),
-                "elastica": dict(marker="x", ms=5, mew=1.2)}
+FOLD_MARKERS = {"CP": {"marker": "o", "ms": 7, "mfc": "none", "mew": 1.3},
+                "SP": {"marker": "s", "ms": 3, "mew": 0.0},
+                "chain": {"marker": "^", "ms": 5, "mfc": "none", "mew": 1.1},
+                "elastica": {"marker": "x", "ms": 5, "mew": 1.2}}
 
 
 def fig4_zero_dynamics(maps: dict, *, critical: dict, folds: dict | None = None):
@@ -166,8 +166,8 @@ def fig4_zero_dynamics(maps: dict, *, critical: dict, folds: dict | None = None)
                                     label=(f"$\\Delta m$ = {dm:g} kg" if (k == 1 and b is maps[dm].branches[0]) else None))
             data[f"dm{dm:g}_branch{len(data)}"] = np.column_stack([th, b.q[:, 1:], b.stable])
     for label, per_dm in critical.items():
-        style = dict(FOLD_MARKERS.get(label, dict(marker="o", ms=4)), ls="none", color=MODEL_COLORS.get(label, "k"),
-                     zorder=5)
+        style = {**FOLD_MARKERS.get(label, {"marker": "o", "ms": 4}), "ls": "none",
+                 "color": MODEL_COLORS.get(label, "k"), "zorder": 5}
         name = f"fold $\\theta_{{rd}}^*$, {label}"
         pts = [pt for dm in per_dm for pt in folds.get(label, {}).get(dm, ())]
         if pts:

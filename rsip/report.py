@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PAPER", "COLUMNS", "PaperValue", "Row", "key_numbers", "report_md", "report_html", "MISSING"]
+__all__ = ["COLUMNS", "MISSING", "PAPER", "PaperValue", "Row", "key_numbers", "key_numbers_html", "report_html",
+           "report_md"]
 
 MISSING = "—"  # a value the run did not produce (stage not run, failed, or not applicable)
 
@@ -80,12 +81,12 @@ class Row:
 def _get(d: Any, *path, default=None):
     """``d[path[0]][path[1]]...`` or ``default`` where any step is missing."""
     for k in path:
-        if isinstance(d, Mapping) and k in d:
-            d = d[k]
-        elif isinstance(d, Sequence) and not isinstance(d, str) and isinstance(k, int) and -len(d) <= k < len(d):
-            d = d[k]
-        else:
+        in_map = isinstance(d, Mapping) and k in d
+        in_seq = (isinstance(d, Sequence) and not isinstance(d, str) and isinstance(k, int)
+                  and -len(d) <= k < len(d))
+        if not (in_map or in_seq):
             return default
+        d = d[k]
     return d
 
 

@@ -65,7 +65,7 @@ def _ctx(tmp_path, summary, *, failures=None):
 class _Page(HTMLParser):
     """Collects the text, the tables (rows of cell texts) and checks that tags nest."""
 
-    VOID = {"meta", "img", "br", "hr", "link", "source", "input"}
+    VOID = frozenset({"meta", "img", "br", "hr", "link", "source", "input"})
 
     def __init__(self):
         super().__init__(convert_charrefs=True)
