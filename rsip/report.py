@@ -110,7 +110,9 @@ def sig(x, digits: int = 3) -> str:
     if v is None:
         return MISSING
     text = f"{v:.{digits}g}" if v == 0 or 1e-3 <= abs(v) < 1e4 else f"{v:.{digits - 1}e}"
-    if "e" in text:
+    if "e" in text and 1.0 <= abs(v) < 1e4:  # 1450, not 1.45e3
+        text = f"{v:.0f}"
+    elif "e" in text:
         m, e = text.split("e")
         text = f"{m}e{int(e)}"
     return text

@@ -193,7 +193,7 @@ def test_numbers_have_sensible_digits():
     from rsip.report import fixed, sig
 
     assert sig(2.224e16, 2) == "2.2e16" and sig(211990.17, 2) == "2.1e5" and sig(4.84e-9, 2) == "4.8e-9"
-    assert sig(112.239) == "112" and sig(16.23) == "16.2" and sig(float("nan")) == MISSING and sig(None) == MISSING
+    assert sig(112.239) == "112" and sig(1450.3) == "1450" and sig(16.23) == "16.2" and sig(float("nan")) == MISSING and sig(None) == MISSING
     assert fixed(17.226519824597293, 3) == "17.227" and fixed("x", 2) == MISSING
 
 
