@@ -126,7 +126,7 @@ def simulate(
     model,
     *,
     t_final: float,
-    x0,
+    x0=None,
     controller: Callable | None = None,
     payload: float | Callable[[float], float] | None = None,
     t0: float = 0.0,
@@ -143,9 +143,12 @@ def simulate(
     """Integrate ``M qdd + C qd + G + K q + D qd = A tau`` from ``x0 = [q0, qd0]``.
 
     Args:
-      model: any model with the dynamics contract (:class:`rsip.models.base.DynamicsModel`).
+      model: the plant: any model with the dynamics contract
+        (:class:`rsip.models.base.DynamicsModel`: CP, SP), or a :class:`rsip.mujoco.Chain` (its
+        fixed-step MuJoCo driver, :meth:`~rsip.mujoco.Chain.simulate_native`; ``method``,
+        ``rtol``, ``atol``, ``max_step``, ``breakpoints`` and ``engine`` do not apply to it).
       t_final: end time [s] (> t0).
-      x0: initial state ``(2 nq,)``.
+      x0: initial state ``(2 nq,)``; default zeros (straight, upright, at rest).
       controller: ``tau = u(t, q, qd)`` (scalar or ``(nu,)``); zero input if None. A controller
         with attribute ``wants_payload = True`` is called as ``u(t, q, qd, dm=dm(t))``. Its
         ``breakpoints`` attribute (times of discontinuity), if any, is added to ``breakpoints``.
@@ -170,7 +173,19 @@ def simulate(
       SimulationError: integrator failure or a non-finite state; ``.trajectory`` holds the part
         computed before it.
     """
+    native = getattr(model, "simulate_native", None)
+    if native is not None:  # a plant with its own driver (rsip.mujoco.Chain: fixed-step MuJoCo)
+        if events:
+            raise ValueError(f"events are not supported on {model!r}")
+        if t0 != 0.0:
+            raise ValueError(f"{model!r} starts at t0 = 0, got t0 = {t0}")
+        if callable(progress):
+            raise ValueError(f"progress on {model!r} is True or False, not a callable")
+        return native(t_final=t_final, x0=x0, controller=controller, payload=payload, dt_out=dt_out,
+                      progress=progress)
     nq = model.nq
+    if x0 is None:
+        x0 = np.zeros(2 * nq)
     x0 = np.asarray(x0, dtype=float).reshape(-1)
     if x0.shape != (2 * nq,):
         raise ValueError(f"x0 must have shape ({2 * nq},) = [q, qd], got {x0.shape}")

@@ -19,6 +19,7 @@ from rsip.mujoco.chain import (
     scene_spec,
     write_models,
 )
+from rsip.mujoco.pfl import ExactPFL
 
 __all__ = [
     "CHAIN_FILE",
@@ -28,6 +29,7 @@ __all__ = [
     "Chain",
     "ChainEquilibrium",
     "ChainTrajectory",
+    "ExactPFL",
     "RolloutResult",
     "benchmark_run",
     "build_spec",

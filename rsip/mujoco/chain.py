@@ -895,6 +895,12 @@ class Chain:
         every = self._steps("dt_out", dt_out, hstep)
         if reference is not None and controller is not None:
             raise ValueError("give either reference (exact PFL) or controller, not both")
+        if controller is not None and hasattr(controller, "chain_form"):
+            # a controller with a chain-native form (rsip.mujoco.ExactPFL): its reference and gains
+            if kp is not None or kd is not None:
+                raise ValueError("the gains of an ExactPFL controller are its own; do not give kp, kd")
+            reference, kp, kd = controller.chain_form(self)
+            controller = None
         if reference is not None:
             if not callable(reference):
                 raise ValueError("reference must be a callable ref(t) -> (th, thd, thdd)")
@@ -1021,9 +1027,36 @@ class Chain:
             "input": mode,
             "kp": kp,
             "kd": kd,
+            "backend": "mujoco",
+            "steps": n_steps,
+            "rhs_evals": n_steps,
         }
         object.__setattr__(traj, "meta", meta)
         return traj
+
+    def simulate_native(self, *, t_final, x0=None, controller=None, payload=None, dt_out=0.01,
+                        progress=False) -> ChainTrajectory:
+        """The chain's driver behind :func:`rsip.simulate` (``simulate(chain, ...)`` calls this).
+
+        ``x0`` is ``[q, qd]`` in the reduced (CP) coordinates, ``(2 (1 + n),)``, or the joint
+        state ``[qpos, qvel]``, ``(2 n_links,)``; default straight, upright, at rest. The
+        controller is a reduced-view callable (e.g. :class:`rsip.control.CollocatedPFL` of a CP or
+        SP model) or an :class:`rsip.mujoco.ExactPFL` of this chain."""
+        kw = {}
+        if x0 is not None:
+            x0 = np.asarray(x0, dtype=float).reshape(-1)
+            nq = self.params.nq
+            if x0.shape == (2 * nq,):
+                kw = {"q0": x0[:nq], "qd0": x0[nq:]}
+            elif x0.shape == (2 * self.n_links,):
+                kw = {"qpos0": x0[: self.n_links], "qvel0": x0[self.n_links :]}
+            else:
+                raise ValueError(
+                    f"x0 for {self!r} must be [q, qd] of the reduced view, shape ({2 * nq},), or the "
+                    f"joint state [qpos, qvel], shape ({2 * self.n_links},); got {x0.shape}"
+                )
+        return self.simulate(t_final=t_final, controller=controller, payload=payload, dt_out=dt_out,
+                             progress=bool(progress), **kw)
 
     @staticmethod
     def _steps(name: str, value: float, hstep: float) -> int:
