@@ -1,29 +1,107 @@
 """The ``rsip`` command line: thin wrappers that parse arguments, call one library function and
-write files. ``main(argv) -> int``."""
+write files. ``main(argv) -> int``.
+
+Exit status: 0 done; 1 ``reproduce`` finished with failed stages (see its ``summary.json``);
+2 bad input or a failure (one line ``rsip CMD: error: ...`` on stderr); 130 interrupted (SIGINT
+or SIGTERM). A command that fails or is interrupted leaves none of its outputs behind: the files
+it wrote are removed, and so is an output folder it created (``reproduce`` keeps the stages it
+finished, :func:`rsip.reproduce.reproduce`).
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextvars
 import json
+import os
 import sys
 import time
+import zipfile
 from pathlib import Path
 from typing import Sequence
 
 __all__ = ["main", "build_parser"]
 
 
-def _out_dir(path: str) -> Path:
+class _Outputs:
+    """What one command writes: the output folders it created and whether their files are kept
+    on failure (the files themselves are recorded by :func:`rsip.io.recording_writes`)."""
+
+    def __init__(self) -> None:
+        self.created: list[list[Path]] = []  # per _out_dir call, the new folders, deepest first
+        self.keep = False
+
+    def discard(self, written: list[Path]) -> None:
+        """Remove the files the command wrote (unless a folder asked to keep them) and then the
+        folders it created, where empty."""
+        from rsip.io import remove_files
+
+        if not self.keep:
+            remove_files(written)
+        for folders in reversed(self.created):
+            _remove_empty(folders)
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for d in folders:  # deepest first
+        try:
+            d.rmdir()
+        except OSError:  # not empty (kept files), or already gone
+            break
+
+
+_OUTPUTS: contextvars.ContextVar[_Outputs | None] = contextvars.ContextVar("rsip_cli_outputs", default=None)
+
+
+def _out_dir(path: str, *, keep_on_failure: bool = False) -> Path:
+    """Create (if needed) and check the output folder ``path``. A failure of the running command
+    removes the folder again if this created it and it is empty; ``keep_on_failure``: the
+    command's files are not removed (it commits its own, like ``reproduce``)."""
     out = Path(path)
+    created = [d for d in (out, *out.parents) if not d.exists()]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
+        _remove_empty(created)
         raise ValueError(f"cannot create output folder {out}: {exc}") from None
-    import os
-
+    outputs = _OUTPUTS.get()
+    if outputs is not None:
+        outputs.created.append(created)
+        outputs.keep |= keep_on_failure
     if not os.access(out, os.W_OK):
         raise ValueError(f"output folder {out} is not writable")
     return out
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _run_command(args: argparse.Namespace) -> int:
+    """Run ``args.func`` the one way every subcommand runs: a project error (:class:`RsipError`,
+    ``ValueError``, ``OSError``) becomes one line on stderr and status 2, an interrupt (SIGINT,
+    SIGTERM) status 130; either way the outputs the command wrote are removed first."""
+    from rsip.errors import RsipError
+    from rsip.io import interrupts_ignored, recording_writes, sigterm_as_interrupt
+
+    outputs = _Outputs()
+    token = _OUTPUTS.set(outputs)
+    try:
+        with sigterm_as_interrupt(), recording_writes() as written:
+            try:
+                return int(args.func(args) or 0)
+            except BaseException:
+                with interrupts_ignored():
+                    outputs.discard(written)
+                raise
+    except (RsipError, ValueError, OSError) as exc:
+        print(f"rsip {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"rsip {args.command}: interrupted; the files it had written are removed", file=sys.stderr)
+        return 130
+    finally:
+        _OUTPUTS.reset(token)
 
 
 def _cmd_simulate(args) -> int:
@@ -59,15 +137,20 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from rsip.reproduce import reproduce
-
     from rsip.errors import RsipError
+    from rsip.reproduce import ReproduceInterrupted, check_stages, reproduce
 
-    only = [s.strip() for s in args.only.split(",")] if args.only else None
+    only = None if args.only is None else [s.strip() for s in args.only.split(",")]
+    check_stages(only, what="--only")
+    # the stages commit their own files; on a failure here only an empty new folder goes
+    out = _out_dir(args.out, keep_on_failure=True)
     try:
-        reproduce(out=_out_dir(args.out), quick=args.quick, json_summary=args.json, only=only)
-    except RsipError as exc:
+        reproduce(out=out, quick=args.quick, json_summary=args.json, only=only)
+    except ReproduceInterrupted as exc:
         print(f"rsip reproduce: {exc}", file=sys.stderr)
+        return 130
+    except RsipError as exc:
+        print(f"rsip reproduce: {_one_line(exc)} (see {out / 'summary.json'})", file=sys.stderr)
         return 1
     return 0
 
@@ -104,8 +187,8 @@ def _cmd_equilibria(args) -> int:
     from rsip.analysis import critical_angle, trace_zero_dynamics, zero_dynamics_equilibria
     from rsip.figures import save_figure
 
-    out = _out_dir(args.out)
     model = _model(args.model)
+    out = _out_dir(args.out)
     emap = trace_zero_dynamics(model, dm=args.dm)
     stem = out / f"equilibria_{args.model}_dm{args.dm:g}"
     emap.save(f"{stem}.npz")
@@ -129,10 +212,11 @@ def _cmd_equilibria(args) -> int:
 
 def _cmd_pick_place(args) -> int:
     from rsip.figures import save_figure
-    from rsip.scenario import run_scenario
+    from rsip.scenario import load_scenario, run_scenario
 
+    scn = load_scenario(args.scenario, kind="pick_place", command="rsip pick-place")
     out = _out_dir(args.out)
-    res = run_scenario(args.scenario, model=args.model, progress=not args.json)
+    res = run_scenario(scn, model=args.model, progress=not args.json)
     res.trajectory.save(out / f"pick_place_{args.model}.npz")
     save_figure(res.plot(), out / f"pick_place_{args.model}")
     summary = res.summary()
@@ -150,8 +234,9 @@ def _cmd_render(args) -> int:
 
     try:
         traj = Trajectory.load(args.trajectory)
-    except (OSError, KeyError, ValueError) as exc:
-        raise ValueError(f"cannot read trajectory {args.trajectory}: {exc}") from None
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        # a missing, truncated or foreign file (np.load raises several kinds)
+        raise ValueError(f"cannot read trajectory {args.trajectory}: {_one_line(exc)}") from None
     model = _model(args.model, **{k: v for k, v in traj.meta.get("params", {}).items()})
     out = Path(args.video)
     _out_dir(str(out.parent))
@@ -159,6 +244,13 @@ def _cmd_render(args) -> int:
     msg = {"path": str(res.path), "frames": res.n_frames, "width": res.width, "height": res.height}
     print(json.dumps(msg) if args.json else f"wrote {res.path} ({res.n_frames} frames)")
     return 0
+
+
+def _cmd_sweep(args) -> int:
+    from rsip.sweep import sweep_status
+
+    _OUTPUTS.get().keep = True  # the rows written so far are results: a re-run resumes from them
+    return sweep_status(args)
 
 
 def _cmd_models(args) -> int:
@@ -187,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", default="out", help="output folder (default out/)")
     rp.add_argument("--quick", action="store_true", help="coarser grids, shorter runs (CI)")
     rp.add_argument("--json", action="store_true", help="print key numbers as JSON")
-    rp.add_argument("--only", default="", help="comma-separated stages (fig2,fig3,fig4,fig5,pick_place,"
+    rp.add_argument("--only", default=None, help="comma-separated stages (fig2,fig3,fig4,fig5,pick_place,"
                     "convergence,videos); default all")
     rp.set_defaults(func=_cmd_reproduce)
     ep = sub.add_parser("equilibria", help="zero-dynamics equilibria map and blue-sky angle")
@@ -234,17 +326,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "sweep":
-        # the sweep command owns its arguments, exit codes and interrupt handling
-        from rsip.sweep import sweep_main
+        # the sweep command owns its arguments (rsip.sweep.build_sweep_parser)
+        from rsip.sweep import build_sweep_parser
 
-        return int(sweep_main(argv[1:]))
-    ap = build_parser()
-    args = ap.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except ValueError as exc:
-        print(f"rsip {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        args = build_sweep_parser().parse_args(argv[1:])
+        args.command, args.func = "sweep", _cmd_sweep
+    else:
+        args = build_parser().parse_args(argv)
+    return _run_command(args)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["reproduce", "STAGES"]
+__all__ = ["reproduce", "STAGES", "ReproduceInterrupted", "check_stages"]
 
 M_OBJ = 0.3
 
@@ -351,40 +351,142 @@ STAGES: dict[str, Callable[[_Ctx], None]] = {
 }
 
 
+class ReproduceInterrupted(KeyboardInterrupt):
+    """:func:`reproduce` was interrupted (SIGINT, or SIGTERM); ``summary.json`` says which stages
+    finished. Attributes: ``stage`` (the one interrupted, or ``"report"``), ``done`` (the stages
+    finished), ``signal`` (``"SIGINT"`` / ``"SIGTERM"``), ``summary_path``."""
+
+    def __init__(self, *, stage: str, done: list[str], signal: str, summary_path: Path | None):
+        where = f"in stage {stage}" if stage in STAGES else "while writing the report"
+        saved = f"; the finished stages ({', '.join(done) or 'none'}) are in {summary_path}" if summary_path else ""
+        super().__init__(f"interrupted ({signal}) {where}{saved}")
+        self.stage, self.done, self.signal, self.summary_path = stage, done, signal, summary_path
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+
+def check_stages(only, *, what: str = "only") -> list[str]:
+    """The stages to run: all for ``None``, else ``only`` (names of :data:`STAGES`, in order).
+    Raises ``ValueError`` naming an empty, unknown or repeated name and the valid ones."""
+    if only is None:
+        return list(STAGES)
+    if isinstance(only, str):
+        raise ValueError(f"{what} must be a list of stage names, got the string {only!r}; valid: {list(STAGES)}")
+    names = list(only)
+    valid = ", ".join(STAGES)
+    if not names or any(not isinstance(n, str) or not n.strip() for n in names):
+        raise ValueError(f"{what}: empty stage name in {names!r}; give one or more of {valid} (or leave "
+                         f"{what} out for all)")
+    bad = [n for n in names if n not in STAGES]
+    if bad:
+        raise ValueError(f"{what}: unknown stage(s) {bad}; valid: {valid}")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"{what}: stage(s) {dup} given more than once")
+    return names
+
+
+def _run_stage(ctx: _Ctx, name: str) -> bool:
+    """Run one stage; its files, figures, videos and summary entries are kept only if it
+    finishes. A failure is recorded in ``ctx.failures`` (False returned); an interrupt removes
+    the stage's files and propagates."""
+    from rsip.io import interrupts_ignored, recording_writes, remove_files
+
+    n_fig, n_vid, keys = len(ctx.figures), len(ctx.videos), set(ctx.summary)
+
+    def undo(written):
+        with interrupts_ignored():
+            removed = remove_files(written)
+            del ctx.figures[n_fig:], ctx.videos[n_vid:]
+            for k in set(ctx.summary) - keys:
+                del ctx.summary[k]
+        if removed:
+            ctx.log(f"stage {name}: removed its {len(removed)} file(s) ({', '.join(p.name for p in removed)})")
+
+    with recording_writes() as written:
+        try:
+            try:
+                STAGES[name](ctx)
+            except Exception as exc:  # noqa: BLE001 - every failure is reported and fails the job
+                ctx.failures[name] = f"{type(exc).__name__}: {exc}"
+                ctx.log(f"stage {name} FAILED: {ctx.failures[name]}")
+                traceback.print_exc(file=sys.stderr)
+                undo(written)
+                return False
+        except KeyboardInterrupt:  # also one that lands in the failure handling above
+            undo(written)
+            raise
+    return True
+
+
 def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
               only: list[str] | None = None) -> dict:
     """Run the stages (all, or ``only``) and write figures, data, videos and the report into ``out``.
 
+    A stage's files stay only if the stage finishes: a stage that fails is reported (log,
+    ``summary.json``, report) and its files are removed, the other stages still run. Temporary
+    files a killed earlier run left in ``out`` are removed first. On SIGINT or SIGTERM the files of
+    the interrupted stage are removed, ``summary.json`` records the finished stages and
+    ``interrupted`` (the stage, the signal), and :class:`ReproduceInterrupted` (a
+    ``KeyboardInterrupt``) is raised.
+
     Returns the summary dict (also written to ``out/summary.json``). Raises ``ValueError`` for an
-    unknown stage name; :class:`rsip.errors.RsipError` at the end if any stage failed.
+    empty or unknown stage name; :class:`rsip.errors.RsipError` at the end if any stage failed.
     """
     from rsip.errors import RsipError
-    from rsip.io import atomic_write_text
+    from rsip.io import atomic_write_text, interrupts_ignored, remove_stale_temp_files, sigterm_as_interrupt
 
-    names = list(STAGES) if not only else list(only)
-    bad = [n for n in names if n not in STAGES]
-    if bad:
-        raise ValueError(f"unknown stage(s) {bad}; valid: {list(STAGES)}")
+    names = check_stages(only)
     ctx = _Ctx(out=Path(out), quick=quick, t0=time.perf_counter())
     ctx.log(f"rsip reproduce {'(quick) ' if quick else ''}-> {ctx.out}  stages: {', '.join(names)}")
-    timings = {}
-    for i, name in enumerate(names, 1):
-        ctx.log(f"stage {i}/{len(names)}: {name}")
-        t = time.perf_counter()
+    stale = remove_stale_temp_files(ctx.out)
+    if stale:
+        ctx.log(f"removed {len(stale)} temporary file(s) of an interrupted earlier run: "
+                + ", ".join(p.name for p in stale))
+    timings: dict[str, float] = {}
+    done: list[str] = []
+    current = names[0]
+
+    def write_summary(interrupted: dict | None) -> None:
+        ctx.summary["timings_s"] = timings
+        ctx.summary["failures"] = ctx.failures
+        ctx.summary["quick"] = quick
+        ctx.summary["stages"] = {n: ("done" if n in done else "interrupted" if interrupted and n == interrupted["stage"]
+                                     else "failed" if n in ctx.failures else "not run") for n in names}
+        ctx.summary["interrupted"] = interrupted
+        atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=_json_default))
+
+    with sigterm_as_interrupt():
         try:
-            STAGES[name](ctx)
-        except Exception as exc:  # noqa: BLE001 - every failure is reported and fails the job
-            ctx.failures[name] = f"{type(exc).__name__}: {exc}"
-            ctx.log(f"stage {name} FAILED: {ctx.failures[name]}")
-            traceback.print_exc(file=sys.stderr)
-        timings[name] = time.perf_counter() - t
-        ctx.log(f"stage {name} done in {timings[name]:.1f} s")
-    ctx.summary["timings_s"] = timings
-    ctx.summary["failures"] = ctx.failures
-    ctx.summary["quick"] = quick
-    atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=_json_default))
-    atomic_write_text(ctx.out / "report.md", _report_md(ctx))
-    atomic_write_text(ctx.out / "index.html", _report_html(ctx))
+            for i, name in enumerate(names, 1):
+                current = name
+                ctx.log(f"stage {i}/{len(names)}: {name}")
+                t = time.perf_counter()
+                ok = _run_stage(ctx, name)
+                timings[name] = time.perf_counter() - t
+                if ok:
+                    done.append(name)
+                ctx.log(f"stage {name} {'done' if ok else 'failed'} in {timings[name]:.1f} s")
+                current = names[i] if i < len(names) else "report"
+            write_summary(None)
+            atomic_write_text(ctx.out / "report.md", _report_md(ctx))
+            atomic_write_text(ctx.out / "index.html", _report_html(ctx))
+        except KeyboardInterrupt as exc:
+            sig = "SIGTERM" if str(exc) == "SIGTERM" else "SIGINT"
+            with interrupts_ignored():  # a second Ctrl-C must not cut the summary short
+                ctx.log(f"interrupted ({sig}) in {current}; writing {ctx.out / 'summary.json'}")
+                if current in STAGES:
+                    ctx.failures[current] = f"interrupted ({sig})"  # the report lists it
+                path = None
+                try:
+                    write_summary({"stage": current, "signal": sig})
+                    path = ctx.out / "summary.json"
+                    atomic_write_text(ctx.out / "report.md", _report_md(ctx))
+                    atomic_write_text(ctx.out / "index.html", _report_html(ctx))
+                except Exception as err:  # noqa: BLE001 - stopping anyway: say what was not written
+                    ctx.log(f"could not write the {'report' if path else 'summary'}: {type(err).__name__}: {err}")
+            raise ReproduceInterrupted(stage=current, done=list(done), signal=sig, summary_path=path) from None
     ctx.log(f"done in {time.perf_counter() - ctx.t0:.1f} s; wrote {ctx.out}")
     if json_summary:
         print(json.dumps(ctx.summary, default=_json_default))

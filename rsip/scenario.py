@@ -211,13 +211,37 @@ class ScenarioRun:
                 "wall_s": self.wall_s}
 
 
-def scenario_names() -> list[str]:
-    """Names of the packaged scenarios."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+_KIND_WHAT = {"reference": "a reference-tracking run, Fig. 5", "pick_place": "a pick and place, Section V-A"}
 
 
-def load_scenario(path_or_name) -> Scenario:
-    """Read and validate a scenario file (a path, or the name of a packaged scenario)."""
+def scenario_names(*, kind: str | None = None) -> list[str]:
+    """Names of the packaged scenarios (of ``kind`` only, if given)."""
+    names = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    if kind is None:
+        return names
+    if kind not in _KINDS:
+        raise ValueError(f"kind must be one of {_KINDS}, got {kind!r}")
+    return [n for n in names if load_scenario(n).kind == kind]
+
+
+def load_scenario(path_or_name, *, kind: str | None = None, command: str | None = None) -> Scenario:
+    """Read and validate a scenario file (a path, or the name of a packaged scenario).
+
+    ``kind``: the kind the caller needs (``"reference"`` / ``"pick_place"``); a scenario of another
+    kind raises ``ValueError`` naming the scenario, its kind, what is needed (by ``command``, if
+    given) and the packaged scenarios that fit, before anything runs.
+    """
+    if kind is not None and kind not in _KINDS:
+        raise ValueError(f"kind must be one of {_KINDS}, got {kind!r}")
+    scn = _load_scenario(path_or_name)
+    if kind is not None and scn.kind != kind:
+        who = command or "this"
+        raise ValueError(f"{scn.source} is a '{scn.kind}' scenario ({_KIND_WHAT[scn.kind]}); {who} needs a "
+                         f"'{kind}' scenario ({_KIND_WHAT[kind]}), e.g. {', '.join(scenario_names(kind=kind))}")
+    return scn
+
+
+def _load_scenario(path_or_name) -> Scenario:
     p = Path(path_or_name)
     if not p.suffix and not p.exists():
         p = SCENARIO_DIR / f"{path_or_name}.toml"

@@ -45,8 +45,9 @@ Results in ``out``:
 
 * ``runs/<run_id>.json``: one file per finished run, written by the driver as each run comes back
   (temporary file, flush, fsync, ``os.replace``): a file is either complete or absent, and names
-  starting with ``.`` (temporaries) are never read. A file that does not parse or whose ``run_id``
-  differs from its name is ignored (and that run done again).
+  starting with ``.`` (temporaries) are never read. A file that does not parse, whose ``run_id``
+  differs from its name, or that is not a complete row (an ``ok`` row needs a value for every
+  recorder) is reported by name and ignored, and that run done again.
 * ``results.csv``: the tidy table, one row per run, in sweep order: ``run_id``, ``index``, one
   column per axis, one per recorder, ``status`` (``ok`` / ``error``), ``error`` (the text of every
   recorder that raised, ``name: Type: message``; its column is empty), ``wall_s``. Floats are
@@ -1053,8 +1054,41 @@ def _write_row(runs_dir: Path, row: Mapping[str, Any]) -> Path:
     return path
 
 
-def _read_rows(runs_dir: Path) -> tuple[dict[str, dict], list[str]]:
-    """Every complete row in ``runs_dir`` by run_id, and the names of files that were not rows."""
+def _row_problem(row, stem: str, record: Sequence[str] | None) -> str | None:
+    """What is wrong with a row read from ``runs/<stem>.json`` (None: a valid row). With
+    ``record`` (the sweep's recorders), an ``ok`` row must hold a number or string for each."""
+    if not isinstance(row, dict):
+        return f"not a JSON object ({type(row).__name__})"
+    if row.get("run_id") != stem:
+        return f"run_id {row.get('run_id')!r} differs from the file name"
+    if row.get("status") not in ("ok", "error"):
+        return f"status {row.get('status')!r} is neither 'ok' nor 'error'"
+    rec = row.get("record")
+    if not isinstance(rec, dict):
+        return f"record is {type(rec).__name__}, not an object"
+    if not _is_int(row.get("index")) or not isinstance(row.get("values"), dict):
+        return "index or values missing"
+    if not isinstance(row.get("error"), str) or not _is_num(row.get("wall_s")):
+        return "error or wall_s missing"
+    if record is not None:
+        missing = [r for r in record if r not in rec]
+        extra = sorted(set(rec) - set(record))
+        if missing or extra:
+            return f"record lacks {missing}" if missing else f"record has recorders not in the sweep: {extra}"
+    if row["status"] == "ok":
+        if not rec:
+            return "status 'ok' with an empty record"
+        bad = [k for k, v in rec.items() if not (_is_num(v) or isinstance(v, str))]
+        if bad:
+            return f"status 'ok' but no value for {bad}"
+        if row["error"]:
+            return "status 'ok' with an error text"
+    return None
+
+
+def _read_rows(runs_dir: Path, record: Sequence[str] | None = None) -> tuple[dict[str, dict], list[str]]:
+    """Every valid row in ``runs_dir`` by run_id, and ``"NAME: why"`` for each file that is not
+    one (unreadable, truncated, or a row that fails :func:`_row_problem` against ``record``)."""
     rows: dict[str, dict] = {}
     bad: list[str] = []
     if not runs_dir.is_dir():
@@ -1064,10 +1098,12 @@ def _read_rows(runs_dir: Path) -> tuple[dict[str, dict], list[str]]:
             continue
         try:
             row = json.loads(p.read_text(encoding="utf-8"))
-            if not isinstance(row, dict) or row.get("run_id") != p.stem or row.get("status") not in ("ok", "error"):
-                raise ValueError("not a row")
-        except (OSError, ValueError):
-            bad.append(p.name)
+        except (OSError, ValueError) as exc:
+            bad.append(f"{p.name}: unreadable ({type(exc).__name__})")
+            continue
+        why = _row_problem(row, p.stem, record)
+        if why is not None:
+            bad.append(f"{p.name}: {why}")
             continue
         rows[p.stem] = row
     return rows, bad
@@ -1415,7 +1451,7 @@ def run_sweep(
 
     atomic_write_text(out / "sweep.json", json.dumps(spec.to_dict(), indent=1, allow_nan=True) + "\n")
 
-    existing, bad = _read_rows(runs_dir)
+    existing, bad = _read_rows(runs_dir, spec.record)
     by_id = {r.run_id: r for r in spec.runs}
     have = {rid: row for rid, row in existing.items() if rid in by_id}
     if retry_errors:
@@ -1423,9 +1459,9 @@ def run_sweep(
     stale = len(existing) - len({rid for rid in existing if rid in by_id})
     if progress and stale:
         print(f"sweep: {stale} row file(s) in {runs_dir} are not runs of this sweep (ignored)", file=sys.stderr)
-    if progress and bad:
-        print(f"sweep: ignoring {len(bad)} unreadable row file(s) in {runs_dir} (those runs are done again)",
-              file=sys.stderr)
+    if bad:  # reported even when quiet: a bad row is never counted as done
+        print(f"sweep: {len(bad)} row file(s) in {runs_dir} are not valid rows, those runs are done again: "
+              + "; ".join(bad[:10]) + (f"; ... ({len(bad) - 10} more)" if len(bad) > 10 else ""), file=sys.stderr)
     todo = [_task(r, spec.record) for r in spec.runs if r.run_id not in have]
     prog = _Progress(len(spec.runs), len(spec.runs) - len(todo), enabled=progress)
     prog.start(executor if scheduler is None else f"dask at {scheduler}")
@@ -1446,7 +1482,7 @@ def run_sweep(
                 _run_dask(todo, scheduler=scheduler, workers=workers, retries=retries, sink=sink)
     finally:
         prog.close()
-        rows_all, _ = _read_rows(runs_dir)
+        rows_all, _ = _read_rows(runs_dir, spec.record)
         rows = [_flat(rows_all[r.run_id]) for r in spec.runs if r.run_id in rows_all]
         csv_path = out / "results.csv"
         _write_csv(csv_path, spec.columns, rows)
@@ -1611,42 +1647,33 @@ def describe() -> str:
     return "\n".join(lines)
 
 
+def sweep_status(args: argparse.Namespace) -> int:
+    """:func:`sweep_command` with the statuses of a sweep that stopped short: 1 (the cluster went
+    away: :class:`RsipError`), 130 (interrupted); the rows so far are kept either way. Bad input
+    (``ValueError``) propagates."""
+    try:
+        return sweep_command(args)
+    except RsipError as exc:
+        print(f"rsip sweep: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("rsip sweep: interrupted; the rows written so far are kept (re-run to resume)", file=sys.stderr)
+        return 130
+
+
 def sweep_main(argv: Sequence[str] | None = None) -> int:
     """``rsip sweep SPEC [--scheduler tcp://...] [--out DIR] [--workers N] ...``; returns the exit
-    status (0 done, 1 runs missing, 2 bad input, 130 interrupted)."""
+    status (0 done, 1 runs missing, 2 bad input, 130 interrupted: SIGINT, or SIGTERM, which stops
+    the workers and writes the table of the rows so far as Ctrl-C does)."""
+    from rsip.io import sigterm_as_interrupt
+
     args = build_sweep_parser().parse_args(argv)
-    with _sigterm_as_interrupt():
+    with sigterm_as_interrupt():
         try:
-            return sweep_command(args)
+            return sweep_status(args)
         except ValueError as exc:
             print(f"rsip sweep: error: {exc}", file=sys.stderr)
             return 2
-        except RsipError as exc:
-            print(f"rsip sweep: {exc}", file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
-            print("rsip sweep: interrupted; the rows written so far are kept (re-run to resume)", file=sys.stderr)
-            return 130
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM raises KeyboardInterrupt (main thread only): the workers are stopped and the table
-    of the rows so far is written, as on Ctrl-C."""
-    import signal
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":  # pragma: no cover
