@@ -82,7 +82,7 @@ def _run_command(args: argparse.Namespace) -> int:
     ``ValueError``, ``OSError``) becomes one line on stderr and status 2, an interrupt (SIGINT,
     SIGTERM) status 130; either way the outputs the command wrote are removed first."""
     from rsip.errors import RsipError
-    from rsip.io import interrupts_ignored, recording_writes, sigterm_as_interrupt
+    from rsip.io import interrupt_in_chain, interrupts_ignored, recording_writes, sigterm_as_interrupt
 
     outputs = _Outputs()
     token = _OUTPUTS.set(outputs)
@@ -90,15 +90,19 @@ def _run_command(args: argparse.Namespace) -> int:
         with sigterm_as_interrupt(), recording_writes() as written:
             try:
                 return int(args.func(args) or 0)
-            except BaseException:
+            except BaseException as exc:
                 with interrupts_ignored():
                     outputs.discard(written)
+                interrupt = interrupt_in_chain(exc)
+                if interrupt is not None and interrupt is not exc:  # a clean-up error on the way out
+                    raise interrupt from None
                 raise
     except (RsipError, ValueError, OSError) as exc:
         print(f"rsip {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"rsip {args.command}: interrupted; the files it had written are removed", file=sys.stderr)
+        print(f"rsip {args.command}: interrupted"
+              + ("" if outputs.keep else "; the files it had written are removed"), file=sys.stderr)
         return 130
     finally:
         _OUTPUTS.reset(token)

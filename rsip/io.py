@@ -20,12 +20,14 @@ from pathlib import Path
 from typing import Iterator
 
 __all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes", "current_umask", "recording_writes",
-           "remove_files", "remove_stale_temp_files", "sigterm_as_interrupt", "interrupts_ignored"]
+           "remove_files", "remove_stale_temp_files", "sigterm_as_interrupt", "interrupts_ignored",
+           "interrupt_in_chain"]
 
 # mkstemp's random part: 8 characters of [a-z0-9_]
 _TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}(?P<suffix>\.[^.]*)?$")
 # the lists of the active recording_writes() blocks
-_JOURNALS: contextvars.ContextVar[tuple[list[Path], ...]] = contextvars.ContextVar("rsip_io_journals", default=())
+_JOURNALS: contextvars.ContextVar[tuple[list[Path], ...]] = contextvars.ContextVar("rsip_io_journals",
+                                                                                   default=())
 
 
 def current_umask() -> int:
@@ -122,6 +124,19 @@ def remove_files(paths) -> list[Path]:
                 p.unlink()
                 removed.append(p)
     return removed
+
+
+def interrupt_in_chain(exc: BaseException) -> KeyboardInterrupt | None:
+    """The ``KeyboardInterrupt`` that ``exc`` was raised while handling, if any (e.g. a video
+    writer whose ffmpeg died of the same Ctrl-C raises ``RuntimeError`` from its clean-up)."""
+    seen = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
 
 
 def _raise_interrupt(signum, frame):

@@ -1,9 +1,10 @@
 """The main job: reproduce the paper's results (Figs. 2-7, cross-checks, videos, report).
 
 ``reproduce(out=..., quick=...)`` runs the stages in order and writes everything into ``out``;
-every file is written atomically, so an interrupted run leaves no half-written file. A stage that
-fails is reported (in the log, ``summary.json`` and the report) and the job returns a non-zero
-status at the end; the other stages still run.
+every file is written atomically, so an interrupted run leaves no half-written file, and a stage's
+files stay only if the stage finishes (an interrupted run: no half stage, and ``summary.json``
+says where it stopped). A stage that fails is reported (in the log, ``summary.json`` and the
+report) and the job returns a non-zero status at the end; the other stages still run.
 """
 
 from __future__ import annotations
@@ -358,12 +359,10 @@ class ReproduceInterrupted(KeyboardInterrupt):
 
     def __init__(self, *, stage: str, done: list[str], signal: str, summary_path: Path | None):
         where = f"in stage {stage}" if stage in STAGES else "while writing the report"
-        saved = f"; the finished stages ({', '.join(done) or 'none'}) are in {summary_path}" if summary_path else ""
+        saved = (f"; the finished stages ({', '.join(done) or 'none'}) are in {summary_path}"
+                 if summary_path else "")
         super().__init__(f"interrupted ({signal}) {where}{saved}")
         self.stage, self.done, self.signal, self.summary_path = stage, done, signal, summary_path
-
-    def __str__(self) -> str:
-        return self.args[0]
 
 
 def check_stages(only, *, what: str = "only") -> list[str]:
@@ -372,7 +371,8 @@ def check_stages(only, *, what: str = "only") -> list[str]:
     if only is None:
         return list(STAGES)
     if isinstance(only, str):
-        raise ValueError(f"{what} must be a list of stage names, got the string {only!r}; valid: {list(STAGES)}")
+        raise ValueError(f"{what} must be a list of stage names, got the string {only!r}; "
+                         f"valid: {list(STAGES)}")
     names = list(only)
     valid = ", ".join(STAGES)
     if not names or any(not isinstance(n, str) or not n.strip() for n in names):
@@ -391,9 +391,9 @@ def _run_stage(ctx: _Ctx, name: str) -> bool:
     """Run one stage; its files, figures, videos and summary entries are kept only if it
     finishes. A failure is recorded in ``ctx.failures`` (False returned); an interrupt removes
     the stage's files and propagates."""
-    from rsip.io import interrupts_ignored, recording_writes, remove_files
+    from rsip.io import interrupt_in_chain, interrupts_ignored, recording_writes, remove_files
 
-    n_fig, n_vid, keys = len(ctx.figures), len(ctx.videos), set(ctx.summary)
+    n_fig, n_vid, keys, run_keys = len(ctx.figures), len(ctx.videos), set(ctx.summary), set(ctx.runs)
 
     def undo(written):
         with interrupts_ignored():
@@ -401,14 +401,20 @@ def _run_stage(ctx: _Ctx, name: str) -> bool:
             del ctx.figures[n_fig:], ctx.videos[n_vid:]
             for k in set(ctx.summary) - keys:
                 del ctx.summary[k]
+            for k in set(ctx.runs) - run_keys:  # later stages do not build on a failed one
+                del ctx.runs[k]
         if removed:
-            ctx.log(f"stage {name}: removed its {len(removed)} file(s) ({', '.join(p.name for p in removed)})")
+            ctx.log(f"stage {name}: removed its {len(removed)} file(s) "
+                    f"({', '.join(p.name for p in removed)})")
 
     with recording_writes() as written:
         try:
             try:
                 STAGES[name](ctx)
             except Exception as exc:  # noqa: BLE001 - every failure is reported and fails the job
+                interrupt = interrupt_in_chain(exc)
+                if interrupt is not None:  # a clean-up error on the way out of an interrupt
+                    raise interrupt from None
                 ctx.failures[name] = f"{type(exc).__name__}: {exc}"
                 ctx.log(f"stage {name} FAILED: {ctx.failures[name]}")
                 traceback.print_exc(file=sys.stderr)
@@ -452,7 +458,8 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
         ctx.summary["timings_s"] = timings
         ctx.summary["failures"] = ctx.failures
         ctx.summary["quick"] = quick
-        ctx.summary["stages"] = {n: ("done" if n in done else "interrupted" if interrupted and n == interrupted["stage"]
+        stopped = interrupted["stage"] if interrupted else None
+        ctx.summary["stages"] = {n: ("done" if n in done else "interrupted" if n == stopped
                                      else "failed" if n in ctx.failures else "not run") for n in names}
         ctx.summary["interrupted"] = interrupted
         atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=_json_default))
@@ -485,8 +492,10 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
                     atomic_write_text(ctx.out / "report.md", _report_md(ctx))
                     atomic_write_text(ctx.out / "index.html", _report_html(ctx))
                 except Exception as err:  # noqa: BLE001 - stopping anyway: say what was not written
-                    ctx.log(f"could not write the {'report' if path else 'summary'}: {type(err).__name__}: {err}")
-            raise ReproduceInterrupted(stage=current, done=list(done), signal=sig, summary_path=path) from None
+                    what = "report" if path else "summary"
+                    ctx.log(f"could not write the {what}: {type(err).__name__}: {err}")
+            raise ReproduceInterrupted(stage=current, done=list(done), signal=sig,
+                                       summary_path=path) from None
     ctx.log(f"done in {time.perf_counter() - ctx.t0:.1f} s; wrote {ctx.out}")
     if json_summary:
         print(json.dumps(ctx.summary, default=_json_default))

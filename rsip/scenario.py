@@ -236,8 +236,9 @@ def load_scenario(path_or_name, *, kind: str | None = None, command: str | None 
     scn = _load_scenario(path_or_name)
     if kind is not None and scn.kind != kind:
         who = command or "this"
-        raise ValueError(f"{scn.source} is a '{scn.kind}' scenario ({_KIND_WHAT[scn.kind]}); {who} needs a "
-                         f"'{kind}' scenario ({_KIND_WHAT[kind]}), e.g. {', '.join(scenario_names(kind=kind))}")
+        raise ValueError(f"{scn.source} is a '{scn.kind}' scenario ({_KIND_WHAT[scn.kind]}); {who} needs "
+                         f"a '{kind}' scenario ({_KIND_WHAT[kind]}), e.g. "
+                         + ", ".join(scenario_names(kind=kind)))
     return scn
 
 

@@ -1460,8 +1460,9 @@ def run_sweep(
     if progress and stale:
         print(f"sweep: {stale} row file(s) in {runs_dir} are not runs of this sweep (ignored)", file=sys.stderr)
     if bad:  # reported even when quiet: a bad row is never counted as done
+        more = f"; ... ({len(bad) - 10} more)" if len(bad) > 10 else ""
         print(f"sweep: {len(bad)} row file(s) in {runs_dir} are not valid rows, those runs are done again: "
-              + "; ".join(bad[:10]) + (f"; ... ({len(bad) - 10} more)" if len(bad) > 10 else ""), file=sys.stderr)
+              + "; ".join(bad[:10]) + more, file=sys.stderr)
     todo = [_task(r, spec.record) for r in spec.runs if r.run_id not in have]
     prog = _Progress(len(spec.runs), len(spec.runs) - len(todo), enabled=progress)
     prog.start(executor if scheduler is None else f"dask at {scheduler}")

@@ -71,10 +71,12 @@ def _failing_after_a_write(monkeypatch, exc):
 def test_numerical_error_midway_leaves_no_files_and_no_new_folder(tmp_path, capsys, monkeypatch):
     from rsip.errors import NumericalError
 
-    _failing_after_a_write(monkeypatch, NumericalError("no positive saddle-node angle", where="critical_angle"))
+    _failing_after_a_write(monkeypatch, NumericalError("no positive saddle-node angle",
+                                                       where="critical_angle"))
     out = tmp_path / "new" / "e1"
     assert main(["equilibria", "--out", str(out)]) == 2
-    assert_one_line_error(capsys.readouterr().err, "equilibria", "error: critical_angle: no positive saddle-node")
+    assert_one_line_error(capsys.readouterr().err, "equilibria",
+                          "error: critical_angle: no positive saddle-node")
     assert not (tmp_path / "new").exists()  # the folders it created are gone with the files
 
 
@@ -120,7 +122,8 @@ def test_load_scenario_checks_the_kind():
     from rsip.scenario import load_scenario, scenario_names
 
     assert load_scenario("pick_place", kind="pick_place").kind == "pick_place"
-    assert "fig5_step" in scenario_names(kind="reference") and "pick_place" not in scenario_names(kind="reference")
+    refs = scenario_names(kind="reference")
+    assert "fig5_step" in refs and "pick_place" not in refs
     with pytest.raises(ValueError, match="pick_place.toml is a 'pick_place' scenario.*needs a 'reference'"):
         load_scenario("pick_place", kind="reference")
     with pytest.raises(ValueError, match="kind must be one of"):
@@ -217,12 +220,53 @@ def test_sigint_during_a_real_stage(tmp_path):
     assert not list(out.glob("fig2*")) and not list(out.glob(".*"))
 
 
+def _masked_interrupt():
+    """What a video writer raises when the Ctrl-C also killed its ffmpeg: an error from the
+    clean-up, raised while the KeyboardInterrupt was being handled."""
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        raise RuntimeError("Error writing 'video_step.mp4': ffmpeg exited with 255") from None
+
+
+def test_an_interrupt_masked_by_a_cleanup_error_still_stops_reproduce(tmp_path, monkeypatch):
+    from rsip import reproduce as R
+    from rsip.io import atomic_write_text
+
+    def stage(ctx):
+        atomic_write_text(ctx.out / "part.txt", "x")
+        _masked_interrupt()
+
+    def never(ctx):
+        raise AssertionError("the run must stop at the interrupt")
+
+    monkeypatch.setitem(R.STAGES, "videos", stage)
+    monkeypatch.setitem(R.STAGES, "fig2", never)
+    with pytest.raises(R.ReproduceInterrupted, match="in stage videos") as info:
+        R.reproduce(out=tmp_path, only=["videos", "fig2"])
+    assert info.value.stage == "videos" and info.value.done == []
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["stages"] == {"videos": "interrupted", "fig2": "not run"}
+    assert not (tmp_path / "part.txt").exists()
+
+
+def test_an_interrupt_masked_by_a_cleanup_error_is_an_interrupt_on_the_command_line(tmp_path, capsys,
+                                                                                   monkeypatch):
+    import rsip.analysis
+
+    monkeypatch.setattr(rsip.analysis, "critical_angle", lambda *a, **k: _masked_interrupt())
+    assert main(["equilibria", "--out", str(tmp_path / "e")]) == 130
+    assert_one_line_error(capsys.readouterr().err, "equilibria", "interrupted")
+    assert not (tmp_path / "e").exists()
+
+
 def test_remove_stale_temp_files(tmp_path):
     from rsip.io import atomic_path, remove_stale_temp_files
 
     stale = [".fig2.png.abcdefgh.png", ".video_step.mp4.k_9x2y1z.mp4", ".summary.json.00000000.json",
              ".a.npz.zzzzzzzz.npz"]
-    keep = [".gitignore", ".hidden.txt", "fig.png", ".fig.png.abc.png", ".a.npz.zzzzzzzz.csv", ".x.1234.deadbeef.tmp"]
+    keep = [".gitignore", ".hidden.txt", "fig.png", ".fig.png.abc.png", ".a.npz.zzzzzzzz.csv",
+            ".x.1234.deadbeef.tmp"]
     for n in stale + keep:
         (tmp_path / n).write_text("x")
     with atomic_path(tmp_path / "real.npz") as tmp:  # the pattern is atomic_path's own
@@ -235,8 +279,10 @@ def test_remove_stale_temp_files(tmp_path):
 VALID = "fig2, fig3, fig4, fig5, pick_place, convergence, videos"
 
 
-@pytest.mark.parametrize("only, needles", [("", ("empty stage name", VALID)), ("fig2,", ("empty stage name", VALID)),
-                                           (" , ", ("empty stage name", VALID)), ("fig9", ("'fig9'", VALID)),
+@pytest.mark.parametrize("only, needles", [("", ("empty stage name", VALID)),
+                                           ("fig2,", ("empty stage name", VALID)),
+                                           (" , ", ("empty stage name", VALID)),
+                                           ("fig9", ("'fig9'", VALID)),
                                            ("fig2,fig2", ("'fig2'", "more than once"))])
 def test_bad_only_is_rejected_naming_the_stages(tmp_path, capsys, only, needles):
     out = tmp_path / "r"
