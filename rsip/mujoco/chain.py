@@ -1,76 +1,36 @@
-"""The MuJoCo reference of the R-SIP: a planar chain of rigid links joined by elastic hinges.
+"""The runtime of the MuJoCo reference of the R-SIP: :class:`Chain` (state, kinematics,
+energies, the reduced (CP) view, the exact PFL, simulation and batched rollouts).
 
-Frame and axes
---------------
-MuJoCo's ``x-y`` plane *is* the paper's plane: gravity ``(-g sin(phi), -g cos(phi), 0)`` (``-y`` for the
-paper's ``phi = 0``), all hinges about ``+z`` (angles counter-clockwise), and at ``qpos = 0`` the rod
-points along ``+y``: ``theta_r = 0`` is upright, as in eq. (3). A link at absolute angle ``alpha``
-points along ``(-sin(alpha), cos(alpha))``. ``tip_position()`` is MuJoCo's ``x, y`` of the tip site.
-
-Discretisation (second order)
------------------------------
-``N = n_links`` rigid links, ``N - 1`` elastic hinges, cell length ``h = L / (N - 1)``. The hinges
-sit at ``X_j = (j - 1/2) h``, ``j = 1 .. N-1``, so link ``j`` spans ``[X_j, X_{j+1}]`` and is centred
-on the node ``X = j h``; the first and last links are half links (``[0, h/2]``, clamped to the
-motor, and ``[L - h/2, L]``, carrying the tip). With ``alpha_j`` read as ``alpha(j h)`` the chain's
-potential is exactly the P1 finite-element energy of the rod with the trapezoidal rule for the
-gravity integrals,
-
-    V = sum_j EJ / (2 h) (alpha_j - alpha_{j-1})^2 + g (m + dm) y_tip + g rho int y,
-
-so statics converge at second order in ``h`` (observed 2.0, ``scripts/chain_convergence.py``).
-Putting the first hinge at the clamp instead (equal links, no half link) misplaces the clamp by
-``h / 2`` and converges at first order only.
-
-Each elastic hinge carries stiffness ``EJ / h = k L / h`` and damping ``beta L / h`` (the CP energy
-``k/2 int kappa(s)^2 ds`` per metre of rod, see :attr:`rsip.params.Params.youngs_modulus`); the base
-hinge ``joint_0`` carries ``k_r`` and ``beta_r`` and the torque motor ``motor`` (gear 1, no limits).
-A link of length ``l`` has mass ``rho l``, centre of mass at its middle and inertia
-``rho l (l^2 + D^2) / 12`` about ``z`` (the strip of the CP section, eq. 6). The body ``tip`` at
-``X = L`` carries ``m`` with ``m D^2 / 12``; the body ``payload`` beside it carries ``dm`` (set at
-run time with :meth:`Chain.set_payload`, which writes ``model.body_mass`` / ``body_inertia``; no
-other model field depends on it without constraints, ``mj_setConst`` refreshes the rest).
-
-The paper's rod is massless (``rho = 0``); MuJoCo needs mass in every moving body, so the links
-then get the line density ``regularization`` (default 1e-3 kg/m, the same light rod that CP's
-forward dynamics uses, :data:`rsip.models.cp.DEFAULT_REGULARIZATION`). :attr:`Chain.rho` is the
-density actually used; the elastica comparisons pass it on.
-
-Integrator
-----------
-``implicitfast`` with ``timestep = 1e-3`` s by default. The hinges are stiff (``EJ / h``) on very
-light links (``rho h``), but their damping is stiffness-proportional (``beta / k = 0.1 s``), and
-MuJoCo integrates joint damping implicitly: every mode is then stable for ``timestep < 2 beta / k``
-whatever ``N`` (checked up to ``timestep = 0.1`` s at ``N = 100``). The scheme is first order:
-on the Fig. 5b step (N = 20) the tip differs from the ``timestep -> 0`` limit by at most 4 mm at
-1 ms (8 mm at 2 ms). With ``beta = 0`` use ``integrator="discrete"`` (implicit in the joint
-stiffness too, effective metric ``M + h D + h^2 K``) or a small step. The exact PFL below
-accounts for the integrator's metric.
-
-Names
------
-Bodies ``link_0 .. link_{N-1}``, ``tip``, ``payload``; joints ``joint_0`` (base) .. ``joint_{N-1}``;
-actuator ``motor``; sites ``base``, ``tip``; sensor ``tip_pos``. Default classes ``rsip`` (root),
-``base`` and ``elastic`` (joints), ``link``, ``tip_mass`` (geoms).
+The model itself (frame, discretisation, masses, integrator, names) is built and documented in
+:mod:`rsip.mujoco.spec`; the statics (equilibria, blue-sky angle) live in
+:mod:`rsip.mujoco.statics` and are also :class:`Chain` methods; the generated files of
+``models/`` come from :mod:`rsip.mujoco.files`; the benchmark run from :mod:`rsip.mujoco.bench`.
+The names this module exported before that split (``build_spec``, ``model_texts``,
+``benchmark_run``, ...) are still importable from it.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from rsip.elastica import bracket_roots
 from rsip.errors import NumericalError, SimulationError
-from rsip.io import atomic_path
 from rsip.models.cp import DEFAULT_REGULARIZATION
+from rsip.mujoco import statics
+from rsip.mujoco.spec import (
+    DEFAULT_N_LINKS,
+    DEFAULT_TIMESTEP,
+    build_spec,
+    link_lengths,
+    scene_spec,
+)
+from rsip.mujoco.statics import ChainEquilibrium
 from rsip.params import PAPER, Params, validate_range
 from rsip.simulate import Trajectory, constant_payload
 
@@ -93,335 +53,25 @@ __all__ = [
     "write_models",
 ]
 
-DEFAULT_N_LINKS = 21  # 20 cells of h = 0.05 m for L = 1: round numbers in the generated MJCF
-DEFAULT_TIMESTEP = 1e-3
-CHAIN_FILE = "rsip_chain.xml"
-SCENE_FILE = "scene.xml"
-MAX_LINKS = 2000
-
-INTEGRATORS = {
-    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
-    "euler": mujoco.mjtIntegrator.mjINT_EULER,
-    "discrete": mujoco.mjtIntegrator.mjINT_DISCRETE,
+# Names of the modules above this one (they import Chain), resolved on first access so that
+# ``from rsip.mujoco.chain import model_texts`` keeps working without an import cycle.
+_LAZY = {
+    "CHAIN_FILE": "rsip.mujoco.files",
+    "SCENE_FILE": "rsip.mujoco.files",
+    "model_texts": "rsip.mujoco.files",
+    "write_models": "rsip.mujoco.files",
+    "benchmark_run": "rsip.mujoco.bench",
+    "realtime_factor": "rsip.mujoco.bench",
 }
 
-_HEADER = (
-    "<!-- Generated by rsip.mujoco.write_models ({what}); do not edit: regenerate with\n"
-    "     python -c \"from rsip.mujoco import write_models; write_models('models')\" -->\n"
-)
 
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
 
-# --------------------------------------------------------------------------------------------
-# Model generation
-# --------------------------------------------------------------------------------------------
-def _check_n_links(n_links) -> int:
-    if isinstance(n_links, bool) or not isinstance(n_links, (int, np.integer)):
-        raise ValueError(f"n_links must be an integer in [2, {MAX_LINKS}], got {n_links!r}")  # noqa: TRY004
-    n = int(n_links)
-    if not 2 <= n <= MAX_LINKS:
-        raise ValueError(
-            f"n_links = {n} is out of range; valid range [2, {MAX_LINKS}] "
-            "(a chain needs at least two links and one elastic hinge)"
-        )
-    return n
-
-
-def _check_params(params) -> Params:
-    if not isinstance(params, Params):
-        raise ValueError(f"params must be a rsip.Params, got {type(params).__name__}")  # noqa: TRY004
-    if params.k <= 0.0:
-        raise ValueError(f"Params.k = {params.k}: the chain needs a bending stiffness k > 0")
-    return params
-
-
-def link_lengths(L: float, n_links: int) -> np.ndarray:
-    """Lengths of the ``n_links`` links: ``[h/2, h, ..., h, h/2]`` with ``h = L / (n_links - 1)``."""
-    n = _check_n_links(n_links)
-    h = L / (n - 1)
-    lengths = np.full(n, h)
-    lengths[0] = lengths[-1] = h / 2.0
-    return lengths
-
-
-def build_spec(
-    params: Params = PAPER,
-    n_links: int = DEFAULT_N_LINKS,
-    *,
-    timestep: float = DEFAULT_TIMESTEP,
-    integrator: str = "implicitfast",
-    regularization: float = DEFAULT_REGULARIZATION,
-) -> mujoco.MjSpec:
-    """The chain as an :class:`mujoco.MjSpec` (see the module docstring for the layout).
-
-    Raises ``ValueError`` for ``n_links < 2``, ``k <= 0``, a bad timestep or integrator, or a rod
-    without mass in its links (``rho = 0`` and ``regularization = 0``).
-    """
-    p = _check_params(params)
-    n = _check_n_links(n_links)
-    timestep = validate_range("timestep", timestep, lo=0.0, lo_open=True, hi=0.1)
-    if integrator not in INTEGRATORS:
-        raise ValueError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
-    regularization = validate_range("regularization", regularization, lo=0.0, hi=1e6)
-    rho = p.rho if p.rho > 0.0 else regularization
-    if rho <= 0.0:
-        raise ValueError(
-            "the links need mass: Params.rho = 0 and regularization = 0; set regularization > 0 "
-            f"(default {DEFAULT_REGULARIZATION} kg/m)"
-        )
-    L, D = p.L, p.D
-    lengths = link_lengths(L, n)
-    h = L / (n - 1)
-    ej, damp = p.k * L, p.beta * L
-
-    spec = mujoco.MjSpec()
-    spec.modelname = "rsip_chain"
-    spec.compiler.degree = False
-    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
-    spec.option.timestep = timestep
-    spec.option.integrator = INTEGRATORS[integrator]
-    spec.option.gravity = [-p.g * math.sin(p.phi), -p.g * math.cos(p.phi), 0.0]
-    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
-    spec.stat.center = [0.0, 0.0, 0.0]
-    spec.stat.extent = 2.0 * L
-
-    radius = max(D / 2.0, 0.01 * L)  # visual only; geoms carry no mass and never collide
-    root = spec.add_default("rsip", spec.default)
-    root.joint.type = mujoco.mjtJoint.mjJNT_HINGE
-    root.joint.axis = [0.0, 0.0, 1.0]
-    root.geom.contype = 0
-    root.geom.conaffinity = 0
-    root.geom.group = 1
-    root.site.group = 3
-    base_cls = spec.add_default("base", root)
-    base_cls.joint.stiffness = [p.k_r, 0.0, 0.0]
-    base_cls.joint.damping = [p.beta_r, 0.0, 0.0]
-    elastic = spec.add_default("elastic", root)
-    elastic.joint.stiffness = [ej / h, 0.0, 0.0]
-    elastic.joint.damping = [damp / h, 0.0, 0.0]
-    link_cls = spec.add_default("link", root)
-    link_cls.geom.type = mujoco.mjtGeom.mjGEOM_CAPSULE
-    link_cls.geom.size = [radius, 0.0, 0.0]
-    link_cls.geom.rgba = [0.95, 0.55, 0.15, 1.0]
-    tip_cls = spec.add_default("tip_mass", root)
-    tip_cls.geom.type = mujoco.mjtGeom.mjGEOM_SPHERE
-    tip_cls.geom.size = [max(1.6 * radius, 0.06 * L), 0.0, 0.0]
-    tip_cls.geom.rgba = [0.2, 0.3, 0.8, 1.0]
-
-    spec.worldbody.add_site(name="base", pos=[0.0, 0.0, 0.0], size=[radius, 0, 0])
-    spec.worldbody.add_geom(  # the motor housing, visual only
-        root,
-        name="motor",
-        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        size=[1.5 * radius, 0.02 * L, 0.0],
-        pos=[0.0, 0.0, -0.03 * L],
-        rgba=[0.3, 0.3, 0.32, 1.0],
-    )
-    parent = spec.worldbody
-    pos = [0.0, 0.0, 0.0]
-    for j, length in enumerate(lengths):
-        body = parent.add_body(name=f"link_{j}", pos=pos)
-        mass = rho * length
-        body.mass = mass
-        body.ipos = [0.0, length / 2.0, 0.0]
-        body.iquat = [1.0, 0.0, 0.0, 0.0]
-        izz = mass * (length**2 + D**2) / 12.0
-        body.inertia = [izz, izz, izz]  # only I_zz acts in the plane; equal axes pass the
-        # triangle inequality that MuJoCo checks
-        body.explicitinertial = True
-        body.add_joint(base_cls if j == 0 else elastic, name=f"joint_{j}")
-        body.add_geom(link_cls, name=f"link_{j}", fromto=[0.0, 0.0, 0.0, 0.0, length, 0.0])
-        parent = body
-        pos = [0.0, float(length), 0.0]
-    tip = parent.add_body(name="tip", pos=pos)
-    _set_point_mass(tip, p.m, D)
-    tip.add_geom(tip_cls, name="tip")
-    tip.add_site(name="tip", size=[radius, 0, 0])
-    payload = tip.add_body(name="payload")
-    _set_point_mass(payload, p.dm, D)
-    spec.add_actuator(name="motor", target="joint_0", trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_motor()
-    spec.add_sensor(
-        name="tip_pos",
-        type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
-        objtype=mujoco.mjtObj.mjOBJ_SITE,
-        objname="tip",
-    )
-    return spec
-
-
-def _set_point_mass(body, mass: float, D: float) -> None:
-    """A mass spread uniformly over the section ``[-D/2, D/2]`` along the local ``x`` (eq. 6)."""
-    body.mass = mass
-    body.ipos = [0.0, 0.0, 0.0]  # unset (nan) would put the mass at the body's offset
-    body.iquat = [1.0, 0.0, 0.0, 0.0]
-    izz = mass * D**2 / 12.0
-    body.inertia = [izz, izz, izz]  # only I_zz acts in the plane
-    body.explicitinertial = True
-
-
-def scene_spec(params: Params = PAPER, *, object_pos: Sequence[float] = (-0.6, -0.75)) -> mujoco.MjSpec:
-    """The scene around the chain (without it): backdrop in the ``x-y`` plane, floor, lights, a
-    camera looking at the plane along ``-z``, and the object to pick (mocap body ``object``, a
-    sphere; move it with ``data.mocap_pos``). Lengths scale with ``params.L``."""
-    L = params.L
-    spec = mujoco.MjSpec()
-    spec.modelname = "rsip_scene"
-    spec.compiler.degree = False
-    spec.visual.headlight.ambient = [0.25, 0.25, 0.25]
-    spec.visual.headlight.diffuse = [0.35, 0.35, 0.35]
-    spec.visual.global_.azimuth = 90.0
-    spec.visual.global_.elevation = -89.0
-    spec.visual.global_.offwidth = 1280
-    spec.visual.global_.offheight = 720
-    spec.add_texture(
-        name="grid",
-        type=mujoco.mjtTexture.mjTEXTURE_2D,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-        rgb1=[0.55, 0.58, 0.62],
-        rgb2=[0.45, 0.48, 0.52],
-        width=300,
-        height=300,
-    )
-    spec.add_material(name="grid", textures=["", "grid"], texrepeat=[4.0, 4.0], texuniform=True)
-    wb = spec.worldbody
-    wb.add_light(
-        name="key",
-        pos=[0.0, 0.0, 4.0 * L],
-        dir=[0.0, 0.0, -1.0],
-        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-        diffuse=[0.5, 0.5, 0.5],
-    )
-    floor_y = -1.3 * L
-    wb.add_geom(
-        name="backdrop",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[2.5 * L, 2.0 * L, 0.1],
-        pos=[0.0, -0.2 * L, -0.2 * L],
-        material="grid",
-        contype=0,
-        conaffinity=0,
-    )
-    wb.add_geom(
-        name="floor",
-        type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[2.5 * L, 0.02 * L, 0.3 * L],
-        pos=[0.0, floor_y - 0.02 * L, 0.0],
-        rgba=[0.35, 0.35, 0.38, 1.0],
-        contype=0,
-        conaffinity=0,
-    )
-    wb.add_camera(name="front", pos=[0.0, -0.15 * L, 3.0 * L], fovy=45.0)
-    obj = wb.add_body(name="object", mocap=True, pos=[float(object_pos[0]), float(object_pos[1]), 0.0])
-    obj.add_geom(
-        name="object",
-        type=mujoco.mjtGeom.mjGEOM_SPHERE,
-        size=[0.06 * L, 0, 0],
-        rgba=[0.85, 0.1, 0.1, 1.0],
-        contype=0,
-        conaffinity=0,
-    )
-    return spec
-
-
-def _scene_xml(scene: mujoco.MjSpec, chain_file: str) -> str:
-    xml = scene.to_xml()
-    head, sep, rest = xml.partition(">\n")
-    if not head.startswith("<mujoco"):
-        raise RuntimeError("unexpected MJCF from MjSpec.to_xml")
-    return f'{head}{sep}  <include file="{chain_file}"/>\n\n{rest}'
-
-
-def model_texts(
-    params: Params = PAPER,
-    n_links: int = DEFAULT_N_LINKS,
-    *,
-    timestep: float = DEFAULT_TIMESTEP,
-    integrator: str = "implicitfast",
-    regularization: float = DEFAULT_REGULARIZATION,
-) -> dict[str, str]:
-    """``{CHAIN_FILE: xml, SCENE_FILE: xml}``: the generated MJCF (options as :func:`build_spec`),
-    both checked to compile."""
-    spec = build_spec(
-        params, n_links, timestep=timestep, integrator=integrator, regularization=regularization
-    )
-    chain_xml = _HEADER.format(what=f"n_links={n_links}, {params}") + spec.to_xml()
-    obj = _object_position(params, n_links, regularization)
-    scene_xml = _HEADER.format(what="scene") + _scene_xml(scene_spec(params, object_pos=obj), CHAIN_FILE)
-    # both must compile before anything is written
-    mujoco.MjModel.from_xml_string(chain_xml)
-    mujoco.MjModel.from_xml_string(scene_xml, {CHAIN_FILE: chain_xml.encode()})
-    return {CHAIN_FILE: chain_xml, SCENE_FILE: scene_xml}
-
-
-def _object_position(params: Params, n_links: int, regularization: float) -> tuple[float, float]:
-    """The object sits at the tip of the lowest stable equilibrium with the base at 2 rad
-    (a pick pose outside the blue-sky region), rounded to the millimetre."""
-    eqs = Chain(params, n_links, regularization=regularization).static_equilibria(2.0)
-    stable = [e for e in eqs if e.stable] or list(eqs)
-    tip = min(stable, key=lambda e: e.tip[1]).tip
-    return (round(float(tip[0]), 3), round(float(tip[1]), 3))
-
-
-def write_models(
-    folder: str | Path,
-    params: Params = PAPER,
-    n_links: int = DEFAULT_N_LINKS,
-    *,
-    timestep: float = DEFAULT_TIMESTEP,
-    integrator: str = "implicitfast",
-    regularization: float = DEFAULT_REGULARIZATION,
-) -> dict[str, Path]:
-    """Write ``rsip_chain.xml`` and ``scene.xml`` into ``folder`` (which must exist); options as
-    :func:`build_spec`.
-
-    Both texts are generated and compiled first; each file is then replaced atomically
-    (:func:`rsip.io.atomic_path`), so a failure never leaves a partial file. Returns the paths.
-    """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise ValueError(f"output folder {folder} does not exist")
-    texts = model_texts(
-        params, n_links, timestep=timestep, integrator=integrator, regularization=regularization
-    )
-    out = {}
-    umask = os.umask(0)
-    os.umask(umask)
-    for name, text in texts.items():
-        with atomic_path(folder / name) as tmp:
-            tmp.write_text(text, encoding="utf-8")
-            tmp.chmod(0o666 & ~umask)  # mkstemp makes 0600; publish with the usual mode
-        out[name] = folder / name
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# Results
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class ChainEquilibrium:
-    """A static equilibrium of the chain with the base held at ``theta_rd``.
-
-    Attributes:
-      theta_rd: base angle [rad]; dm: payload [kg].
-      qpos: joint angles ``(n_links,)`` [rad] (``qpos[0] = theta_rd``).
-      tip: tip position ``(2,)`` [m]; tip_angle: angle of the last link [rad].
-      stable: the Hessian of the potential in the free joints (finite differences of MuJoCo's
-        generalized forces) is positive definite.
-      min_eigenvalue: its smallest eigenvalue [N m / rad] (the stability margin).
-      residual: largest generalized force on a free joint at ``qpos`` from MuJoCo [N m].
-      base_torque: motor torque that holds the base there [N m].
-      reduced: fitted CP coordinates ``[theta_r, theta_0, ..]`` ``(1 + n,)``.
-    """
-
-    theta_rd: float
-    dm: float
-    qpos: np.ndarray
-    tip: np.ndarray
-    tip_angle: float
-    stable: bool
-    min_eigenvalue: float
-    residual: float
-    base_torque: float
-    reduced: np.ndarray
+    return getattr(importlib.import_module(module), name)
 
 
 @dataclass(frozen=True, eq=False)
@@ -639,8 +289,7 @@ class Chain:
         mujoco.mj_energyPos(self.model, d)
         mujoco.mj_energyVel(self.model, d)
         return float(d.energy[1]), float(d.energy[0])
-
-    # --- statics ------------------------------------------------------------------------------
+    # --- statics (rsip.mujoco.statics) -------------------------------------------------------
     def generalized_forces(self, qpos) -> np.ndarray:
         """``qfrc_passive - qfrc_bias`` at rest (springs and gravity), ``(n_links,)`` [N m]."""
         d = self._scratch
@@ -651,152 +300,23 @@ class Chain:
         return d.qfrc_passive - d.qfrc_bias
 
     def potential_hessian(self, qpos, *, step: float = 1e-6) -> np.ndarray:
-        """Hessian of the potential in the free joints ``1..N-1`` by central differences of
-        :meth:`generalized_forces`, symmetrised, ``(N - 1, N - 1)`` [N m / rad]."""
-        qpos = np.asarray(qpos, dtype=float)
-        n = self.n_links - 1
-        H = np.empty((n, n))
-        for j in range(n):
-            e = np.zeros(self.n_links)
-            e[j + 1] = step
-            H[:, j] = -(self.generalized_forces(qpos + e)[1:] - self.generalized_forces(qpos - e)[1:]) / (
-                2 * step
-            )
-        return 0.5 * (H + H.T)
-
-    def _statics_arrays(self, dm: float):
-        """Hinge stiffnesses ``k_j`` and load moments ``Q_j`` of the tip-shooting recurrence, read
-        from the compiled model (so that MuJoCo's forces check the formula): ``Q_j`` is ``g`` times
-        link ``j``'s first mass moment plus its length times everything outboard of it."""
-        m = self.model
-        links = self._links
-        child = np.append(links[1:], self._tip_body)
-        lengths = m.body_pos[child, 1].copy()
-        com = m.body_ipos[links, 1].copy()
-        mass = m.body_mass[links].copy()
-        m_end = m.body_mass[self._tip_body] + dm
-        outboard = np.append(np.cumsum(mass[::-1])[::-1][1:], 0.0) + m_end
-        g = float(np.linalg.norm(m.opt.gravity))
-        Q = g * (mass * com + lengths * outboard)
-        return m.jnt_stiffness[1:].copy(), Q
+        """:func:`rsip.mujoco.statics.potential_hessian` of this chain, ``(N - 1, N - 1)``."""
+        return statics.potential_hessian(self, qpos, step=step)
 
     def shooting_function(self, tip_angle, *, dm: float = 0.0):
-        """Base angle and its derivative, ``(f, df)``, of the chain equilibrium whose last link has
-        absolute angle ``tip_angle`` (any shape), by the exact recurrence from the free end:
-        ``mu_j = mu_{j+1} + Q_j sin(alpha_j + phi)``, ``alpha_{j-1} = alpha_j - mu_j / k_j``.
-        Also returns the link angles ``(..., n_links)``."""
-        phi_g = self.params.phi
-        k, Q = self._statics_arrays(dm)
-        a = np.asarray(tip_angle, dtype=float)
-        da = np.ones_like(a)
-        mu = np.zeros_like(a)
-        dmu = np.zeros_like(a)
-        N = self.n_links
-        alphas = [None] * N
-        alphas[N - 1] = a
-        for j in range(N - 1, 0, -1):
-            mu = mu + Q[j] * np.sin(a + phi_g)
-            dmu = dmu + Q[j] * np.cos(a + phi_g) * da
-            a, da = a - mu / k[j - 1], da - dmu / k[j - 1]
-            alphas[j - 1] = a
-        return a, da, np.stack(alphas, axis=-1)
+        """:func:`rsip.mujoco.statics.shooting_function` of this chain: ``(f, df, alphas)``."""
+        return statics.shooting_function(self, tip_angle, dm=dm)
 
     def static_equilibria(
         self, theta_rd: float, dm: float = 0.0, *, n_grid: int = 4001, window: float = 2 * math.pi
     ) -> tuple[ChainEquilibrium, ...]:
-        """All equilibria with the base held at ``theta_rd`` and payload ``dm``, by tip angle.
-
-        Every equilibrium is a root of the 1-D shooting function (:meth:`shooting_function`);
-        the roots are bracketed on ``n_grid`` tip angles within ``window`` of ``theta_rd`` (mod
-        2 pi), refined by ``brentq``, then verified (and Newton-polished if needed) on MuJoCo's
-        full equations ``qfrc_passive - qfrc_bias = 0``; stability from the finite-difference
-        Hessian. Raises :class:`NumericalError` if MuJoCo disagrees with the recurrence.
-        """
-        theta_rd = validate_range("theta_rd", theta_rd, lo=-1e3, hi=1e3)
-        dm = validate_range("dm", dm, lo=0.0, hi=1e6)
-        shift = 2.0 * math.pi * round(theta_rd / (2.0 * math.pi))
-        th = theta_rd - shift
-        grid = np.linspace(-window, window, int(n_grid) | 1)
-        f, df, _ = self.shooting_function(grid, dm=dm)
-        roots = bracket_roots(
-            grid,
-            f - th,
-            df,
-            lambda p: float(self.shooting_function(np.array(p), dm=dm)[0]) - th,
-            lambda ps: self.shooting_function(ps, dm=dm)[0] - th,
-        )
-        old = self._dm
-        try:
-            self._write_payload(dm)
-            eqs = [self._equilibrium(p, th, shift, dm) for p in roots]
-        finally:
-            self._write_payload(old)
-        return tuple(sorted(eqs, key=lambda e: e.tip_angle))
-
-    def _equilibrium(self, tip_angle: float, th: float, shift: float, dm: float) -> ChainEquilibrium:
-        _, _, alphas = self.shooting_function(np.array(tip_angle), dm=dm)
-        qpos = np.diff(alphas, prepend=0.0)
-        qpos[0] = th  # exact: the root's residual is below brentq's tolerance
-        scale = self.params.g * (self.params.m + dm + self.rho * self.params.L) * self.params.L
-        scale = max(scale, self.params.k)
-        fr = self.generalized_forces(qpos)
-        res = float(np.max(np.abs(fr[1:])))
-        if res > 1e-6 * scale:
-            raise NumericalError(
-                f"MuJoCo's residual {res:.3g} N m at the shooting root (tip angle {tip_angle:.6g}): "
-                "the statics recurrence and the model disagree",
-                where="static_equilibria",
-            )
-        H = self.potential_hessian(qpos)
-        for _ in range(3):  # Newton polish on MuJoCo's own equations (rounding level)
-            if res <= 1e-13 * scale:
-                break
-            try:
-                step = np.linalg.solve(H, fr[1:])
-            except np.linalg.LinAlgError:
-                break
-            trial = qpos.copy()
-            trial[1:] += step
-            fr_t = self.generalized_forces(trial)
-            res_t = float(np.max(np.abs(fr_t[1:])))
-            if res_t >= res:
-                break
-            qpos, fr, res = trial, fr_t, res_t
-        lam = float(np.linalg.eigvalsh(H)[0])
-        qpos[0] += shift
-        self._scratch.qpos[:] = qpos
-        mujoco.mj_kinematics(self.model, self._scratch)
-        tip = self._scratch.site_xpos[self._tip_site, :2].copy()
-        return ChainEquilibrium(
-            theta_rd=th + shift,
-            dm=dm,
-            qpos=qpos,
-            tip=tip,
-            tip_angle=float(np.sum(qpos)),
-            stable=lam > 0.0,
-            min_eigenvalue=lam,
-            residual=res,
-            base_torque=float(-fr[0]),
-            reduced=self.reduced_coordinates(qpos),
-        )
+        """:func:`rsip.mujoco.statics.static_equilibria` of this chain: all equilibria with the
+        base held at ``theta_rd`` and payload ``dm``, sorted by tip angle."""
+        return statics.static_equilibria(self, theta_rd, dm, n_grid=n_grid, window=window)
 
     def blue_sky_angle(self, dm: float = 0.0, *, n_grid: int = 4001) -> float:
-        """The chain's blue-sky angle ``theta_rd*(dm)`` [rad]: the local maximum of the shooting
-        function on tip angles ``(-pi, 0)``, where the two upper branches meet and vanish (the
-        elastica's counterpart is :func:`rsip.elastica.blue_sky_angle`); ``nan`` without a fold."""
-        from scipy import optimize
-
-        dm = validate_range("dm", dm, lo=0.0, hi=1e6)
-        grid = np.linspace(-math.pi, 0.0, int(n_grid))
-        _, df, _ = self.shooting_function(grid, dm=dm)
-        idx = np.nonzero((df[:-1] > 0.0) & (df[1:] <= 0.0))[0]
-        if idx.size == 0:
-            return float("nan")
-        i = int(idx[-1])
-        p_star = optimize.brentq(
-            lambda p: float(self.shooting_function(np.array(p), dm=dm)[1]), grid[i], grid[i + 1], xtol=1e-15
-        )
-        return float(self.shooting_function(np.array(p_star), dm=dm)[0])
+        """:func:`rsip.mujoco.statics.blue_sky_angle` of this chain [rad]; ``nan`` without a fold."""
+        return statics.blue_sky_angle(self, dm, n_grid=n_grid)
 
     # --- control ------------------------------------------------------------------------------
     def pfl_torque(self, v: float) -> float:
@@ -1220,42 +740,7 @@ def open_loop_rollout(
     )
 
 
-def benchmark_run(
-    chain: Chain, *, t_sim: float = 2.0, pfl: bool = True, kp: float = 25.0, kd: float = 10.0
-) -> ChainTrajectory:
-    """The benchmark's run of :meth:`Chain.simulate` (output every 10 ms): the exact PFL tracking
-    ``sin(t)`` (``pfl=True``) or open loop from a leaning rod. Its ``meta`` holds ``wall_s``,
-    ``cpu_s`` and the real-time factors."""
-    if pfl:
-        return chain.simulate(
-            t_final=t_sim, kp=kp, kd=kd, reference=lambda t: (math.sin(t), math.cos(t), -math.sin(t))
-        )
-    return chain.simulate(t_final=t_sim, q0=[0.5] + [0.0] * chain.params.n)
+if __name__ == "__main__":  # the former entry point of the model writer
+    from rsip.mujoco.files import main
 
-
-def realtime_factor(chain: Chain, *, t_sim: float = 2.0, pfl: bool = True, cpu: bool = False) -> float:
-    """Simulated seconds per wall second of :func:`benchmark_run` (``cpu``: per second of this
-    process's CPU time, less sensitive to a shared machine)."""
-    meta = benchmark_run(chain, t_sim=t_sim, pfl=pfl).meta
-    return float(meta["realtime_factor_cpu" if cpu else "realtime_factor"])
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rsip.mujoco.chain FOLDER [--n-links N]``: regenerate the model files."""
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m rsip.mujoco.chain", description=main.__doc__)
-    parser.add_argument("folder", help="output folder (must exist), e.g. models/")
-    parser.add_argument("--n-links", type=int, default=DEFAULT_N_LINKS)
-    args = parser.parse_args(argv)
-    try:
-        paths = write_models(args.folder, PAPER, args.n_links)
-    except ValueError as exc:
-        parser.error(str(exc))
-    for p in paths.values():
-        print(p)
-    return 0
-
-
-if __name__ == "__main__":
     raise SystemExit(main())
