@@ -237,7 +237,7 @@ def test_batch_equals_loop(model, method):
         rtol = BATCH_REL / H_FD  # SP's are central differences: rounding divided by the step
     elif method.startswith("forward_dynamics"):
         # the solve turns rounding differences into cond(M) times as large ones (the regularized
-        # tip-mass M is nearly singular on a curve: cond ~ 1e6 at some of these states)
+        # tip-mass M is nearly singular on a curve: cond ~ 2e9 at these states for CP n = 3)
         cond = np.linalg.cond(model.regularized.mass_matrix(q, dm=dm)).max()
         rtol = max(BATCH_REL, 1e-14 * cond)
     np.testing.assert_allclose(batch, single, rtol=rtol, atol=BATCH_REL * _scale(single))
