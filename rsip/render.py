@@ -22,12 +22,19 @@ Debian packages to install.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import importlib
 import math
 import os
+import pickle
+import queue
+import struct
+import subprocess
 import sys
+import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -406,6 +413,9 @@ class Scene:
         self.tracks = [_as_track(tr, i) for i, tr in enumerate(tracks)]
         if not self.tracks:
             raise ValueError("tracks is empty: give at least one track")
+        # What a render worker process needs to build the same scene (see _render_ordered).
+        self.options = dict(tracks=self.tracks, width=width, height=height, object_=object_, trace=trace,
+                            time_stamp=time_stamp, title=title, trace_points=trace_points, quality=quality)
         self.width, self.height = _check_size(width, height)
         if trace is True:
             self.trace_s = DEFAULT_TRACE_S
@@ -604,6 +614,25 @@ class Scene:
         self._max_geom = m.ngeom + n_trace + 16
         mujoco.mj_kinematics(m, self.data)
         mujoco.mj_camlight(m, self.data)
+        self._trace_grid()
+
+    def _trace_grid(self) -> None:
+        """Tip positions (world frame) on the trace's time grid, for every frame at once.
+
+        The trace samples the tips at ``t_start + k dt``, the same times in every frame; only the
+        newest point (the tip at the frame time) differs. Each sample is the same interpolation
+        the per-frame evaluation did, so the frames do not change.
+        """
+        self._trace_w = []
+        if self.trace_s <= 0:
+            return
+        dt = self.trace_s / self.trace_points
+        k_last = math.floor((self.t_end - self.t_start) / dt + 1e-9) + 1
+        self._trace_t = self.t_start + dt * np.arange(k_last + 1)
+        for i, tr in enumerate(self.tracks):
+            w = self.to_world(i, _interp(tr.t, tr.tip, self._trace_t))
+            w[:, 1] = -0.005  # just in front of the rod's mid-plane, behind the tip sphere's front
+            self._trace_w.append(w)
 
     # ---- per frame --------------------------------------------------------------------------
 
@@ -652,30 +681,37 @@ class Scene:
         # A time grid anchored at t_start, so that the trace does not shimmer from frame to frame.
         k0 = math.ceil((max(self.t_start, t - self.trace_s) - self.t_start) / dt - 1e-9)
         k1 = math.floor((t - self.t_start) / dt + 1e-9)
-        ts = self.t_start + dt * np.arange(k0, k1 + 1)
-        ts = np.append(ts[ts < t - 1e-9], t)
+        k0, k1 = max(k0, 0), min(k1, len(self._trace_t) - 1)  # frame times outside the tracks' span
+        ts = self._trace_t[k0:k1 + 1]
+        keep = ts < t - 1e-9
+        ts = np.append(ts[keep], t)
         if len(ts) < 2:
             return
         age = (t - ts[1:]) / self.trace_s  # 0 newest, 1 oldest
+        fade = 0.85 * age[:, None]
         eye = np.eye(3).reshape(-1)
         zero = np.zeros(3)
+        cat = mujoco.mjtCatBit.mjCAT_DECOR
         for i, tr in enumerate(self.tracks):
-            w = self.to_world(i, _interp(tr.t, tr.tip, ts))
-            w[:, 1] = -0.005  # just in front of the rod's mid-plane, behind the tip sphere's front
+            now = self.to_world(i, _interp(tr.t, tr.tip, t))
+            now[1] = -0.005
+            w = np.concatenate([self._trace_w[i][k0:k1 + 1][keep], now[None]])
             # Fade towards the wall's white instead of alpha: opaque geoms skip the renderer's
             # transparency passes.
-            fade = 0.85 * age[:, None]
             rgba = np.ones((len(age), 4), dtype=np.float32)
             rgba[:, :3] = (1.0 - fade) * np.array(self.colors[i]) + fade
-            moved = np.any(np.abs(w[1:] - w[:-1]) > 1e-9, axis=1)
-            for k in np.flatnonzero(moved):
-                if scene.ngeom >= scene.maxgeom:
-                    return
-                g = scene.geoms[scene.ngeom]
+            moved = np.flatnonzero(np.any(np.abs(w[1:] - w[:-1]) > 1e-9, axis=1))
+            n = min(len(moved), scene.maxgeom - scene.ngeom)
+            a, b, rgba = list(w[moved[:n]]), list(w[moved[:n] + 1]), list(rgba[moved[:n]])
+            geoms = scene.geoms
+            for k in range(n):
+                g = geoms[scene.ngeom]
                 mujoco.mjv_initGeom(g, _TRACE_GEOM, zero, zero, eye, rgba[k])
-                mujoco.mjv_connector(g, _TRACE_GEOM, _TRACE_WIDTH, w[k], w[k + 1])
-                g.category = mujoco.mjtCatBit.mjCAT_DECOR
+                mujoco.mjv_connector(g, _TRACE_GEOM, _TRACE_WIDTH, a[k], b[k])
+                g.category = cat
                 scene.ngeom += 1
+            if n < len(moved):
+                return
 
     def _overlay(self, img: np.ndarray, t: float) -> np.ndarray:
         from PIL import Image, ImageDraw
@@ -829,11 +865,213 @@ def read_video(path) -> np.ndarray:
     return np.stack(images) if images else np.zeros((0, h, w, 3), dtype=np.uint8)
 
 
+# --------------------------------------------------------------------------------------------
+# Rendering in several processes
+# --------------------------------------------------------------------------------------------
+#
+# A frame is a pure function of its time, so frames can be rendered anywhere. The calling process
+# renders with its own Scene; ``workers - 1`` helper processes (``python -c`` running
+# :func:`_worker_main`, so no ``if __name__ == "__main__"`` guard is needed in the caller's
+# script) each build the same Scene, with their own EGL context, from ``Scene.options``. The
+# frames are cut into contiguous chunks of ``_CHUNK_FRAMES``; the caller hands the next chunk to
+# whichever process is free (a worker once it is ready: its start-up takes about a second), at
+# most ``2 workers`` chunks ahead of the one being written, and yields the frames strictly in
+# order. Worker protocol: the job (scene options, frame times, chunk size) is a pickle file named
+# on the command line; stdin gets one chunk index per line (EOF: exit); stdout returns
+# ``(index, count)`` as two little-endian int64 and ``count`` raw RGB frames per chunk, and
+# ``(-1, 0)`` once, when the worker's scene is built and has rendered a first frame.
+
+_CHUNK_FRAMES = 8
+_MIN_FRAMES_PER_PROCESS = 40  # below this a process costs more to start than it saves
+_HEADER = struct.Struct("<qq")
+
+
+def _usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _workers(workers: int | None, n_frames: int) -> int:
+    """Processes to render ``n_frames`` with: ``workers``, or one per usable CPU when None."""
+    if workers is None:
+        return max(1, min(_usable_cpus(), n_frames // _MIN_FRAMES_PER_PROCESS))
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1 (or None: one per CPU), got {workers!r}")
+    return max(1, min(int(workers), -(-n_frames // _CHUNK_FRAMES)))
+
+
+def _read_exact(f, n: int) -> bytes | None:
+    buf = f.read(n)
+    return buf if buf is not None and len(buf) == n else None
+
+
+def _worker_command(job: Path) -> list[str]:
+    # The worker imports this very file (the caller's rsip, wherever it lies) under a bare ``rsip``
+    # package: the package's __init__ imports scipy and the models (seconds of start-up), none of
+    # which rendering needs.
+    pkg = str(Path(__file__).resolve().parent)
+    code = ("import sys, types; p = types.ModuleType('rsip'); p.__path__ = [sys.argv[1]]; "
+            "sys.modules['rsip'] = p; "
+            "from rsip.render import _worker_main; sys.exit(_worker_main(sys.argv[2]))")
+    return [sys.executable, "-c", code, pkg, str(job)]
+
+
+def _worker_main(job_path: str) -> int:
+    """Body of a render worker process (see the protocol above)."""
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # anything printed (MuJoCo warnings included) must not mix with the frames
+    sys.stdout = sys.stderr
+    inp = sys.stdin.buffer
+    job = pickle.loads(Path(job_path).read_bytes())
+    times, chunk = job["times"], job["chunk"]
+    with Scene(**job["scene"]) as scene:
+        scene.render(times[0])  # the first frame compiles the renderer's shaders
+        out.write(_HEADER.pack(-1, 0))
+        out.flush()
+        for line in inp:
+            j = int(line)
+            ts = times[j * chunk:(j + 1) * chunk]
+            out.write(_HEADER.pack(j, len(ts)))
+            for ti in ts:
+                out.write(scene.render(ti).tobytes())
+            out.flush()
+    out.close()
+    return 0
+
+
+class _Worker:
+    """One helper process and the thread that reads its frames into the shared ``results`` queue."""
+
+    def __init__(self, index: int, job: Path, shape: tuple[int, int, int], results: queue.Queue):
+        self.index = index
+        self.shape = shape
+        self.pending: collections.deque[int] = collections.deque()
+        self.ready = False
+        self.stderr = tempfile.TemporaryFile()
+        env = dict(os.environ, MUJOCO_GL="egl")
+        self.proc = subprocess.Popen(_worker_command(job), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=self.stderr, env=env)
+        self.thread = threading.Thread(target=self._read, args=(results,), daemon=True)
+        self.thread.start()
+
+    def _read(self, results: queue.Queue) -> None:
+        size = math.prod(self.shape)
+        f = self.proc.stdout
+        while True:
+            head = _read_exact(f, _HEADER.size)
+            if head is None:
+                results.put((self, None, None))
+                return
+            j, n = _HEADER.unpack(head)
+            if j < 0:
+                results.put((self, j, None))
+                continue
+            buf = _read_exact(f, n * size)
+            if buf is None:
+                results.put((self, None, None))
+                return
+            results.put((self, j, np.frombuffer(buf, dtype=np.uint8).reshape((n,) + self.shape)))
+
+    def request(self, j: int) -> None:
+        self.pending.append(j)
+        self.proc.stdin.write(f"{j}\n".encode())
+        self.proc.stdin.flush()
+
+    def failure(self, chunk: int) -> RenderError:
+        try:
+            rc = self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            rc = None
+        self.stderr.seek(0)
+        tail = self.stderr.read().decode(errors="replace").strip()[-2000:]
+        return RenderError(f"render worker {self.index} (pid {self.proc.pid}) stopped with exit code {rc} "
+                           f"before returning frames {chunk * _CHUNK_FRAMES}.. (chunk {chunk}); "
+                           f"its error output:\n{tail or '(none)'}")
+
+    def close(self, *, kill: bool) -> None:
+        if kill and self.proc.poll() is None:
+            self.proc.kill()
+        try:
+            self.proc.stdin.close()
+        except OSError:  # the worker is gone already
+            pass
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.thread.join(timeout=10)
+        self.proc.stdout.close()
+        self.stderr.close()
+
+
+def _render_ordered(scene: Scene, times: np.ndarray, workers: int) -> Iterator[np.ndarray]:
+    """Frames of ``scene`` at ``times (nf,)``, in order, rendered by ``workers`` processes.
+
+    ``workers = 1`` renders here only. The frames are the same, pixel for pixel, whatever
+    ``workers`` is (each is ``Scene.render`` at its time, in a scene built from the same options).
+    """
+    times = np.asarray(times, dtype=float)
+    if workers <= 1:
+        for ti in times:
+            yield scene.render(ti)
+        return
+    check_egl()
+    n_chunks = -(-len(times) // _CHUNK_FRAMES)
+    window = 2 * workers
+    results: queue.Queue = queue.Queue()
+    pool: list[_Worker] = []
+    clean = False
+    tmp = tempfile.TemporaryDirectory(prefix="rsip-render-")
+    try:
+        job = Path(tmp.name) / "job.pkl"
+        job.write_bytes(pickle.dumps({"scene": scene.options, "times": times, "chunk": _CHUNK_FRAMES}))
+        for k in range(workers - 1):
+            pool.append(_Worker(k + 1, job, (scene.height, scene.width, 3), results))
+        done: dict[int, np.ndarray] = {}
+        claimed = cursor = 0
+
+        def take(w: _Worker, j, frames) -> None:
+            if j is None:
+                raise w.failure(w.pending[0] if w.pending else -1)
+            if j < 0:
+                w.ready = True
+                return
+            if not w.pending or w.pending.popleft() != j:
+                raise RenderError(f"render worker {w.index} returned chunk {j} out of order")
+            done[j] = frames
+
+        while cursor < n_chunks:
+            limit = min(n_chunks, cursor + window)
+            while not results.empty():
+                take(*results.get())
+            for w in pool:
+                while w.ready and len(w.pending) < 2 and claimed < limit:
+                    w.request(claimed)
+                    claimed += 1
+            if cursor in done:
+                yield from done.pop(cursor)
+                cursor += 1
+            elif claimed < limit:  # render the next unclaimed chunk here
+                j, claimed = claimed, claimed + 1
+                done[j] = [scene.render(ti) for ti in times[j * _CHUNK_FRAMES:(j + 1) * _CHUNK_FRAMES]]
+            else:
+                take(*results.get())
+        clean = True
+    finally:
+        for w in pool:
+            w.close(kill=not clean)
+        tmp.cleanup()
+
+
 def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1.0, width: int = 640,
                   height: int = 480, t=None, object_=None, trace: bool | float = True,
                   time_stamp: bool = True, title: str | None = None, quality: str = "normal",
                   crf: float = 20.0,
-                  progress: bool | Callable[[int, int], None] = False) -> RenderResult:
+                  progress: bool | Callable[[int, int], None] = False,
+                  workers: int | None = None) -> RenderResult:
     """Render tracks side by side into an mp4 at ``path``, written atomically.
 
     Args:
@@ -845,6 +1083,8 @@ def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1
       object_, trace, time_stamp, title, quality: see :class:`Scene`.
       crf: h264 constant rate factor (lower is better quality, larger files).
       progress: True prints a line every ~10 % of the frames; a callable gets ``(done, total)``.
+      workers: processes that render (each with its own EGL context); None: one per usable CPU,
+        fewer for short videos. The video is the same whatever the number.
     """
     import mediapy
 
@@ -852,16 +1092,17 @@ def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1
     if path.suffix.lower() != ".mp4":
         raise ValueError(f"path must end in .mp4, got {path}")
     times = _times(tracks, t, fps, speed)
+    n = len(times)
+    workers = _workers(workers, n)
     _ffmpeg()
     wall0 = time.perf_counter()
-    n = len(times)
     with (Scene(tracks, width=width, height=height, object_=object_, trace=trace, time_stamp=time_stamp,
                 title=title, quality=quality) as scene,
           atomic_path(path, suffix=".mp4") as tmp,
           mediapy.VideoWriter(tmp, shape=(scene.height, scene.width), fps=fps, crf=crf,
                               ffmpeg_args=["-movflags", "+faststart"]) as writer):
-        for k, ti in enumerate(times):
-            writer.add_image(scene.render(ti))
+        for k, img in enumerate(_render_ordered(scene, times, workers)):
+            writer.add_image(img)
             if callable(progress):
                 progress(k + 1, n)
             elif progress and (k + 1 == n or (k + 1) % max(1, n // 10) == 0):
@@ -875,13 +1116,15 @@ def render_trajectory(model, traj, *, path, label: str | None = None, n_points: 
                       fps: float = 30.0, speed: float = 1.0, width: int = 640, height: int = 480,
                       object_: PickPlace | None = None, trace: bool | float = True,
                       time_stamp: bool = True, title: str | None = None,
-                      progress: bool | Callable[[int, int], None] = False) -> RenderResult:
+                      progress: bool | Callable[[int, int], None] = False,
+                      workers: int | None = None) -> RenderResult:
     """One analytic-model trajectory to an mp4 (the backbone evaluated at the frame times)."""
     probe = Track("probe", np.asarray(traj.t, dtype=float), np.zeros((len(traj.t), 2, 2)))
     times = frame_times([probe], fps=fps, speed=speed)
     track = track_from_model(model, traj, label=label, n_points=n_points, times=times)
     return render_tracks([track], path=path, fps=fps, width=width, height=height, t=times,
-                         object_=object_, trace=trace, time_stamp=time_stamp, title=title, progress=progress)
+                         object_=object_, trace=trace, time_stamp=time_stamp, title=title, progress=progress,
+                         workers=workers)
 
 
 def save_frames(tracks: Sequence, times: Sequence[float], paths: Sequence, *, width: int = 640,
