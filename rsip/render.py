@@ -979,16 +979,20 @@ class _Worker:
         self.proc.stdin.write(f"{j}\n".encode())
         self.proc.stdin.flush()
 
-    def failure(self, chunk: int) -> RenderError:
+    def failure(self) -> RenderError:
         try:
             rc = self.proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             rc = None
         self.stderr.seek(0)
         tail = self.stderr.read().decode(errors="replace").strip()[-2000:]
+        if self.pending:
+            j = self.pending[0]
+            what = f"before returning frames {j * _CHUNK_FRAMES} to {(j + 1) * _CHUNK_FRAMES - 1}"
+        else:
+            what = "before it was ready" if not self.ready else "between chunks"
         return RenderError(f"render worker {self.index} (pid {self.proc.pid}) stopped with exit code {rc} "
-                           f"before returning frames {chunk * _CHUNK_FRAMES}.. (chunk {chunk}); "
-                           f"its error output:\n{tail or '(none)'}")
+                           f"{what}; its error output: {tail or '(none)'}")
 
     def close(self, *, kill: bool) -> None:
         if kill and self.proc.poll() is None:
@@ -1035,7 +1039,7 @@ def _render_ordered(scene: Scene, times: np.ndarray, workers: int) -> Iterator[n
 
         def take(w: _Worker, j, frames) -> None:
             if j is None:
-                raise w.failure(w.pending[0] if w.pending else -1)
+                raise w.failure()
             if j < 0:
                 w.ready = True
                 return

@@ -267,3 +267,75 @@ def test_fresh_process_errors(tmp_path):
     out = _run(_PROBE.format(pre=""), tmp_path, MUJOCO_GL="egl", PYOPENGL_PLATFORM="osmesa")
     assert "RENDER_ERROR" in out.stdout and "libegl1 libegl-mesa0 libgl1-mesa-dri" in out.stdout, \
         out.stdout + out.stderr
+
+
+# ---- rendering in several processes ---------------------------------------------------------
+
+def _oracle_trace(scene, t):
+    """The tip trace's sample points as the per-frame evaluation computed them: the plain route."""
+    dt = scene.trace_s / scene.trace_points
+    k0 = int(np.ceil((max(scene.t_start, t - scene.trace_s) - scene.t_start) / dt - 1e-9))
+    k1 = int(np.floor((t - scene.t_start) / dt + 1e-9))
+    ts = scene.t_start + dt * np.arange(k0, k1 + 1)
+    ts = np.append(ts[ts < t - 1e-9], t)
+    return [scene.to_world(i, np.stack([np.interp(ts, tr.t, tr.tip[:, j]) for j in range(2)], axis=-1))
+            for i, tr in enumerate(scene.tracks)]
+
+
+def test_trace_grid_matches_per_frame_samples(track):
+    # The trace's tip samples are computed once per scene; the segments drawn must join the
+    # same points as an evaluation at each frame time (also before and after the track's span).
+    with render.Scene([track], width=W, height=H, trace=0.4, trace_points=10) as sc:
+        for t in (-0.1, 0.0, 0.03, 0.37, 0.5, 0.999, 1.0, 1.3):
+            sc._renderer.update_scene(sc.data, camera=sc._cam_id)
+            n0 = sc._renderer.scene.ngeom
+            sc._add_trace(sc._renderer.scene, t)
+            geoms = [sc._renderer.scene.geoms[k] for k in range(n0, sc._renderer.scene.ngeom)]
+            w = _oracle_trace(sc, t)[0]
+            seg = [(a, b) for a, b in zip(w[:-1], w[1:]) if np.any(np.abs(b - a) > 1e-9)]
+            assert len(geoms) == len(seg), t
+            for g, (a, b) in zip(geoms, seg):
+                # a line connector: from ``a``, along the geom's z axis for ``size[2]`` metres
+                end = g.pos + g.mat.reshape(3, 3)[:, 2] * g.size[2]
+                np.testing.assert_allclose(g.pos, [a[0], -0.005, a[2]], atol=1e-9)
+                np.testing.assert_allclose(end, [b[0], -0.005, b[2]], atol=1e-6)
+
+
+@pytest.mark.parametrize("workers", [2, 3])
+def test_frames_from_several_processes_equal_serial_frames(track, workers, monkeypatch):
+    monkeypatch.setattr(render, "_CHUNK_FRAMES", 3)  # several chunks per process
+    times = np.linspace(-0.05, 1.05, 23)
+    with render.Scene([track, _static_track()], width=W, height=H, title="order") as sc:
+        serial = [sc.render(t) for t in times]
+        parallel = list(render._render_ordered(sc, times, workers))
+    assert len(parallel) == len(serial)
+    for k, (a, b) in enumerate(zip(serial, parallel)):
+        assert np.array_equal(a, b), f"frame {k} differs"
+
+
+def test_video_from_several_processes_equals_serial_video(track, tmp_path, monkeypatch):
+    monkeypatch.setattr(render, "_CHUNK_FRAMES", 4)
+    one = render.render_tracks([track], path=tmp_path / "one.mp4", fps=25, width=W, height=H, workers=1)
+    two = render.render_tracks([track], path=tmp_path / "two.mp4", fps=25, width=W, height=H, workers=2)
+    assert one.n_frames == two.n_frames == 26
+    a, b = render.read_video(one.path), render.read_video(two.path)
+    assert a.shape == b.shape and np.array_equal(a, b)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.mp4", "two.mp4"]
+
+
+def test_worker_failure_is_reported_and_leaves_no_file(track, tmp_path, monkeypatch):
+    path = tmp_path / "v.mp4"
+    monkeypatch.setattr(render, "_worker_command", lambda job: [
+        sys.executable, "-c", "import sys; sys.stderr.write('no GPU for you'); sys.exit(3)"])
+    with pytest.raises(render.RenderError, match=r"render worker 1 .*exit code 3 before it was ready.*no GPU for you"):
+        render.render_tracks([track], path=path, fps=25, width=W, height=H, workers=2)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_workers_argument():
+    assert render._workers(None, 10) == 1  # short videos stay in one process
+    assert render._workers(None, 10_000) == render._usable_cpus()
+    assert render._workers(4, 10) == 2  # no more processes than chunks of frames
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="workers"):
+            render._workers(bad, 100)
