@@ -50,9 +50,11 @@ __all__ = ["BenchRow", "BenchTable", "format_markdown", "format_table", "peers_p
            "write_results"]
 
 NAN = math.nan
+# The folder above the imported package: a checkout (pyproject.toml and scripts/ beside rsip/), or
+# site-packages when rsip is installed from a wheel, which carries neither scripts/ nor models/.
 REPO = Path(__file__).resolve().parent.parent
 PEERS_DIR = REPO / "scripts" / "peers"
-PEERS_VENV_CANDIDATES = ("/work/peers-venv", str(REPO / ".peers-venv"))
+PEERS_VENV_DEFAULT = REPO / ".peers-venv"
 SETTLE_THETA = 1.0  # base angle of the clamped-rod settle [rad]
 SETTLE_TOL = 1e-4  # m: settled once the tip stays this close to its final position
 
@@ -239,17 +241,40 @@ def _us_rows(prefix: str, model, q, qd, *, batch: int, rng, group: str, repeat: 
 # --------------------------------------------------------------------------------------------
 # peers (subprocesses of a separate interpreter)
 # --------------------------------------------------------------------------------------------
-def peers_python() -> str | None:
-    """The peers' interpreter: ``$RSIP_PEERS_PYTHON``, else ``/work/peers-venv`` or ``.peers-venv``
-    (made by ``scripts/peers/setup_peers.sh``); None if there is none."""
+def checkout() -> Path | None:
+    """The source checkout rsip runs from (with ``scripts/``), or None for an installed wheel."""
+    return REPO if (REPO / "pyproject.toml").is_file() and PEERS_DIR.is_dir() else None
+
+
+def _peers_python() -> tuple[str | None, str]:
+    """``(interpreter, "")``, or ``(None, why not)`` for the note of the peers' rows."""
+    if checkout() is None:
+        return None, (f"not available: the peer scripts (scripts/peers/) are not installed with the package "
+                      f"(rsip runs from {REPO}); run rsip bench from a source checkout")
     env = os.environ.get("RSIP_PEERS_PYTHON")
     if env:
-        return env if Path(env).exists() else None
-    for venv in PEERS_VENV_CANDIDATES:
-        py = Path(venv) / "bin" / "python"
-        if py.exists():
-            return str(py)
-    return None
+        if Path(env).is_file():
+            return env, ""
+        return None, f"not available: RSIP_PEERS_PYTHON={env} is not a file"
+    env = os.environ.get("RSIP_PEERS_VENV")
+    venv = Path(env) if env else PEERS_VENV_DEFAULT
+    py = venv / "bin" / "python"
+    if py.is_file():
+        return str(py), ""
+    where = f"RSIP_PEERS_VENV={env}" if env else f"the default {PEERS_VENV_DEFAULT}"
+    return None, (f"not available: no peers interpreter at {py} ({where}); make one with "
+                  f"bash scripts/peers/setup_peers.sh {venv}, or point RSIP_PEERS_VENV at a virtual environment "
+                  f"or RSIP_PEERS_PYTHON at an interpreter")
+
+
+def peers_python() -> str | None:
+    """The peers' interpreter, or None if there is none.
+
+    ``$RSIP_PEERS_PYTHON`` (an interpreter), else ``$RSIP_PEERS_VENV/bin/python`` (a virtual
+    environment made by ``scripts/peers/setup_peers.sh VENV``), else the checkout's
+    ``.peers-venv``. None from an installed wheel: the peer scripts live in the checkout only.
+    """
+    return _peers_python()[0]
 
 
 def _run_child(cmd: list[str], timeout: float) -> dict:
@@ -621,12 +646,10 @@ def _jsrm_row(version) -> BenchRow:
 
 
 def _peer_rows(models, params, *, quick, repeat, log, t_sim: float = 60.0) -> list[BenchRow]:
-    py = peers_python()
+    py, why = _peers_python()
     rows: list[BenchRow] = []
     versions: dict[str, str | None] = {}
     if py is None:
-        why = ("not available: no peers interpreter ($RSIP_PEERS_PYTHON, /work/peers-venv or .peers-venv; "
-               "make one with scripts/peers/setup_peers.sh)")
         for dist in ("pyelastica", "soromox", "jsrm"):
             rows.append(_na(f"peer {dist}", why, "peers"))
             versions[dist] = None
@@ -667,9 +690,10 @@ def _meta(quick: bool) -> dict:
         meta["mujoco"] = mujoco.__version__
     except ImportError:  # pragma: no cover - a hard dependency
         pass
-    try:
-        meta["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
-                                     text=True, timeout=10, check=False).stdout.strip()
+    try:  # only for a checkout: site-packages may lie inside some other repository
+        if checkout() is not None:
+            meta["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                                         text=True, timeout=10, check=False).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         pass
     return meta
