@@ -14,6 +14,10 @@ place task (:class:`PickPlace`); a floor, a back wall with a 0.25 m grid, lights
 camera looking at the x-y plane. The tip trace is drawn as user geoms in ``renderer.scene``;
 labels, title and time stamp are burnt into the pixels with PIL (shipped with matplotlib).
 
+:func:`render_tracks` renders the frames in several processes (``workers``, default one per usable
+CPU for long videos), each with its own scene and EGL context; the video is the same, frame for
+frame, as one process renders it.
+
 Off-screen rendering needs ``MUJOCO_GL=egl``, read by MuJoCo when it is first imported:
 importing this module before anything imports ``mujoco`` sets it; otherwise set it in the
 environment (``MUJOCO_GL=egl rsip ...``). A missing EGL raises :class:`RenderError` naming the
