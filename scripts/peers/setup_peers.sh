@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # The peers of `rsip bench` in their own virtual environment (never rsip's): PyElastica, SoRoMoX
 # (JAX, CPU build) and jsrm from PyPI. Usage: bash scripts/peers/setup_peers.sh [VENV]
-# (default /work/peers-venv; `rsip bench` also finds .peers-venv in the repository or
-# $RSIP_PEERS_PYTHON). A package that fails to install is reported by `rsip bench` with its error.
+# (default: .peers-venv in the checkout, where `rsip bench` looks; elsewhere point $RSIP_PEERS_VENV
+# or $RSIP_PEERS_PYTHON at it). A package that fails to install is reported by `rsip bench` with its error.
 set -u
-VENV=${1:-/work/peers-venv}
+VENV=${1:-$(cd "$(dirname "$0")/../.." && pwd)/.peers-venv}
 python3 -m venv "$VENV"
 "$VENV/bin/pip" install --quiet --upgrade pip
 for pkg in pyelastica soromox jsrm; do
