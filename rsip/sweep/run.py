@@ -1,0 +1,394 @@
+"""Running a sweep: one run in a worker (:func:`execute_run`), the executors (local processes,
+Dask) and :func:`run_sweep`, which resumes from the rows already written.
+
+Executors: ``"processes"`` (default) is a :class:`concurrent.futures.ProcessPoolExecutor` with
+``workers`` processes (default: all cores); a crashed worker process breaks the pool, which is
+restarted and the runs in flight submitted again (at most ``retries`` times each).
+``"dask"`` submits every run to a ``dask.distributed`` cluster: the scheduler at ``scheduler``
+(``tcp://host:port``; the workers need rsip installed) or, without one, a ``LocalCluster`` of
+``workers`` single-threaded processes. Tasks have ``retries=retries``; the scheduler reschedules
+the tasks of a lost worker; a task that kills its workers repeatedly (``KilledWorker``) becomes an
+error row. Rows are identical (up to order and ``wall_s``) whichever executor runs them.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rsip.errors import RsipError
+from rsip.sweep import recorders as _recorders
+from rsip.sweep.plots import _plot_axes
+from rsip.sweep.recorders import RunContext
+from rsip.sweep.spec import RECORDERS, Run, SweepSpec, load_spec, parse_spec
+from rsip.sweep.store import SweepResult, _flat, _read_rows, _write_csv, _write_row
+
+__all__ = ["execute_run", "run_sweep"]
+
+
+# =============================================================================================
+# Executing one run (in a worker)
+# =============================================================================================
+def _scalar(name: str, v):
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v)
+    if isinstance(v, str):
+        return v
+    raise TypeError(f"recorder {name!r} returned {type(v).__name__}, not a number or string")
+
+
+def execute_run(task: Mapping[str, Any]) -> dict:
+    """Run the recorders of one run (``task``: ``run_id``, ``index``, ``values``, ``scenario``) and
+    return its row. Exceptions of recorders are caught into the row; nothing here writes files."""
+    t0 = time.perf_counter()
+    scenario = task["scenario"]
+    record: dict[str, Any] = {}
+    # the recorders that failed, grouped by the exception (one failed plan fails several)
+    errors: dict[int, tuple[list[str], BaseException]] = {}
+    funcs = task.get("funcs") or {}
+    names = task["record"] if "record" in task else scenario["record"]
+    try:
+        ctx = RunContext(scenario)
+    except Exception as exc:  # noqa: BLE001 - any failure is the run's error
+        ctx = None
+        errors[id(exc)] = (["scenario"], exc)
+    for name in names:
+        record[name] = None
+        if ctx is None:
+            continue
+        try:
+            func = funcs.get(name) or RECORDERS[name].func
+            record[name] = _scalar(name, func(ctx))
+        except Exception as exc:  # noqa: BLE001 - recorded, the sweep goes on
+            errors.setdefault(id(exc), ([], exc))[0].append(name)
+    text = "; ".join(f"{', '.join(who)}: {type(exc).__name__}: {_one_line(str(exc))}"
+                     for who, exc in errors.values())
+    return {
+        "run_id": task["run_id"],
+        "index": task["index"],
+        "values": task["values"],
+        "record": record,
+        "status": "error" if errors else "ok",
+        "error": text,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _one_line(s: str) -> str:
+    return " ".join(s.split())[:2000]
+
+
+def _task(run: Run, record: Sequence[str]) -> dict:
+    # recorders registered outside rsip.sweep.recorders travel as references (pickled by module and
+    # name: the worker imports their module, which must be importable there)
+    funcs = {r: RECORDERS[r].func for r in record if RECORDERS[r].func.__module__ != _recorders.__name__}
+    return {"run_id": run.run_id, "index": run.index, "values": run.values, "scenario": run.scenario,
+            "record": list(record), "funcs": funcs}
+
+
+# =============================================================================================
+# Progress
+# =============================================================================================
+class _Progress:
+    def __init__(self, total: int, skipped: int, *, enabled: bool, stream=None):
+        self.total, self.skipped = total, skipped
+        self.todo = total - skipped
+        self.done = 0
+        self.errors = 0
+        self.enabled = enabled
+        self.stream = sys.stderr if stream is None else stream
+        self.t0 = time.perf_counter()
+        self.last = -1e9
+        try:
+            self.tty = self.stream.isatty()
+        except (AttributeError, ValueError):
+            self.tty = False
+        self.every = 0.25 if self.tty else 5.0
+
+    def start(self, executor: str) -> None:
+        if self.enabled:
+            self.stream.write(f"sweep: {self.total} runs, {self.skipped} already done, {self.todo} to run "
+                              f"({executor})\n")
+            self.stream.flush()
+
+    def update(self, row: Mapping[str, Any]) -> None:
+        self.done += 1
+        self.errors += row.get("status") == "error"
+        now = time.perf_counter()
+        step = max(1, self.todo // 20)
+        if self.enabled and (now - self.last >= self.every or self.done == self.todo
+                             or (not self.tty and self.done % step == 0)):
+            self.last = now
+            self._write(now)
+
+    def _write(self, now: float) -> None:
+        el = now - self.t0
+        rate = self.done / el if el > 0 else 0.0
+        left = self.todo - self.done
+        eta = left / rate if rate > 0 else math.inf
+        msg = (f"sweep: {self.skipped + self.done}/{self.total} done ({self.errors} errors), "
+               f"{rate:.2f} runs/s, ETA {_hms(eta)}")
+        if self.tty:
+            self.stream.write("\r" + msg.ljust(78) + ("\n" if left == 0 else ""))
+        else:
+            self.stream.write(msg + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.tty and self.done != self.todo:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _hms(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = round(s)
+    h, r = divmod(s, 3600)
+    m, s = divmod(r, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+# =============================================================================================
+# Executors
+# =============================================================================================
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _mp_context():
+    """forkserver where there is one (a clean single-threaded parent for the workers, which are
+    forked from it with rsip already imported), else spawn."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["rsip.sweep"])
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def _lost_row(task: Mapping[str, Any], why: str) -> dict:
+    return {"run_id": task["run_id"], "index": task["index"], "values": task["values"],
+            "record": {r: None for r in task["record"]}, "status": "error", "error": _one_line(why),
+            "wall_s": math.nan}
+
+
+def _run_processes(tasks: list[dict], workers: int, retries: int, sink: Callable[[dict], None]) -> None:
+    """ProcessPoolExecutor. A worker that dies (segfault, OOM kill) breaks the pool: the runs in
+    flight then are each run alone in a one-process pool (so a crash is that run's own), up to
+    ``retries + 1`` times, before the others go on in a new pool."""
+    pending = {t["run_id"]: t for t in tasks}
+    while pending:
+        nproc = min(workers, len(pending))
+        broken = _pool_pass(pending, nproc, sink)
+        # the pool hands out work in submission order: the runs in flight when it broke are among
+        # the first nproc + 1 of those left
+        for rid in [rid for rid in pending if rid in broken][: nproc + 1]:
+            task = pending.pop(rid)
+            for _ in range(retries + 1):
+                if not _pool_pass({rid: task}, 1, sink):
+                    break
+            else:
+                sink(_lost_row(task, f"its worker process died each of {retries + 1} times it ran alone"))
+
+
+def _pool_pass(pending: dict[str, dict], nproc: int, sink: Callable[[dict], None]) -> set[str]:
+    """Run ``pending`` in one pool; finished runs are sunk and removed; returns the ids whose
+    futures failed with a broken pool (still in ``pending``)."""
+    pool = cf.ProcessPoolExecutor(max_workers=nproc, mp_context=_mp_context())
+    broken: set[str] = set()
+    try:
+        futs = {pool.submit(execute_run, t): rid for rid, t in pending.items()}
+        for fut in cf.as_completed(futs):
+            rid = futs[fut]
+            try:
+                row = fut.result()
+            except cf.process.BrokenProcessPool:
+                broken.add(rid)
+                continue
+            except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
+                row = _lost_row(pending[rid], f"{type(exc).__name__}: {exc}")
+            pending.pop(rid, None)
+            sink(row)
+    except BaseException:
+        _terminate(pool)
+        raise
+    pool.shutdown(wait=not broken, cancel_futures=True)
+    return broken
+
+
+def _terminate(pool: cf.ProcessPoolExecutor) -> None:
+    """Stop a pool now (interrupted sweep): cancel the queue and end the workers, which would
+    otherwise finish their current run first."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.terminate()
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.join(timeout=5)
+
+
+def _run_dask(tasks: list[dict], *, scheduler: str | None, workers: int, retries: int,
+              sink: Callable[[dict], None]) -> None:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:  # pragma: no cover - optional dependency
+        raise ValueError(f"executor 'dask' needs dask[distributed] installed ({exc})") from None
+    import logging
+
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                       dashboard_address=":0", silence_logs=logging.ERROR))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(scheduler, timeout=30))
+            except OSError as exc:
+                raise ValueError(f"cannot connect to the Dask scheduler at {scheduler}: {exc}") from None
+        token = uuid.uuid4().hex[:8]
+        futs = {}
+        for t in tasks:
+            f = client.submit(execute_run, t, key=f"rsip-run-{t['run_id']}-{token}", pure=False, retries=retries)
+            futs[f] = t
+        try:
+            for fut in as_completed(list(futs)):
+                t = futs.pop(fut)
+                try:
+                    row = fut.result()
+                except (cf.CancelledError, OSError) as exc:
+                    # the cluster went away (not the run's fault): no row, a re-run resumes
+                    raise RsipError(f"the Dask cluster lost run {t['run_id']} ({type(exc).__name__}: {exc}); "
+                                    "the rows so far are kept, re-run to resume") from exc
+                except Exception as exc:  # noqa: BLE001 - KilledWorker (it killed its workers): the run's error
+                    row = _lost_row(t, f"{type(exc).__name__}: {exc}")
+                fut.release()
+                sink(row)
+        finally:
+            if futs:
+                client.cancel(list(futs))
+
+
+# =============================================================================================
+# run_sweep
+# =============================================================================================
+def run_sweep(
+    spec: SweepSpec | str | os.PathLike | Mapping[str, Any],
+    *,
+    out: str | os.PathLike | None = None,
+    executor: str = "processes",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    retries: int = 2,
+    retry_errors: bool = False,
+    plots: bool = True,
+) -> SweepResult:
+    """Run a sweep; resume from the rows already in ``out``.
+
+    Args:
+      spec: a :class:`SweepSpec`, a path to a sweep file, or the parsed mapping.
+      out: output folder (default ``out/sweep_<name>``); created if needed.
+      executor: ``"processes"`` (ProcessPoolExecutor, default) or ``"dask"``; a ``scheduler``
+        address implies ``"dask"``.
+      scheduler: Dask scheduler address (``tcp://host:port``); None with ``"dask"``: a LocalCluster.
+      workers: worker processes (default: all cores; ignored with a scheduler address).
+      progress: done/total, rate and ETA on stderr.
+      retries: Dask task retries / process-pool restarts per run.
+      retry_errors: run again the runs whose rows have status 'error'.
+      plots: write the per-axis summary plots.
+    """
+    t0 = time.perf_counter()
+    if not isinstance(spec, SweepSpec):
+        spec = load_spec(spec) if isinstance(spec, (str, os.PathLike)) else parse_spec(spec)
+    if executor not in ("processes", "dask"):
+        raise ValueError(f"executor must be 'processes' or 'dask', got {executor!r}")
+    if scheduler is not None:
+        if not isinstance(scheduler, str) or not scheduler:
+            raise ValueError(f"scheduler must be an address string, got {scheduler!r}")
+        executor = "dask"
+    if workers is None:
+        workers = _default_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
+    out = Path(out) if out is not None else Path("out") / f"sweep_{spec.name}"
+    runs_dir = out / "runs"
+    try:
+        runs_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create output folder {out}: {exc}") from None
+    if not os.access(runs_dir, os.W_OK):
+        raise ValueError(f"output folder {runs_dir} is not writable")
+    from rsip.io import atomic_write_text
+
+    atomic_write_text(out / "sweep.json", json.dumps(spec.to_dict(), indent=1, allow_nan=True) + "\n")
+
+    existing, bad = _read_rows(runs_dir, spec.record)
+    by_id = {r.run_id: r for r in spec.runs}
+    have = {rid: row for rid, row in existing.items() if rid in by_id}
+    if retry_errors:
+        have = {rid: row for rid, row in have.items() if row["status"] == "ok"}
+    stale = len(existing) - len({rid for rid in existing if rid in by_id})
+    if progress and stale:
+        print(f"sweep: {stale} row file(s) in {runs_dir} are not runs of this sweep (ignored)", file=sys.stderr)
+    if bad:  # reported even when quiet: a bad row is never counted as done
+        more = f"; ... ({len(bad) - 10} more)" if len(bad) > 10 else ""
+        print(f"sweep: {len(bad)} row file(s) in {runs_dir} are not valid rows, those runs are done again: "
+              + "; ".join(bad[:10]) + more, file=sys.stderr)
+    todo = [_task(r, spec.record) for r in spec.runs if r.run_id not in have]
+    prog = _Progress(len(spec.runs), len(spec.runs) - len(todo), enabled=progress)
+    prog.start(executor if scheduler is None else f"dask at {scheduler}")
+    done_now = 0
+
+    def sink(row: dict) -> None:
+        nonlocal done_now
+        _write_row(runs_dir, row)
+        have[row["run_id"]] = row
+        done_now += 1
+        prog.update(row)
+
+    try:
+        if todo:
+            if executor == "processes":
+                _run_processes(todo, workers, retries, sink)
+            else:
+                _run_dask(todo, scheduler=scheduler, workers=workers, retries=retries, sink=sink)
+    finally:
+        prog.close()
+        rows_all, _ = _read_rows(runs_dir, spec.record)
+        rows = [_flat(rows_all[r.run_id]) for r in spec.runs if r.run_id in rows_all]
+        csv_path = out / "results.csv"
+        _write_csv(csv_path, spec.columns, rows)
+    plot_paths = _plot_axes(spec, rows, out / "plots") if plots and rows else []
+    n_err = sum(r["status"] == "error" for r in rows)
+    res = SweepResult(spec=spec, out=out, rows=rows, columns=spec.columns, csv_path=csv_path, plots=plot_paths,
+                      n_total=len(spec.runs), n_done_now=done_now, n_skipped=len(spec.runs) - len(todo),
+                      n_error=n_err, n_missing=len(spec.runs) - len(rows), wall_s=time.perf_counter() - t0)
+    if progress:
+        print(f"sweep: {len(rows)}/{len(spec.runs)} rows ({n_err} errors) in {csv_path}; "
+              f"{done_now} run now in {res.wall_s:.1f} s", file=sys.stderr)
+    return res
+
+

@@ -1,0 +1,659 @@
+"""The sweep file: its schema (options, Params fields, the recorder registry), its validation and
+its expansion into runs.
+
+A sweep file has these parts (every key is checked before anything runs; a bad key, type or range
+raises ``ValueError`` naming it)::
+
+    name = "fig4_payload"                  # required: names the sweep (and the default out folder)
+    description = "theta_rd*(dm) for CP"   # optional
+    seed = 7                               # optional: default seed of the random axes
+    record = ["theta_star", "n_equilibria_at"]   # required: recorders (see RECORDERS)
+
+    [base]                                 # the scenario every run starts from
+    model = "cp"                           # "cp" (CurvatureModel), "sp" (StrainModel), "chain" (MuJoCo)
+    [base.params]                          # any rsip.Params field
+    k = 1.0
+    [base.options]                         # any option of OPTIONS (defaults otherwise)
+    theta_rd = 1.0
+
+    [[axes]]                               # one table per axis; name = a Params field, an option,
+    name = "dm"                            # or "model"
+    start = 0.0                            # a grid: start, stop and num (or step); spacing =
+    stop = 1.0                             # "linear" (default) or "log"
+    num = 201
+
+    [[axes]]
+    name = "k"
+    values = [0.5, 1.0, 2.0]               # a list
+
+    [[axes]]
+    name = "beta"
+    random = "uniform"                     # random draws with numpy's Generator: "uniform"
+    low = 0.05                             # (low, high), "normal" (mean, std), "lognormal"
+    high = 0.2                             # (mean, sigma), "integers" (low, high, inclusive)
+    num = 50                               # and num; seed = ... (else the file's seed)
+    group = "mc"                           # axes of one group are zipped (equal lengths); groups
+                                           # (and ungrouped axes) form a Cartesian product
+
+
+Each run is the base scenario with one value per axis; it is keyed by a hash of its *full* scenario
+(model kind, every Params field, every option, the recorders: :func:`run_key`), so a re-run into
+the same output folder skips the runs already done and a changed base gives new runs.
+
+A recorder is a function ``func(ctx) -> float | int | str`` of a
+:class:`rsip.sweep.recorders.RunContext`, added to :data:`RECORDERS` by :func:`register_recorder`
+(the built-in ones live in :mod:`rsip.sweep.recorders`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import os
+import tomllib
+import zlib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from rsip.params import Params
+
+if TYPE_CHECKING:
+    from rsip.sweep.recorders import RunContext
+
+__all__ = [
+    "FIXED_COLUMNS_HEAD",
+    "FIXED_COLUMNS_TAIL",
+    "MAX_RUNS",
+    "MODEL_KINDS",
+    "OPTIONS",
+    "PARAM_FIELDS",
+    "RECORDERS",
+    "SCHEMA_VERSION",
+    "Axis",
+    "Option",
+    "Recorder",
+    "Run",
+    "SweepSpec",
+    "load_spec",
+    "parse_spec",
+    "register_recorder",
+    "run_key",
+]
+
+SCHEMA_VERSION = 1
+MODEL_KINDS = ("cp", "sp", "chain")
+FIXED_COLUMNS_HEAD = ("run_id", "index")
+FIXED_COLUMNS_TAIL = ("status", "error", "wall_s")
+MAX_RUNS = 10_000_000
+
+# =============================================================================================
+# Options and parameter fields
+# =============================================================================================
+_FLOAT, _INT, _VEC2, _OPT_FLOAT = "a number", "an integer", "a point [x, y] (two numbers)", "a number"
+
+
+@dataclass(frozen=True)
+class Option:
+    """A scenario option: ``type`` (one of the type names above), ``default``, range, doc."""
+
+    name: str
+    type: str
+    default: Any
+    lo: float | None = None
+    hi: float | None = None
+    doc: str = ""
+    optional: bool = False  # default None: "not given"
+
+
+def _options() -> dict[str, Option]:
+    from rsip.mujoco.chain import DEFAULT_N_LINKS, DEFAULT_TIMESTEP
+
+    pi = math.pi
+    opts = [
+        Option("theta_rd", _FLOAT, 1.0, -pi, pi, "held base angle [rad] of the *_at recorders and the chain "
+               "comparisons"),
+        Option("n_links", _INT, DEFAULT_N_LINKS, 2, 2000, "links of the MuJoCo chain"),
+        Option("chain_timestep", _FLOAT, DEFAULT_TIMESTEP, 1e-7, 0.1, "MuJoCo time step [s]"),
+        # the pick-and-place planner (rsip.planning.plan_pick_and_place), Section V-A
+        Option("pick", _VEC2, (-0.4252, -0.8212), doc="pick point [m] (unless theta_rd1 is given)"),
+        Option("place", _VEC2, (0.2627, -0.9283), doc="place point [m] (unless theta_rd2 is given)"),
+        Option("theta_rd1", _OPT_FLOAT, None, -pi, pi, "pick hold angle [rad] instead of the pick point",
+               optional=True),
+        Option("theta_rd2", _OPT_FLOAT, None, -pi, pi, "place hold angle [rad] instead of the place point",
+               optional=True),
+        Option("m_obj", _FLOAT, 0.3, 0.0, 1e3, "object mass [kg] of the planner"),
+        Option("a", _FLOAT, 4.0, 0.0, 1e6, "payload sigmoid steepness [1/s]"),
+        Option("t_act", _FLOAT, 40.0, 0.0, 1e6, "grasp time [s]"),
+        Option("rate", _FLOAT, 0.1, 0.0, 100.0, "ramp speed [rad/s]"),
+        Option("t_hold", _FLOAT, 30.0, 0.0, 1e6, "simulated place phase after the ramp [s]"),
+        Option("reach_tol", _FLOAT, 0.01, 0.0, 10.0, "largest pick/place point offset [m]"),
+        Option("margin", _FLOAT, 0.05, 0.0, 1.0, "hold angles keep |theta_rd| >= theta_rd* + margin [rad]"),
+        Option("lead_time", _FLOAT, 3.0, 0.0, 1e6, "simulate from lead_time before the fold, from the "
+               "quasi-static state [s]; 0: the whole run from t = 0"),
+        Option("rtol", _FLOAT, 1e-6, 1e-14, 1e-2, "integrator relative tolerance"),
+        Option("atol", _FLOAT, 1e-8, 1e-16, 1e-2, "integrator absolute tolerance"),
+        Option("dt_out", _FLOAT, 0.02, 1e-5, 10.0, "trajectory output interval [s]"),
+        Option("place_tol", _FLOAT, 0.05, 0.0, 10.0, "planner success: final tip within place_tol of the "
+               "place point [m]"),
+        # open-loop chain batches through mujoco.rollout
+        Option("rollout_batch", _INT, 8, 1, 100000, "chain rollouts per run"),
+        Option("rollout_steps", _INT, 1000, 1, 10_000_000, "steps per chain rollout"),
+        Option("rollout_threads", _INT, 1, 1, 256, "mujoco.rollout threads inside the task"),
+        Option("rollout_perturbation", _FLOAT, 0.01, 0.0, 10.0, "std of the joint perturbations [rad]"),
+        Option("seed", _INT, 0, 0, 2**63 - 1, "seed of the per-run random numbers (rollout perturbations)"),
+    ]
+    return {o.name: o for o in opts}
+
+
+OPTIONS: dict[str, Option] = _options()
+PARAM_FIELDS: dict[str, str] = {f.name: (_INT if f.name == "n" else _FLOAT) for f in dataclasses.fields(Params)}
+assert not set(OPTIONS) & set(PARAM_FIELDS)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_value(where: str, v, typ: str, *, lo=None, hi=None):
+    """Type (and range) check of one value; returns it normalised (float, int or tuple)."""
+    if typ == _FLOAT:
+        if not _is_num(v):
+            raise ValueError(f"{where} must be {typ}, got {v!r} ({type(v).__name__})")
+        v = float(v)
+        if not math.isfinite(v):
+            raise ValueError(f"{where} must be finite, got {v}")
+    elif typ == _INT:
+        if not _is_int(v):
+            raise ValueError(f"{where} must be {typ}, got {v!r} ({type(v).__name__})")
+        v = int(v)
+    elif typ == _VEC2:
+        if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_num(x) for x in v)):
+            raise ValueError(f"{where} must be {typ}, got {v!r}")
+        v = (float(v[0]), float(v[1]))
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError(f"{where} must be finite, got {v}")
+        return v
+    else:  # pragma: no cover - schema error
+        raise AssertionError(typ)
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ValueError(f"{where} = {v} is out of range; valid range [{lo}, {hi}]")
+    return v
+
+
+# =============================================================================================
+# Recorders
+# =============================================================================================
+@dataclass(frozen=True)
+class Recorder:
+    """A named quantity recorded per run: ``func(ctx) -> float | int | str`` on a
+    :class:`RunContext`; ``kinds``: the model kinds it works on; ``unit`` and ``doc`` for help."""
+
+    name: str
+    func: Callable[[RunContext], Any]
+    kinds: tuple[str, ...] = MODEL_KINDS
+    unit: str = ""
+    doc: str = ""
+    planner: bool = False  # uses the pick-and-place planner (needs dm = 0: m_obj is its payload)
+
+
+RECORDERS: dict[str, Recorder] = {}
+
+
+def register_recorder(name: str, *, kinds: Sequence[str] = MODEL_KINDS, unit: str = "", doc: str = "",
+                      planner: bool = False):
+    """Decorator adding ``func(ctx)`` to :data:`RECORDERS` as ``name``. The function must live in
+    an importable module (the workers import it by name)."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"recorder name must be an identifier, got {name!r}")
+    if name in OPTIONS or name in PARAM_FIELDS or name in FIXED_COLUMNS_HEAD + FIXED_COLUMNS_TAIL + ("model",):
+        raise ValueError(f"recorder name {name!r} clashes with a parameter, option or column")
+    bad = [k for k in kinds if k not in MODEL_KINDS]
+    if bad:
+        raise ValueError(f"recorder {name!r}: unknown model kinds {bad}")
+
+    def deco(func):
+        RECORDERS[name] = Recorder(name, func, tuple(kinds), unit, doc or (func.__doc__ or "").strip(), planner)
+        return func
+
+    return deco
+
+# =============================================================================================
+# The sweep description
+# =============================================================================================
+@dataclass(frozen=True)
+class Axis:
+    """One axis: ``name`` (Params field, option or ``"model"``), its ``values``, how they were
+    given (``kind``: grid, list, random) and its zip ``group`` (None: its own)."""
+
+    name: str
+    values: tuple
+    kind: str
+    group: str | None = None
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run: position ``index`` in the sweep, ``run_id`` (hash of ``scenario``), the axis
+    ``values`` and the full ``scenario`` (model, params, options, record)."""
+
+    index: int
+    run_id: str
+    values: dict
+    scenario: dict
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep (see the module documentation). ``runs`` is the expanded list."""
+
+    name: str
+    model: str
+    params: dict
+    options: dict
+    axes: tuple[Axis, ...]
+    record: tuple[str, ...]
+    description: str = ""
+    seed: int | None = None
+    source: str = "sweep"
+    runs: tuple[Run, ...] = field(default=(), repr=False)
+
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        return tuple(a.name for a in self.axes)
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return FIXED_COLUMNS_HEAD + self.axis_names + self.record + FIXED_COLUMNS_TAIL
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+    def to_dict(self) -> dict:
+        return {
+            "schema": SCHEMA_VERSION,
+            "name": self.name,
+            "description": self.description,
+            "seed": self.seed,
+            "base": {"model": self.model, "params": self.params, "options": self.options},
+            "axes": [{"name": a.name, "kind": a.kind, "group": a.group, "values": list(a.values)} for a in self.axes],
+            "record": list(self.record),
+            "n_runs": len(self.runs),
+        }
+
+
+_TOP_KEYS = {"name": "a string", "description": "a string", "seed": "an integer", "record": "a list of strings",
+             "base": "a table", "axes": "an array of tables ([[axes]])"}
+_BASE_KEYS = {"model", "params", "options"}
+_AXIS_KEYS = {"name", "group", "values", "start", "stop", "num", "step", "spacing", "random", "low", "high",
+              "mean", "std", "sigma", "seed"}
+_RANDOM = {"uniform": ("low", "high"), "normal": ("mean", "std"), "lognormal": ("mean", "sigma"),
+           "integers": ("low", "high")}
+
+
+def _field_type(name: str) -> tuple[str, float | None, float | None]:
+    if name in PARAM_FIELDS:
+        return PARAM_FIELDS[name], None, None
+    o = OPTIONS[name]
+    return o.type, o.lo, o.hi
+
+
+def _known_names() -> str:
+    return (f"Params fields: {', '.join(PARAM_FIELDS)}; options: {', '.join(OPTIONS)}; or 'model'")
+
+
+def load_spec(path: str | os.PathLike) -> SweepSpec:
+    """Read and fully validate a sweep file (TOML); ``ValueError`` names the file and the key."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"cannot read sweep file {path}: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return parse_spec(data, source=str(path))
+
+
+def parse_spec(data: Mapping[str, Any], *, source: str = "sweep") -> SweepSpec:
+    """Validate a sweep given as a mapping (the parsed TOML) and expand its runs."""
+    w = source
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{w}: a sweep must be a table, got {type(data).__name__}")  # noqa: TRY004 (bad input: ValueError)
+    for key in data:
+        if key not in _TOP_KEYS:
+            raise ValueError(f"{w}: unknown key '{key}' (allowed: {', '.join(_TOP_KEYS)})")
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"{w}: 'name' (a non-empty string) is required")
+    if any(c in name for c in "/\\\0"):
+        raise ValueError(f"{w}: 'name' must not contain path separators, got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ValueError(f"{w}: 'description' must be a string, got {description!r}")  # noqa: TRY004 (bad input: ValueError)
+    seed = data.get("seed")
+    if seed is not None and (not _is_int(seed) or seed < 0):
+        raise ValueError(f"{w}: 'seed' must be a non-negative integer, got {seed!r}")
+
+    # --- record
+    record = data.get("record")
+    if record is None:
+        raise ValueError(f"{w}: 'record' (a list of recorder names) is required; recorders: {', '.join(RECORDERS)}")
+    if not isinstance(record, list) or not record or not all(isinstance(r, str) for r in record):
+        raise ValueError(f"{w}: 'record' must be a non-empty list of strings, got {record!r}")
+    for r in record:
+        if r not in RECORDERS:
+            raise ValueError(f"{w}: record: unknown recorder '{r}' (known: {', '.join(RECORDERS)})")
+    if len(set(record)) != len(record):
+        raise ValueError(f"{w}: record: a recorder is listed twice in {record}")
+
+    # --- base
+    base = data.get("base", {})
+    if not isinstance(base, Mapping):
+        raise ValueError(f"{w}: 'base' must be a table, got {base!r}")  # noqa: TRY004 (bad input: ValueError)
+    for key in base:
+        if key not in _BASE_KEYS:
+            raise ValueError(f"{w}: unknown key 'base.{key}' (allowed: {', '.join(sorted(_BASE_KEYS))})")
+    model = base.get("model", "cp")
+    if model not in MODEL_KINDS:
+        raise ValueError(f"{w}: 'base.model' must be one of {MODEL_KINDS}, got {model!r}")
+    bparams = base.get("params", {})
+    if not isinstance(bparams, Mapping):
+        raise ValueError(f"{w}: 'base.params' must be a table, got {bparams!r}")  # noqa: TRY004 (bad input: ValueError)
+    params: dict[str, Any] = {}
+    for key, v in bparams.items():
+        if key not in PARAM_FIELDS:
+            raise ValueError(f"{w}: unknown key 'base.params.{key}' (Params fields: {', '.join(PARAM_FIELDS)})")
+        params[key] = _check_value(f"{w}: 'base.params.{key}'", v, PARAM_FIELDS[key])
+    try:
+        Params(**params)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{w}: base.params: {exc}") from None
+    bopts = base.get("options", {})
+    if not isinstance(bopts, Mapping):
+        raise ValueError(f"{w}: 'base.options' must be a table, got {bopts!r}")  # noqa: TRY004 (bad input: ValueError)
+    options: dict[str, Any] = {}
+    for key, v in bopts.items():
+        if key not in OPTIONS:
+            raise ValueError(f"{w}: unknown key 'base.options.{key}' (options: {', '.join(OPTIONS)})")
+        o = OPTIONS[key]
+        options[key] = _check_value(f"{w}: 'base.options.{key}'", v, o.type, lo=o.lo, hi=o.hi)
+
+    # --- axes
+    raw_axes = data.get("axes")
+    if raw_axes is None:
+        raise ValueError(f"{w}: at least one axis is required ([[axes]] tables)")
+    if not isinstance(raw_axes, list) or not raw_axes or not all(isinstance(a, Mapping) for a in raw_axes):
+        raise ValueError(f"{w}: 'axes' must be a non-empty array of tables ([[axes]]), got {raw_axes!r}")
+    axes = tuple(_parse_axis(w, i, a, seed) for i, a in enumerate(raw_axes))
+    names = [a.name for a in axes]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"{w}: axes: '{dup[0]}' is given twice")
+    groups: dict[str, list[Axis]] = {}
+    for a in axes:
+        if a.group is not None:
+            groups.setdefault(a.group, []).append(a)
+    for g, members in groups.items():
+        lens = {len(a) for a in members}
+        if len(lens) > 1:
+            raise ValueError(f"{w}: axes of group '{g}' must have equal lengths (zipped), got "
+                             + ", ".join(f"{a.name}: {len(a)}" for a in members))
+    spec = SweepSpec(name=name, model=model, params=params, options=options, axes=axes, record=tuple(record),
+                     description=description, seed=seed, source=source)
+    return dataclasses.replace(spec, runs=tuple(_expand(spec)))
+
+
+def _parse_axis(w: str, i: int, a: Mapping[str, Any], seed: int | None) -> Axis:
+    where = f"{w}: axes[{i}]"
+    for key in a:
+        if key not in _AXIS_KEYS:
+            raise ValueError(f"{where}: unknown key '{key}' (allowed: {', '.join(sorted(_AXIS_KEYS))})")
+    name = a.get("name")
+    if not isinstance(name, str):
+        raise ValueError(f"{where}: 'name' (a string) is required")  # noqa: TRY004 (bad input: ValueError)
+    where = f"{w}: axes[{i}] ('{name}')"
+    if name != "model" and name not in PARAM_FIELDS and name not in OPTIONS:
+        raise ValueError(f"{where}: unknown axis '{name}' ({_known_names()})")
+    group = a.get("group")
+    if group is not None and (not isinstance(group, str) or not group):
+        raise ValueError(f"{where}: 'group' must be a non-empty string, got {group!r}")
+    modes = [m for m, keys in (("list", ("values",)), ("grid", ("start", "stop", "step", "spacing")),
+                               ("random", ("random",))) if any(k in a for k in keys)]
+    if len(modes) > 1 or (not modes and "num" not in a):
+        raise ValueError(f"{where}: give exactly one of 'values' (a list), 'start'/'stop'/'num' or 'step' "
+                         f"(a grid), 'random' (draws); got {'none' if not modes else ' and '.join(modes)}")
+    if not modes and "num" in a:
+        modes = ["grid"]
+    mode = modes[0]
+    allowed = {"list": {"values"}, "grid": {"start", "stop", "num", "step", "spacing"},
+               "random": {"random", "num", "seed", *(k for ks in _RANDOM.values() for k in ks)}}[mode]
+    for key in a:
+        if key not in allowed | {"name", "group"}:
+            raise ValueError(f"{where}: key '{key}' does not belong to a {mode} axis")
+    if name == "model":
+        if mode != "list":
+            raise ValueError(f"{where}: the 'model' axis must be a list of {MODEL_KINDS}")
+        vals = a["values"]
+        if not isinstance(vals, list) or not vals:
+            raise ValueError(f"{where}: 'values' must be a non-empty list, got {vals!r}")
+        for v in vals:
+            if v not in MODEL_KINDS:
+                raise ValueError(f"{where}: 'values': unknown model kind {v!r} (one of {MODEL_KINDS})")
+        return _checked_axis(where, Axis(name, tuple(vals), mode, group))
+    typ, lo, hi = _field_type(name)
+    if mode == "list":
+        vals = a["values"]
+        if not isinstance(vals, list):
+            raise ValueError(f"{where}: 'values' must be a list, got {vals!r}")
+        if not vals:
+            raise ValueError(f"{where}: empty range: 'values' is an empty list")
+        out = tuple(_check_value(f"{where}: values[{j}]", v, typ, lo=lo, hi=hi) for j, v in enumerate(vals))
+        return _checked_axis(where, Axis(name, out, mode, group))
+    if typ == _VEC2:
+        raise ValueError(f"{where}: '{name}' is a point: give it as 'values' (a list of [x, y])")
+    if mode == "grid":
+        for key in ("start", "stop"):
+            if key not in a:
+                raise ValueError(f"{where}: a grid needs '{key}'")
+            if not _is_num(a[key]) or not math.isfinite(a[key]):
+                raise ValueError(f"{where}: '{key}' must be a finite number, got {a[key]!r}")
+        start, stop = float(a["start"]), float(a["stop"])
+        spacing = a.get("spacing", "linear")
+        if spacing not in ("linear", "log"):
+            raise ValueError(f"{where}: 'spacing' must be 'linear' or 'log', got {spacing!r}")
+        if ("num" in a) == ("step" in a):
+            raise ValueError(f"{where}: a grid needs exactly one of 'num' and 'step'")
+        if "num" in a:
+            num = a["num"]
+            if not _is_int(num):
+                raise ValueError(f"{where}: 'num' must be an integer, got {num!r}")
+            if num < 1:
+                raise ValueError(f"{where}: empty range: 'num' = {num} (need >= 1)")
+            if num > 1 and start == stop:
+                raise ValueError(f"{where}: empty range: start == stop = {start} with num = {num}")
+            if num > MAX_RUNS:
+                raise ValueError(f"{where}: 'num' = {num} is more than {MAX_RUNS}")
+            if spacing == "log":
+                if start <= 0 or stop <= 0:
+                    raise ValueError(f"{where}: a log grid needs start, stop > 0, got {start}, {stop}")
+                grid = np.geomspace(start, stop, num)
+            else:
+                grid = np.linspace(start, stop, num)
+        else:
+            step = a["step"]
+            if spacing != "linear":
+                raise ValueError(f"{where}: 'step' works with linear spacing only")
+            if not _is_num(step) or not math.isfinite(step) or step == 0:
+                raise ValueError(f"{where}: 'step' must be a non-zero finite number, got {step!r}")
+            n = math.floor((stop - start) / step + 1e-9) + 1
+            if n < 1:
+                raise ValueError(f"{where}: empty range: from start = {start} by step = {step} never reaches "
+                                 f"stop = {stop}")
+            if n > MAX_RUNS:
+                raise ValueError(f"{where}: the grid has {n} points, more than {MAX_RUNS}")
+            grid = start + step * np.arange(n)
+        vals = _typed_grid(where, grid, typ)
+    else:
+        dist = a["random"]
+        if dist not in _RANDOM:
+            raise ValueError(f"{where}: 'random' must be one of {tuple(_RANDOM)}, got {dist!r}")
+        for key in (k for ks in _RANDOM.values() for k in ks):
+            if key in a and key not in _RANDOM[dist]:
+                raise ValueError(f"{where}: key '{key}' does not belong to a '{dist}' draw "
+                                 f"(needs {', '.join(_RANDOM[dist])})")
+        for key in _RANDOM[dist]:
+            if key not in a:
+                raise ValueError(f"{where}: a '{dist}' draw needs '{key}'")
+            if not _is_num(a[key]) or not math.isfinite(a[key]):
+                raise ValueError(f"{where}: '{key}' must be a finite number, got {a[key]!r}")
+        num = a.get("num")
+        if not _is_int(num):
+            raise ValueError(f"{where}: random draws need 'num' (an integer), got {num!r}")
+        if num < 1:
+            raise ValueError(f"{where}: empty range: 'num' = {num} (need >= 1)")
+        if num > MAX_RUNS:
+            raise ValueError(f"{where}: 'num' = {num} is more than {MAX_RUNS}")
+        aseed = a.get("seed")
+        if aseed is not None and (not _is_int(aseed) or aseed < 0):
+            raise ValueError(f"{where}: 'seed' must be a non-negative integer, got {aseed!r}")
+        if aseed is None:
+            if seed is None:
+                raise ValueError(f"{where}: random draws need a 'seed' (here or at the top of the file)")
+            aseed = [seed, zlib.crc32(name.encode())]
+        rng = np.random.default_rng(aseed)
+        p1, p2 = (float(a[k]) for k in _RANDOM[dist])
+        if dist == "uniform":
+            if not p1 < p2:
+                raise ValueError(f"{where}: empty range: low = {p1} must be < high = {p2}")
+            draws = rng.uniform(p1, p2, num)
+        elif dist == "normal":
+            if p2 < 0:
+                raise ValueError(f"{where}: 'std' must be >= 0, got {p2}")
+            draws = rng.normal(p1, p2, num)
+        elif dist == "lognormal":
+            if p2 < 0:
+                raise ValueError(f"{where}: 'sigma' must be >= 0, got {p2}")
+            draws = rng.lognormal(p1, p2, num)
+        else:
+            if typ != _INT:
+                raise ValueError(f"{where}: 'integers' draws are for integer fields; '{name}' is {typ}")
+            if not (float(p1).is_integer() and float(p2).is_integer()) or p1 > p2:
+                raise ValueError(f"{where}: 'integers' needs integer low <= high, got {p1}, {p2}")
+            draws = rng.integers(int(p1), int(p2), num, endpoint=True)
+        if typ == _INT and dist != "integers":
+            raise ValueError(f"{where}: '{name}' is an integer: use random = 'integers'")
+        vals = tuple(int(v) for v in draws) if typ == _INT else tuple(float(v) for v in draws)
+    for j, v in enumerate(vals):
+        _check_value(f"{where}: value {j}", v, typ, lo=lo, hi=hi)
+    return _checked_axis(where, Axis(name, vals, mode, group))
+
+
+def _typed_grid(where: str, grid: np.ndarray, typ: str) -> tuple:
+    if typ == _INT:
+        r = np.round(grid)
+        if np.any(np.abs(grid - r) > 1e-9 * np.maximum(1.0, np.abs(grid))):
+            raise ValueError(f"{where}: the grid {grid.tolist()} has non-integer values for an integer field")
+        return tuple(int(v) for v in r)
+    # 12 significant digits: 0.015, not 0.015000000000000001, in the table and the run keys
+    return tuple(float(f"{v:.12g}") for v in grid)
+
+
+def _checked_axis(where: str, ax: Axis) -> Axis:
+    if len(set(ax.values)) != len(ax.values) and ax.kind != "random":
+        seen = set()
+        for v in ax.values:
+            if v in seen:
+                raise ValueError(f"{where}: the value {v!r} is given twice")
+            seen.add(v)
+    return ax
+
+
+def _canonical(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
+
+
+def run_key(scenario: Mapping[str, Any]) -> str:
+    """The run's key: the first 20 hex digits of SHA-256 of its canonical scenario JSON."""
+    return hashlib.sha256(_canonical(scenario).encode()).hexdigest()[:20]
+
+
+def _expand(spec: SweepSpec) -> list[Run]:
+    w = spec.source
+    # product over groups (ungrouped axes are groups of one), zip within a group
+    blocks: list[list[Axis]] = []
+    index_of: dict[str, int] = {}
+    for a in spec.axes:
+        if a.group is None:
+            blocks.append([a])
+        elif a.group in index_of:
+            blocks[index_of[a.group]].append(a)
+        else:
+            index_of[a.group] = len(blocks)
+            blocks.append([a])
+    total = math.prod(len(b[0]) for b in blocks)
+    if total > MAX_RUNS:
+        raise ValueError(f"{w}: the sweep has {total} runs, more than {MAX_RUNS}")
+    defaults = {k: (list(o.default) if isinstance(o.default, tuple) else o.default) for k, o in OPTIONS.items()}
+    runs: list[Run] = []
+    seen: dict[str, int] = {}
+    for index, combo in enumerate(itertools.product(*(range(len(b[0])) for b in blocks))):
+        values: dict[str, Any] = {}
+        for b, j in zip(blocks, combo):
+            for a in b:
+                values[a.name] = a.values[j]
+        model = values.get("model", spec.model)
+        pkw = dict(spec.params)
+        opts = dict(defaults)
+        opts.update({k: (list(v) if isinstance(v, tuple) else v) for k, v in spec.options.items()})
+        for k, v in values.items():
+            if k in PARAM_FIELDS:
+                pkw[k] = v
+            elif k in OPTIONS:
+                opts[k] = list(v) if isinstance(v, tuple) else v
+        what = ", ".join(f"{k} = {v!r}" for k, v in values.items())
+        try:
+            params = Params(**pkw)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"{w}: run {index} ({what}): {exc}") from None
+        for r in spec.record:
+            rec = RECORDERS[r]
+            if model not in rec.kinds:
+                raise ValueError(f"{w}: record: '{r}' does not work on model '{model}' (run {index}); "
+                                 f"it needs one of {rec.kinds}")
+            if rec.planner and params.dm != 0.0:
+                raise ValueError(f"{w}: record: '{r}' (the planner) needs dm = 0, got dm = {params.dm} "
+                                 f"(run {index}); the planner's payload is the option 'm_obj'")
+        if model == "sp":
+            try:
+                import rsip.models.sp  # noqa: F401
+            except ImportError as exc:
+                raise ValueError(f"{w}: model 'sp' is not available ({exc})") from None
+        scenario = {"schema": SCHEMA_VERSION, "model": model, "params": params.to_dict(), "options": opts,
+                    "record": sorted(spec.record)}
+        key = run_key(scenario)
+        if key in seen:
+            raise ValueError(f"{w}: runs {seen[key]} and {index} ({what}) are the same scenario "
+                             "(repeated axis values?)")
+        seen[key] = index
+        runs.append(Run(index=index, run_id=key, values=_jsonable(values), scenario=scenario))
+    return runs
+
+
+def _jsonable(values: Mapping[str, Any]) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in values.items()}
+
