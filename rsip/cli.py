@@ -17,10 +17,10 @@ import os
 import sys
 import time
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 class _Outputs:
@@ -174,15 +174,19 @@ def _cmd_bench(args) -> int:
     return 0
 
 
-def _model(name: str, **params):
-    from rsip.models.cp import CurvatureModel
-    from rsip.models.sp import StrainModel
-    from rsip.params import Params
+def _model_name(name: str) -> str:
+    """The registry's name of ``--model`` (CP, SP or an alias): these commands need a model of the
+    dynamics contract (:mod:`rsip.registry`)."""
+    from rsip.registry import model_kind
 
-    kinds = {"CP": CurvatureModel, "SP": StrainModel}
-    if name not in kinds:
-        raise ValueError(f"--model must be one of {sorted(kinds)}, got {name!r}")
-    return kinds[name](Params(**params))
+    return model_kind(name, what="--model", contract=True)
+
+
+def _model(name: str, **params):
+    from rsip.params import Params
+    from rsip.registry import build_model
+
+    return build_model(_model_name(name), Params(**params))
 
 
 def _cmd_equilibria(args) -> int:
@@ -191,6 +195,7 @@ def _cmd_equilibria(args) -> int:
     from rsip.analysis import critical_angle, trace_zero_dynamics, zero_dynamics_equilibria
     from rsip.figures import save_figure
 
+    args.model = _model_name(args.model)
     model = _model(args.model)
     out = _out_dir(args.out)
     emap = trace_zero_dynamics(model, dm=args.dm)
@@ -218,6 +223,7 @@ def _cmd_pick_place(args) -> int:
     from rsip.figures import save_figure
     from rsip.scenario import load_scenario, run_scenario
 
+    args.model = _model_name(args.model)
     scn = load_scenario(args.scenario, kind="pick_place", command="rsip pick-place")
     out = _out_dir(args.out)
     res = run_scenario(scn, model=args.model, progress=not args.json)
@@ -241,6 +247,7 @@ def _cmd_render(args) -> int:
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         # a missing, truncated or foreign file (np.load raises several kinds)
         raise ValueError(f"cannot read trajectory {args.trajectory}: {_one_line(exc)}") from None
+    args.model = _model_name(args.model)
     model = _model(args.model, **{k: v for k, v in traj.meta.get("params", {}).items()})
     out = Path(args.video)
     _out_dir(str(out.parent))
@@ -268,6 +275,11 @@ def _cmd_models(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from rsip.registry import ALIASES, model_names
+
+    names = model_names(contract=True)
+    aliases = [a for a, n in ALIASES.items() if n in names]
+    models = " or ".join(names) + (f" ({', '.join(aliases)} accepted)" if aliases else "")
     ap = argparse.ArgumentParser(prog="rsip", description="R-Soft Inverted Pendulum toolkit")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -287,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "convergence,videos); default all")
     rp.set_defaults(func=_cmd_reproduce)
     ep = sub.add_parser("equilibria", help="zero-dynamics equilibria map and blue-sky angle")
-    ep.add_argument("--model", default="CP", help="CP or SP (default CP)")
+    ep.add_argument("--model", default="CP", help=f"{models}; default CP")
     ep.add_argument("--dm", type=float, default=0.0, help="payload at the tip [kg]")
     ep.add_argument("--theta-rd", type=float, default=None, help="also list the equilibria at this angle [rad]")
     ep.add_argument("--out", default="out", help="output folder (default out/)")
@@ -296,14 +308,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     pp = sub.add_parser("pick-place", help="plan and simulate the snap pick and place (a scenario file)")
     pp.add_argument("scenario", nargs="?", default="pick_place", help="scenario name or TOML path")
-    pp.add_argument("--model", default="CP", help="CP or SP (default CP)")
+    pp.add_argument("--model", default="CP", help=f"{models}; default CP")
     pp.add_argument("--out", default="out", help="output folder (default out/)")
     pp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     pp.set_defaults(func=_cmd_pick_place)
 
     rn = sub.add_parser("render", help="render a stored trajectory (.npz) to mp4 off-screen (EGL)")
     rn.add_argument("trajectory", help="trajectory .npz written by rsip")
-    rn.add_argument("--model", default="CP", help="model that produced it: CP or SP")
+    rn.add_argument("--model", default="CP", help=f"model that produced it: {models}; default CP")
     rn.add_argument("--video", default="out/video.mp4", help="output mp4 path")
     rn.add_argument("--fps", type=float, default=30.0)
     rn.add_argument("--speed", type=float, default=1.0, help="playback speed")

@@ -4,10 +4,12 @@ A scenario is a data file (``rsip/scenarios/<name>.toml``; :func:`scenario_names
 with these tables; every key is optional unless marked, defaults are the paper's values:
 
 * top level: ``name`` (str, required), ``description`` (str), ``kind`` (``"reference"``: a
-  reference-tracking run, Fig. 5; ``"pick_place"``: Section V-A), ``model`` (``"CP"`` / ``"SP"``).
+  reference-tracking run, Fig. 5; ``"pick_place"``: Section V-A), ``model`` (``"CP"`` / ``"SP"``,
+  the models of :mod:`rsip.registry` that follow the dynamics contract; ``"cp"``, ``"sp"``: aliases).
 * ``[params]``: any :class:`rsip.Params` field.
-* ``[reference]`` (kind ``reference``): ``kind`` = ``arctan`` | ``step`` | ``sine`` | ``constant``
-  and the arguments of the matching :mod:`rsip.references` function.
+* ``[reference]`` (kind ``reference``): ``kind`` = one of the ``<kind>_reference`` functions of
+  :mod:`rsip.references` (``arctan``, ``constant``, ``ramp``, ``sine``, ``step``) and that
+  function's arguments (those without a default are required).
 * ``[controller]``: ``Q`` (2 diagonal entries or a 2x2 array), ``R``, or ``kp`` and ``kd``;
   ``torque_limit``, ``use_regularized``, ``rcond_warn``, ``rcond_tol`` (:class:`rsip.control.CollocatedPFL`).
 * ``[initial]`` (kind ``reference``): ``kind = "equilibrium"`` with ``branch`` (+1/-1, the sign
@@ -26,6 +28,7 @@ the objects they build (whose messages name the field).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -34,7 +37,9 @@ from typing import Any
 
 import numpy as np
 
+from rsip import references
 from rsip.params import Params
+from rsip.registry import build_model, model_kind, model_names
 
 __all__ = ["SCENARIO_DIR", "Scenario", "ScenarioRun", "load_scenario", "run_scenario", "scenario_names"]
 
@@ -48,12 +53,12 @@ _VEC = "a list of numbers"
 _MAT = "a list of numbers or a list of lists of numbers"
 
 _PARAM_TYPES = {f.name: (_INT if f.name == "n" else _NUM) for f in dataclasses.fields(Params)}
-_REFERENCE_ARGS = {
-    "arctan": ("amplitude", "t_shift", "rate", "offset"),
-    "step": ("amplitude", "t_step", "initial", "smooth"),
-    "sine": ("amplitude", "frequency", "offset", "phase", "t_start"),
-    "constant": ("value",),
+# the reference kinds: the <kind>_reference functions of rsip.references, with their signatures
+_REFERENCES: dict[str, inspect.Signature] = {
+    name.removesuffix("_reference"): inspect.signature(getattr(references, name))
+    for name in references.__all__ if name.endswith("_reference")
 }
+_REFERENCE_ARGS: dict[str, tuple[str, ...]] = {k: tuple(sig.parameters) for k, sig in _REFERENCES.items()}
 _SCHEMA: dict[str, Any] = {
     "name": _STR,
     "description": _STR,
@@ -71,7 +76,7 @@ _SCHEMA: dict[str, Any] = {
              "margin": _NUM, "theta_max": _NUM},
 }
 _KINDS = ("reference", "pick_place")
-_MODELS = ("CP", "SP")
+_MODELS = model_names(contract=True)  # a scenario runs the controller or the planner on its model
 
 
 def _is_num(v) -> bool:
@@ -126,19 +131,10 @@ class Scenario:
 
     # --- builders -----------------------------------------------------------------------------
     def build_model(self, model: str | None = None):
-        """The model named by ``model`` (default the scenario's): ``"CP"`` or ``"SP"``."""
+        """The model named by ``model`` (default the scenario's): ``"CP"`` or ``"SP"`` (aliases:
+        :mod:`rsip.registry`)."""
         name = self.model if model is None else model
-        if name == "CP":
-            from rsip.models.cp import CurvatureModel
-
-            return CurvatureModel(self.params)
-        if name == "SP":
-            try:
-                from rsip.models.sp import StrainModel
-            except ImportError as exc:  # pragma: no cover - depends on the SP module landing
-                raise ValueError(f"model 'SP' is not available ({exc})") from None
-            return StrainModel(self.params)
-        raise ValueError(f"{self.source}: 'model' must be one of {_MODELS}, got {name!r}")
+        return build_model(model_kind(name, what=f"{self.source}: 'model'", contract=True), self.params)
 
     def build_reference(self):
         """The reference of a ``kind = "reference"`` scenario."""
@@ -153,6 +149,10 @@ class Scenario:
         if bad:
             raise ValueError(f"{self.source}: 'reference.{bad[0]}' is not an argument of a {kind} "
                              f"reference (allowed: {', '.join(_REFERENCE_ARGS[kind])})")
+        missing = [n for n, p in _REFERENCES[kind].parameters.items() if p.default is p.empty and n not in r]
+        if missing:
+            raise ValueError(f"{self.source}: a {kind} reference needs 'reference.{missing[0]}' "
+                             f"(required: {', '.join(missing)})")
         return getattr(references, f"{kind}_reference")(**r)
 
     def controller_options(self) -> dict:
@@ -264,9 +264,7 @@ def scenario_from_dict(data: dict, *, where: str = "scenario", path: str = "") -
     kind = data.get("kind", "reference")
     if kind not in _KINDS:
         raise ValueError(f"{where}: 'kind' must be one of {_KINDS}, got {kind!r}")
-    model = data.get("model", "CP")
-    if model not in _MODELS:
-        raise ValueError(f"{where}: 'model' must be one of {_MODELS}, got {model!r}")
+    model = model_kind(data.get("model", "CP"), what=f"{where}: 'model'", contract=True)
     for sec, kinds in (("reference", ("reference",)), ("initial", ("reference",)), ("task", ("pick_place",))):
         if sec in data and kind not in kinds:
             raise ValueError(f"{where}: table '{sec}' does not belong to a '{kind}' scenario")
@@ -303,7 +301,7 @@ def run_scenario(scn: Scenario | str, *, model=None, t_final: float | None = Non
     """Run a scenario: a :class:`ScenarioRun` (``reference``) or a
     :class:`rsip.planning.PickPlaceResult` (``pick_place``).
 
-    ``model``: ``"CP"`` / ``"SP"`` or a model object overriding the scenario's; ``t_final``
+    ``model``: ``"CP"`` / ``"SP"`` (or an alias) or a model object overriding the scenario's; ``t_final``
     overrides the horizon.
     """
     from rsip.planning import detect_snaps, run_pick_and_place

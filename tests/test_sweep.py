@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from rsip.registry import model_names
 from rsip.sweep import (
     RECORDERS,
     execute_run,
@@ -115,8 +116,17 @@ def test_integer_axes_and_model_axis():
                        "axes": [{"name": "model", "values": ["cp", "chain"]},
                                 {"name": "n_links", "start": 5, "stop": 20, "num": 4}]})
     assert spec.axes[1].values == (5, 10, 15, 20)
-    assert [r.scenario["model"] for r in spec.runs] == ["cp"] * 4 + ["chain"] * 4
+    # "cp" is an alias: the runs carry the registry's name (rsip.registry)
+    assert [r.scenario["model"] for r in spec.runs] == ["CP"] * 4 + ["chain"] * 4
     assert all(isinstance(r.scenario["options"]["n_links"], int) for r in spec.runs)
+
+
+def test_model_aliases_give_the_same_runs():
+    lower, upper = (parse_spec({**cp_grid(3), "base": {"model": m}}) for m in ("cp", "CP"))
+    assert [r.run_id for r in lower.runs] == [r.run_id for r in upper.runs]
+    assert lower.model == upper.model == "CP"
+    with pytest.raises(ValueError, match="axes.*the value 'CP' is given twice"):
+        parse_spec({"name": "m", "record": ["theta_star"], "axes": [{"name": "model", "values": ["cp", "CP"]}]})
 
 
 BAD = [
@@ -375,7 +385,7 @@ def test_every_recorder_is_documented():
         assert rec.doc, name
         if name.startswith("test_"):
             continue
-        assert set(rec.kinds) <= {"cp", "sp", "chain"}
+        assert set(rec.kinds) <= set(model_names())
 
 
 def test_check_option(tmp_path, capsys):

@@ -7,8 +7,9 @@ import sys
 from collections.abc import Sequence
 
 from rsip.errors import RsipError
+from rsip.registry import ALIASES, describe_models
 from rsip.sweep.run import run_sweep
-from rsip.sweep.spec import MODEL_KINDS, OPTIONS, PARAM_FIELDS, RECORDERS, load_spec
+from rsip.sweep.spec import OPTIONS, PARAM_FIELDS, RECORDERS, load_spec
 
 __all__ = ["build_sweep_parser", "describe", "sweep_command", "sweep_main", "sweep_status"]
 
@@ -68,7 +69,9 @@ def describe() -> str:
     for o in OPTIONS.values():
         lines.append(f"  {o.name} = {o.default!r} ({o.type}): {o.doc}")
     lines.append("Params fields ([base.params] or axes): " + ", ".join(PARAM_FIELDS))
-    lines.append(f"models (base.model or a 'model' axis): {', '.join(MODEL_KINDS)}")
+    lines.append("models (base.model or a 'model' axis; rsip.registry; aliases: "
+                 + ", ".join(f"{a} = {n}" for a, n in ALIASES.items()) + "):")
+    lines.extend(f"  {line}" for line in describe_models().splitlines())
     return "\n".join(lines)
 
 

@@ -20,9 +20,12 @@ from typing import Any
 import numpy as np
 
 from rsip.params import Params
+from rsip.registry import build_model, model_kind, model_names
 from rsip.sweep.spec import RECORDERS, Recorder, register_recorder
 
 __all__ = ["RECORDERS", "Recorder", "RunContext", "register_recorder"]
+
+_CONTRACT_MODELS = model_names(contract=True)  # the CP/SP models of a run
 
 
 class _Lazy:
@@ -69,7 +72,7 @@ class RunContext:
     """What a recorder sees of one run.
 
     Attributes:
-      kind: ``'cp'``, ``'sp'`` or ``'chain'``; params: the run's :class:`Params` (``params.dm``
+      kind: ``'CP'``, ``'SP'`` or ``'chain'`` (:mod:`rsip.registry`'s names); params: the run's :class:`Params` (``params.dm``
         is the payload); options: every option (defaults filled in); dm: ``params.dm``.
     Lazily built (shared by the recorders of the run): :attr:`model` (CP/SP, built with
     ``dm = 0``; pass ``dm`` explicitly), :attr:`chain` (MuJoCo chain, ``dm = 0``),
@@ -77,7 +80,7 @@ class RunContext:
     """
 
     def __init__(self, scenario: Mapping[str, Any]):
-        self.kind = scenario["model"]
+        self.kind = model_kind(scenario["model"])
         self.params = Params(**scenario["params"])
         self.options = dict(scenario["options"])
         self.dm = self.params.dm
@@ -90,24 +93,17 @@ class RunContext:
 
     @property
     def model(self):
-        """The CP or SP model of the run (``kind`` cp/sp), built on the params with ``dm = 0``."""
-        if self.kind == "cp":
-            from rsip.models.cp import CurvatureModel
-
-            return _cached_object(("cp", self._bare), lambda: CurvatureModel(self._bare))
-        if self.kind == "sp":
-            from rsip.models.sp import StrainModel
-
-            return _cached_object(("sp", self._bare), lambda: StrainModel(self._bare))
-        raise ValueError(f"model kind {self.kind!r} has no CP/SP model")
+        """The CP or SP model of the run (``kind`` CP/SP), built on the params with ``dm = 0``."""
+        if self.kind not in _CONTRACT_MODELS:
+            raise ValueError(f"model kind {self.kind!r} has no CP/SP model")
+        return _cached_object((self.kind, self._bare), lambda: build_model(self.kind, self._bare))
 
     @property
     def chain(self):
         """The MuJoCo chain (``n_links``, ``chain_timestep``) on the params with ``dm = 0``."""
-        from rsip.mujoco.chain import Chain
-
         n, h = self.options["n_links"], self.options["chain_timestep"]
-        return _cached_object(("chain", self._bare, n, h), lambda: Chain(self._bare, n_links=n, timestep=h))
+        return _cached_object(("chain", self._bare, n, h),
+                              lambda: build_model("chain", self._bare, n_links=n, timestep=h))
 
     def plan(self):
         """The pick-and-place plan (:func:`rsip.planning.plan_pick_and_place`) on :attr:`model`."""
@@ -165,7 +161,7 @@ def _rec_theta_star(ctx: RunContext) -> float:
     return critical_angle(ctx.model, dm=ctx.dm)
 
 
-@register_recorder("theta_star_negative", kinds=("cp", "sp"), unit="rad")
+@register_recorder("theta_star_negative", kinds=("CP", "SP"), unit="rad")
 def _rec_theta_star_negative(ctx: RunContext) -> float:
     """Largest negative zero-dynamics fold angle (the twin of ``theta_star``); nan if none."""
     from rsip.analysis import trace_zero_dynamics
@@ -193,13 +189,13 @@ def _rec_chain_theta_star(ctx: RunContext) -> float:
     return ctx.chain.blue_sky_angle(ctx.dm)
 
 
-@register_recorder("chain_theta_star_error", kinds=("cp", "sp"), unit="rad")
+@register_recorder("chain_theta_star_error", kinds=("CP", "SP"), unit="rad")
 def _rec_chain_theta_star_error(ctx: RunContext) -> float:
     """``theta_star(model) - theta_star(chain)``."""
     return _rec_theta_star(ctx) - ctx.chain.blue_sky_angle(ctx.dm)
 
 
-@register_recorder("chain_tip_error", kinds=("cp", "sp"), unit="m")
+@register_recorder("chain_tip_error", kinds=("CP", "SP"), unit="m")
 def _rec_chain_tip_error(ctx: RunContext) -> float:
     """Largest distance from a stable model equilibrium's tip at ``theta_rd`` to the nearest
     stable chain equilibrium's tip (``n_links``); nan if either has none."""
@@ -241,7 +237,7 @@ def _rec_chain_drift(ctx: RunContext) -> float:
     return float(np.max(np.linalg.norm(res.tip - eq.tip[None, None, :], axis=-1)))
 
 
-@register_recorder("plan_ok", kinds=("cp", "sp"), planner=True)
+@register_recorder("plan_ok", kinds=("CP", "SP"), planner=True)
 def _rec_plan_ok(ctx: RunContext) -> int:
     """1 if the planner accepts the task (points reachable, a snap on the loaded branch), else 0."""
     try:
@@ -251,7 +247,7 @@ def _rec_plan_ok(ctx: RunContext) -> int:
     return 1
 
 
-@register_recorder("planner_success", kinds=("cp", "sp"), planner=True)
+@register_recorder("planner_success", kinds=("CP", "SP"), planner=True)
 def _rec_planner_success(ctx: RunContext) -> int:
     """1 if the plan is made, the simulated rod snaps once after the grasp onto the place side and
     ends within ``place_tol`` of the place point; 0 otherwise (a rejected plan included)."""
@@ -266,37 +262,37 @@ def _rec_planner_success(ctx: RunContext) -> int:
     return int(ok)
 
 
-@register_recorder("predicted_snap_time", kinds=("cp", "sp"), unit="s", planner=True)
+@register_recorder("predicted_snap_time", kinds=("CP", "SP"), unit="s", planner=True)
 def _rec_predicted_snap(ctx: RunContext) -> float:
     """The plan's ``t_fold + predicted_delay`` (no simulation)."""
     return ctx.plan().predicted_snap_time
 
 
-@register_recorder("snap_time", kinds=("cp", "sp"), unit="s", planner=True)
+@register_recorder("snap_time", kinds=("CP", "SP"), unit="s", planner=True)
 def _rec_snap_time(ctx: RunContext) -> float:
     """Simulated time of the first snap after the grasp [s] (nan without one)."""
     return ctx.pick_place().snap_time
 
 
-@register_recorder("snap_lag", kinds=("cp", "sp"), unit="s", planner=True)
+@register_recorder("snap_lag", kinds=("CP", "SP"), unit="s", planner=True)
 def _rec_snap_lag(ctx: RunContext) -> float:
     """``snap_time - t_fold`` [s]."""
     return ctx.pick_place().snap_lag
 
 
-@register_recorder("n_snaps", kinds=("cp", "sp"), planner=True)
+@register_recorder("n_snaps", kinds=("CP", "SP"), planner=True)
 def _rec_n_snaps(ctx: RunContext) -> int:
     """Number of snaps detected in the simulated run."""
     return len(ctx.pick_place().snaps)
 
 
-@register_recorder("place_error", kinds=("cp", "sp"), unit="m", planner=True)
+@register_recorder("place_error", kinds=("CP", "SP"), unit="m", planner=True)
 def _rec_place_error(ctx: RunContext) -> float:
     """Final tip distance to the planned place point [m]."""
     return ctx.pick_place().place_error
 
 
-@register_recorder("final_branch", kinds=("cp", "sp"), planner=True)
+@register_recorder("final_branch", kinds=("CP", "SP"), planner=True)
 def _rec_final_branch(ctx: RunContext) -> int:
     """Branch label (``sign(theta_0)`` with hysteresis, :func:`rsip.planning.branch_labels`) at the
     end of the simulated run: +1, -1 (0: undecided)."""

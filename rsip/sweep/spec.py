@@ -10,7 +10,8 @@ raises ``ValueError`` naming it)::
     record = ["theta_star", "n_equilibria_at"]   # required: recorders (see RECORDERS)
 
     [base]                                 # the scenario every run starts from
-    model = "cp"                           # "cp" (CurvatureModel), "sp" (StrainModel), "chain" (MuJoCo)
+    model = "CP"                           # a name of rsip.registry: "CP" (CurvatureModel), "SP"
+                                           # (StrainModel), "chain" (MuJoCo); "cp", "sp": aliases
     [base.params]                          # any rsip.Params field
     k = 1.0
     [base.options]                         # any option of OPTIONS (defaults otherwise)
@@ -63,6 +64,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rsip.params import Params
+from rsip.registry import model_class, model_kind, model_names
 
 if TYPE_CHECKING:
     from rsip.sweep.recorders import RunContext
@@ -88,7 +90,7 @@ __all__ = [
 ]
 
 SCHEMA_VERSION = 1
-MODEL_KINDS = ("cp", "sp", "chain")
+MODEL_KINDS = model_names()  # rsip.registry's names
 FIXED_COLUMNS_HEAD = ("run_id", "index")
 FIXED_COLUMNS_TAIL = ("status", "error", "wall_s")
 MAX_RUNS = 10_000_000
@@ -218,9 +220,7 @@ def register_recorder(name: str, *, kinds: Sequence[str] = MODEL_KINDS, unit: st
         raise ValueError(f"recorder name must be an identifier, got {name!r}")
     if name in OPTIONS or name in PARAM_FIELDS or name in FIXED_COLUMNS_HEAD + FIXED_COLUMNS_TAIL + ("model",):
         raise ValueError(f"recorder name {name!r} clashes with a parameter, option or column")
-    bad = [k for k in kinds if k not in MODEL_KINDS]
-    if bad:
-        raise ValueError(f"recorder {name!r}: unknown model kinds {bad}")
+    kinds = tuple(model_kind(k, what=f"recorder {name!r}: a model kind") for k in kinds)
 
     def deco(func):
         RECORDERS[name] = Recorder(name, func, tuple(kinds), unit, doc or (func.__doc__ or "").strip(), planner)
@@ -368,9 +368,7 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "sweep") -> SweepSpec:
     for key in base:
         if key not in _BASE_KEYS:
             raise ValueError(f"{w}: unknown key 'base.{key}' (allowed: {', '.join(sorted(_BASE_KEYS))})")
-    model = base.get("model", "cp")
-    if model not in MODEL_KINDS:
-        raise ValueError(f"{w}: 'base.model' must be one of {MODEL_KINDS}, got {model!r}")
+    model = model_kind(base.get("model", "CP"), what=f"{w}: 'base.model'")
     bparams = base.get("params", {})
     if not isinstance(bparams, Mapping):
         raise ValueError(f"{w}: 'base.params' must be a table, got {bparams!r}")  # noqa: TRY004 (bad input: ValueError)
@@ -447,13 +445,11 @@ def _parse_axis(w: str, i: int, a: Mapping[str, Any], seed: int | None) -> Axis:
             raise ValueError(f"{where}: key '{key}' does not belong to a {mode} axis")
     if name == "model":
         if mode != "list":
-            raise ValueError(f"{where}: the 'model' axis must be a list of {MODEL_KINDS}")
+            raise ValueError(f"{where}: the 'model' axis must be a list of {', '.join(MODEL_KINDS)}")
         vals = a["values"]
         if not isinstance(vals, list) or not vals:
             raise ValueError(f"{where}: 'values' must be a non-empty list, got {vals!r}")
-        for v in vals:
-            if v not in MODEL_KINDS:
-                raise ValueError(f"{where}: 'values': unknown model kind {v!r} (one of {MODEL_KINDS})")
+        vals = [model_kind(v, what=f"{where}: 'values': a model") for v in vals]
         return _checked_axis(where, Axis(name, tuple(vals), mode, group))
     typ, lo, hi = _field_type(name)
     if mode == "list":
@@ -611,6 +607,7 @@ def _expand(spec: SweepSpec) -> list[Run]:
     defaults = {k: (list(o.default) if isinstance(o.default, tuple) else o.default) for k, o in OPTIONS.items()}
     runs: list[Run] = []
     seen: dict[str, int] = {}
+    importable: set[str] = set()
     for index, combo in enumerate(itertools.product(*(range(len(b[0])) for b in blocks))):
         values: dict[str, Any] = {}
         for b, j in zip(blocks, combo):
@@ -638,11 +635,12 @@ def _expand(spec: SweepSpec) -> list[Run]:
             if rec.planner and params.dm != 0.0:
                 raise ValueError(f"{w}: record: '{r}' (the planner) needs dm = 0, got dm = {params.dm} "
                                  f"(run {index}); the planner's payload is the option 'm_obj'")
-        if model == "sp":
+        if model not in importable:
             try:
-                import rsip.models.sp  # noqa: F401
-            except ImportError as exc:
-                raise ValueError(f"{w}: model 'sp' is not available ({exc})") from None
+                model_class(model)  # imports it: a missing module is reported before anything runs
+            except ValueError as exc:
+                raise ValueError(f"{w}: {exc}") from None
+            importable.add(model)
         scenario = {"schema": SCHEMA_VERSION, "model": model, "params": params.to_dict(), "options": opts,
                     "record": sorted(spec.record)}
         key = run_key(scenario)
