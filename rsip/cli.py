@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextvars
+import inspect
 import json
 import os
 import sys
@@ -251,7 +252,8 @@ def _cmd_render(args) -> int:
     model = _model(args.model, **{k: v for k, v in traj.meta.get("params", {}).items()})
     out = Path(args.video)
     _out_dir(str(out.parent))
-    res = render_trajectory(model, traj, path=out, fps=args.fps, speed=args.speed, label=args.model)
+    opts = {k: v for k, v in (("fps", args.fps), ("speed", args.speed)) if v is not None}
+    res = render_trajectory(model, traj, path=out, label=args.model, **opts)
     msg = {"path": str(res.path), "frames": res.n_frames, "width": res.width, "height": res.height}
     print(json.dumps(msg) if args.json else f"wrote {res.path} ({res.n_frames} frames)")
     return 0
@@ -268,7 +270,7 @@ def _cmd_models(args) -> int:
     from rsip.mujoco import write_models
 
     out = _out_dir(args.out)
-    paths = write_models(out, n_links=args.n_links)
+    paths = write_models(out, **({} if args.n_links is None else {"n_links": args.n_links}))
     print(json.dumps({k: str(v) for k, v in paths.items()}) if args.json else
           "wrote " + ", ".join(str(v) for v in paths.values()))
     return 0
@@ -276,6 +278,7 @@ def _cmd_models(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from rsip.registry import ALIASES, model_names
+    from rsip.simulate import simulate
 
     names = model_names(contract=True)
     aliases = [a for a, n in ALIASES.items() if n in names]
@@ -286,7 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("simulate", help="open-loop CP run from a tilted rest state")
     sp.add_argument("--t-final", type=float, default=10.0, help="end time [s] (default 10)")
     sp.add_argument("--theta-r0", type=float, default=0.3, help="initial base angle [rad]")
-    sp.add_argument("--dt", type=float, default=0.01, help="output interval [s]")
+    dt_out = inspect.signature(simulate).parameters["dt_out"].default
+    sp.add_argument("--dt", type=float, default=dt_out, help=f"output interval [s] (default {dt_out:g}, "
+                    "rsip.simulate's)")
     sp.add_argument("--out", default="out", help="output folder (default out/)")
     sp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     sp.set_defaults(func=_cmd_simulate)
@@ -317,14 +322,16 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("trajectory", help="trajectory .npz written by rsip")
     rn.add_argument("--model", default="CP", help=f"model that produced it: {models}; default CP")
     rn.add_argument("--video", default="out/video.mp4", help="output mp4 path")
-    rn.add_argument("--fps", type=float, default=30.0)
-    rn.add_argument("--speed", type=float, default=1.0, help="playback speed")
+    # None: rsip.render.render_trajectory's defaults (rsip.render imports MuJoCo: not at start-up)
+    rn.add_argument("--fps", type=float, default=None, help="frames per second (default: render_trajectory's)")
+    rn.add_argument("--speed", type=float, default=None, help="playback speed (default: render_trajectory's)")
     rn.add_argument("--json", action="store_true")
     rn.set_defaults(func=_cmd_render)
 
     mp = sub.add_parser("models", help="regenerate the MuJoCo chain and scene MJCF files")
     mp.add_argument("--out", default="models", help="folder (default models/)")
-    mp.add_argument("--n-links", type=int, default=21, help="links of the chain (default 21)")
+    mp.add_argument("--n-links", type=int, default=None,
+                    help="links of the chain (default rsip.mujoco.chain.DEFAULT_N_LINKS)")
     mp.add_argument("--json", action="store_true")
     mp.set_defaults(func=_cmd_models)
 

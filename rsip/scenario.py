@@ -111,6 +111,13 @@ def _validate(where: str, data: dict, schema: dict, prefix: str = "") -> None:
             _check_type(where, full, v, typ)
 
 
+def _simulate_default(name: str):
+    """The default of :func:`rsip.simulate`'s ``name`` (a scenario leaves out what it does not set)."""
+    from rsip.simulate import simulate
+
+    return inspect.signature(simulate).parameters[name].default
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario (see the module documentation for the tables); ``source`` names it
@@ -182,7 +189,7 @@ class Scenario:
         if "x0" in ini:
             raise ValueError(f"{self.source}: 'initial.x0' needs initial.kind = 'state'")
         ref = self.build_reference() if reference is None else reference
-        theta = ini.get("theta_r", ref(self.simulation.get("t0", 0.0))[0])
+        theta = ini.get("theta_r", ref(self.simulation.get("t0", _simulate_default("t0")))[0])
         return equilibrium_state(model, theta, dm=ini.get("dm", 0.0), branch=ini.get("branch"))
 
     def plan(self, model=None):

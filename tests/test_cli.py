@@ -79,3 +79,15 @@ def test_render_command(tmp_path, capsys):
     frames = read_video(video)
     assert len(frames) == info["frames"] >= 6
     assert main(["render", str(tmp_path / "missing.npz"), "--video", str(video)]) == 2
+
+
+def test_defaults_are_the_library_defaults():
+    # the command line restates no library default: it reads it, or leaves the argument out
+    import inspect
+
+    from rsip import simulate
+
+    sub = build_parser()._subparsers._group_actions[0].choices
+    assert sub["simulate"].get_default("dt") == inspect.signature(simulate).parameters["dt_out"].default
+    assert sub["models"].get_default("n_links") is None  # write_models' DEFAULT_N_LINKS
+    assert sub["render"].get_default("fps") is None and sub["render"].get_default("speed") is None

@@ -409,3 +409,23 @@ def json_to_toml(d: dict) -> str:
         lines.append("[[axes]]")
         lines += [f"{k} = {val(v)}" for k, v in a.items()]
     return "\n".join(lines) + "\n"
+
+
+def test_option_defaults_are_the_library_defaults():
+    # each default is defined once: by the function that takes the option
+    import inspect
+
+    from rsip.mujoco.chain import DEFAULT_N_LINKS, DEFAULT_TIMESTEP
+    from rsip.planning import plan_pick_and_place, run_pick_and_place
+    from rsip.scenario import load_scenario
+    from rsip.sweep import OPTIONS
+
+    for func, names in ((plan_pick_and_place, ("m_obj", "a", "t_act", "rate", "t_hold", "reach_tol", "margin")),
+                        (run_pick_and_place, ("rtol", "atol", "dt_out"))):
+        sig = inspect.signature(func)
+        for name in names:
+            assert OPTIONS[name].default == sig.parameters[name].default, name
+    assert OPTIONS["t_hold"].default == 60.0  # the planner's (the sweep said 30 before)
+    assert (OPTIONS["n_links"].default, OPTIONS["chain_timestep"].default) == (DEFAULT_N_LINKS, DEFAULT_TIMESTEP)
+    task = load_scenario("pick_place").task
+    assert list(OPTIONS["pick"].default) == task["pick"] and list(OPTIONS["place"].default) == task["place"]

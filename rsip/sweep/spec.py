@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import inspect
 import itertools
 import json
 import math
@@ -114,8 +115,31 @@ class Option:
     optional: bool = False  # default None: "not given"
 
 
+def _default(func: Callable, name: str):
+    """The default of ``func``'s argument ``name``: the sweep restates no library default."""
+    value = inspect.signature(func).parameters[name].default
+    if value is inspect.Parameter.empty:  # pragma: no cover - schema error
+        raise AssertionError(f"{func.__qualname__}({name}) has no default")
+    return value
+
+
 def _options() -> dict[str, Option]:
+    """The options; their defaults are those of the library functions that take them: the chain
+    (:mod:`rsip.mujoco.chain`), the planner (:func:`rsip.planning.plan_pick_and_place`), its
+    simulation (:func:`rsip.planning.run_pick_and_place`), and the paper's pick and place points
+    of the packaged scenario ``pick_place`` (``rsip/scenarios/pick_place.toml``)."""
     from rsip.mujoco.chain import DEFAULT_N_LINKS, DEFAULT_TIMESTEP
+    from rsip.planning import plan_pick_and_place, run_pick_and_place
+    from rsip.scenario import load_scenario
+
+    task = load_scenario("pick_place").task
+    pick, place = (tuple(float(x) for x in task[k]) for k in ("pick", "place"))
+
+    def plan(name):
+        return _default(plan_pick_and_place, name)
+
+    def sim(name):
+        return _default(run_pick_and_place, name)
 
     pi = math.pi
     opts = [
@@ -124,24 +148,24 @@ def _options() -> dict[str, Option]:
         Option("n_links", _INT, DEFAULT_N_LINKS, 2, 2000, "links of the MuJoCo chain"),
         Option("chain_timestep", _FLOAT, DEFAULT_TIMESTEP, 1e-7, 0.1, "MuJoCo time step [s]"),
         # the pick-and-place planner (rsip.planning.plan_pick_and_place), Section V-A
-        Option("pick", _VEC2, (-0.4252, -0.8212), doc="pick point [m] (unless theta_rd1 is given)"),
-        Option("place", _VEC2, (0.2627, -0.9283), doc="place point [m] (unless theta_rd2 is given)"),
+        Option("pick", _VEC2, pick, doc="pick point [m] (unless theta_rd1 is given)"),
+        Option("place", _VEC2, place, doc="place point [m] (unless theta_rd2 is given)"),
         Option("theta_rd1", _OPT_FLOAT, None, -pi, pi, "pick hold angle [rad] instead of the pick point",
                optional=True),
         Option("theta_rd2", _OPT_FLOAT, None, -pi, pi, "place hold angle [rad] instead of the place point",
                optional=True),
-        Option("m_obj", _FLOAT, 0.3, 0.0, 1e3, "object mass [kg] of the planner"),
-        Option("a", _FLOAT, 4.0, 0.0, 1e6, "payload sigmoid steepness [1/s]"),
-        Option("t_act", _FLOAT, 40.0, 0.0, 1e6, "grasp time [s]"),
-        Option("rate", _FLOAT, 0.1, 0.0, 100.0, "ramp speed [rad/s]"),
-        Option("t_hold", _FLOAT, 30.0, 0.0, 1e6, "simulated place phase after the ramp [s]"),
-        Option("reach_tol", _FLOAT, 0.01, 0.0, 10.0, "largest pick/place point offset [m]"),
-        Option("margin", _FLOAT, 0.05, 0.0, 1.0, "hold angles keep |theta_rd| >= theta_rd* + margin [rad]"),
+        Option("m_obj", _FLOAT, plan("m_obj"), 0.0, 1e3, "object mass [kg] of the planner"),
+        Option("a", _FLOAT, plan("a"), 0.0, 1e6, "payload sigmoid steepness [1/s]"),
+        Option("t_act", _FLOAT, plan("t_act"), 0.0, 1e6, "grasp time [s]"),
+        Option("rate", _FLOAT, plan("rate"), 0.0, 100.0, "ramp speed [rad/s]"),
+        Option("t_hold", _FLOAT, plan("t_hold"), 0.0, 1e6, "simulated place phase after the ramp [s]"),
+        Option("reach_tol", _FLOAT, plan("reach_tol"), 0.0, 10.0, "largest pick/place point offset [m]"),
+        Option("margin", _FLOAT, plan("margin"), 0.0, 1.0, "hold angles keep |theta_rd| >= theta_rd* + margin [rad]"),
         Option("lead_time", _FLOAT, 3.0, 0.0, 1e6, "simulate from lead_time before the fold, from the "
                "quasi-static state [s]; 0: the whole run from t = 0"),
-        Option("rtol", _FLOAT, 1e-6, 1e-14, 1e-2, "integrator relative tolerance"),
-        Option("atol", _FLOAT, 1e-8, 1e-16, 1e-2, "integrator absolute tolerance"),
-        Option("dt_out", _FLOAT, 0.02, 1e-5, 10.0, "trajectory output interval [s]"),
+        Option("rtol", _FLOAT, sim("rtol"), 1e-14, 1e-2, "integrator relative tolerance"),
+        Option("atol", _FLOAT, sim("atol"), 1e-16, 1e-2, "integrator absolute tolerance"),
+        Option("dt_out", _FLOAT, sim("dt_out"), 1e-5, 10.0, "trajectory output interval [s]"),
         Option("place_tol", _FLOAT, 0.05, 0.0, 10.0, "planner success: final tip within place_tol of the "
                "place point [m]"),
         # open-loop chain batches through mujoco.rollout
