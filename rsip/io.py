@@ -1,5 +1,10 @@
 """Atomic file writing: a reader never sees a half-written file.
 
+The writers: :func:`atomic_path` (any writer, through a temporary path), :func:`atomic_write_bytes`,
+:func:`atomic_write_text`, :func:`atomic_write_json` (with :func:`json_default` for numpy values)
+and :func:`atomic_write_csv` (cells by :func:`format_cell`: floats with ``repr``, a round trip).
+``fsync=True`` makes the file durable (flushed to the disk) before it is put in place.
+
 Also what a writer needs to leave nothing behind when it fails or is interrupted: the record of
 the files a job put in place, to remove them (:func:`recording_writes`, :func:`remove_files`), the
 removal of the temporary files a killed writer left
@@ -11,17 +16,36 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import csv
+import io
+import json
 import os
 import re
 import signal
 import tempfile
 import threading
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Iterator
+from typing import Any
 
-__all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes", "current_umask", "recording_writes",
-           "remove_files", "remove_stale_temp_files", "sigterm_as_interrupt", "interrupts_ignored",
-           "interrupt_in_chain"]
+import numpy as np
+
+__all__ = [
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_csv",
+    "atomic_write_json",
+    "atomic_write_text",
+    "current_umask",
+    "format_cell",
+    "interrupt_in_chain",
+    "interrupts_ignored",
+    "json_default",
+    "recording_writes",
+    "remove_files",
+    "remove_stale_temp_files",
+    "sigterm_as_interrupt",
+]
 
 # mkstemp's random part: 8 characters of [a-z0-9_]
 _TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}(?P<suffix>\.[^.]*)?$")
@@ -74,14 +98,67 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
             tmp.unlink()
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, fsync: bool = False) -> Path:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_path`); ``fsync``: flushed to the disk
+    before the rename (the file survives a power loss once it is there)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
+        if fsync:
+            fh.flush()
+            os.fsync(fh.fileno())
     return Path(path)
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
+def atomic_write_text(path: str | os.PathLike, text: str, *, fsync: bool = False) -> Path:
+    """:func:`atomic_write_bytes` of ``text`` in UTF-8."""
+    return atomic_write_bytes(path, text.encode("utf-8"), fsync=fsync)
+
+
+def json_default(o: Any):
+    """``default=`` for :func:`json.dumps`: numpy arrays as lists, numpy scalars as Python numbers,
+    anything else as its ``str`` (paths, for example)."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any, *, indent: int | None = None,
+                      default: Callable[[Any], Any] | None = json_default, fsync: bool = False) -> Path:
+    """Write ``obj`` as JSON (and a final newline) to ``path`` atomically. Non-finite floats are
+    written as ``NaN`` / ``Infinity`` (what :func:`json.loads` reads back); ``default``: how other
+    objects are written (:func:`json_default`; None: they raise ``TypeError``)."""
+    return atomic_write_text(path, json.dumps(obj, indent=indent, default=default, allow_nan=True) + "\n",
+                             fsync=fsync)
+
+
+def format_cell(v: Any) -> str:
+    """One CSV cell: None is empty, floats (numpy's too) ``repr`` (a round trip), integers and
+    booleans (numpy's too) as Python writes them (``True``), lists and tuples as JSON, the rest ``str``."""
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, (list, tuple)):
+        return json.dumps(v)
+    return str(v)
+
+
+def atomic_write_csv(path: str | os.PathLike, header: Sequence[str], rows: Iterable[Sequence[Any]], *,
+                     lineterminator: str = "\n", fsync: bool = False) -> Path:
+    """Write a CSV table (``header``, then one line per row, cells by :func:`format_cell`) to
+    ``path`` atomically."""
+    buf = io.StringIO()
+    wr = csv.writer(buf, lineterminator=lineterminator)
+    wr.writerow(list(header))
+    for row in rows:
+        wr.writerow([format_cell(x) for x in row])
+    return atomic_write_text(path, buf.getvalue(), fsync=fsync)
 
 
 def remove_stale_temp_files(folder: str | os.PathLike) -> list[Path]:

@@ -429,3 +429,32 @@ def test_option_defaults_are_the_library_defaults():
     assert (OPTIONS["n_links"].default, OPTIONS["chain_timestep"].default) == (DEFAULT_N_LINKS, DEFAULT_TIMESTEP)
     task = load_scenario("pick_place").task
     assert list(OPTIONS["pick"].default) == task["pick"] and list(OPTIONS["place"].default) == task["place"]
+
+
+def test_io_writers_the_store_uses(tmp_path):
+    # rsip.io's JSON/CSV writers: one set for the sweep's records and table (and the analysis')
+    import numpy as np
+
+    from rsip.io import atomic_write_csv, atomic_write_json, format_cell
+
+    assert [format_cell(v) for v in (None, True, np.bool_(False), 3, np.int64(4), 0.1, np.float64(1 / 3),
+                                     [1, 2.5], "a,b")] == ["", "True", "False", "3", "4", "0.1",
+                                                           repr(1 / 3), "[1, 2.5]", "a,b"]
+    p = atomic_write_json(tmp_path / "r.json", {"x": math.nan, "a": np.arange(2)}, fsync=True)
+    assert p.read_text() == '{"x": NaN, "a": [0, 1]}\n'
+    with pytest.raises(TypeError):  # default=None: nothing but JSON, and nothing left behind
+        atomic_write_json(tmp_path / "bad.json", {"a": object()}, default=None)
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["r.json"]
+    atomic_write_csv(tmp_path / "t.csv", ["a", "b"], [[0.1, None], [2, "x"]], lineterminator="\r\n")
+    assert (tmp_path / "t.csv").read_bytes() == b"a,b\r\n0.1,\r\n2,x\r\n"
+
+
+def test_results_csv_round_trips_and_keeps_its_format(tmp_path):
+    res = run_sweep(CHAIN_SPEC | {"axes": [{"name": "dm", "values": [0.1, 0.2]}]}, out=tmp_path, workers=1,
+                    progress=False, plots=False)
+    raw = res.csv_path.read_bytes()
+    assert raw.count(b"\r\n") == 3 and raw.startswith(b"run_id,index,dm,theta_star,n_equilibria_at,status")
+    back = read_table(res.csv_path)
+    assert [r["theta_star"] for r in back] == [r["theta_star"] for r in res.rows]  # repr: exact
+    assert all(p.read_text().endswith("}\n") for p in (tmp_path / "runs").glob("*.json"))
+    assert not [p for p in (tmp_path / "runs").iterdir() if p.name.startswith(".")]

@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from rsip.errors import RsipError
+from rsip.io import sigterm_as_interrupt
 from rsip.registry import ALIASES, describe_models
 from rsip.sweep.run import run_sweep
 from rsip.sweep.spec import OPTIONS, PARAM_FIELDS, RECORDERS, load_spec
@@ -93,8 +94,6 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
     """``rsip sweep SPEC [--scheduler tcp://...] [--out DIR] [--workers N] ...``; returns the exit
     status (0 done, 1 runs missing, 2 bad input, 130 interrupted: SIGINT, or SIGTERM, which stops
     the workers and writes the table of the rows so far as Ctrl-C does)."""
-    from rsip.io import sigterm_as_interrupt
-
     args = build_sweep_parser().parse_args(argv)
     with sigterm_as_interrupt():
         try:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rsip.io import atomic_path
 from rsip.sweep.spec import RECORDERS, SweepSpec
 
 __all__: list[str] = []
@@ -29,8 +30,6 @@ def _plot_axes(spec: SweepSpec, rows: list[dict], folder: Path) -> list[Path]:
     """One PNG per axis: each numeric recorded quantity (and the ok fraction if some runs failed)
     against the axis."""
     from matplotlib.figure import Figure
-
-    from rsip.io import atomic_path
 
     folder.mkdir(parents=True, exist_ok=True)
     quantities = [q for q in spec.record if any(_numeric(r.get(q)) is not None for r in rows)]

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
-import json
 import math
 import multiprocessing
 import os
@@ -29,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from rsip.errors import RsipError
+from rsip.io import atomic_write_json
 from rsip.sweep import recorders as _recorders
 from rsip.sweep.plots import _plot_axes
 from rsip.sweep.recorders import RunContext
@@ -341,9 +341,7 @@ def run_sweep(
         raise ValueError(f"cannot create output folder {out}: {exc}") from None
     if not os.access(runs_dir, os.W_OK):
         raise ValueError(f"output folder {runs_dir} is not writable")
-    from rsip.io import atomic_write_text
-
-    atomic_write_text(out / "sweep.json", json.dumps(spec.to_dict(), indent=1, allow_nan=True) + "\n")
+    atomic_write_json(out / "sweep.json", spec.to_dict(), indent=1, default=None)
 
     existing, bad = _read_rows(runs_dir, spec.record)
     by_id = {r.run_id: r for r in spec.runs}

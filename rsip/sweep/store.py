@@ -19,7 +19,6 @@ import csv
 import json
 import math
 import os
-import uuid
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from rsip.io import atomic_write_csv, atomic_write_json
 from rsip.sweep.spec import SweepSpec, _is_int, _is_num
 
 __all__ = ["SweepResult", "read_table"]
@@ -37,15 +37,7 @@ __all__ = ["SweepResult", "read_table"]
 # =============================================================================================
 def _write_row(runs_dir: Path, row: Mapping[str, Any]) -> Path:
     """Write ``runs/<run_id>.json`` atomically (temporary file, fsync, rename)."""
-    path = runs_dir / f"{row['run_id']}.json"
-    tmp = runs_dir / f".{row['run_id']}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
-    data = json.dumps(row, allow_nan=True).encode()
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    return path
+    return atomic_write_json(runs_dir / f"{row['run_id']}.json", row, default=None, fsync=True)
 
 
 def _row_problem(row, stem: str, record: Sequence[str] | None) -> str | None:
@@ -103,28 +95,10 @@ def _read_rows(runs_dir: Path, record: Sequence[str] | None = None) -> tuple[dic
     return rows, bad
 
 
-def _fmt(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return str(int(v))
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, (list, tuple)):
-        return json.dumps(v)
-    return str(v)
-
-
 def _write_csv(path: Path, columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> None:
-    from rsip.io import atomic_path
-
-    with atomic_path(path, suffix=".csv") as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
-        wr = csv.writer(fh)
-        wr.writerow(columns)
-        for row in rows:
-            wr.writerow([_fmt(row.get(c)) for c in columns])
-        fh.flush()
-        os.fsync(fh.fileno())
+    """``results.csv`` (cells: :func:`rsip.io.format_cell`; CRLF line ends, the csv module's)."""
+    atomic_write_csv(path, columns, ([row.get(c) for c in columns] for row in rows), lineterminator="\r\n",
+                     fsync=True)
 
 
 def _flat(row: Mapping[str, Any]) -> dict:
