@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import argparse
 import contextvars
+import inspect
 import json
 import os
 import sys
 import time
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 class _Outputs:
@@ -174,15 +175,19 @@ def _cmd_bench(args) -> int:
     return 0
 
 
-def _model(name: str, **params):
-    from rsip.models.cp import CurvatureModel
-    from rsip.models.sp import StrainModel
-    from rsip.params import Params
+def _model_name(name: str) -> str:
+    """The registry's name of ``--model`` (CP, SP or an alias): these commands need a model of the
+    dynamics contract (:mod:`rsip.registry`)."""
+    from rsip.registry import model_kind
 
-    kinds = {"CP": CurvatureModel, "SP": StrainModel}
-    if name not in kinds:
-        raise ValueError(f"--model must be one of {sorted(kinds)}, got {name!r}")
-    return kinds[name](Params(**params))
+    return model_kind(name, what="--model", contract=True)
+
+
+def _model(name: str, **params):
+    from rsip.params import Params
+    from rsip.registry import build_model
+
+    return build_model(_model_name(name), Params(**params))
 
 
 def _cmd_equilibria(args) -> int:
@@ -191,6 +196,7 @@ def _cmd_equilibria(args) -> int:
     from rsip.analysis import critical_angle, trace_zero_dynamics, zero_dynamics_equilibria
     from rsip.figures import save_figure
 
+    args.model = _model_name(args.model)
     model = _model(args.model)
     out = _out_dir(args.out)
     emap = trace_zero_dynamics(model, dm=args.dm)
@@ -218,6 +224,7 @@ def _cmd_pick_place(args) -> int:
     from rsip.figures import save_figure
     from rsip.scenario import load_scenario, run_scenario
 
+    args.model = _model_name(args.model)
     scn = load_scenario(args.scenario, kind="pick_place", command="rsip pick-place")
     out = _out_dir(args.out)
     res = run_scenario(scn, model=args.model, progress=not args.json)
@@ -241,10 +248,12 @@ def _cmd_render(args) -> int:
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         # a missing, truncated or foreign file (np.load raises several kinds)
         raise ValueError(f"cannot read trajectory {args.trajectory}: {_one_line(exc)}") from None
+    args.model = _model_name(args.model)
     model = _model(args.model, **{k: v for k, v in traj.meta.get("params", {}).items()})
     out = Path(args.video)
     _out_dir(str(out.parent))
-    res = render_trajectory(model, traj, path=out, fps=args.fps, speed=args.speed, label=args.model)
+    opts = {k: v for k, v in (("fps", args.fps), ("speed", args.speed)) if v is not None}
+    res = render_trajectory(model, traj, path=out, label=args.model, **opts)
     msg = {"path": str(res.path), "frames": res.n_frames, "width": res.width, "height": res.height}
     print(json.dumps(msg) if args.json else f"wrote {res.path} ({res.n_frames} frames)")
     return 0
@@ -261,20 +270,28 @@ def _cmd_models(args) -> int:
     from rsip.mujoco import write_models
 
     out = _out_dir(args.out)
-    paths = write_models(out, n_links=args.n_links)
+    paths = write_models(out, **({} if args.n_links is None else {"n_links": args.n_links}))
     print(json.dumps({k: str(v) for k, v in paths.items()}) if args.json else
           "wrote " + ", ".join(str(v) for v in paths.values()))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from rsip.registry import ALIASES, model_names
+    from rsip.simulate import simulate
+
+    names = model_names(contract=True)
+    aliases = [a for a, n in ALIASES.items() if n in names]
+    models = " or ".join(names) + (f" ({', '.join(aliases)} accepted)" if aliases else "")
     ap = argparse.ArgumentParser(prog="rsip", description="R-Soft Inverted Pendulum toolkit")
     sub = ap.add_subparsers(dest="command", required=True)
 
     sp = sub.add_parser("simulate", help="open-loop CP run from a tilted rest state")
     sp.add_argument("--t-final", type=float, default=10.0, help="end time [s] (default 10)")
     sp.add_argument("--theta-r0", type=float, default=0.3, help="initial base angle [rad]")
-    sp.add_argument("--dt", type=float, default=0.01, help="output interval [s]")
+    dt_out = inspect.signature(simulate).parameters["dt_out"].default
+    sp.add_argument("--dt", type=float, default=dt_out, help=f"output interval [s] (default {dt_out:g}, "
+                    "rsip.simulate's)")
     sp.add_argument("--out", default="out", help="output folder (default out/)")
     sp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     sp.set_defaults(func=_cmd_simulate)
@@ -287,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "convergence,videos); default all")
     rp.set_defaults(func=_cmd_reproduce)
     ep = sub.add_parser("equilibria", help="zero-dynamics equilibria map and blue-sky angle")
-    ep.add_argument("--model", default="CP", help="CP or SP (default CP)")
+    ep.add_argument("--model", default="CP", help=f"{models}; default CP")
     ep.add_argument("--dm", type=float, default=0.0, help="payload at the tip [kg]")
     ep.add_argument("--theta-rd", type=float, default=None, help="also list the equilibria at this angle [rad]")
     ep.add_argument("--out", default="out", help="output folder (default out/)")
@@ -296,23 +313,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     pp = sub.add_parser("pick-place", help="plan and simulate the snap pick and place (a scenario file)")
     pp.add_argument("scenario", nargs="?", default="pick_place", help="scenario name or TOML path")
-    pp.add_argument("--model", default="CP", help="CP or SP (default CP)")
+    pp.add_argument("--model", default="CP", help=f"{models}; default CP")
     pp.add_argument("--out", default="out", help="output folder (default out/)")
     pp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     pp.set_defaults(func=_cmd_pick_place)
 
     rn = sub.add_parser("render", help="render a stored trajectory (.npz) to mp4 off-screen (EGL)")
     rn.add_argument("trajectory", help="trajectory .npz written by rsip")
-    rn.add_argument("--model", default="CP", help="model that produced it: CP or SP")
+    rn.add_argument("--model", default="CP", help=f"model that produced it: {models}; default CP")
     rn.add_argument("--video", default="out/video.mp4", help="output mp4 path")
-    rn.add_argument("--fps", type=float, default=30.0)
-    rn.add_argument("--speed", type=float, default=1.0, help="playback speed")
+    # None: rsip.render.render_trajectory's defaults (rsip.render imports MuJoCo: not at start-up)
+    rn.add_argument("--fps", type=float, default=None, help="frames per second (default: render_trajectory's)")
+    rn.add_argument("--speed", type=float, default=None, help="playback speed (default: render_trajectory's)")
     rn.add_argument("--json", action="store_true")
     rn.set_defaults(func=_cmd_render)
 
     mp = sub.add_parser("models", help="regenerate the MuJoCo chain and scene MJCF files")
     mp.add_argument("--out", default="models", help="folder (default models/)")
-    mp.add_argument("--n-links", type=int, default=21, help="links of the chain (default 21)")
+    mp.add_argument("--n-links", type=int, default=None,
+                    help="links of the chain (default rsip.mujoco.chain.DEFAULT_N_LINKS)")
     mp.add_argument("--json", action="store_true")
     mp.set_defaults(func=_cmd_models)
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from rsip.registry import model_names
 from rsip.sweep import (
     RECORDERS,
     execute_run,
@@ -115,8 +116,17 @@ def test_integer_axes_and_model_axis():
                        "axes": [{"name": "model", "values": ["cp", "chain"]},
                                 {"name": "n_links", "start": 5, "stop": 20, "num": 4}]})
     assert spec.axes[1].values == (5, 10, 15, 20)
-    assert [r.scenario["model"] for r in spec.runs] == ["cp"] * 4 + ["chain"] * 4
+    # "cp" is an alias: the runs carry the registry's name (rsip.registry)
+    assert [r.scenario["model"] for r in spec.runs] == ["CP"] * 4 + ["chain"] * 4
     assert all(isinstance(r.scenario["options"]["n_links"], int) for r in spec.runs)
+
+
+def test_model_aliases_give_the_same_runs():
+    lower, upper = (parse_spec({**cp_grid(3), "base": {"model": m}}) for m in ("cp", "CP"))
+    assert [r.run_id for r in lower.runs] == [r.run_id for r in upper.runs]
+    assert lower.model == upper.model == "CP"
+    with pytest.raises(ValueError, match="axes.*the value 'CP' is given twice"):
+        parse_spec({"name": "m", "record": ["theta_star"], "axes": [{"name": "model", "values": ["cp", "CP"]}]})
 
 
 BAD = [
@@ -375,7 +385,7 @@ def test_every_recorder_is_documented():
         assert rec.doc, name
         if name.startswith("test_"):
             continue
-        assert set(rec.kinds) <= {"cp", "sp", "chain"}
+        assert set(rec.kinds) <= set(model_names())
 
 
 def test_check_option(tmp_path, capsys):
@@ -399,3 +409,52 @@ def json_to_toml(d: dict) -> str:
         lines.append("[[axes]]")
         lines += [f"{k} = {val(v)}" for k, v in a.items()]
     return "\n".join(lines) + "\n"
+
+
+def test_option_defaults_are_the_library_defaults():
+    # each default is defined once: by the function that takes the option
+    import inspect
+
+    from rsip.mujoco.chain import DEFAULT_N_LINKS, DEFAULT_TIMESTEP
+    from rsip.planning import plan_pick_and_place, run_pick_and_place
+    from rsip.scenario import load_scenario
+    from rsip.sweep import OPTIONS
+
+    for func, names in ((plan_pick_and_place, ("m_obj", "a", "t_act", "rate", "t_hold", "reach_tol", "margin")),
+                        (run_pick_and_place, ("rtol", "atol", "dt_out"))):
+        sig = inspect.signature(func)
+        for name in names:
+            assert OPTIONS[name].default == sig.parameters[name].default, name
+    assert OPTIONS["t_hold"].default == 60.0  # the planner's (the sweep said 30 before)
+    assert (OPTIONS["n_links"].default, OPTIONS["chain_timestep"].default) == (DEFAULT_N_LINKS, DEFAULT_TIMESTEP)
+    task = load_scenario("pick_place").task
+    assert list(OPTIONS["pick"].default) == task["pick"] and list(OPTIONS["place"].default) == task["place"]
+
+
+def test_io_writers_the_store_uses(tmp_path):
+    # rsip.io's JSON/CSV writers: one set for the sweep's records and table (and the analysis')
+    import numpy as np
+
+    from rsip.io import atomic_write_csv, atomic_write_json, format_cell
+
+    assert [format_cell(v) for v in (None, True, np.bool_(False), 3, np.int64(4), 0.1, np.float64(1 / 3),
+                                     [1, 2.5], "a,b")] == ["", "True", "False", "3", "4", "0.1",
+                                                           repr(1 / 3), "[1, 2.5]", "a,b"]
+    p = atomic_write_json(tmp_path / "r.json", {"x": math.nan, "a": np.arange(2)}, fsync=True)
+    assert p.read_text() == '{"x": NaN, "a": [0, 1]}\n'
+    with pytest.raises(TypeError):  # default=None: nothing but JSON, and nothing left behind
+        atomic_write_json(tmp_path / "bad.json", {"a": object()}, default=None)
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["r.json"]
+    atomic_write_csv(tmp_path / "t.csv", ["a", "b"], [[0.1, None], [2, "x"]], lineterminator="\r\n")
+    assert (tmp_path / "t.csv").read_bytes() == b"a,b\r\n0.1,\r\n2,x\r\n"
+
+
+def test_results_csv_round_trips_and_keeps_its_format(tmp_path):
+    res = run_sweep(CHAIN_SPEC | {"axes": [{"name": "dm", "values": [0.1, 0.2]}]}, out=tmp_path, workers=1,
+                    progress=False, plots=False)
+    raw = res.csv_path.read_bytes()
+    assert raw.count(b"\r\n") == 3 and raw.startswith(b"run_id,index,dm,theta_star,n_equilibria_at,status")
+    back = read_table(res.csv_path)
+    assert [r["theta_star"] for r in back] == [r["theta_star"] for r in res.rows]  # repr: exact
+    assert all(p.read_text().endswith("}\n") for p in (tmp_path / "runs").glob("*.json"))
+    assert not [p for p in (tmp_path / "runs").iterdir() if p.name.startswith(".")]
