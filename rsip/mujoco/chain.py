@@ -739,8 +739,3 @@ def open_loop_rollout(
         nthread=int(nthread),
     )
 
-
-if __name__ == "__main__":  # the former entry point of the model writer
-    from rsip.mujoco.files import main
-
-    raise SystemExit(main())
