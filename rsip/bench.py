@@ -10,10 +10,12 @@
   ``theta_r = 0.3`` at rest;
 * the zero-dynamics sweep (:func:`rsip.analysis.zero_dynamics_sweep`, 721 angles) and the quick
   reproduction (``rsip reproduce --quick`` in a subprocess);
-* peers side by side (``scripts/peers/``, run as subprocesses with a separate interpreter, never
-  imported): PyElastica on the clamped rod against the MuJoCo chain at matched accuracy (tip error
-  against the exact elastica, :mod:`rsip.elastica`), SoRoMoX's GVS on the same open-loop run, jsrm.
-  Ratios are ``rsip time / peer time`` (below 1: rsip is faster).
+* peers side by side: PyElastica on the clamped rod against the MuJoCo chain at matched accuracy,
+  SoRoMoX's GVS on the same open-loop run, jsrm. Their harness is not part of the package: it is
+  ``scripts/peers/harness.py`` of a source checkout, loaded from that file by
+  :func:`load_peer_harness` (the peers themselves run as subprocesses of their own interpreter,
+  never imported). From an installed wheel the peers' group is one row saying that they need a
+  source checkout.
 
 Each figure is the median of ``repeat`` runs with min and max (peers: the runs stated in the note).
 Peak memory is the peak resident set size of the run above the RSS before it (Linux ``VmHWM``,
@@ -25,6 +27,7 @@ machines are shared and noisy, so the table's metadata records the load average 
 from __future__ import annotations
 
 import csv
+import importlib.util
 import io
 import json
 import math
@@ -40,23 +43,21 @@ import tracemalloc
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 
 from rsip.io import atomic_write_text
 
-__all__ = ["BenchRow", "BenchTable", "format_markdown", "format_table", "peers_python", "run_benchmarks", "time_call",
-           "write_results"]
+__all__ = ["BenchRow", "BenchTable", "checkout", "format_markdown", "format_table", "load_peer_harness",
+           "peers_python", "run_benchmarks", "time_call", "write_results"]
 
 NAN = math.nan
 # The folder above the imported package: a checkout (pyproject.toml and scripts/ beside rsip/), or
 # site-packages when rsip is installed from a wheel, which carries neither scripts/ nor models/.
 REPO = Path(__file__).resolve().parent.parent
-PEERS_DIR = REPO / "scripts" / "peers"
-PEERS_VENV_DEFAULT = REPO / ".peers-venv"
-SETTLE_THETA = 1.0  # base angle of the clamped-rod settle [rad]
-SETTLE_TOL = 1e-4  # m: settled once the tip stays this close to its final position
+PEERS_DIR = REPO / "scripts" / "peers"  # the peers' harness and scripts, in a checkout only
 
 
 @dataclass(frozen=True)
@@ -239,49 +240,14 @@ def _us_rows(prefix: str, model, q, qd, *, batch: int, rng, group: str, repeat: 
 
 
 # --------------------------------------------------------------------------------------------
-# peers (subprocesses of a separate interpreter)
+# child processes (the quick reproduction; the peers' harness runs its peers with these too)
 # --------------------------------------------------------------------------------------------
-def checkout() -> Path | None:
-    """The source checkout rsip runs from (with ``scripts/``), or None for an installed wheel."""
-    return REPO if (REPO / "pyproject.toml").is_file() and PEERS_DIR.is_dir() else None
-
-
-def _peers_python() -> tuple[str | None, str]:
-    """``(interpreter, "")``, or ``(None, why not)`` for the note of the peers' rows."""
-    if checkout() is None:
-        return None, (f"not available: the peer scripts (scripts/peers/) are not installed with the package "
-                      f"(rsip runs from {REPO}); run rsip bench from a source checkout")
-    env = os.environ.get("RSIP_PEERS_PYTHON")
-    if env:
-        if Path(env).is_file():
-            return env, ""
-        return None, f"not available: RSIP_PEERS_PYTHON={env} is not a file"
-    env = os.environ.get("RSIP_PEERS_VENV")
-    venv = Path(env) if env else PEERS_VENV_DEFAULT
-    py = venv / "bin" / "python"
-    if py.is_file():
-        return str(py), ""
-    where = f"RSIP_PEERS_VENV={env}" if env else f"the default {PEERS_VENV_DEFAULT}"
-    return None, (f"not available: no peers interpreter at {py} ({where}); make one with "
-                  f"bash scripts/peers/setup_peers.sh {venv}, or point RSIP_PEERS_VENV at a virtual environment "
-                  f"or RSIP_PEERS_PYTHON at an interpreter")
-
-
-def peers_python() -> str | None:
-    """The peers' interpreter, or None if there is none.
-
-    ``$RSIP_PEERS_PYTHON`` (an interpreter), else ``$RSIP_PEERS_VENV/bin/python`` (a virtual
-    environment made by ``scripts/peers/setup_peers.sh VENV``), else the checkout's
-    ``.peers-venv``. None from an installed wheel: the peer scripts live in the checkout only.
-    """
-    return _peers_python()[0]
-
-
-def _run_child(cmd: list[str], timeout: float) -> dict:
-    """Run ``cmd``; ``{rc, wall_s, maxrss_mib, stdout, stderr, timed_out}`` (rusage of that child)."""
+def _run_child(cmd: list[str], timeout: float, *, cwd: Path | None = None) -> dict:
+    """Run ``cmd`` in ``cwd`` (default: the folder above the package); ``{rc, wall_s, maxrss_mib,
+    stdout, stderr, timed_out}`` (rusage of that child)."""
     with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, cwd=str(REPO))
+        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, cwd=str(cwd or REPO))
         timed_out = threading.Event()
 
         def kill():
@@ -310,361 +276,82 @@ def _err_text(res: dict) -> str:
     return (lines[-1] if lines else f"exit status {res.get('rc')}")[:300]
 
 
-def _peer_json(py: str, script: str, args: list[str], timeout: float) -> tuple[dict | None, dict]:
-    """Run ``scripts/peers/<script>`` with ``args`` and ``--out``; ``(result or None, child info)``."""
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "res.json"
-        res = _run_child([py, str(PEERS_DIR / script), *args, "--out", str(out)], timeout)
-        data = None
-        if res["rc"] == 0 and out.exists():
-            try:
-                data = json.loads(out.read_text())
-            except ValueError as exc:
-                res["stderr"] += f"\nunparseable peer output: {exc}"
-        return data, res
+# --------------------------------------------------------------------------------------------
+# the hook for the peers' harness (scripts/peers/harness.py of a source checkout)
+# --------------------------------------------------------------------------------------------
+_HARNESS_MODULE = "rsip_peers_harness"  # the name the harness is loaded under (sys.modules)
 
 
-def _peer_version(py: str, dist: str, module: str) -> tuple[str | None, str]:
-    """``(version, "")`` if ``module`` imports in the peers' interpreter, else ``(None, error)``."""
-    code = (f"import importlib.metadata as m, importlib.util as u\n"
-            f"assert u.find_spec({module!r}) is not None, 'No module named {module}'\n"
-            f"print(m.version({dist!r}))")
-    res = _run_child([py, "-c", code], 120)
-    if res["rc"] != 0:
-        return None, _err_text(res)
-    return res["stdout"].strip(), ""
+def checkout() -> Path | None:
+    """The source checkout rsip runs from (with ``scripts/``), or None for an installed wheel."""
+    return REPO if (REPO / "pyproject.toml").is_file() and PEERS_DIR.is_dir() else None
 
 
-def _settle_time(t: np.ndarray, tip: np.ndarray, tol: float) -> float:
-    """First sample time after which the tip stays within ``tol`` of its final position (NaN if
-    the last second still moves by more)."""
-    d = np.linalg.norm(tip - tip[-1], axis=1)
-    out = np.nonzero(d > tol)[0]
-    if len(out) == 0:
-        return float(t[0])
-    k = out[-1] + 1
-    if k >= len(t) or t[-1] - t[k] < 1.0 - 1e-9:
-        return NAN
-    return float(t[k])
+def _no_checkout_note() -> str:
+    return (f"not available: the peer scripts (scripts/peers/) are not installed with the package "
+            f"(rsip runs from {REPO}); run rsip bench from a source checkout")
 
 
-def _elastica_error(tip, sols) -> float:
-    return float(min(np.linalg.norm(np.asarray(tip) - s.tip) for s in sols if s.stable))
+def load_peer_harness() -> ModuleType | None:
+    """The peers' harness, ``scripts/peers/harness.py`` of the checkout rsip runs from (loaded from
+    that file once, then reused), or None from an installed wheel (it carries no ``scripts/``).
 
-
-def _settle_tol(err: float) -> float:
-    """The settle tolerance of a comparison at tip error ``err``: ``SETTLE_TOL`` or 10 % of the error,
-    whichever is smaller (so that 'settled' means settled at the accuracy being matched)."""
-    return min(SETTLE_TOL, 0.1 * err) if math.isfinite(err) and err > 0.0 else SETTLE_TOL
-
-
-def _chain_settle(n_links: int, *, t_final: float, repeat: int, params) -> dict:
-    """The chain clamped at ``SETTLE_THETA`` by its exact PFL, settling from straight (damping
-    ``params.beta``); statics do not depend on the damping. Returns the wall times of the whole
-    run, its tip trajectory (``t``, ``tips``) and final tip, and the static solve's cost and tip."""
-    from rsip.mujoco.chain import Chain
-    from rsip.references import constant_reference
-
-    ch = Chain(params, n_links)
-    ref = constant_reference(SETTLE_THETA)
-
-    def run():
-        return ch.simulate(t_final=t_final, reference=ref, kp=400.0, kd=40.0,
-                           qpos0=[SETTLE_THETA] + [0.0] * (n_links - 1))
-
-    walls, peak, how, tr = _measure(run, repeat)
-    med, lo, hi = time_call(lambda: ch.static_equilibria(SETTLE_THETA), repeat=3, min_time=0.02)
-    return {"walls": walls, "peak": peak, "how": how, "t": np.asarray(tr.t), "tips": np.asarray(tr.tip),
-            "t_final": t_final, "tip": tr.tip[-1], "static_s": (med, lo, hi), "rho": ch.rho,
-            "static_tip": min((e.tip for e in ch.static_equilibria(SETTLE_THETA) if e.stable),
-                              key=lambda tip: float(np.linalg.norm(tip - tr.tip[-1])))}
-
-
-# PyElastica settle runs (scripts/peers/pyelastica_settle.py): mass-scaled rod inertia 1 kg/m,
-# uniform damping 6/s, dt = the wave estimate (cfl 1; 2 is unstable), tip sampled every 10 ms.
-# For each chain N the search runs these (elements, shear/stretch stiffness factor) in order of
-# cost (steps x elements ~ n^2 sqrt(factor)) and stops at the first whose tip error is equal to or
-# better than the chain's. The factor stiffens the extensible, shearable Cosserat rod towards the
-# inextensible elastica; a low one leaves a stretch error that partly cancels the discretisation
-# error (the search takes that as it comes: it is the cheapest run at the accuracy, in the peer's favour).
-_PE_COMMON = ("--t-final", "6", "--inertia-density", "1", "--damping", "6", "--cfl", "1", "--sample-dt", "0.01")
-_PE_SEARCH = {20: ((16, 10.0), (17, 10.0), (18, 10.0), (20, 10.0), (24, 10.0), (30, 30.0), (40, 100.0)),
-              50: ((40, 50.0), (45, 50.0), (40, 100.0), (50, 50.0), (45, 100.0), (50, 100.0), (60, 100.0),
-                   (80, 100.0))}
-_PE_RUN_TIMEOUT = 300.0  # s per PyElastica subprocess
-_PE_BUDGET = 1500.0  # s of PyElastica subprocess wall time in one bench run (later runs: 'budget spent')
-
-
-def _pe_settle(data: dict, sols, tol: float) -> tuple[float, float, float]:
-    """``(settle time [s simulated], wall time to it [s], tip error vs the elastica [m])`` of one
-    PyElastica run (its time loop has a fixed step, so its wall time scales with simulated time)."""
-    arr = np.asarray(data["samples"])
-    ts = _settle_time(arr[:, 0], arr[:, 1:], tol)
-    return ts, data["wall_s"] * ts / data["t_final"], _elastica_error(data["tip"], sols)
-
-
-def _pyelastica_rows(py, version, params, quick, repeat, log) -> list[BenchRow]:
-    from rsip.elastica import elastica_equilibria
-
-    grp = "peers: clamped rod settle vs exact elastica"
-    rows: list[BenchRow] = []
-    settle_params = params.replace(beta=1.0)  # chain: 10x the bending damping, to settle quickly
-    chain_ns = (20,) if quick else (20, 50)
-    chain_res = {}
-    for n in chain_ns:
-        log(f"chain N={n} clamped settle")
-        chain_res[n] = _chain_settle(n, t_final=12.0, repeat=repeat, params=settle_params)
-    rho = next(iter(chain_res.values()))["rho"]
-    sols = elastica_equilibria(params, SETTLE_THETA, rho=rho)
-    desc = (f"base clamped at {SETTLE_THETA:g} rad, settle from straight until the tip stays within tol of "
-            f"its final position (tol = min({SETTLE_TOL:g} m, 10 % of the chain's error)); error vs the exact "
-            f"elastica (rho = {rho:g} kg/m)")
-    targets = {}
-    for n, c in chain_res.items():
-        e = _elastica_error(c["tip"], sols)
-        tol = _settle_tol(e)
-        ts = _settle_time(c["t"], c["tips"], tol)
-        per_s = np.asarray(c["walls"]) / c["t_final"]
-        name = f"chain N={n} settle"
-        if math.isfinite(ts):
-            rows.append(_row(f"{name}: wall time to settle", per_s * ts, "s",
-                             f"{ts:.2f} s simulated (tol {tol:.2g} m; beta = 1: 10x damping; MuJoCo implicitfast "
-                             f"1 ms), {len(per_s)} runs; {desc}", grp))
-        else:
-            rows.append(_na(f"{name}: wall time to settle", f"not settled within {c['t_final']:g} s (tol {tol:.2g} m)",
-                            grp))
-        rows.append(BenchRow(f"{name}: tip error vs elastica", *(3 * [e * 1e3]), "mm", "end of the settle run", grp))
-        s_med, s_lo, s_hi = c["static_s"]
-        rows.append(BenchRow(f"chain N={n} static solve: wall time", s_med, s_lo, s_hi, "s",
-                             "Chain.static_equilibria (all equilibria, exact chain statics)", grp))
-        rows.append(BenchRow(f"chain N={n} static solve: tip error vs elastica",
-                             *(3 * [_elastica_error(c["static_tip"], sols) * 1e3]), "mm",
-                             "the stable equilibrium nearest the settle's end", grp))
-        targets[n] = (e, tol, ts, per_s, c)
-    if py is None or version is None:
-        return rows
-    if quick:
-        rows.append(_na("peer PyElastica settle", f"pyelastica {version} installed; not run in --quick", grp))
-        return rows
-    spent = [0.0]
-
-    def run(n_el: int, sf: float, clamp: str = "centred"):
-        if spent[0] > _PE_BUDGET:
-            return None, {"rc": None, "stderr": f"not run: the PyElastica budget of {_PE_BUDGET:g} s is spent"}
-        log(f"PyElastica n={n_el}, shear/stretch x{sf:g}, clamp {clamp} (subprocess)")
-        data, res = _peer_json(py, "pyelastica_settle.py",
-                               ["--n-elems", str(n_el), "--theta", str(SETTLE_THETA), "--stretch-factor", f"{sf:g}",
-                                "--clamp", clamp, *_PE_COMMON], timeout=_PE_RUN_TIMEOUT)
-        spent[0] += res["wall_s"]
-        if data is not None and not data.get("finite", True):
-            res["stderr"] += "\nthe rod's positions diverged (non-finite)"
-            data = None
-        return data, res
-
-    how_pe = (f"pyelastica {version}, PositionVerlet, mass-scaled rod inertia 1 kg/m (statics do not depend on "
-              "it), uniform damping 6/s; time loop only (no imports, JIT, set-up)")
-    # the usual cantilever set-up: the rod starts at the clamp, OneEndFixedBC holds its first element
-    data, res = run(20, 10.0, "plain")
-    label = "peer PyElastica n=20, rod starting at the clamp: tip error vs elastica"
-    if data is None:
-        rows.append(_na(label, f"failed: {_err_text(res)}", grp, "mm"))
-    else:
-        _, _, err = _pe_settle(data, sols, SETTLE_TOL)
-        rows.append(BenchRow(label, *(3 * [err * 1e3]), "mm",
-                             "the usual set-up: OneEndFixedBC holds the whole first element, so the clamp acts "
-                             "dl/2 out (first-order error in dl); the runs below centre the first element on the "
-                             "clamp (second order)", grp))
-    for n, (e, tol, ts, per_s, c) in targets.items():
-        matched = None
-        for n_el, sf in _PE_SEARCH[n]:
-            data, res = run(n_el, sf)
-            label = f"peer PyElastica n={n_el}, EA x{sf:g} (search vs chain N={n})"
-            if data is None:
-                rows.append(_na(f"{label}: tip error vs elastica", f"failed: {_err_text(res)}", grp, "mm"))
-                break
-            if abs(data["stretch"]) > 0.05:  # the explicit step blew up (finite, but meaningless)
-                rows.append(_na(f"{label}: tip error vs elastica", f"unstable: mean stretch {data['stretch']:.2g} "
-                                f"at dt {data['dt']:.2g} s", grp, "mm"))
-                continue
-            ts_p, w_p, err_p = _pe_settle(data, sols, tol)
-            ok = err_p <= e and math.isfinite(ts_p)
-            verdict = "equal or better than" if err_p <= e else "worse than"
-            settled = (f"wall to settle {w_p:.3g} s ({ts_p:.2f} s simulated)" if math.isfinite(ts_p)
-                       else f"not settled to {tol:.2g} m in {data['t_final']:.1f} s")
-            rows.append(BenchRow(f"{label}: tip error vs elastica", *(3 * [err_p * 1e3]), "mm",
-                                 f"{verdict} chain N={n} ({e * 1e3:.3g} mm); dt {data['dt']:.2g} s, {settled}, "
-                                 f"stretch {data['stretch']:.1e}; 1 run", grp))
-            if ok:
-                matched = (n_el, sf, data, res, ts_p, err_p)
-                break
-        ratio_name = f"ratio chain N={n} / PyElastica (settle at matched accuracy)"
-        if matched is None:
-            rows.append(_na(ratio_name, f"no PyElastica run of the search reached the chain's {e * 1e3:.3g} mm "
-                            "(rows above)", grp, "x"))
-            continue
-        n_el, sf, data, res, ts_p, err_p = matched
-        walls, peaks = [data["wall_s"] * ts_p / data["t_final"]], [res["maxrss_mib"]]
-        fails = []
-        for _ in range(max(1, repeat) - 1):
-            d2, r2 = run(n_el, sf)
-            if d2 is None:
-                fails.append(_err_text(r2))
-                break
-            walls.append(d2["wall_s"] * ts_p / d2["t_final"])  # the same trajectory: deterministic
-            peaks.append(r2["maxrss_mib"])
-        name = f"peer PyElastica n={n_el}, EA x{sf:g} (matched to chain N={n})"
-        rows.append(_row(f"{name}: wall time to settle", walls, "s",
-                         f"{ts_p:.2f} s simulated (tol {tol:.2g} m), dt {data['dt']:.2g} s, {len(walls)} runs"
-                         + (f" (a repeat failed: {fails[0]})" if fails else "") + f"; tip error {err_p * 1e3:.3g} mm; "
-                         + how_pe + "; shear/stretch stiffness x" + f"{sf:g} towards the inextensible elastica", grp))
-        rows.append(BenchRow(f"{name}: peak memory", max(peaks), min(peaks), max(peaks), "MiB",
-                             "peak RSS of the subprocess (interpreter, numba)", grp))
-        if not math.isfinite(ts):
-            rows.append(_na(ratio_name, "the chain did not settle", grp, "x"))
-            continue
-        t_chain = per_s * ts
-        p_med = statistics.median(walls)
-        r = float(np.median(t_chain)) / p_med
-        rows.append(BenchRow(ratio_name, r, float(np.min(t_chain)) / max(walls), float(np.max(t_chain)) / min(walls),
-                             "x", f"chain N={n} ({e * 1e3:.3g} mm) / PyElastica n={n_el} ({err_p * 1e3:.3g} mm), "
-                             "medians (min - max: the extreme pairings); below 1: the chain is faster", grp))
-        s_med = c["static_s"][0]
-        r_s = s_med / p_med
-        rows.append(BenchRow(f"ratio chain N={n} static solve / PyElastica settle (matched accuracy)", r_s,
-                             c["static_s"][1] / max(walls), c["static_s"][2] / min(walls), "x",
-                             "the chain's static solver against PyElastica's dynamic settle (PyElastica has no "
-                             "static solver)", grp))
-    return rows
-
-
-# SoRoMoX open-loop run: the peer's wall budget [s] (it stops after the chunk that passes it; the
-# comparison is then on the horizon it reached). $RSIP_BENCH_SOROMOX_WALL overrides it.
-_SOROMOX_WALL = 600.0
-
-
-def _soromox_rows(py, version, models, quick, log, t_peer: float) -> list[BenchRow]:
-    """SoRoMoX's GVS on the open-loop run against rsip's ``models`` (``[(name, model)]``, CP first)
-    at the peer's tolerances, over the horizon the peer reached within its wall budget; errors are
-    the largest tip distance from CP at ``rtol = 1e-11`` over that horizon."""
-    from rsip.simulate import simulate
-
-    grp = "peers: SoRoMoX GVS (JAX, CPU), same open-loop run"
-    if quick:
-        return [_na("peer SoRoMoX open loop", f"soromox {version} installed; not run in --quick", grp)]
+    Raises ``FileNotFoundError`` naming the file if a checkout has ``scripts/peers/`` without it."""
+    root = checkout()
+    if root is None:
+        return None
+    path = (root / "scripts" / "peers" / "harness.py").resolve()
+    mod = sys.modules.get(_HARNESS_MODULE)
+    if mod is not None and Path(getattr(mod, "__file__", "")).resolve() == path:
+        return mod
+    if not path.is_file():
+        raise FileNotFoundError(f"the peers' harness {path} is missing from the checkout {root}")
+    spec = importlib.util.spec_from_file_location(_HARNESS_MODULE, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[_HARNESS_MODULE] = mod
     try:
-        budget = float(os.environ.get("RSIP_BENCH_SOROMOX_WALL", _SOROMOX_WALL))
-    except ValueError:
-        budget = _SOROMOX_WALL
-    log(f"SoRoMoX open loop {t_peer:g} s, wall budget {budget:g} s (subprocess; build and JIT first)")
-    data, res = _peer_json(py, "soromox_rsip.py", ["--t-final", f"{t_peer:g}", "--max-wall", f"{budget:g}"],
-                           timeout=budget + 1200.0)
-    if data is None:
-        return [_na("peer SoRoMoX open loop", f"failed: {_err_text(res)}", grp)]
-    rows = []
-    med, lo, hi = data["fd_one_us"]
-    rows.append(BenchRow("peer SoRoMoX: forward dynamics, one state", med, lo, hi, "us",
-                         f"soromox {version}, jax {data['jax']} (CPU, x64), jit (compile {data['fd_compile_s']:.1f} s; "
-                         f"model build {data['build_s']:.0f} s)", grp))
-    med, lo, hi = data["fd_batch_us_per_state"]
-    rows.append(BenchRow(f"peer SoRoMoX: forward dynamics, batch of {data['fd_batch']}, per state",
-                         med, lo, hi, "us", "jit(vmap)", grp))
-    x0 = np.zeros(6)
-    x0[0] = 0.3
-    t_r = float(data.get("t_reached", t_peer))
-    partial = t_r < t_peer - 1e-9
-    hz = f"{t_r:g} s"
-    log(f"reference CP open loop {hz} at rtol 1e-11")
-    ref = simulate(models[0][1], t_final=t_r, x0=x0, rtol=1e-11, atol=1e-13)
-    # the peer's tip at the reference's sample times
-    tp, tip_p = np.asarray(data["t"]), np.asarray(data["tip"])
-    inside = ref.t <= tp[-1] + 1e-9
-    tip_i = np.stack([np.interp(ref.t[inside], tp, tip_p[:, j]) for j in range(2)], axis=-1)
-    e_peer = float(np.max(np.linalg.norm(tip_i - ref.tip[inside], axis=1)))
-    # how much of that is the mass model: CP with the peer's uniform light rod (rho distributed)
-    from rsip.models.cp import CurvatureModel
-
-    rho_p = float(data.get("rho_line", 1e-3))
-    cp_u = CurvatureModel(models[0][1].params.replace(rho=rho_p))
-    ref_u = simulate(cp_u, t_final=t_r, x0=x0, rtol=1e-11, atol=1e-13)
-    e_peer_u = float(np.max(np.linalg.norm(tip_i - ref_u.tip[inside], axis=1)))
-    e_models = float(np.max(np.linalg.norm(ref_u.tip - ref.tip, axis=1)))
-    m_note = ""
-    if "M0" in data:
-        try:
-            m_rsip = models[0][1].regularized.mass_matrix(np.zeros(3))
-            dm = float(np.max(np.abs(np.asarray(data["M0"]) - m_rsip)) / np.max(np.abs(m_rsip)))
-            m_note = f"; M(0) within {dm:.1e} (relative) of CP's regularized M"
-        except (AttributeError, ValueError) as exc:  # reported, not hidden
-            m_note = f"; M(0) not compared ({exc})"
-    peer_s = float(data["run_s"])
-    cw = data.get("chunk_walls") or []
-    rates = (f"; wall per simulated s: {cw[0] / data['chunk']:.3g} s in the first chunk, "
-             f"{cw[-1] / data['chunk']:.3g} s in the last" if len(cw) > 1 else "")
-    stop = (f"stopped at its wall budget ({budget:g} s) after {t_r:g} s of the {t_peer:g} s run: compared on "
-            f"the first {hz}; " if partial else "")
-    rows.append(BenchRow(f"peer SoRoMoX open loop (first {hz}): wall time", peer_s, peer_s, peer_s, "s",
-                         f"{stop}diffrax {data['solver']} rtol {data['rtol']:g} atol {data['atol']:g} in "
-                         f"{data['chunk']:g} s solves, 1 run after a compiling warm-up ({data['warmup_s']:.0f} s)"
-                         f"{rates}; max tip difference {e_peer * 1e3:.3g} mm from the reference, "
-                         f"{e_peer_u * 1e3:.3g} mm from CP with the peer's uniform rod (rho = {rho_p:g} kg/m "
-                         f"distributed; it differs from the reference by {e_models * 1e3:.3g} mm). Model: "
-                         f"{data.get('model', 'GVS')}, light rod {data.get('rho_line', 1e-3):g} kg/m uniform "
-                         f"(rsip: lumped at 4 points){m_note}", grp))
-    rows.append(BenchRow(f"peer SoRoMoX open loop (first {hz}): real-time factor", t_r / peer_s, t_r / peer_s,
-                         t_r / peer_s, "x", "", grp))
-    if partial:
-        ext = peer_s * t_peer / t_r
-        rows.append(BenchRow(f"peer SoRoMoX open loop {t_peer:g} s: wall time, extrapolated", ext, ext, ext, "s",
-                             f"linear extrapolation of the first {hz} at its average rate: an estimate, not a "
-                             "measurement (the rate per simulated second varies along the run)", grp))
-    rows.append(BenchRow("peer SoRoMoX: peak memory", res["maxrss_mib"], res["maxrss_mib"], res["maxrss_mib"],
-                         "MiB", "peak RSS of the subprocess", grp))
-    for name, model in models:
-        log(f"{name} open loop {hz} at the peer's tolerances (a warm-up, then 3 runs)")
-        simulate(model, t_final=min(t_r, 0.1), x0=x0, rtol=data["rtol"], atol=data["atol"])  # as the peer's
-        walls, _, _, tr = _measure(lambda model=model: simulate(model, t_final=t_r, x0=x0, rtol=data["rtol"],
-                                                                atol=data["atol"]), 3)
-        e_rsip = float(np.max(np.linalg.norm(tr.tip - ref.tip, axis=1)))
-        rows.append(_row(f"{name} open loop {hz} (rtol {data['rtol']:g}): wall time", walls, "s",
-                         f"3 runs after a warm-up, Radau; max tip error {e_rsip * 1e3:.2g} mm from the reference",
-                         grp))
-        r = statistics.median(walls) / peer_s
-        rows.append(BenchRow(f"ratio {name} / SoRoMoX (open loop, first {hz})", r, min(walls) / peer_s,
-                             max(walls) / peer_s, "x",
-                             f"the same run and horizon; rsip at {e_rsip * 1e3:.2g} mm, SoRoMoX at "
-                             f"{e_peer * 1e3:.2g} mm from the reference; below 1: rsip is faster", grp))
-    return rows
+        spec.loader.exec_module(mod)
+    except BaseException:
+        del sys.modules[_HARNESS_MODULE]
+        raise
+    return mod
 
 
-def _jsrm_row(version) -> BenchRow:
-    return _na("peer jsrm", f"jsrm {version} installs and imports; not run: its nearest planar model, planar_pcs "
-               "(piecewise-constant strain segments with a fixed base angle th0 as a parameter, a uniform rod of "
-               "density rho, no point mass), has no revolute base joint, no tip mass and no affine curvature, "
-               "and pendulum is rigid links; posing the R-SIP would need a zero-stiffness stub segment as the joint "
-               "and a dense stub as the tip mass, a different model from the paper's, not the same run",
-               "peers: jsrm")
+def _peers_python() -> tuple[str | None, str]:
+    """``(interpreter, "")``, or ``(None, why not)`` for the note of the peers' rows (the harness's
+    :func:`find_peers_python`; from an installed wheel: None, the peers need a source checkout)."""
+    harness = load_peer_harness()
+    if harness is None:
+        return None, _no_checkout_note()
+    return harness.find_peers_python()
 
 
-def _peer_rows(models, params, *, quick, repeat, log, t_sim: float = 60.0) -> list[BenchRow]:
-    py, why = _peers_python()
-    rows: list[BenchRow] = []
-    versions: dict[str, str | None] = {}
-    if py is None:
-        for dist in ("pyelastica", "soromox", "jsrm"):
-            rows.append(_na(f"peer {dist}", why, "peers"))
-            versions[dist] = None
-    else:
-        for dist, module in (("pyelastica", "elastica"), ("soromox", "soromox"), ("jsrm", "jsrm")):
-            v, err = _peer_version(py, dist, module)
-            versions[dist] = v
-            if v is None:
-                rows.append(_na(f"peer {dist}", f"not available: {err}", "peers"))
-    rows += _pyelastica_rows(py, versions["pyelastica"], params, quick, repeat, log)
-    if versions["soromox"] is not None:
-        rows += _soromox_rows(py, versions["soromox"], models, quick, log, t_peer=t_sim)
-    if versions["jsrm"] is not None:
-        rows.append(_jsrm_row(versions["jsrm"]))
-    return rows
+def peers_python() -> str | None:
+    """The peers' interpreter, or None if there is none.
+
+    ``$RSIP_PEERS_PYTHON`` (an interpreter), else ``$RSIP_PEERS_VENV/bin/python`` (a virtual
+    environment made by ``scripts/peers/setup_peers.sh VENV``), else the checkout's
+    ``.peers-venv``. None from an installed wheel: the peer scripts live in the checkout only.
+    """
+    return _peers_python()[0]
+
+
+def __getattr__(name: str):
+    # the default peers' environment is defined once, by the harness (the checkout's .peers-venv)
+    if name == "PEERS_VENV_DEFAULT":
+        harness = load_peer_harness()
+        if harness is not None:
+            return harness.PEERS_VENV_DEFAULT
+        raise AttributeError(f"{__name__}.PEERS_VENV_DEFAULT: no peers' harness here ({_no_checkout_note()})")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _peer_group_rows(models, params, *, quick: bool, repeat: int, log, t_sim: float) -> list[BenchRow]:
+    """The peers' rows from the checkout's harness, or one row saying that they need a checkout."""
+    harness = load_peer_harness()
+    if harness is None:
+        return [_na("peers", _no_checkout_note(), "peers")]
+    return harness.peer_rows(models, params, quick=quick, repeat=repeat, log=log, t_sim=t_sim)
 
 
 # --------------------------------------------------------------------------------------------
@@ -883,8 +570,8 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     # --- peers -------------------------------------------------------------------------------
     if peers:
         models = [(n, m) for n, m in (("CP", cp), ("SP", sp)) if m is not None]
-        table += guarded("peers", "peers", lambda: _peer_rows(models, p, quick=quick, repeat=repeat, log=log,
-                                                              t_sim=t_sim))
+        table += guarded("peers", "peers", lambda: _peer_group_rows(models, p, quick=quick, repeat=repeat,
+                                                                    log=log, t_sim=t_sim))
     else:
         table.append(_na("peers", "not run (peers=False)", "peers"))
     table.meta["loadavg_end"] = list(os.getloadavg())

@@ -2,8 +2,9 @@
 
     python scripts/bench.py [--out out] [--quick] [--repeat 3] [--t-sim 60] [--no-peers] [--json]
 
-The peers run in their own interpreter (``scripts/peers/setup_peers.sh`` makes one; see
-:func:`rsip.bench.peers_python`); without it their rows say so.
+The peers' rows come from ``scripts/peers/harness.py`` (loaded by :func:`rsip.bench.load_peer_harness`);
+the peers run in their own interpreter (``bash scripts/peers/setup_peers.sh`` makes ``.peers-venv`` in
+the checkout; ``$RSIP_PEERS_VENV`` / ``$RSIP_PEERS_PYTHON`` point elsewhere); without it their rows say so.
 """
 
 import argparse

@@ -3,6 +3,8 @@
 import csv
 import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -91,23 +93,76 @@ def test_quick_bench_writes_json_and_csv(quick_run):
     assert not failed, failed
 
 
-# --- peer helpers (the peers themselves are never run in tests) -----------------------------------
+# --- the peers' harness (scripts/peers/harness.py; the peers themselves are never run in tests) ----------
+
+REPO = Path(__file__).resolve().parent.parent
 
 
-def test_settle_time_and_tolerance():
+@pytest.fixture()
+def harness():
+    mod = bench.load_peer_harness()
+    assert mod is not None, "the tests run from a source checkout"
+    return mod
+
+
+def test_peer_harness_lives_in_the_checkout_not_in_the_package(harness):
+    # the package keeps rsip's own rows and the hook; the peers' harness is scripts/peers/harness.py
+    moved = ("_peer_json", "_peer_version", "_settle_time", "_settle_tol", "_elastica_error", "_chain_settle",
+             "_pe_settle", "_pyelastica_rows", "_soromox_rows", "_jsrm_row", "_peer_rows", "SETTLE_TOL",
+             "SETTLE_THETA", "_SOROMOX_WALL", "_PE_SEARCH")
+    assert [n for n in moved if hasattr(bench, n)] == []
+    assert [n for n in moved if n != "_peer_rows" and not hasattr(harness, n)] == []
+    assert Path(harness.__file__) == REPO / "scripts" / "peers" / "harness.py"
+    assert harness.CHECKOUT == REPO and harness.PEERS_VENV_DEFAULT == REPO / ".peers-venv"
+    assert bench.load_peer_harness() is harness  # loaded once, then reused
+    assert bench.PEERS_VENV_DEFAULT == harness.PEERS_VENV_DEFAULT  # defined once, by the harness
+
+
+def test_no_absolute_paths_of_a_machine_in_the_package_or_scripts():
+    # the peers' environment is found relative to the checkout or through the environment variables
+    hits = []
+    for folder in ("rsip", "scripts"):
+        for f in sorted((REPO / folder).rglob("*")):
+            if f.suffix in (".py", ".sh", ".toml") and f.is_file():
+                text = f.read_text(errors="replace")
+                hits += [f"{f.relative_to(REPO)}: {w}" for w in ("/work/", "/root/", "/home/", "/tmp/") if w in text]
+    assert hits == []
+
+
+def test_installed_location_gives_one_peer_row_saying_why(monkeypatch):
+    monkeypatch.setattr(bench, "checkout", lambda: None)  # as from a wheel: no scripts/peers beside rsip
+    assert bench.load_peer_harness() is None
+    assert bench.peers_python() is None
+    py, why = bench._peers_python()
+    assert py is None and "scripts/peers" in why and "source checkout" in why
+    (row,) = bench._peer_group_rows([], None, quick=True, repeat=1, log=lambda m: None, t_sim=2.0)
+    assert (row.name, row.group) == ("peers", "peers") and math.isnan(row.value)
+    assert row.note == why
+    with pytest.raises(AttributeError, match="PEERS_VENV_DEFAULT"):
+        bench.PEERS_VENV_DEFAULT  # noqa: B018
+
+
+def test_checkout_without_the_harness_file_names_it(monkeypatch, tmp_path):
+    (tmp_path / "scripts" / "peers").mkdir(parents=True)
+    monkeypatch.setattr(bench, "checkout", lambda: tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"scripts/peers/harness\.py"):
+        bench.load_peer_harness()
+
+
+def test_settle_time_and_tolerance(harness):
     t = np.arange(0.0, 6.0 + 1e-9, 0.01)
     tip = np.stack([np.exp(-3.0 * t), np.zeros_like(t)], axis=-1)
-    ts = bench._settle_time(t, tip, 1e-4)
+    ts = harness._settle_time(t, tip, 1e-4)
     # |tip - tip[-1]| = exp(-3 t) - exp(-18) drops below 1e-4 at t = ln(1e4) / 3
     assert abs(ts - math.log(1e4) / 3.0) <= 0.011
     # still moving by more than tol within the last second: not settled
-    assert math.isnan(bench._settle_time(t, tip, 1e-8))
-    assert bench._settle_tol(1.1e-3) == bench.SETTLE_TOL
-    assert bench._settle_tol(1.7e-4) == pytest.approx(1.7e-5)
-    assert bench._settle_tol(math.nan) == bench.SETTLE_TOL
+    assert math.isnan(harness._settle_time(t, tip, 1e-8))
+    assert harness._settle_tol(1.1e-3) == harness.SETTLE_TOL
+    assert harness._settle_tol(1.7e-4) == pytest.approx(1.7e-5)
+    assert harness._settle_tol(math.nan) == harness.SETTLE_TOL
 
 
-def test_pe_settle_scales_wall_time_and_measures_error():
+def test_pe_settle_scales_wall_time_and_measures_error(harness):
     class Sol:
         stable = True
         tip = np.array([0.0, -1.0])
@@ -115,28 +170,27 @@ def test_pe_settle_scales_wall_time_and_measures_error():
     t = np.arange(0.0, 4.0 + 1e-9, 0.01)
     samples = np.stack([t, 1e-3 * np.exp(-4.0 * t), -1.0 + 0 * t], axis=-1)
     data = {"samples": samples.tolist(), "wall_s": 8.0, "t_final": 4.0, "tip": [3e-4, -1.0]}
-    ts, wall, err = bench._pe_settle(data, [Sol()], 1e-4)
+    ts, wall, err = harness._pe_settle(data, [Sol()], 1e-4)
     assert 0.5 < ts < 0.7 and wall == pytest.approx(2.0 * ts) and err == pytest.approx(3e-4)
 
 
-def test_peer_failure_is_reported_not_skipped(tmp_path):
-    import sys
-
-    data, res = bench._peer_json(sys.executable, "no_such_peer_script.py", [], timeout=60)
+def test_peer_failure_is_reported_not_skipped(harness):
+    data, res = harness._peer_json(sys.executable, "no_such_peer_script.py", [], timeout=60)
     assert data is None and res["rc"] != 0
     assert "no_such_peer_script" in bench._err_text(res)
 
 
-def test_peer_rows_without_peers_interpreter(monkeypatch):
+def test_peer_rows_without_peers_interpreter(monkeypatch, harness):
     monkeypatch.setenv("RSIP_PEERS_PYTHON", "/nonexistent/python")
-    assert bench.peers_python() is None
-    monkeypatch.setattr(bench, "_pyelastica_rows", lambda *a, **k: [])
-    rows = bench._peer_rows([], None, quick=True, repeat=1, log=lambda m: None)
+    assert bench.peers_python() is None and harness.peers_python() is None
+    monkeypatch.setattr(harness, "_pyelastica_rows", lambda *a, **k: [])
+    rows = bench._peer_group_rows([], None, quick=True, repeat=1, log=lambda m: None, t_sim=2.0)
     assert {r.name for r in rows} == {"peer pyelastica", "peer soromox", "peer jsrm"}
-    assert all(r.note.startswith("not available") and math.isnan(r.value) for r in rows)
+    assert all(r.note.startswith("not available") and "RSIP_PEERS_PYTHON" in r.note and math.isnan(r.value)
+               for r in rows)
 
 
-def test_peer_quick_rows_say_not_run():
-    (row,) = bench._soromox_rows("python", "0.5.0", [], True, lambda m: None, 60.0)
+def test_peer_quick_rows_say_not_run(harness):
+    (row,) = harness._soromox_rows("python", "0.5.0", [], True, lambda m: None, 60.0)
     assert "not run in --quick" in row.note and math.isnan(row.value)
-    assert "not run" in bench._jsrm_row("0.0.18").note
+    assert "not run" in harness._jsrm_row("0.0.18").note

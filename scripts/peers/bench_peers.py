@@ -2,9 +2,11 @@
 
     .venv/bin/python scripts/peers/bench_peers.py [--out out/bench_peers] [--repeat 3] [--t-sim 60]
 
-Prints the text table and writes ``<out>.md`` (Markdown, as in ``bench.md``) and ``<out>.json``.
-The peers run as subprocesses of the peers' interpreter (``rsip.bench.peers_python``); the SoRoMoX
-wall budget is ``$RSIP_BENCH_SOROMOX_WALL`` (default ``rsip.bench._SOROMOX_WALL``).
+Prints the text table and writes ``<out>.md`` (Markdown, as in ``bench.md``) and ``<out>.json``
+(atomically). The rows come from ``harness.py`` beside this file (the harness ``rsip bench`` loads);
+the peers run as subprocesses of the peers' interpreter (``harness.find_peers_python``: the
+checkout's ``.peers-venv``, or ``$RSIP_PEERS_VENV`` / ``$RSIP_PEERS_PYTHON``); the SoRoMoX wall
+budget is ``$RSIP_BENCH_SOROMOX_WALL`` (default ``harness._SOROMOX_WALL``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,10 @@ def main(argv=None) -> int:
     ap.add_argument("--t-sim", type=float, default=60.0)
     a = ap.parse_args(argv)
 
+    import harness  # beside this file: the script's folder is first on sys.path
+
     from rsip import bench
+    from rsip.io import atomic_write_text
     from rsip.models.cp import CurvatureModel
     from rsip.params import Params
 
@@ -45,7 +50,7 @@ def main(argv=None) -> int:
         print(f"  peers [{time.perf_counter() - t0:6.0f} s]: {msg}", file=sys.stderr, flush=True)
 
     try:
-        table += bench._peer_rows(models, p, quick=False, repeat=a.repeat, log=log, t_sim=a.t_sim)
+        table += harness.peer_rows(models, p, quick=False, repeat=a.repeat, log=log, t_sim=a.t_sim)
     except Exception as exc:  # noqa: BLE001 - reported in the table, as run_benchmarks does
         table.append(bench._na("peers", f"failed: {type(exc).__name__}: {exc}"[:300], "peers"))
     table.meta["loadavg_end"] = list(os.getloadavg())
@@ -53,13 +58,13 @@ def main(argv=None) -> int:
     print(bench.format_table(table))
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".md").write_text(bench.format_markdown(table))
+    atomic_write_text(out.with_suffix(".md"), bench.format_markdown(table))
 
     def clean(x):
         return None if isinstance(x, float) and not math.isfinite(x) else x
 
     rows = [{k: clean(v) for k, v in asdict(r).items()} for r in table]
-    out.with_suffix(".json").write_text(json.dumps({"meta": table.meta, "rows": rows}, indent=2))
+    atomic_write_text(out.with_suffix(".json"), json.dumps({"meta": table.meta, "rows": rows}, indent=2))
     return 0
 
 
