@@ -19,6 +19,7 @@ reproduce: setup
 	MUJOCO_GL=egl $(BIN)/rsip reproduce --out $(OUT)
 
 test: setup
+	bash scripts/setup_system.sh --browser
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q
 
 clean:

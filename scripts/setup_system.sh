@@ -3,10 +3,18 @@
 # root; otherwise it says what to install. Prints nothing when everything is there already.
 #   required: the libraries MuJoCo's off-screen EGL rendering needs (missing and not installable:
 #             exit 1), and Python >= 3.11 with venv.
-#   optional: chromium, for the test that loads the report (index.html) in a headless browser; the
-#             test is skipped, with a message, where it is missing. A failed or impossible install
-#             of it is reported and does not fail the set-up.
+#   optional, with --browser (as `make test` runs it): chromium, for the test that loads the
+#             report (index.html) in a headless browser; the test is skipped, with a message,
+#             where it is missing. A failed or impossible install of it is reported and does not
+#             fail the set-up. `make reproduce` does not need it and does not wait for it.
 set -euo pipefail
+browser=0
+for arg in "$@"; do
+  case "$arg" in
+    --browser) browser=1 ;;
+    *) echo "setup_system.sh: unknown argument $arg (only --browser)" >&2; exit 2 ;;
+  esac
+done
 python3 -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' || {
   echo "rsip needs Python >= 3.11 (found $(python3 --version 2>&1))" >&2; exit 1; }
 python3 -m venv --help >/dev/null 2>&1 || { echo "python3-venv is missing: apt-get install python3-venv" >&2; exit 1; }
@@ -25,13 +33,15 @@ missing_of() {
 # Without dpkg we cannot tell what is installed (not Debian): say what is needed, do not fail.
 if ! have_dpkg; then
   echo "not a Debian system (no dpkg-query): make sure the equivalents of $required are installed" \
-       "(MuJoCo's EGL rendering), and optionally chromium" >&2
+       "(MuJoCo's EGL rendering)$([ "$browser" = "1" ] && echo ', and optionally chromium')" >&2
   exit 0
 fi
 
 missing_req=$(missing_of $required)
 missing_opt=""
-command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || missing_opt=$(missing_of $optional)
+if [ "$browser" = "1" ]; then
+  command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || missing_opt=$(missing_of $optional)
+fi
 [ -z "$missing_req$missing_opt" ] && exit 0
 
 can_apt=0
