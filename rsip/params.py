@@ -12,7 +12,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Params", "PAPER", "validate_range"]
+import numpy as np
+
+__all__ = ["DM_MAX", "Params", "PAPER", "validate_payload", "validate_range"]
 
 
 def validate_range(
@@ -30,9 +32,7 @@ def validate_range(
     """
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         try:
-            import numpy as np
-
-            if isinstance(value, np.generic) and np.isrealobj(value):
+            if isinstance(value, np.generic) and np.isrealobj(value) and not isinstance(value, np.bool_):
                 value = float(value)
             else:
                 raise TypeError
@@ -51,6 +51,20 @@ def validate_range(
     if hi is not None and (value > hi or (hi_open and value == hi)):
         raise ValueError(f"{name} = {value} is out of range; valid range {rng}")
     return value
+
+
+DM_MAX = 1e6
+"""Largest payload [kg] accepted anywhere (``Params.dm`` and every ``dm`` argument)."""
+
+
+def validate_payload(dm: Any, *, name: str = "dm") -> float:
+    """The one payload check: ``dm`` [kg] a finite real number in ``[0, DM_MAX]``.
+
+    Used by :class:`Params` and by every analysis and planning function that takes a payload
+    (a grasped object only adds mass). Returns it as a float; raises ``ValueError`` naming
+    ``name``.
+    """
+    return validate_range(name, dm, lo=0.0, hi=DM_MAX)
 
 
 @dataclass(frozen=True)
@@ -99,12 +113,14 @@ class Params:
             "g": dict(lo=0.0, hi=1e3),
             "phi": dict(lo=-math.pi, hi=math.pi),
             "rho": dict(lo=0.0, hi=1e6),
-            "dm": dict(lo=0.0, hi=1e6),
         }
         for name, kw in checks.items():
             object.__setattr__(self, name, validate_range(f"Params.{name}", getattr(self, name), **kw))
-        if isinstance(self.n, bool) or not isinstance(self.n, int) or not 1 <= self.n <= 8:
-            raise ValueError(f"Params.n must be an integer in [1, 8], got {self.n!r}")
+        object.__setattr__(self, "dm", validate_payload(self.dm, name="Params.dm"))
+        n = self.n
+        if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 8:
+            raise ValueError(f"Params.n must be an integer in [1, 8], got {n!r}")
+        object.__setattr__(self, "n", int(n))
         if self.m + self.dm + self.rho * self.L <= 0.0:
             raise ValueError(
                 "Params: the rod has no mass (m + dm + rho * L must be > 0); set m or rho"

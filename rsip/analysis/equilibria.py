@@ -75,8 +75,11 @@ __all__ = [
     "EquilibriumMap",
     "EquilibriumTable",
     "Fold",
+    "MAX_LOAD",
+    "check_load",
     "critical_angle",
     "critical_angle_map",
+    "load_ratio",
     "multistart_equilibria",
     "solve_fold",
     "torque_equilibria",
@@ -99,6 +102,39 @@ MAX_STEPS = 20000
 NEWTON_TOL = 1e-11  # corrector step norm (relative to 1 + |y|)
 DEDUP_TOL = 1e-7  # two equilibria closer than this in q are one
 
+# Largest load ratio (m + dm + rho L) g L / k for which the equilibrium search is validated: CP and
+# SP give the same folds to 1e-10 rad at the paper's rod for dm = 0, 1, 3, 10 kg (load 9.8 ... 108;
+# tests/test_robustness_models.py re-checks dm = 10). Heavier loads coil the rod into equilibria
+# with curvatures that the seed grid does not resolve (at dm = 1e3 kg no equilibrium is found at
+# all, though a minimum always exists), so they are refused instead of answered wrongly.
+MAX_LOAD = 110.0
+
+
+def load_ratio(model, dm: float) -> float:
+    """``(m + dm + rho L) g L / k``: gravity's torque over the bending stiffness (dimensionless;
+    ``inf`` for ``k = 0``)."""
+    p = model.params
+    w = (p.m + dm + p.rho * p.L) * p.g * p.L
+    return w / p.k if p.k > 0.0 else (0.0 if w == 0.0 else math.inf)
+
+
+def check_load(model, dm) -> float:
+    """:func:`~rsip.analysis.stability.check_payload`, then ``ValueError`` if the load ratio
+    exceeds :data:`MAX_LOAD`, the range where the equilibrium search is validated."""
+    dm = check_payload(model, dm)
+    lam = load_ratio(model, dm)
+    if not lam <= MAX_LOAD:
+        p = model.params
+        dm_max = MAX_LOAD * p.k / (p.g * p.L) - p.m - p.rho * p.L if p.g * p.L > 0.0 else math.inf
+        raise ValueError(
+            f"dm = {dm} kg gives the load ratio (m + dm + rho L) g L / k = {lam:.4g} > {MAX_LOAD:g}, "
+            "beyond which the equilibrium analysis is not validated (the rod coils into equilibria "
+            "the search does not resolve); "
+            + (f"for these parameters use dm <= {dm_max:.4g} kg" if dm_max >= 0.0 else
+               "these parameters are too soft even without payload (raise k)")
+        )
+    return dm
+
 
 # =============================================================================================
 # The problem: F(y), y = (x, lam)
@@ -112,7 +148,7 @@ class _Problem:
         check_model(model)
         self.model = model
         self.kind = kind
-        self.dm = check_payload(model, dm)
+        self.dm = check_load(model, dm)
         self.nq = int(model.nq)
         self.K = np.asarray(model.stiffness_matrix(), dtype=float)
         self.n = self.nq - 1 if kind == "zero_dynamics" else self.nq
@@ -159,6 +195,16 @@ class _Problem:
             J = np.concatenate([H, e0], axis=-1)
         return F, J, H
 
+    def in_range(self, y: np.ndarray) -> np.ndarray:
+        """Where the model is validated (``model.state_range_mask``; all True for a model without
+        one), ``(...,)``. The multistart search drops starts and steps outside it, so that no
+        equilibrium is read off an unresolved model (SP's Magnus steps; CP refines its nodes)."""
+        return self.in_range_q(self.q_of(y))
+
+    def in_range_q(self, q: np.ndarray) -> np.ndarray:
+        mask = getattr(self.model, "state_range_mask", None)
+        return np.ones(q.shape[:-1], dtype=bool) if mask is None else np.asarray(mask(q), dtype=bool)
+
     def residual_and_hold(self, y: np.ndarray):
         """``(F, tau_hold)`` with one gravity evaluation, ``(..., n)``, ``(...)``."""
         q = self.q_of(y)
@@ -201,6 +247,7 @@ class _Problem:
             scale = 10.0 ** rng.uniform(-3.0, 1.7, (ns, 1))
             q[:, 1:] = rng.uniform(-1.0, 1.0, (ns, self.nq - 1)) * scale
             q[: self.nq * 8, 1:] = 0.0
+            q = q[self.in_range_q(q)]
             G = np.abs(np.asarray(self.model.gravity(q, dm=self.dm)))
             self._gmax = 1.3 * G.max(axis=0) + 1e-12
         return self._gmax
@@ -742,6 +789,11 @@ def _newton_global(prob: _Problem, Y0: np.ndarray, *, box: tuple[np.ndarray, np.
             keep[first] = True
             alive[act[~keep]] = False
             act = act[keep]
+        inside = prob.in_range(Y[act])
+        alive[act[~inside]] = False
+        act = act[inside]
+        if act.size == 0:
+            break
         F, J, _ = prob.eval(Y[act])
         f0 = np.sum(F**2, axis=-1)
         dx = _solve_batch(J[:, :, :n], F)
@@ -758,7 +810,9 @@ def _newton_global(prob: _Problem, Y0: np.ndarray, *, box: tuple[np.ndarray, np.
                 break
             Yt = Y[act[idx]].copy()
             Yt[:, :n] -= alpha[idx, None] * dx[idx]
-            ok = np.sum(prob.eval(Yt, jac=False) ** 2, axis=-1) <= (1.0 - 1e-4 * alpha[idx]) * f0[idx]
+            ok = prob.in_range(Yt)  # a trial step outside the validated range is shortened
+            if np.any(ok):
+                ok[ok] = np.sum(prob.eval(Yt[ok], jac=False) ** 2, axis=-1) <= (1.0 - 1e-4 * alpha[idx[ok]]) * f0[idx[ok]]
             Ynew[idx[ok]] = Yt[ok]
             pend[idx[ok]] = False
             alpha[idx[~ok]] *= 0.5
@@ -1261,7 +1315,7 @@ def trace_zero_dynamics(model, *, dm: float | None = 0.0, n_slices: int = 8, n_s
     Returns an :class:`EquilibriumMap` whose folds are the blue-sky angles ``theta_rd*``.
     """
     check_model(model)
-    dm = check_payload(model, dm)
+    dm = check_load(model, dm)
     if cache:
         return _cached(model, ("zd", dm, n_slices, n_seed, h_max),
                        lambda: trace_zero_dynamics(model, dm=dm, n_slices=n_slices, n_seed=n_seed, h_max=h_max,
@@ -1299,7 +1353,7 @@ def trace_torque_equilibria(model, *, tau_range: tuple[float, float] = (-5.0, 5.
     :func:`trace_zero_dynamics`.
     """
     check_model(model)
-    dm = check_payload(model, dm)
+    dm = check_load(model, dm)
     try:
         lo_t, hi_t = (check_real("tau_range[0]", tau_range[0]), check_real("tau_range[1]", tau_range[1]))
     except (TypeError, IndexError):
@@ -1418,7 +1472,7 @@ def critical_angle_map(model, dms, *, method: str = "continuation") -> CriticalA
     if dms.ndim != 1 or len(dms) == 0:
         raise ValueError("dms must be a non-empty 1-D list of payloads [kg]")
     for d in dms:
-        check_payload(model, float(d))
+        check_load(model, float(d))
     t0 = time.perf_counter()
     nq = model.nq
     pos = np.full(len(dms), np.nan)

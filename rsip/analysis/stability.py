@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from rsip.io import atomic_path
+from rsip.params import validate_payload
 
 __all__ = [
     "REQUIRED_METHODS",
@@ -91,21 +92,14 @@ def check_model(model) -> None:
 
 
 def check_payload(model, dm) -> float:
-    """Return ``dm`` [kg] as a float; ``ValueError`` if not finite or if ``m + dm < 0``.
+    """Return ``dm`` [kg] as a float; ``ValueError`` naming ``dm`` unless it is a finite real
+    number in ``[0, DM_MAX]`` (:func:`rsip.params.validate_payload`, the check ``Params.dm`` uses).
 
     ``None`` means ``model.params.dm``.
     """
     if dm is None:
         dm = model.params.dm
-    if isinstance(dm, bool) or not isinstance(dm, (int, float, np.integer, np.floating)):
-        raise ValueError(f"dm must be a real number [kg], got {dm!r}")  # noqa: TRY004
-    dm = float(dm)
-    m = float(model.params.m)
-    if not math.isfinite(dm):
-        raise ValueError(f"dm must be finite, got {dm}")
-    if m + dm < 0.0:
-        raise ValueError(f"dm = {dm} kg makes the tip mass m + dm negative (m = {m} kg); valid range dm >= {-m}")
-    return dm
+    return validate_payload(dm)
 
 
 def check_angle(name: str, value, *, lo: float = -math.pi, hi: float = math.pi) -> np.ndarray:

@@ -20,7 +20,11 @@ import numpy as np
 from rsip.errors import NumericalError
 from rsip.params import Params
 
-__all__ = ["DynamicsModel", "check_state", "solve_spd"]
+__all__ = ["ANGLE_LIMIT", "DynamicsModel", "check_finite", "check_pair", "check_state", "empty_batch", "solve_spd"]
+
+ANGLE_LIMIT = 1e6
+"""Largest section angle |alpha| [rad] a model accepts: beyond it ``cos``/``sin`` of the angle
+carry absolute rounding errors above ~1e-10 (``|alpha| eps``)."""
 
 
 def check_state(name: str, x, nq: int) -> np.ndarray:
@@ -29,6 +33,38 @@ def check_state(name: str, x, nq: int) -> np.ndarray:
     if a.ndim == 0 or a.shape[-1] != nq:
         raise ValueError(f"{name} must have shape (..., {nq}), got {a.shape}")
     return a
+
+
+def check_pair(q, qd, nq: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`check_state` for ``q`` and ``qd``, and ``ValueError`` naming both shapes unless their
+    batch shapes broadcast (equal, or one of them a single state)."""
+    q = check_state("q", q, nq)
+    qd = check_state("qd", qd, nq)
+    if q.shape != qd.shape:
+        try:
+            np.broadcast_shapes(q.shape, qd.shape)
+        except ValueError:
+            raise ValueError(
+                f"q and qd must have the same batch shape (or one of them be a single state): "
+                f"got q {q.shape} and qd {qd.shape}"
+            ) from None
+    return q, qd
+
+
+def check_finite(name: str, a: np.ndarray) -> np.ndarray:
+    """``ValueError`` naming ``name`` and the index of its first non-finite entry."""
+    if not np.all(np.isfinite(a)):
+        i = tuple(int(k) for k in np.argwhere(~np.isfinite(a))[0])
+        raise ValueError(f"{name} contains a non-finite value at index {i if len(i) != 1 else i[0]}: {a[i]}")
+    return a
+
+
+def empty_batch(fn, lead: tuple, nq: int, with_qd: bool, dm):
+    """Results of ``fn(q, qd, dm) -> tuple`` for an empty batch ``lead`` (a zero in it): ``fn`` is
+    evaluated at one zero state and its outputs are returned with shape ``lead + trailing``."""
+    one = np.zeros((1, nq))
+    res = fn(one, one if with_qd else None, dm if dm is None or np.ndim(dm) == 0 else None)
+    return tuple(np.zeros(lead + np.shape(x)[1:], dtype=np.result_type(x)) for x in res)
 
 
 SINGULAR_RCOND = 1e-13  # cond(M) above ~1e13 is treated as singular
@@ -142,14 +178,43 @@ class DynamicsModel(abc.ABC):
             raise ValueError(f"dm = {dm} makes the tip mass negative or non-finite (m = {self.params.m})")
         return dm
 
+    # --- validated range ----------------------------------------------------------------
+    def state_range_mask(self, q, *, compiled: bool = False) -> np.ndarray:
+        """Where the model's answers are validated, ``(...,)`` bool. ``compiled``: for the
+        default discretisation that the compiled kernels of :mod:`rsip.fast` use. The base
+        accepts every finite state; models with a discretisation override it."""
+        q = check_state("q", q, self.nq)
+        return np.all(np.isfinite(q), axis=-1)
+
+    def _range_bound_text(self, *, compiled: bool) -> str:
+        return "finite states"
+
+    def _default_range_ok(self, q: np.ndarray) -> bool:
+        """Fast test that every (finite) state of ``q`` is inside the compiled kernels' range."""
+        return True
+
+    def check_state_range(self, q, *, compiled: bool = False, where: str = "") -> np.ndarray:
+        """``q`` as an array, or :class:`NumericalError` naming the first state outside
+        :meth:`state_range_mask` and the bound it breaks (``NumericalError.state`` holds it)."""
+        q = check_state("q", q, self.nq)
+        ok = self.state_range_mask(q, compiled=compiled)
+        if not np.all(ok):
+            i = np.unravel_index(np.flatnonzero(~ok)[0], ok.shape)
+            qi = q[i]
+            kind = "the compiled kernels' default discretisation" if compiled else "the model"
+            raise NumericalError(
+                f"state q{list(i) if i else ''} = {np.array2string(qi, precision=6)} is outside the "
+                f"range validated for {kind} ({self._range_bound_text(compiled=compiled)})",
+                where=where or f"{self.name}.check_state_range", state=qi)
+        return q
+
     def tip_position(self, q) -> np.ndarray:
         """Tip position in the inertial frame, ``(..., 2)`` [m]."""
         return self.backbone(q, np.array([1.0]))[..., 0, :]
 
     def dynamics_terms(self, q, qd, *, dm: float | None = None):
         """``(M, C qd, G)`` at once; models override it when sharing work pays."""
-        q = check_state("q", q, self.nq)
-        qd = check_state("qd", qd, self.nq)
+        q, qd = check_pair(q, qd, self.nq)
         M = self.mass_matrix(q, dm=dm)
         c = np.einsum("...ij,...j->...i", self.coriolis_matrix(q, qd, dm=dm), qd)
         return M, c, self.gravity(q, dm=dm)
@@ -176,6 +241,7 @@ class DynamicsModel(abc.ABC):
 
     def generalized_force(self, q, qd, tau) -> np.ndarray:
         """``A(q) tau - K q - D qd``, ``(..., nq)``. ``tau`` is ``(...)`` if ``nu == 1``."""
+        q, qd = check_pair(q, qd, self.nq)
         A = self.input_matrix(q)
         tau = np.asarray(tau, dtype=float)
         if A.shape[-1] == 1 and (tau.ndim == 0 or tau.shape[-1] != 1 or q.ndim == 1):
@@ -184,7 +250,13 @@ class DynamicsModel(abc.ABC):
             if tau.shape[-1] != A.shape[-1]:
                 raise ValueError(f"tau must have shape (..., {A.shape[-1]}), got {tau.shape}")
             f_in = np.einsum("...ij,...j->...i", A, tau)
-        return f_in - q @ self.stiffness_matrix().T - qd @ self.damping_matrix().T
+        try:
+            return f_in - q @ self.stiffness_matrix().T - qd @ self.damping_matrix().T
+        except ValueError:
+            raise ValueError(
+                f"tau, q and qd must have matching batch shapes: got tau {tau.shape}, q {q.shape}, "
+                f"qd {qd.shape}"
+            ) from None
 
     def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, engine: str = "auto") -> np.ndarray:
         """Accelerations ``qdd`` from eq. (9)/(25), ``(..., nq)``.
@@ -195,13 +267,22 @@ class DynamicsModel(abc.ABC):
         if the model has none) or ``"auto"`` (compiled when available).
         """
         model = self.regularized
-        q = check_state("q", q, self.nq)
-        qd = check_state("qd", qd, self.nq)
+        q, qd = check_pair(q, qd, self.nq)
+        check_finite("q", q)
+        check_finite("qd", qd)
+        check_finite("tau", np.asarray(tau, dtype=float))
+        if dm is not None and not (type(dm) is float or type(dm) is int):
+            check_finite("dm", np.asarray(dm, dtype=float))
         if engine != "numpy":
             if engine not in ("auto", "compiled"):
                 raise ValueError(f"engine must be 'auto', 'compiled' or 'numpy', got {engine!r}")
             if model._has_kernel(required=engine == "compiled"):
-                return _fast_forward()(model, q, qd, tau, dm)
+                # the kernels use the default discretisation: where it is not validated, the
+                # numpy terms (which refine or refuse) answer for "auto"; "compiled" refuses
+                if model._default_range_ok(q):
+                    return _fast_forward()(model, q, qd, tau, dm)
+                if engine == "compiled":
+                    model.check_state_range(q, compiled=True, where=f"{self.name}.forward_dynamics")
         M, c, G = model.cached_terms(q, qd, dm=dm)
         rhs = model.generalized_force(q, qd, tau) - c - G
         return solve_spd(M, rhs, where=f"{self.name}.forward_dynamics")
@@ -228,7 +309,7 @@ class DynamicsModel(abc.ABC):
 
     def kinetic_energy(self, q, qd, *, dm: float | None = None) -> np.ndarray:
         """``T = qd^T M qd / 2`` [J], ``(...,)``."""
-        qd = check_state("qd", qd, self.nq)
+        q, qd = check_pair(q, qd, self.nq)
         M = self.mass_matrix(q, dm=dm)
         return 0.5 * np.einsum("...i,...ij,...j->...", qd, M, qd)
 

@@ -46,15 +46,18 @@ from typing import Sequence
 import numpy as np
 from scipy import special
 
-from rsip.models.base import DynamicsModel, check_state
+from rsip.errors import NumericalError
+from rsip.models.base import ANGLE_LIMIT, DynamicsModel, check_pair, check_state, empty_batch
 from rsip.params import PAPER, Params, validate_range
-from rsip.quadrature import NodeSet, node_set
+from rsip.quadrature import NodeSet, node_set, panel_phase_limit
 
 __all__ = ["CurvatureModel", "DEFAULT_REGULARIZATION"]
 
 DEFAULT_REGULARIZATION = 1e-3  # kg/m added to a tip-mass-only rod for forward dynamics
 
 ROUTES = ("quadrature", "closed_form")
+MAX_REFINE = 4096  # most sub-panels per panel for strongly curved states (tip and lumped masses)
+MAX_REFINE_ROD = 8  # the same with a distributed rod (rho > 0: dense cumulative matrices)
 
 
 def _phi_exponents(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -128,8 +131,22 @@ class CurvatureModel(DynamicsModel):
         self._reg_density = 0.0  # > 0 only in the regularized clone
         self._Phi_ends = (np.arange(1, panels + 1) / panels)[:, None] ** e / c  # (P, nq)
         N = self.nodes.per_panel
+        self._mass_panels = panels  # lumped masses sit at the ends of these panels
         self._Phi_panels = self._Phi.reshape(panels, N, self.nq)
         self._PhiPhi_panels = self._PhiPhi.reshape(panels, N, self.nq * self.nq)
+        # Validated range of these nodes (see check_state_range): the phase change of
+        # alpha(s) over panel p is at most |q| . phase_weights[p] (alpha is monotone in each
+        # monomial), and |alpha(s)| <= |q| . angle_weights.
+        ends = np.arange(panels + 1)[:, None] / panels
+        self.phase_weights = np.diff(ends ** e / c, axis=0)
+        self.phase_weights[:, 0] = 0.0
+        self.phase_limit = panel_phase_limit(self.nodes.per_panel)
+        self.angle_weights = 1.0 / c
+        self.angle_limit = ANGLE_LIMIT
+        self._range_W = np.concatenate([self.phase_weights, self.angle_weights[None]], axis=0).T
+        for a in (self.phase_weights, self.angle_weights, self._range_W):
+            a.setflags(write=False)
+        self._refined_models: dict[int, CurvatureModel] = {}
 
     def __repr__(self) -> str:
         return f"CurvatureModel(route={self.route!r}, params={self.params})"
@@ -164,6 +181,109 @@ class CurvatureModel(DynamicsModel):
             reg.name = f"{self.name}(regularized)"
             self._reg_model = reg
         return self._reg_model
+
+    # --- resolution: finer nodes for strongly curved states ---------------------------------
+    def panel_phase(self, q) -> np.ndarray:
+        """Largest phase change of ``alpha(s)`` over one panel of the default nodes [rad],
+        ``(...,)``; the default nodes are validated up to :attr:`phase_limit`."""
+        q = check_state("q", q, self.nq)
+        return np.max(np.abs(q) @ self.phase_weights.T, axis=-1)
+
+    def _refinement(self, q: np.ndarray) -> np.ndarray:
+        """Sub-panels per panel (a power of two, 1 = the default nodes) that bring every panel's
+        phase change below :attr:`phase_limit`, ``(...,)``."""
+        ph = np.max(np.abs(q) @ self.phase_weights.T, axis=-1)
+        r = np.ones(ph.shape, dtype=np.int64)
+        big = ~(ph <= self.phase_limit)
+        if np.any(big):
+            with np.errstate(invalid="ignore", divide="ignore"):
+                lev = np.ceil(np.log2(ph[big] / self.phase_limit))
+            r[big] = np.where(np.isfinite(lev) & (lev < 62), 2.0 ** np.minimum(lev, 61), 2.0**62).astype(np.int64)
+        return r
+
+    def _max_refine(self) -> int:
+        return MAX_REFINE_ROD if self.params.rho > 0.0 else MAX_REFINE
+
+    def state_range_mask(self, q, *, compiled: bool = False) -> np.ndarray:
+        """Where this model is validated, ``(...,)`` bool: ``|alpha| <= angle_limit`` and the
+        panel phase within reach, i.e. ``<= phase_limit`` for the default nodes (``compiled``:
+        what the compiled kernels use) or ``<= phase_limit * MAX_REFINE`` for the numpy methods,
+        which refine the nodes per state (``MAX_REFINE_ROD`` with a distributed rod)."""
+        q = check_state("q", q, self.nq)
+        ok = np.all(np.isfinite(q), axis=-1) & (np.abs(q) @ self.angle_weights <= self.angle_limit)
+        if self.route == "closed_form" and not compiled:
+            return ok  # Fresnel integrals: no nodes to resolve
+        lim = self.phase_limit * (1 if compiled else self._max_refine())
+        return ok & (np.max(np.abs(q) @ self.phase_weights.T, axis=-1) <= lim)
+
+    def _range_bound_text(self, *, compiled: bool) -> str:
+        lim = self.phase_limit * (1 if compiled else self._max_refine())
+        return (f"|alpha(s)| <= {self.angle_limit:g} rad (|q| . angle_weights) and a phase change of "
+                f"alpha per panel <= {lim:.4g} rad (max |q| . phase_weights <= "
+                f"{'phase_limit' if compiled else 'phase_limit * refinement cap'})")
+
+    def _default_range_ok(self, q: np.ndarray) -> bool:
+        a = np.abs(q) @ self._range_W
+        return bool(np.all(a[..., :-1] <= self.phase_limit) and np.all(a[..., -1] <= self.angle_limit))
+
+    def _refined(self, r: int) -> "CurvatureModel":
+        """This model on ``r`` sub-panels per panel; lumped masses stay at the original panel ends."""
+        m = self._refined_models.get(r)
+        if m is None:
+            P, N = self.nodes.panels, self.nodes.per_panel
+            m = CurvatureModel(self.params, route="quadrature", actuators=self.actuators,
+                               regularization=self.regularization, panels=P * r, per_panel=N,
+                               clamp=self.clamp)
+            m._reg_density = self._reg_density
+            m.name = self.name
+            m._mass_panels = P
+            m._Phi_ends = self._Phi_ends
+            m._Phi_panels = m._Phi.reshape(P, r * N, self.nq)
+            m._PhiPhi_panels = m._PhiPhi.reshape(P, r * N, self.nq * self.nq)
+            self._refined_models[r] = m
+        return m
+
+    def _resolve(self, fn, q: np.ndarray, qd: np.ndarray | None, dm, *, where: str):
+        """``fn(model, q, qd, dm) -> tuple of arrays with the batch shape leading``, evaluated on
+        nodes fine enough for each state: the default nodes where they are validated (the common
+        case, one cheap test), finer ones elsewhere, grouped by refinement level.
+
+        Raises :class:`NumericalError` naming the state if it is beyond the refinement cap or
+        ``|alpha| > angle_limit``.
+        """
+        lead = q.shape[:-1] if qd is None else np.broadcast_shapes(q.shape[:-1], qd.shape[:-1])
+        if math.prod(lead) == 0:
+            return empty_batch(lambda q1, qd1, dm1: fn(self, q1, qd1, dm1), lead, self.nq, qd is not None, dm)
+        if self._default_range_ok(q):  # the common case: one small matmul
+            return fn(self, q, qd, dm)
+        # non-finite states pass through unchanged (NaN out); forward_dynamics refuses them
+        bad = ~self.state_range_mask(q) & np.all(np.isfinite(q), axis=-1)
+        if np.any(bad):
+            i = np.unravel_index(np.flatnonzero(bad)[0], bad.shape)
+            qi = q[i]
+            raise NumericalError(
+                f"state q{list(i) if i else ''} = {np.array2string(qi, precision=6)} is outside CP's "
+                f"validated range: {self._range_bound_text(compiled=False)}; got |alpha| <= "
+                f"{float(np.abs(qi) @ self.angle_weights):.4g} rad and a panel phase of "
+                f"{float(np.max(np.abs(qi) @ self.phase_weights.T)):.4g} rad",
+                where=where, state=qi)
+        if self.route == "closed_form":
+            return fn(self, q, qd, dm)
+        n = math.prod(lead)
+        q2 = np.broadcast_to(q, lead + (self.nq,)).reshape(n, self.nq)
+        qd2 = None if qd is None else np.broadcast_to(qd, lead + (self.nq,)).reshape(n, self.nq)
+        dm2 = None if dm is None or np.ndim(dm) == 0 else np.broadcast_to(np.asarray(dm, dtype=float), lead).reshape(n)
+        r = self._refinement(np.where(np.isfinite(q2), q2, 0.0))
+        out = None
+        for lev in np.unique(r):
+            idx = np.flatnonzero(r == lev)
+            model = self if lev == 1 else self._refined(int(lev))
+            res = fn(model, q2[idx], None if qd2 is None else qd2[idx], dm if dm2 is None else dm2[idx])
+            if out is None:
+                out = [np.empty((n,) + np.shape(x)[1:], dtype=np.result_type(x)) for x in res]
+            for o, x in zip(out, res):
+                o[idx] = x
+        return tuple(o.reshape(lead + o.shape[1:]) for o in out)
 
     # --- integrals over the rod -------------------------------------------------------------
     def _alpha_nodes(self, q: np.ndarray) -> np.ndarray:
@@ -249,8 +369,12 @@ class CurvatureModel(DynamicsModel):
     def tip_jacobian(self, q) -> np.ndarray:
         """Tip position Jacobian ``d p(1) / dq`` (eqs. 7-8), ``(..., 2, nq)``."""
         q = check_state("q", q, self.nq)
-        Ac, As, _, _ = self._tip_integrals(q)
-        return -self.params.L * np.stack([Ac, As], axis=-2)
+
+        def run(m, q, qd, dm):
+            Ac, As, _, _ = m._tip_integrals(q)
+            return (-m.params.L * np.stack([Ac, As], axis=-2),)
+
+        return self._resolve(run, q, None, None, where=f"{self.name}.tip_jacobian")[0]
 
     def tip_singularity(self, q) -> np.ndarray:
         """Signed ``det [d p(1)/dq; d alpha(1)/dq]`` (3 x 3, ``n = 2``), ``(...,)``.
@@ -266,21 +390,28 @@ class CurvatureModel(DynamicsModel):
 
     def mass_matrix(self, q, *, dm: float | None = None) -> np.ndarray:
         """``M(q)`` (eq. 10), ``(..., nq, nq)``."""
-        return self._terms(check_state("q", q, self.nq), None, dm, need=("M",))[0]
+        return self._resolved_terms(check_state("q", q, self.nq), None, dm, ("M",), "mass_matrix")[0]
 
     def coriolis_matrix(self, q, qd, *, dm: float | None = None) -> np.ndarray:
         """``C(q, qd) = sum mu J^T Jdot`` (the Christoffel form), ``(..., nq, nq)``."""
-        q = check_state("q", q, self.nq)
-        qd = check_state("qd", qd, self.nq)
-        return self._terms(q, qd, dm, need=("C",))[0]
+        q, qd = check_pair(q, qd, self.nq)
+        return self._resolved_terms(q, qd, dm, ("C",), "coriolis_matrix")[0]
 
     def gravity(self, q, *, dm: float | None = None) -> np.ndarray:
         """``G(q) = dU_g/dq`` (eq. 12), ``(..., nq)``."""
-        return self._terms(check_state("q", q, self.nq), None, dm, need=("G",))[0]
+        return self._resolved_terms(check_state("q", q, self.nq), None, dm, ("G",), "gravity")[0]
+
+    def _resolved_terms(self, q, qd, dm, need, name):
+        return self._resolve(lambda m, q, qd, dm: m._terms(q, qd, dm, need=need), q, qd, dm,
+                             where=f"{self.name}.{name}")
 
     def gravity_jacobian(self, q, *, dm: float | None = None, h: float = 0.0) -> np.ndarray:
         """``dG/dq`` (analytic), ``(..., nq, nq)``."""
         q = check_state("q", q, self.nq)
+        return self._resolve(lambda m, q, _qd, dm: (m._gravity_jacobian(q, dm),), q, None, dm,
+                             where=f"{self.name}.gravity_jacobian")[0]
+
+    def _gravity_jacobian(self, q, dm):
         p = self.params
         mu, _, B = self._point_masses(q, dm)
         dG = p.g * p.L * np.einsum(
@@ -295,6 +426,10 @@ class CurvatureModel(DynamicsModel):
     def gravity_potential(self, q, *, dm: float | None = None) -> np.ndarray:
         """``U_g(q)`` [J] (eq. 12), ``(...,)``."""
         q = check_state("q", q, self.nq)
+        return self._resolve(lambda m, q, _qd, dm: (m._gravity_potential(q, dm),), q, None, dm,
+                             where=f"{self.name}.gravity_potential")[0]
+
+    def _gravity_potential(self, q, dm):
         p = self.params
         mu, A, _ = self._point_masses(q, dm)
         # point positions: p = L [-int sin, int cos] = L [-As_0, Ac_0]
@@ -317,7 +452,8 @@ class CurvatureModel(DynamicsModel):
             mu = np.asarray(self.params.m + self._dm(dm), dtype=float)[..., None]
             return mu, A, B
         al = self._alpha_nodes(q)
-        P, N, nq = self.nodes.panels, self.nodes.per_panel, self.nq
+        P, nq = self._mass_panels, self.nq
+        N = self.nodes.s.size // P
         # (..., P, 2, N) @ (P, N, .) per panel, then partial sums over the panels
         CS = np.stack([np.cos(al), np.sin(al)], axis=-2) * self.nodes.w  # (..., 2, K)
         CS = np.swapaxes(CS.reshape(CS.shape[:-1] + (P, N)), -2, -3)
@@ -328,7 +464,7 @@ class CurvatureModel(DynamicsModel):
     def _lumped_masses(self, dm) -> np.ndarray:
         """Point masses at the panel ends ``s_j = j / P``, ``(..., P)``: the tip mass at ``s = 1``
         plus, in the regularized model, the light rod ``reg_density * L`` lumped equally."""
-        P = self.nodes.panels
+        P = self._mass_panels
         mt = np.asarray(self.params.m + self._dm(dm), dtype=float)
         mu = np.zeros(mt.shape + (P,))
         mu[..., -1] = mt
@@ -391,9 +527,8 @@ class CurvatureModel(DynamicsModel):
         return tuple(out[k] for k in need)
 
     def dynamics_terms(self, q, qd, *, dm: float | None = None):
-        q = check_state("q", q, self.nq)
-        qd = check_state("qd", qd, self.nq)
-        return self._terms(q, qd, dm, need=("M", "c", "G"))
+        q, qd = check_pair(q, qd, self.nq)
+        return self._resolved_terms(q, qd, dm, ("M", "c", "G"), "dynamics_terms")
 
     def stiffness_matrix(self) -> np.ndarray:
         """``K = diag(k_r, k H)`` (eq. 13), ``(nq, nq)``."""
@@ -419,6 +554,12 @@ class CurvatureModel(DynamicsModel):
         s = np.asarray(s, dtype=float).reshape(-1)
         if np.any((s < 0.0) | (s > 1.0)) or not np.all(np.isfinite(s)):
             raise ValueError("s must lie in [0, 1]")
+        return self._resolve(lambda m, q, _qd, _dm: (m._backbone(q, s),), q, None, None,
+                             where=f"{self.name}.backbone")[0]
+
+    def _backbone(self, q, s):
+        # p(s) for s <= 1 sees at most the phase change of the full panel (s^i b^i - s^i a^i <=
+        # b^i - a^i), so the nodes that resolve the state resolve every point of the backbone
         L = self.params.L
         if self.route == "closed_form":
             t1 = np.where(np.abs(q[..., 2]) < self.clamp, self.clamp, q[..., 2])

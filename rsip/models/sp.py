@@ -101,7 +101,8 @@ import numpy as np
 from numpy.polynomial import legendre
 
 from rsip import lie
-from rsip.models.base import DynamicsModel, check_state
+from rsip.errors import NumericalError
+from rsip.models.base import ANGLE_LIMIT, DynamicsModel, check_pair, check_state, empty_batch
 from rsip.params import PAPER, Params, validate_range
 
 __all__ = [
@@ -140,6 +141,11 @@ ENGINES = ("auto", "se2", "se3")
 MAX_ORDER = 20
 CHUNK_STEPS = 8192  # batch chunk size in states x Magnus steps (cache-sized)
 SE2_MAX_TENSOR = 1 << 22  # planar engine only when its Magnus tensors stay below this size
+# Resolution limit of one Magnus step: its rotation angle int |omega| dX must stay below pi, the
+# convergence bound of the Magnus series; beyond it the step's twist is meaningless (the error
+# of G against a 100x finer CP rule, default grid, order 6: 4e-9 m g L at 1 rad, 1.5e-6 at 2.8 rad,
+# 1e-5 to 3e-4 beyond).
+STEP_ANGLE_LIMIT = math.pi
 
 # Defaults chosen to meet 1e-9 relative agreement with CP over |theta| <= 10 (tests/test_sp.py,
 # scripts/sp_convergence.py).
@@ -542,6 +548,17 @@ class StrainModel(DynamicsModel):
         self._hxi0 = h[:, None] * XI_REF  # (S, 6)
         self._hBflat = [np.moveaxis(self._hB[:, i], 1, 0).reshape(self.nq, -1) for i in range(c.size)]
         self._tip_node = K - 1
+        # validated range (check_state_range): the rotation of step j is at most
+        # |q| . phase_weights[j] (h times the largest angular strain of each coordinate's basis
+        # over the step's Magnus points); |alpha| <= |q| . angle_weights (theta_r plus all steps)
+        self.phase_weights = np.max(np.linalg.norm(self._hB[..., :3], axis=-1), axis=1)  # (S, nq)
+        self.phase_limit = STEP_ANGLE_LIMIT
+        self.angle_weights = self.phase_weights.sum(axis=0)
+        self.angle_weights[0] = 1.0
+        self.angle_limit = ANGLE_LIMIT
+        self._range_W = np.concatenate([self.phase_weights, self.angle_weights[None]], axis=0).T
+        for a in (self.phase_weights, self.angle_weights, self._range_W):
+            a.setflags(write=False)
         self._build_stiffness()
         self._build_masses()
         if self.engine == "se2" and self._se2_tensor_size() > SE2_MAX_TENSOR:
@@ -886,7 +903,37 @@ class StrainModel(DynamicsModel):
             out["Jtip"] = (g[..., t, :3, :3] @ np.swapaxes(J[..., t, :, 3:], -1, -2))[..., :2, :]
         return tuple(out[k] for k in need)
 
-    def _terms(self, q, qd, dm, need):
+    def _default_range_ok(self, q) -> bool:
+        a = np.abs(q) @ self._range_W
+        return bool(np.all(a[..., :-1] <= self.phase_limit) and np.all(a[..., -1] <= self.angle_limit))
+
+    def _check_range(self, q, where: str) -> None:
+        """:class:`NumericalError` for states beyond the Magnus steps' resolution limit (non-finite
+        states pass: NaN in, NaN out; forward_dynamics refuses them first)."""
+        if not self._default_range_ok(q):
+            self.check_state_range(np.where(np.isfinite(q), q, 0.0), where=where or f"{self.name}")
+
+    def state_range_mask(self, q, *, compiled: bool = False) -> np.ndarray:
+        """Where the model is validated, ``(...,)`` bool: every Magnus step rotates by at most
+        :attr:`phase_limit` (``max |q| . phase_weights``; :data:`STEP_ANGLE_LIMIT` = pi, the
+        Magnus series' convergence bound) and ``|alpha| <= angle_limit``. The same for the
+        compiled kernels (``compiled`` changes nothing: SP has one discretisation)."""
+        q = check_state("q", q, self.nq)
+        a = np.abs(q) @ self._range_W
+        return (np.all(np.isfinite(q), axis=-1) & np.all(a[..., :-1] <= self.phase_limit, axis=-1)
+                & (a[..., -1] <= self.angle_limit))
+
+    def step_angle(self, q) -> np.ndarray:
+        """Bound of the largest Magnus step rotation ``max_j |q| . phase_weights[j]`` [rad], ``(...,)``."""
+        q = check_state("q", q, self.nq)
+        return np.max(np.abs(q) @ self.phase_weights.T, axis=-1)
+
+    def _range_bound_text(self, *, compiled: bool) -> str:
+        return (f"every Magnus step rotates by <= {self.phase_limit:.4g} rad (max |q| . phase_weights; "
+                f"{self.intervals} intervals x {self.gauss} Gauss points: more intervals resolve "
+                f"stronger curvature) and |alpha| <= {self.angle_limit:g} rad")
+
+    def _terms(self, q, qd, dm, need, where: str = ""):
         """Dispatch to the engine; large batches go in chunks of about ``CHUNK_STEPS`` state-steps,
         which keeps the per-step arrays in cache (3-4x faster than one pass over 1000 states)."""
         run = self._se2_terms if self.engine == "se2" else self._se3_terms
@@ -894,6 +941,9 @@ class StrainModel(DynamicsModel):
             q, qd = np.broadcast_arrays(q, qd)
         lead = q.shape[:-1]
         n = math.prod(lead)
+        if n == 0:
+            return empty_batch(lambda q1, qd1, dm1: run(q1, qd1, dm1, need), lead, self.nq, qd is not None, dm)
+        self._check_range(q, where)
         chunk = max(1, CHUNK_STEPS // self._h.size)
         if n <= chunk:
             return run(q, qd, dm, need)
@@ -942,26 +992,24 @@ class StrainModel(DynamicsModel):
 
     def mass_matrix(self, q, *, dm: float | None = None) -> np.ndarray:
         """``M(q)`` (eq. 26), ``(..., nq, nq)``."""
-        return self._terms(check_state("q", q, self.nq), None, dm, ("M",))[0]
+        return self._terms(check_state("q", q, self.nq), None, dm, ("M",), f"{self.name}.mass_matrix")[0]
 
     def coriolis_matrix(self, q, qd, *, dm: float | None = None) -> np.ndarray:
         """``C(q, qd)`` (eq. 28, Christoffel form by default), ``(..., nq, nq)``."""
-        q = check_state("q", q, self.nq)
-        qd = check_state("qd", qd, self.nq)
-        return self._terms(q, qd, dm, ("C",))[0]
+        q, qd = check_pair(q, qd, self.nq)
+        return self._terms(q, qd, dm, ("C",), f"{self.name}.coriolis_matrix")[0]
 
     def gravity(self, q, *, dm: float | None = None) -> np.ndarray:
         """``G(q) = dU_g/dq`` (eq. 27), ``(..., nq)``."""
-        return self._terms(check_state("q", q, self.nq), None, dm, ("G",))[0]
+        return self._terms(check_state("q", q, self.nq), None, dm, ("G",), f"{self.name}.gravity")[0]
 
     def gravity_potential(self, q, *, dm: float | None = None) -> np.ndarray:
         """``U_g(q) = -sum m g_vec . p`` [J] (zero at the base), ``(...,)``."""
-        return self._terms(check_state("q", q, self.nq), None, dm, ("U",))[0]
+        return self._terms(check_state("q", q, self.nq), None, dm, ("U",), f"{self.name}.gravity_potential")[0]
 
     def dynamics_terms(self, q, qd, *, dm: float | None = None):
-        q = check_state("q", q, self.nq)
-        qd = check_state("qd", qd, self.nq)
-        return self._terms(q, qd, dm, ("M", "c", "G"))
+        q, qd = check_pair(q, qd, self.nq)
+        return self._terms(q, qd, dm, ("M", "c", "G"), f"{self.name}.dynamics_terms")
 
     def stiffness_matrix(self) -> np.ndarray:
         """``K = blkdiag(k_r, int_0^L B^T Sigma B dX)`` (eq. 29), ``(nq, nq)``."""
@@ -991,6 +1039,9 @@ class StrainModel(DynamicsModel):
         """Section poses ``g(s L)`` in the inertial frame (eq. 18), ``(..., len(s), 4, 4)``."""
         q = check_state("q", q, self.nq)
         s = self._check_s(s)
+        if q.size == 0:
+            return np.zeros(q.shape[:-1] + (s.size, 4, 4))
+        self._check_range(q, f"{self.name}.pose")
         j, Zp = self._partial(q, s * self.params.L)
         E = lie.exp_se3(Zp)
         if self.engine == "se2":
@@ -1019,7 +1070,7 @@ class StrainModel(DynamicsModel):
 
     def tip_jacobian(self, q) -> np.ndarray:
         """Tip position Jacobian ``d p(L) / dq`` in the plane ``(x, y)``, ``(..., 2, nq)`` (as CP)."""
-        return self._terms(check_state("q", q, self.nq), None, None, ("Jtip",))[0]
+        return self._terms(check_state("q", q, self.nq), None, None, ("Jtip",), f"{self.name}.tip_jacobian")[0]
 
     def orientation(self, q, s) -> np.ndarray:
         """Inertial angle ``alpha(s)`` of the section (planar model; 0 = upright, as CP),

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from scipy import integrate, optimize, special
 
-from rsip.params import validate_range
+from rsip.params import validate_payload, validate_range
 from rsip.planning.snap import SnapEvent, detect_snaps
 from rsip.references import RampReference
 
@@ -72,7 +72,7 @@ class SigmoidPayload:
     t_act: float
 
     def __post_init__(self):
-        validate_range("m_obj", self.m_obj, lo=0.0, hi=1e6)
+        validate_payload(self.m_obj, name="m_obj")
         validate_range("a", self.a, lo=0.0, lo_open=True, hi=1e6)
         validate_range("t_act", self.t_act, lo=0.0, hi=1e7)
 
@@ -120,6 +120,7 @@ def _eq_q(eq, nq: int) -> np.ndarray:
 
 def stable_equilibria(model, theta_rd: float, *, dm: float = 0.0) -> list[np.ndarray]:
     """Stable zero-dynamics equilibria at ``theta_rd`` (``rsip.analysis``), full ``q`` each."""
+    dm = validate_payload(dm)
     from rsip.analysis import zero_dynamics_equilibria
 
     out = []
@@ -139,6 +140,7 @@ def equilibrium_state(model, theta_rd: float, *, dm: float = 0.0, branch: int | 
     ``branch``: ``+1`` / ``-1`` picks the equilibrium with ``sign(theta_0)`` (the snap detector's
     branch label, :mod:`rsip.planning.snap`); None requires the stable equilibrium to be unique.
     """
+    dm = validate_payload(dm)
     theta_rd = validate_range("theta_rd", theta_rd, lo=-10.0, hi=10.0)
     eqs = stable_equilibria(model, theta_rd, dm=dm)
     if branch is not None:
@@ -158,6 +160,7 @@ def track_branch(model, q_start, thetas, *, dm: float = 0.0):
     Returns ``(thetas_done (k,), qs (k, nq), folded)``: the angles reached before the branch lost
     stability or Newton failed (``folded = True``), with its equilibria.
     """
+    dm = validate_payload(dm)
     q = np.asarray(q_start, dtype=float)
     done, qs = [], []
     for th in np.asarray(thetas, dtype=float):
@@ -241,6 +244,7 @@ def fold_delay(model, q_fold, *, dm: float, rate: float, direction: float) -> di
 
     Returns ``{"delay", "delay_overdamped", "m", "c", "a", "b"}`` (delays in s).
     """
+    dm = validate_payload(dm)
     q_f = np.asarray(q_fold, dtype=float)
     Hf = model.potential_hessian(q_f, dm=dm)
     V = np.linalg.eigh(Hf[1:, 1:])[1]
