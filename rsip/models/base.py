@@ -199,7 +199,7 @@ class DynamicsModel(abc.ABC):
         q = check_state("q", q, self.nq)
         ok = self.state_range_mask(q, compiled=compiled)
         if not np.all(ok):
-            i = np.unravel_index(np.flatnonzero(~ok)[0], ok.shape)
+            i = tuple(int(k) for k in np.unravel_index(np.flatnonzero(~ok)[0], ok.shape))
             qi = q[i]
             kind = "the compiled kernels' default discretisation" if compiled else "the model"
             raise NumericalError(

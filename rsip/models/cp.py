@@ -144,7 +144,9 @@ class CurvatureModel(DynamicsModel):
         self.angle_weights = 1.0 / c
         self.angle_limit = ANGLE_LIMIT
         self._range_W = np.concatenate([self.phase_weights, self.angle_weights[None]], axis=0).T
-        for a in (self.phase_weights, self.angle_weights, self._range_W):
+        self._range_Ws = np.ascontiguousarray(self._range_W / np.concatenate(
+            [np.full(len(self.phase_weights), self.phase_limit), [self.angle_limit]]))
+        for a in (self.phase_weights, self.angle_weights, self._range_W, self._range_Ws):
             a.setflags(write=False)
         self._refined_models: dict[int, CurvatureModel] = {}
 
@@ -222,9 +224,9 @@ class CurvatureModel(DynamicsModel):
                 f"alpha per panel <= {lim:.4g} rad (max |q| . phase_weights <= "
                 f"{'phase_limit' if compiled else 'phase_limit * refinement cap'})")
 
-    def _default_range_ok(self, q: np.ndarray) -> bool:
-        a = np.abs(q) @ self._range_W
-        return bool(np.all(a[..., :-1] <= self.phase_limit) and np.all(a[..., -1] <= self.angle_limit))
+    def _default_range_ok(self, q) -> bool:
+        # one matmul and one max: the weights are scaled by their limits (NaN compares False)
+        return bool(np.max(np.abs(q) @ self._range_Ws, initial=0.0) <= 1.0)
 
     def _refined(self, r: int) -> "CurvatureModel":
         """This model on ``r`` sub-panels per panel; lumped masses stay at the original panel ends."""
@@ -259,7 +261,7 @@ class CurvatureModel(DynamicsModel):
         # non-finite states pass through unchanged (NaN out); forward_dynamics refuses them
         bad = ~self.state_range_mask(q) & np.all(np.isfinite(q), axis=-1)
         if np.any(bad):
-            i = np.unravel_index(np.flatnonzero(bad)[0], bad.shape)
+            i = tuple(int(k) for k in np.unravel_index(np.flatnonzero(bad)[0], bad.shape))
             qi = q[i]
             raise NumericalError(
                 f"state q{list(i) if i else ''} = {np.array2string(qi, precision=6)} is outside CP's "

@@ -557,7 +557,9 @@ class StrainModel(DynamicsModel):
         self.angle_weights[0] = 1.0
         self.angle_limit = ANGLE_LIMIT
         self._range_W = np.concatenate([self.phase_weights, self.angle_weights[None]], axis=0).T
-        for a in (self.phase_weights, self.angle_weights, self._range_W):
+        self._range_Ws = np.ascontiguousarray(self._range_W / np.concatenate(
+            [np.full(len(self.phase_weights), self.phase_limit), [self.angle_limit]]))
+        for a in (self.phase_weights, self.angle_weights, self._range_W, self._range_Ws):
             a.setflags(write=False)
         self._build_stiffness()
         self._build_masses()
@@ -904,8 +906,8 @@ class StrainModel(DynamicsModel):
         return tuple(out[k] for k in need)
 
     def _default_range_ok(self, q) -> bool:
-        a = np.abs(q) @ self._range_W
-        return bool(np.all(a[..., :-1] <= self.phase_limit) and np.all(a[..., -1] <= self.angle_limit))
+        # one matmul and one max: the weights are scaled by their limits (NaN compares False)
+        return bool(np.max(np.abs(q) @ self._range_Ws, initial=0.0) <= 1.0)
 
     def _check_range(self, q, where: str) -> None:
         """:class:`NumericalError` for states beyond the Magnus steps' resolution limit (non-finite
