@@ -153,7 +153,8 @@ def test_non_finite_input_is_named_before_the_mass_matrix(model):
     with pytest.raises(ValueError, match=r"q contains a non-finite value at index 2"):
         model.forward_dynamics(q, np.zeros(3), 0.0)
     with pytest.raises(ValueError, match=r"qd contains a non-finite value at index \(1, 0\)"):
-        model.forward_dynamics(np.zeros((2, 3)), np.array([[0, 0, 0], [np.inf, 0, 0]]), np.zeros(2), engine="numpy")
+        qd = np.array([[0, 0, 0], [np.inf, 0, 0]])
+        model.forward_dynamics(np.zeros((2, 3)), qd, np.zeros(2), engine="numpy")
     with pytest.raises(ValueError, match=r"tau contains a non-finite value"):
         model.forward_dynamics(np.zeros(3), np.zeros(3), np.nan, engine="numpy")
 

@@ -812,7 +812,8 @@ def _newton_global(prob: _Problem, Y0: np.ndarray, *, box: tuple[np.ndarray, np.
             Yt[:, :n] -= alpha[idx, None] * dx[idx]
             ok = prob.in_range(Yt)  # a trial step outside the validated range is shortened
             if np.any(ok):
-                ok[ok] = np.sum(prob.eval(Yt[ok], jac=False) ** 2, axis=-1) <= (1.0 - 1e-4 * alpha[idx[ok]]) * f0[idx[ok]]
+                f_new = np.sum(prob.eval(Yt[ok], jac=False) ** 2, axis=-1)
+                ok[ok] = f_new <= (1.0 - 1e-4 * alpha[idx[ok]]) * f0[idx[ok]]
             Ynew[idx[ok]] = Yt[ok]
             pend[idx[ok]] = False
             alpha[idx[~ok]] *= 0.5
@@ -1313,6 +1314,10 @@ def trace_zero_dynamics(model, *, dm: float | None = 0.0, n_slices: int = 8, n_s
         result is immutable); ``False`` traces afresh.
 
     Returns an :class:`EquilibriumMap` whose folds are the blue-sky angles ``theta_rd*``.
+    Raises ``ValueError`` before any work if ``dm`` is not in ``[0, DM_MAX]`` or the load ratio
+    ``(m + dm + rho L) g L / k`` exceeds :data:`MAX_LOAD` (the validated range: CP and SP agree
+    there; heavier loads are refused rather than answered wrongly). The seed search skips states
+    outside the model's validated range (``model.state_range_mask``).
     """
     check_model(model)
     dm = check_load(model, dm)
@@ -1447,7 +1452,8 @@ def critical_angle(model, *, dm: float | None = 0.0) -> float:
 
     The paper states ``theta_rd*(0) = pi/2``; at its parameters this gives 1.5838501152368 rad
     (``pi/2 + 0.01305``; CP and SP agree to 1e-12), and 2.0247953504 rad for ``dm = 0.3`` kg.
-    Raises :class:`~rsip.errors.NumericalError` if the branches have no positive fold (no snap).
+    Raises :class:`~rsip.errors.NumericalError` if the branches have no positive fold (no snap),
+    ``ValueError`` for a payload outside the validated load range (see :func:`trace_zero_dynamics`).
     """
     check_model(model)
     emap = _zd_map(model, dm)

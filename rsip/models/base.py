@@ -20,7 +20,9 @@ import numpy as np
 from rsip.errors import NumericalError
 from rsip.params import Params
 
-__all__ = ["ANGLE_LIMIT", "DynamicsModel", "check_finite", "check_pair", "check_state", "empty_batch", "solve_spd"]
+__all__ = [
+    "ANGLE_LIMIT", "DynamicsModel", "check_finite", "check_pair", "check_state", "empty_batch", "solve_spd",
+]
 
 ANGLE_LIMIT = 1e6
 """Largest section angle |alpha| [rad] a model accepts: beyond it ``cos``/``sin`` of the angle

@@ -24,6 +24,17 @@ Two routes for the integrals ``int_0^1 {cos, sin}(alpha) Phi`` and ``... Phi Phi
 * ``"quadrature"`` (default): composite Gauss-Legendre. No division by the curvature, so it is
   exact to rounding at and near the straight rod; accurate to ~1e-13 relative for ``|theta| <= 30``
   with the default nodes (tested against mpmath at 30 digits).
+  Strongly curved states (a coiled rod, a heavy payload's equilibria) are resolved per state:
+  the phase change of ``alpha`` over a panel is at most ``|q| . phase_weights[p]``, and a
+  ``per_panel``-point rule integrates ``cos``/``sin`` to 1e-13 while it stays below
+  :attr:`phase_limit` (19.8 rad for 16 points, :func:`rsip.quadrature.panel_phase_limit`). States
+  beyond it are evaluated on ``r`` sub-panels per panel (``r`` a power of two, states grouped by
+  ``r``, lumped masses kept at the original panel ends); normal states take the default nodes
+  unchanged (bit for bit) after one small matmul. Past ``MAX_REFINE`` sub-panels
+  (``MAX_REFINE_ROD`` with ``rho > 0``) or ``|alpha| > ANGLE_LIMIT`` the methods raise
+  :class:`~rsip.errors.NumericalError` naming the state. The compiled kernels (:mod:`rsip.fast`)
+  use the default nodes only: :meth:`state_range_mask` with ``compiled=True`` says where they are
+  valid, and ``forward_dynamics(engine="auto")`` falls back to these numpy terms elsewhere.
 * ``"closed_form"``: the paper's route (ref. [2]) for affine curvature, Fresnel integrals of
   ``(theta_0 + s theta_1) / sqrt(pi theta_1)`` and the moment recurrence
   ``int v^k cos = (...) / theta_1``. It keeps the published codes' clamp ``|theta_1| < 1e-5 ->
@@ -200,7 +211,8 @@ class CurvatureModel(DynamicsModel):
         if np.any(big):
             with np.errstate(invalid="ignore", divide="ignore"):
                 lev = np.ceil(np.log2(ph[big] / self.phase_limit))
-            r[big] = np.where(np.isfinite(lev) & (lev < 62), 2.0 ** np.minimum(lev, 61), 2.0**62).astype(np.int64)
+            lev = np.where(np.isfinite(lev), np.minimum(lev, 62), 62)
+            r[big] = (2.0**lev).astype(np.int64)
         return r
 
     def _max_refine(self) -> int:
@@ -274,7 +286,9 @@ class CurvatureModel(DynamicsModel):
         n = math.prod(lead)
         q2 = np.broadcast_to(q, lead + (self.nq,)).reshape(n, self.nq)
         qd2 = None if qd is None else np.broadcast_to(qd, lead + (self.nq,)).reshape(n, self.nq)
-        dm2 = None if dm is None or np.ndim(dm) == 0 else np.broadcast_to(np.asarray(dm, dtype=float), lead).reshape(n)
+        dm2 = None
+        if dm is not None and np.ndim(dm) > 0:
+            dm2 = np.broadcast_to(np.asarray(dm, dtype=float), lead).reshape(n)
         r = self._refinement(np.where(np.isfinite(q2), q2, 0.0))
         out = None
         for lev in np.unique(r):

@@ -83,6 +83,12 @@ agree with CP to ~1e-10 relative in ``M, C, G`` over ``|theta| <= 10`` (the acce
 ``intervals=4, gauss=2`` (12 steps) gives ~1e-6 at ``|theta| <= 3`` and ~1e-3 at ``|theta| <= 10``,
 at about a tenth of the cost. Magnus order 4 needs ~500 steps for 1e-9 at ``|theta| = 10``.
 
+Resolution limit: a Magnus step is meaningful only while it rotates the section by less than
+``pi`` (the convergence bound of the Magnus series). The rotation of step ``j`` is at most
+``|q| . phase_weights[j]``; beyond :data:`STEP_ANGLE_LIMIT` every method raises
+:class:`~rsip.errors.NumericalError` naming the state (use more ``intervals``), and
+:meth:`state_range_mask` says where the model (and its compiled kernel, the same grid) is valid.
+
 With only planar modes (``kz, sx, sy``) and gravity in the plane the model runs a planar
 specialisation (``engine="se2"``: complex positions, every Magnus step precomputed as a polynomial
 in ``q``, no sequential products since SO(2) commutes); it is tested against the general SE(3)
@@ -556,6 +562,11 @@ class StrainModel(DynamicsModel):
         self.angle_weights = self.phase_weights.sum(axis=0)
         self.angle_weights[0] = 1.0
         self.angle_limit = ANGLE_LIMIT
+        # coordinates whose strain varies along a step: with all of them zero the strain is
+        # constant on every step and one exponential is exact at any angle (Magnus error 0)
+        spread = np.ptp(self._hB[..., :3], axis=1) / np.maximum(h, 1e-300)[:, None, None]
+        self.varying_coordinates = np.any(spread > 1e-12 * (1.0 + np.abs(self._hB[..., :3]).max()), axis=(0, 2))
+        self.varying_coordinates.setflags(write=False)
         self._range_W = np.concatenate([self.phase_weights, self.angle_weights[None]], axis=0).T
         self._range_Ws = np.ascontiguousarray(self._range_W / np.concatenate(
             [np.full(len(self.phase_weights), self.phase_limit), [self.angle_limit]]))
@@ -907,7 +918,9 @@ class StrainModel(DynamicsModel):
 
     def _default_range_ok(self, q) -> bool:
         # one matmul and one max: the weights are scaled by their limits (NaN compares False)
-        return bool(np.max(np.abs(q) @ self._range_Ws, initial=0.0) <= 1.0)
+        if np.max(np.abs(q) @ self._range_Ws, initial=0.0) <= 1.0:
+            return True
+        return bool(np.all(self.state_range_mask(q)))
 
     def _check_range(self, q, where: str) -> None:
         """:class:`NumericalError` for states beyond the Magnus steps' resolution limit (non-finite
@@ -919,11 +932,14 @@ class StrainModel(DynamicsModel):
         """Where the model is validated, ``(...,)`` bool: every Magnus step rotates by at most
         :attr:`phase_limit` (``max |q| . phase_weights``; :data:`STEP_ANGLE_LIMIT` = pi, the
         Magnus series' convergence bound) and ``|alpha| <= angle_limit``. The same for the
-        compiled kernels (``compiled`` changes nothing: SP has one discretisation)."""
+        compiled kernels (``compiled`` changes nothing: SP has one discretisation). States whose
+        :attr:`varying_coordinates` are all zero (constant strain on every step) are exact at any
+        step angle and pass."""
         q = check_state("q", q, self.nq)
         a = np.abs(q) @ self._range_W
-        return (np.all(np.isfinite(q), axis=-1) & np.all(a[..., :-1] <= self.phase_limit, axis=-1)
-                & (a[..., -1] <= self.angle_limit))
+        steps_ok = np.all(a[..., :-1] <= self.phase_limit, axis=-1) | np.all(q[..., self.varying_coordinates] == 0.0,
+                                                                               axis=-1)
+        return np.all(np.isfinite(q), axis=-1) & steps_ok & (a[..., -1] <= self.angle_limit)
 
     def step_angle(self, q) -> np.ndarray:
         """Bound of the largest Magnus step rotation ``max_j |q| . phase_weights[j]`` [rad], ``(...,)``."""
@@ -944,7 +960,8 @@ class StrainModel(DynamicsModel):
         lead = q.shape[:-1]
         n = math.prod(lead)
         if n == 0:
-            return empty_batch(lambda q1, qd1, dm1: run(q1, qd1, dm1, need), lead, self.nq, qd is not None, dm)
+            return empty_batch(lambda q1, qd1, dm1: run(q1, qd1, dm1, need), lead, self.nq,
+                               qd is not None, dm)
         self._check_range(q, where)
         chunk = max(1, CHUNK_STEPS // self._h.size)
         if n <= chunk:
@@ -1007,7 +1024,8 @@ class StrainModel(DynamicsModel):
 
     def gravity_potential(self, q, *, dm: float | None = None) -> np.ndarray:
         """``U_g(q) = -sum m g_vec . p`` [J] (zero at the base), ``(...,)``."""
-        return self._terms(check_state("q", q, self.nq), None, dm, ("U",), f"{self.name}.gravity_potential")[0]
+        q = check_state("q", q, self.nq)
+        return self._terms(q, None, dm, ("U",), f"{self.name}.gravity_potential")[0]
 
     def dynamics_terms(self, q, qd, *, dm: float | None = None):
         q, qd = check_pair(q, qd, self.nq)
@@ -1072,7 +1090,8 @@ class StrainModel(DynamicsModel):
 
     def tip_jacobian(self, q) -> np.ndarray:
         """Tip position Jacobian ``d p(L) / dq`` in the plane ``(x, y)``, ``(..., 2, nq)`` (as CP)."""
-        return self._terms(check_state("q", q, self.nq), None, None, ("Jtip",), f"{self.name}.tip_jacobian")[0]
+        q = check_state("q", q, self.nq)
+        return self._terms(q, None, None, ("Jtip",), f"{self.name}.tip_jacobian")[0]
 
     def orientation(self, q, s) -> np.ndarray:
         """Inertial angle ``alpha(s)`` of the section (planar model; 0 = upright, as CP),
