@@ -61,6 +61,18 @@ def check_finite(name: str, a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _scaled_range_ok(q: np.ndarray, Ws: np.ndarray, wmax: np.ndarray) -> bool:
+    """``max(|q| @ Ws) <= 1`` (False for NaN, True for an empty batch): a model's range test with
+    its weights ``(nq, k)`` scaled by their limits. A single state first tries the looser bound
+    ``|q| . wmax`` with ``wmax = Ws.max(axis=1)`` (one dot product: the hot path of
+    ``forward_dynamics``)."""
+    aq = np.abs(q)
+    if aq.ndim == 1 and np.dot(aq, wmax) <= 1.0:
+        return True
+    a = aq @ Ws
+    return a.size == 0 or bool(a.max() <= 1.0)
+
+
 def empty_batch(fn, lead: tuple, nq: int, with_qd: bool, dm):
     """Results of ``fn(q, qd, dm) -> tuple`` for an empty batch ``lead`` (a zero in it): ``fn`` is
     evaluated at one zero state and its outputs are returned with shape ``lead + trailing``."""
@@ -270,9 +282,12 @@ class DynamicsModel(abc.ABC):
         """
         model = self.regularized
         q, qd = check_pair(q, qd, self.nq)
-        check_finite("q", q)
-        check_finite("qd", qd)
-        check_finite("tau", np.asarray(tau, dtype=float))
+        # one cheap test; the named checks run only when it fails (or a sum overflows)
+        t_ok = math.isfinite(tau) if type(tau) is float else bool(np.all(np.isfinite(tau)))
+        if not (t_ok and math.isfinite(np.vdot(q, q) + np.vdot(qd, qd))):
+            check_finite("q", q)
+            check_finite("qd", qd)
+            check_finite("tau", np.asarray(tau, dtype=float))
         if dm is not None and not (type(dm) is float or type(dm) is int):
             check_finite("dm", np.asarray(dm, dtype=float))
         if engine != "numpy":

@@ -58,7 +58,14 @@ import numpy as np
 from scipy import special
 
 from rsip.errors import NumericalError
-from rsip.models.base import ANGLE_LIMIT, DynamicsModel, check_pair, check_state, empty_batch
+from rsip.models.base import (
+    ANGLE_LIMIT,
+    DynamicsModel,
+    _scaled_range_ok,
+    check_pair,
+    check_state,
+    empty_batch,
+)
 from rsip.params import PAPER, Params, validate_range
 from rsip.quadrature import NodeSet, node_set, panel_phase_limit
 
@@ -157,7 +164,8 @@ class CurvatureModel(DynamicsModel):
         self._range_W = np.concatenate([self.phase_weights, self.angle_weights[None]], axis=0).T
         self._range_Ws = np.ascontiguousarray(self._range_W / np.concatenate(
             [np.full(len(self.phase_weights), self.phase_limit), [self.angle_limit]]))
-        for a in (self.phase_weights, self.angle_weights, self._range_W, self._range_Ws):
+        self._range_wmax = self._range_Ws.max(axis=1)
+        for a in (self.phase_weights, self.angle_weights, self._range_W, self._range_Ws, self._range_wmax):
             a.setflags(write=False)
         self._refined_models: dict[int, CurvatureModel] = {}
 
@@ -238,7 +246,7 @@ class CurvatureModel(DynamicsModel):
 
     def _default_range_ok(self, q) -> bool:
         # one matmul and one max: the weights are scaled by their limits (NaN compares False)
-        return bool(np.max(np.abs(q) @ self._range_Ws, initial=0.0) <= 1.0)
+        return bool(_scaled_range_ok(q, self._range_Ws, self._range_wmax))
 
     def _refined(self, r: int) -> "CurvatureModel":
         """This model on ``r`` sub-panels per panel; lumped masses stay at the original panel ends."""

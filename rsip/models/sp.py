@@ -108,7 +108,14 @@ from numpy.polynomial import legendre
 
 from rsip import lie
 from rsip.errors import NumericalError
-from rsip.models.base import ANGLE_LIMIT, DynamicsModel, check_pair, check_state, empty_batch
+from rsip.models.base import (
+    ANGLE_LIMIT,
+    DynamicsModel,
+    _scaled_range_ok,
+    check_pair,
+    check_state,
+    empty_batch,
+)
 from rsip.params import PAPER, Params, validate_range
 
 __all__ = [
@@ -570,7 +577,8 @@ class StrainModel(DynamicsModel):
         self._range_W = np.concatenate([self.phase_weights, self.angle_weights[None]], axis=0).T
         self._range_Ws = np.ascontiguousarray(self._range_W / np.concatenate(
             [np.full(len(self.phase_weights), self.phase_limit), [self.angle_limit]]))
-        for a in (self.phase_weights, self.angle_weights, self._range_W, self._range_Ws):
+        self._range_wmax = self._range_Ws.max(axis=1)
+        for a in (self.phase_weights, self.angle_weights, self._range_W, self._range_Ws, self._range_wmax):
             a.setflags(write=False)
         self._build_stiffness()
         self._build_masses()
@@ -918,7 +926,7 @@ class StrainModel(DynamicsModel):
 
     def _default_range_ok(self, q) -> bool:
         # one matmul and one max: the weights are scaled by their limits (NaN compares False)
-        if np.max(np.abs(q) @ self._range_Ws, initial=0.0) <= 1.0:
+        if _scaled_range_ok(q, self._range_Ws, self._range_wmax):
             return True
         return bool(np.all(self.state_range_mask(q)))
 
