@@ -6,6 +6,8 @@ import json
 import math
 import sys
 import time
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -14,11 +16,23 @@ from scipy import integrate, optimize
 
 from rsip.errors import NumericalError, SimulationError
 from rsip.io import atomic_path
+from rsip.params import validate_range
 
-__all__ = ["Trajectory", "simulate", "constant_payload"]
+__all__ = ["Trajectory", "simulate", "constant_payload", "RTOL_RANGE", "ATOL_RANGE", "MAX_STEPS"]
 
 _METHODS = ("Radau", "BDF", "LSODA", "RK45", "DOP853")
 _ENGINES = ("auto", "compiled", "scipy")
+
+RTOL_RANGE = (1e-13, 0.1)
+"""Accepted ``rtol``: below ~1e-13 the error test asks for less than the rounding of the
+right-hand side (the step size collapses and a run takes hours); above 0.1 the error
+control no longer means anything (the integrator takes steps of the whole horizon)."""
+ATOL_RANGE = (1e-16, 1.0)
+"""Accepted ``atol`` (the states are O(1) rad and rad/s): below 1e-16 a state at zero asks
+for sub-rounding precision, above 1 the error control accepts any step."""
+MAX_STEPS = 1_000_000
+"""Default cap on the accepted integrator steps of one run (all segments together): a 10 s
+run takes ~10^3 steps at the default tolerances and ~10^5 at ``rtol = 1e-13``."""
 
 
 def constant_payload(dm: float) -> Callable[[float], float]:
@@ -77,10 +91,42 @@ class Trajectory:
 
     @classmethod
     def load(cls, path) -> "Trajectory":
-        with np.load(path, allow_pickle=False) as z:
-            kw = {k: z[k] for k in cls._ARRAYS}
-            events = {k[len("event__"):]: z[k] for k in z.files if k.startswith("event__")}
-            meta = json.loads(str(z["meta_json"]))
+        """Read a file written by :meth:`save`.
+
+        Raises ``FileNotFoundError`` if there is no such file and ``ValueError`` naming the file
+        and the problem if it is not a readable ``.npz`` archive (truncated, empty, CRC error),
+        lacks an array, or holds arrays of inconsistent shape or non-finite values.
+        """
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                names = set(z.files)
+                missing = [k for k in cls._ARRAYS if k not in names]
+                if missing:
+                    raise ValueError(f"trajectory file {path}: missing array(s) {', '.join(missing)} "
+                                     f"(it holds {', '.join(sorted(names)) or 'nothing'})")
+                kw = {k: z[k] for k in cls._ARRAYS}
+                events = {k[len("event__"):]: z[k] for k in z.files if k.startswith("event__")}
+                meta_text = str(z["meta_json"]) if "meta_json" in names else "{}"
+        except FileNotFoundError:
+            raise
+        except ValueError as exc:
+            if str(exc).startswith(f"trajectory file {path}:"):
+                raise
+            raise ValueError(f"trajectory file {path} is not a readable .npz archive: {exc}") from exc
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, KeyError) as exc:
+            raise ValueError(f"trajectory file {path} is not a readable .npz archive "
+                             f"(truncated, empty or corrupt): {type(exc).__name__}: {exc}") from exc
+        try:
+            meta = json.loads(meta_text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"trajectory file {path}: meta_json is not valid JSON ({exc})") from None
+        if not isinstance(meta, dict):
+            raise ValueError(f"trajectory file {path}: meta_json must hold a JSON object, got {type(meta).__name__}")
+        kw = _checked_arrays(path, kw, cls._ARRAYS)
+        for name, times in events.items():
+            if times.ndim != 1 or not np.issubdtype(times.dtype, np.number) or not np.all(np.isfinite(times)):
+                raise ValueError(f"trajectory file {path}: event__{name} must be a finite 1-D array of "
+                                 f"times, got shape {times.shape}, dtype {times.dtype}")
         return cls(**kw, events=events, meta=meta)
 
     def plot(self, *, fig=None):
@@ -108,6 +154,52 @@ class Trajectory:
         ax[1, 1].set(xlabel="t [s]", ylabel="[J]", title="energy balance")
         ax[1, 1].legend(fontsize=8)
         return fig
+
+
+def _checked_arrays(path, kw: dict, names: Sequence[str]) -> dict:
+    """The arrays of a loaded trajectory as float, or ValueError naming the file, the array and
+    the shapes when they do not fit together (``t (nt,)``, ``q, qd (nt, nq)``, ``tau (nt, nu)``,
+    ``tip (nt, 2)``, the rest ``(nt, ...)``), or when a value is not finite."""
+    out = {}
+    for k in names:
+        a = kw[k]
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"trajectory file {path}: array {k} must be real numbers, got dtype {a.dtype}")
+        out[k] = a.astype(float, copy=False)
+    t = out["t"]
+    if t.ndim != 1:
+        raise ValueError(f"trajectory file {path}: t must be 1-D (nt,), got shape {t.shape}")
+    nt = t.shape[0]
+    q = out["q"]
+    if q.ndim != 2 or q.shape[0] != nt or q.shape[1] < 1:
+        raise ValueError(f"trajectory file {path}: q must have shape (nt, nq) with nt = len(t) = {nt}, "
+                         f"got {q.shape}")
+    expect = {"qd": q.shape, "tip": (nt, 2)}
+    for k in ("dm", "kinetic", "potential", "work_in", "dissipated"):
+        expect[k] = (nt,)
+    for k in names:
+        a = out[k]
+        if k in ("t", "q"):
+            continue
+        if k in expect:
+            ok = a.shape == expect[k]
+            want = str(expect[k])
+        elif k == "tau":
+            ok = a.ndim == 2 and a.shape[0] == nt and a.shape[1] >= 1
+            want = f"({nt}, nu)"
+        else:  # arrays a subclass adds: one row per sample
+            ok = a.ndim >= 1 and a.shape[0] == nt
+            want = f"({nt}, ...)"
+        if not ok:
+            raise ValueError(f"trajectory file {path}: array {k} has shape {a.shape}, expected {want} "
+                             f"(t has {nt} samples, q is {q.shape})")
+    for k in names:
+        bad = ~np.isfinite(out[k])
+        if np.any(bad):
+            raise ValueError(f"trajectory file {path}: array {k} holds {int(bad.sum())} non-finite value(s)")
+    if nt > 1 and np.any(np.diff(t) < 0):
+        raise ValueError(f"trajectory file {path}: the times t are not in increasing order")
+    return out
 
 
 def _as_payload(payload) -> Callable[[float], float]:
@@ -139,6 +231,7 @@ def simulate(
     events: Sequence[Callable] = (),
     progress: bool | Callable[[float, float], None] = False,
     engine: str = "auto",
+    max_steps: int = MAX_STEPS,
 ) -> Trajectory:
     """Integrate ``M qdd + C qd + G + K q + D qd = A tau`` from ``x0 = [q0, qd0]``.
 
@@ -152,7 +245,10 @@ def simulate(
       payload: tip payload ``dm`` [kg], a constant or a callable ``dm(t)``; default ``params.dm``.
       dt_out: output sampling interval [s].
       method: scipy integrator; ``"Radau"`` (default) and ``"BDF"`` are stiff-capable.
-      rtol, atol, max_step: integrator tolerances.
+      rtol, atol: relative and absolute error tolerances, scalars: ``rtol`` in
+        :data:`RTOL_RANGE` ``[1e-13, 0.1]``, ``atol`` in :data:`ATOL_RANGE` ``[1e-16, 1]``
+        (``ValueError`` otherwise: tighter asks for less than rounding, looser means nothing).
+      max_step: largest step [s] (> 0, ``inf``: no limit).
       breakpoints: times at which the integrator is restarted (input discontinuities).
       events: callables ``e(t, x)`` (solve_ivp convention: attributes ``terminal``,
         ``direction``, optional ``name``); zero crossings are located on the dense output.
@@ -161,14 +257,21 @@ def simulate(
         ``"compiled"`` (rsip's compiled Radau IIA around the numba kernels, :mod:`rsip.fast`; raises
         ``ValueError`` naming what it does not cover: events, custom controllers/payloads, models
         without a kernel, methods other than Radau), or ``"auto"`` (default: compiled when it
-        covers the run, scipy otherwise). ``traj.meta["engine"]`` says which ran.
+        covers the run, scipy otherwise). ``traj.meta["engine"]`` says which ran. Long compiled
+        runs return to Python every few thousand steps, so Ctrl-C (``KeyboardInterrupt``) works.
+      max_steps: most accepted integrator steps of the whole run (default :data:`MAX_STEPS`,
+        10^6); reaching it raises SimulationError with the partial trajectory.
 
     Returns:
       A :class:`Trajectory` sampled every ``dt_out`` (plus ``t_final``, or the terminal event).
 
     Raises:
-      SimulationError: integrator failure or a non-finite state; ``.trajectory`` holds the part
-        computed before it.
+      SimulationError: integrator failure, a non-finite state, a numerical failure in the
+        model or the controller (``NumericalError``, ``FloatingPointError`` and other
+        ``ArithmeticError``), or ``max_steps`` reached; ``.t``, ``.x`` say where, ``.trajectory``
+        holds the part computed before it.
+      ValueError: bad arguments, or a controller returning an input of the wrong shape (the
+        message names the controller, the time and the shapes).
     """
     nq = model.nq
     x0 = np.asarray(x0, dtype=float).reshape(-1)
@@ -184,8 +287,12 @@ def simulate(
         raise ValueError(f"dt_out must be > 0, got {dt_out}")
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-    if not (rtol > 0 and atol > 0):
-        raise ValueError("rtol and atol must be > 0")
+    rtol = _tolerance("rtol", rtol, RTOL_RANGE)
+    atol = _tolerance("atol", atol, ATOL_RANGE)
+    max_step = validate_range("max_step", max_step, lo=0.0, lo_open=True) if max_step != math.inf else math.inf
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+    max_steps = int(max_steps)
     if engine not in _ENGINES:
         raise ValueError(f"engine must be one of {_ENGINES}, got {engine!r}")
     dm_of_t = _as_payload(payload)  # validates a constant payload for both engines
@@ -201,7 +308,8 @@ def simulate(
         else:
             return simulate_compiled(model, t_final=t_final, x0=x0, controller=controller, payload=payload,
                                      t0=t0, dt_out=dt_out, rtol=rtol, atol=atol, max_step=max_step,
-                                     breakpoints=breakpoints, progress=progress, plan=plan)
+                                     breakpoints=breakpoints, progress=progress, plan=plan,
+                                     max_steps=max_steps)
     if dm_of_t is None:
         dm0 = model.params.dm
         dm_of_t = constant_payload(dm0)
@@ -211,6 +319,8 @@ def simulate(
 
     batched_ctrl = bool(getattr(controller, "batched", False))
     K_mat = dyn.stiffness_matrix()
+    nu = model.nu
+    ctrl_name = _describe(controller)
 
     def control(t, q, qd, dm):
         """Input for one state ``(nq,)`` or a batch ``(k, nq)``."""
@@ -220,9 +330,18 @@ def simulate(
         if q.ndim > 1 and not batched_ctrl:
             return np.array([control(t, q[i], qd[i], dm) for i in range(q.shape[0])])
         tau = controller(t, q, qd, dm=dm) if wants_dm else controller(t, q, qd)
-        tau_a = np.asarray(tau, dtype=float)
+        try:
+            tau_a = np.asarray(tau, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"controller {ctrl_name} returned {tau!r} at t = {t:.6g} s: expected a number "
+                             f"or an array of shape {_tau_shapes(q.shape[:-1], nu)}") from None
+        lead = q.shape[:-1]
+        if tau_a.shape not in _tau_shapes(lead, nu):
+            raise ValueError(f"controller {ctrl_name} returned an input of shape {tau_a.shape} at t = {t:.6g} s "
+                             f"(q of shape {q.shape}); expected shape "
+                             f"{' or '.join(str(x) for x in _tau_shapes(lead, nu))} (nu = {nu})")
         if not np.all(np.isfinite(tau_a)):
-            raise NumericalError(f"controller returned a non-finite input {tau}", where="controller")
+            raise NumericalError(f"controller {ctrl_name} returned a non-finite input {tau}", where="controller")
         return tau_a
 
     def rhs_batch(t, Y):
@@ -278,6 +397,8 @@ def simulate(
 
     stop = False
     t_cur = t0
+    x_cur = x0
+    n_steps = 0
     try:
         for a, b in zip(segments[:-1], segments[1:]):
             solver_cls = getattr(integrate, method)
@@ -285,7 +406,11 @@ def simulate(
             solver = solver_cls(rhs, a, y, b, rtol=rtol, atol=atol, max_step=max_step, **kw)
             ev_prev = [float(e(a, y[: 2 * nq])) for e in events]
             while solver.status == "running":
+                if n_steps >= max_steps:
+                    raise SimulationError(f"maximum number of steps ({max_steps}) reached; loosen rtol/atol "
+                                          "or raise max_steps", t=t_cur, x=np.array(x_cur))
                 msg = solver.step()
+                n_steps += 1
                 if solver.status == "failed":
                     raise SimulationError(str(msg), t=solver.t, x=solver.y[: 2 * nq])
                 if not np.all(np.isfinite(solver.y)):
@@ -315,24 +440,51 @@ def simulate(
                         samples.append((t_end_step, sol(t_end_step)))
                     break
                 t_cur = t_hi
+                x_cur = solver.y[: 2 * nq]
                 report(t_cur)
             y = solver.y
             if stop:
                 break
-    except (SimulationError, NumericalError, np.linalg.LinAlgError) as exc:
-        t_fail = getattr(exc, "t", t_cur)
+    except (SimulationError, NumericalError, np.linalg.LinAlgError, ArithmeticError) as exc:
         partial = _assemble(model, samples, control, dm_of_t, found, ev_names)
         if isinstance(exc, SimulationError):
             exc.trajectory = partial
             raise
-        raise SimulationError(f"{exc}", t=t_fail, x=None, trajectory=partial) from exc
+        # a failure inside the model or the controller (e.g. CollocatedPFL's FloatingPointError):
+        # reported at the last accepted step, which the partial trajectory ends near
+        raise SimulationError(f"{type(exc).__name__}: {exc}", t=t_cur, x=np.array(x_cur),
+                              trajectory=partial) from exc
     while i_out < len(t_out) and not stop:  # the last sample at t_final exactly
         samples.append((t_out[i_out], y))
         i_out += 1
     traj = _assemble(model, samples, control, dm_of_t, found, ev_names)
     object.__setattr__(traj, "meta", {**traj.meta, "wall_s": time.perf_counter() - wall0,
-                                      "method": method, "rtol": rtol, "atol": atol, "engine": "scipy"})
+                                      "method": method, "rtol": rtol, "atol": atol, "engine": "scipy",
+                                      "steps": n_steps})
     return traj
+
+
+def _tolerance(name: str, value, rng: tuple[float, float]) -> float:
+    if isinstance(value, np.ndarray) and value.ndim > 0:
+        raise ValueError(f"{name} must be a scalar (per-state tolerances are not supported), "
+                         f"got an array of shape {value.shape}")
+    try:
+        return validate_range(name, value, lo=rng[0], hi=rng[1])
+    except ValueError as exc:
+        raise ValueError(f"{exc} (tolerances outside this range make the integrator take no meaningful "
+                         "steps or never finish)") from None
+
+
+def _describe(controller) -> str:
+    if controller is None:
+        return "None"
+    name = getattr(controller, "__qualname__", None) or getattr(controller, "__name__", None)
+    return name if name else type(controller).__name__
+
+
+def _tau_shapes(lead: tuple, nu: int) -> tuple[tuple, ...]:
+    """Input shapes accepted from a controller for states of leading shape ``lead``."""
+    return (lead, lead + (1,)) if nu == 1 else (lead + (nu,),)
 
 
 def _assemble(model, samples, control, dm_of_t, found, ev_names) -> Trajectory:

@@ -20,15 +20,23 @@ Kernel interface (one module per model kind: :mod:`rsip.fast.cp`, :mod:`rsip.fas
 
 The uniform tuple type lets one compiled closed-loop right-hand side
 (:mod:`rsip.fast.closed_loop`) dispatch on the model kind without recompiling.
+
+First use. A fresh install (or any edit of these sources) compiles the kernels on the first
+compiled call, which takes about a minute on two cores; the machine code is then cached
+(:func:`cache_dir`). Such a compile announces itself on stderr (:func:`compile_notice`: numba
+reports every real compile, so a warm cache prints nothing); ``python -m rsip.fast.warmup``
+(:mod:`rsip.fast.warmup`) compiles everything ahead of time.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import sys
+import time
 from pathlib import Path
 
-__all__ = ["UnsupportedModel", "available", "cache_dir"]
+__all__ = ["UnsupportedModel", "available", "cache_dir", "compile_notice", "run_noticed", "GROUP_NAMES"]
 
 
 def cache_dir() -> Path:
@@ -86,3 +94,84 @@ def available() -> bool:
     except Exception:  # pragma: no cover - numba is a dependency; this guards broken installs
         return False
     return True
+
+
+GROUP_NAMES = {0: "CP", 1: "SP"}
+"""Kernel groups by model kind (the ``kinds[0]`` of :mod:`rsip.fast.closed_loop`)."""
+
+COMPILE_ESTIMATE_S = {"CP": 75, "SP": 40}
+"""Rough cold-compile wall time of each group's first compiled run on two cores [s]."""
+
+_warm: set = set()  # (group, entry) whose compiled code this process has already run
+_state = {"active": False, "quiet": False}
+
+
+class compile_notice:  # noqa: N801 (a context manager used like a function)
+    """Announce on stderr a compile the user did not ask for, around one compiled entry point.
+
+    ``with compile_notice(kind, "integrate"): ...``: if numba compiles anything inside the block
+    (a cold cache: numba fires its ``numba:compile`` event only when no cached machine code fits),
+    prints ``rsip: compiling the CP kernels (once per install, ~75 s on 2 cores)...`` when the
+    compile starts and ``rsip: ...done in 71 s`` at the end of the block. A warm cache prints
+    nothing; after the first pass a block costs one set lookup. Nested blocks and
+    :mod:`rsip.fast.warmup` (which reports on its own) stay silent.
+    """
+
+    __slots__ = ("key", "listener", "t0")
+
+    def __init__(self, kind, entry: str):
+        self.key = (GROUP_NAMES.get(int(kind), str(kind)), entry)
+        self.listener = None
+        self.t0 = None
+
+    def __enter__(self):
+        if self.key in _warm or _state["active"] or _state["quiet"]:
+            return self
+        try:
+            from numba.core import event
+        except Exception:  # pragma: no cover - numba without the event API: no notice
+            return self
+        notice = self
+        group = self.key[0]
+
+        class _Listener(event.Listener):
+            def on_start(self, ev):
+                if notice.t0 is None:
+                    notice.t0 = time.perf_counter()
+                    est = COMPILE_ESTIMATE_S.get(group)
+                    hint = f", ~{est} s on 2 cores" if est else ""
+                    print(f"rsip: compiling the {group} kernels (once per install{hint}; "
+                          "`python -m rsip.fast.warmup` does it ahead of time)...", file=sys.stderr, flush=True)
+
+            def on_end(self, ev):
+                pass
+
+        self.listener = _Listener()
+        event.install_listener("numba:compile", self.listener)
+        _state["active"] = True
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self.listener is None:
+            if exc_type is None:
+                _warm.add(self.key)
+            return False
+        from numba.core import event
+
+        event.remove_listener("numba:compile", self.listener)
+        self.listener = None
+        _state["active"] = False
+        if self.t0 is not None:
+            status = "done" if exc_type is None else "stopped"
+            print(f"rsip: ...{status} in {time.perf_counter() - self.t0:.0f} s", file=sys.stderr, flush=True)
+        if exc_type is None:
+            _warm.add(self.key)
+        return False
+
+
+def run_noticed(kind, entry: str, fn, *args):
+    """``fn(*args)`` inside :class:`compile_notice` ``(kind, entry)`` (a set lookup once warm)."""
+    if (GROUP_NAMES.get(kind), entry) in _warm:
+        return fn(*args)
+    with compile_notice(kind, entry):
+        return fn(*args)

@@ -313,7 +313,7 @@ def post(t_out, Y, n, ctx, work, tau_out, kin, pot, tip):
         tip[s, 1] = extra[2]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined: its own library would re-optimise both kernels once more
 def _forward_one(kind, data, q, qd, tau, dm, A, K, D, M, c, G, x):
     nq = q.shape[0]
     model_terms(kind, q, qd, dm, data, M, c, G)

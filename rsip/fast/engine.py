@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from rsip.fast import UnsupportedModel, closed_loop, radau
+from rsip.fast import UnsupportedModel, closed_loop, compile_notice, radau, run_noticed
 
 __all__ = ["model_kernel", "compiled_plan", "simulate_compiled", "forward_dynamics"]
 
@@ -152,8 +152,14 @@ def _ctx(plan: dict) -> tuple:
             log_stats, np.zeros((3, _MAX_LOGGED_TIMES)), np.zeros(3, dtype=np.int64))
 
 
+PAUSE_STEPS = 2000
+"""Accepted steps per call into the compiled integrator (~0.05-0.3 s): between calls Python runs
+its signal handlers (Ctrl-C) and counts the steps against ``max_steps``; the integrator resumes
+exactly (see :func:`rsip.fast.radau.integrate_segment`), so this does not change the results."""
+
+
 def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rtol, atol, max_step,
-                      breakpoints, progress, plan: dict | None = None):
+                      breakpoints, progress, plan: dict | None = None, max_steps: int = 10**6):
     """The compiled counterpart of :func:`rsip.simulate` (same arguments, already validated)."""
     from rsip.errors import SimulationError
     from rsip.simulate import Trajectory
@@ -180,28 +186,43 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     stops = [t0] + bps + [t_final]
     chunk = (t_final - t0) / 10.0 if progress else math.inf
     status = 0
-    for a, b in zip(stops[:-1], stops[1:]):
-        h = -1.0
-        ta = a
-        while ta < b and status == 0:
-            tb = min(b, ta + chunk)
-            if b - tb < 1e-9 * max(1.0, abs(b)):
-                tb = b
-            status, i_out, h = radau.integrate_segment(ta, tb, y, h, rtol, atol, ms, 2 * nq, ctx, work,
-                                                       radau.TABLEAU, t_out, Y, i_out, stats, 10**9)
-            ta = tb
-            if status == 0 and progress:
-                if callable(progress):
-                    progress(ta, t_final)
-                else:
-                    print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall {time.perf_counter() - wall0:6.1f} s",
-                          file=sys.stderr, flush=True)
-        if status != 0:
-            break
+    carry = np.zeros(radau.carry_size(ny))
+    capped = False
+    with compile_notice(plan["kinds"][0], "integrate"):
+        for a, b in zip(stops[:-1], stops[1:]):
+            h = -1.0
+            ta = a
+            while ta < b and status == 0:
+                tb = min(b, ta + chunk)
+                if b - tb < 1e-9 * max(1.0, abs(b)):
+                    tb = b
+                carry[0] = 0.0
+                t_start = ta
+                while True:
+                    budget = min(PAUSE_STEPS, max_steps - int(stats[0]))
+                    status, i_out, h = radau.integrate_segment(t_start, tb, y, h, rtol, atol, ms, 2 * nq, ctx,
+                                                               work, radau.TABLEAU, t_out, Y, i_out, stats,
+                                                               budget, carry)
+                    if status != 4:
+                        break
+                    if int(stats[0]) >= max_steps:
+                        capped = True
+                        break
+                    t_start = float(stats[5])  # paused: Python handles signals here, then resume
+                ta = tb
+                if status == 0 and progress:
+                    if callable(progress):
+                        progress(ta, t_final)
+                    else:
+                        print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall {time.perf_counter() - wall0:6.1f} s",
+                              file=sys.stderr, flush=True)
+            if status != 0:
+                break
     while status == 0 and i_out < len(t_out):  # t_final itself
         Y[i_out] = y
         i_out += 1
-    traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out], Trajectory)
+    with compile_notice(plan["kinds"][0], "post"):
+        traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out], Trajectory)
     _merge_log(controller, ctx)
     meta = {**traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau", "rtol": rtol, "atol": atol,
             "engine": "compiled", "steps": int(stats[0]), "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
@@ -209,6 +230,8 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     object.__setattr__(traj, "meta", meta)
     if status != 0:
         text = radau.STATUS_TEXT.get(status, f"status {status}")
+        if capped:
+            text = f"maximum number of steps ({max_steps}) reached; loosen rtol/atol or raise max_steps"
         raise SimulationError(f"compiled Radau ({getattr(model, 'name', 'model')}): {text}",
                               t=float(stats[5]), x=y[: 2 * nq].copy(), trajectory=traj)
     return traj
@@ -286,7 +309,14 @@ def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
                 raise ValueError(f"tau must have {nu} entries for one state, got shape {np.shape(tau)}")
         dmv = dyn.params.dm if dm is None else dyn._dm(dm)
         out = np.empty(nq)
-        if closed_loop.forward_single(kind, data, q, qd, tv, float(dmv), A, K, D, out) != 0:
+        # one specialisation: C-contiguous writable float64 (a column view or a read-only array
+        # would make numba compile the kernel again for its own array type)
+        if not (q.flags.c_contiguous and q.flags.writeable):
+            q = np.array(q, dtype=float)
+        if not (qd.flags.c_contiguous and qd.flags.writeable):
+            qd = np.array(qd, dtype=float)
+        if run_noticed(kind, "single", closed_loop.forward_single, kind, data, q, qd, tv, float(dmv), A, K, D,
+                       out) != 0:
             raise _singular(dyn, f"q = {q}")
         return out
     lead = np.broadcast_shapes(q.shape[:-1], qd.shape[:-1])
@@ -309,11 +339,13 @@ def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
     if kind == 0 and data[0][5] == 0.0 and n >= 64:  # CP, lumped masses: batch-major blocks
         from rsip.fast import cp
 
-        fn = cp.forward_batch_blocks if n >= _PARALLEL_BLOCKS_MIN else cp.forward_batch_blocks_serial
-        bad = fn(data, Qb, QDb, T, DM, A, K, D, out)
+        par = n >= _PARALLEL_BLOCKS_MIN
+        fn = cp.forward_batch_blocks if par else cp.forward_batch_blocks_serial
+        bad = run_noticed(kind, "blocks_parallel" if par else "blocks", fn, data, Qb, QDb, T, DM, A, K, D, out)
     else:
-        fn = closed_loop.forward_batch_parallel if n >= _PARALLEL_MIN else closed_loop.forward_batch
-        bad = fn(kind, data, Qb, QDb, T, DM, A, K, D, out)
+        par = n >= _PARALLEL_MIN
+        fn = closed_loop.forward_batch_parallel if par else closed_loop.forward_batch
+        bad = run_noticed(kind, "batch_parallel" if par else "batch", fn, kind, data, Qb, QDb, T, DM, A, K, D, out)
     if bad >= 0:
         raise _singular(dyn, f"state {bad} of the batch: q = {Qb[bad]}")
     return out.reshape(lead + (nq,))

@@ -10,7 +10,10 @@ The right-hand side is :func:`rsip.fast.closed_loop.rhs` (plant + controller + r
 Jacobian is taken by forward differences inside the compiled code (``n`` extra evaluations).
 
 Everything here works on one state vector ``y (ny,)``; the caller (:mod:`rsip.fast.engine`)
-splits the horizon at breakpoints and output chunks.
+splits the horizon at breakpoints and output chunks, and has :func:`integrate_segment` return
+every ``max_steps`` accepted steps (status 4) with its whole state in ``carry``: the next call
+resumes exactly where it stopped (same steps, same results), and in between Python can deliver
+signals (Ctrl-C) and count the steps against the run's cap.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from numba import njit
 
 from rsip.fast.closed_loop import rhs
 
-__all__ = ["TABLEAU", "integrate_segment", "STATUS_TEXT"]
+__all__ = ["TABLEAU", "integrate_segment", "STATUS_TEXT", "carry_size"]
 
 _S6 = math.sqrt(6.0)
 _A = np.array([
@@ -64,6 +67,14 @@ STATUS_TEXT = {
     3: "mass matrix not positive definite or numerically singular",
     4: "maximum number of steps reached",
 }
+
+_CARRY_HEAD = 8  # [valid, current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done, t]
+
+
+def carry_size(ny: int) -> int:
+    """Length of the ``carry`` array of :func:`integrate_segment` for ``ny`` states."""
+    return _CARRY_HEAD + ny * ny + 5 * ny
+
 
 _NEWTON_MAXITER = 6
 _MIN_FACTOR = 0.2
@@ -131,7 +142,7 @@ def _norm(x, scale):
     return math.sqrt(s / x.shape[0])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _jacobian(t, y, f0, ctx, work, J, n_x):
     """Forward-difference Jacobian of the closed loop; columns beyond ``n_x`` (the work
     integrals, which feed nothing back) are zero. Returns the rhs status."""
@@ -153,7 +164,7 @@ def _jacobian(t, y, f0, ctx, work, J, n_x):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _counted_jacobian(t, y, f0, ctx, work, J, n_x, stats):
     stats[3] += 1
     stats[2] += n_x
@@ -169,12 +180,44 @@ def _dense(tau, c1, c2, Z, i):
     return l1 * Z[0, i] + l2 * Z[1, i] + l3 * Z[2, i]
 
 
+@njit(cache=True, inline="always")
+def _save_carry(carry, t, current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done,
+                J, Zprev, f0, scale):
+    ny = f0.shape[0]
+    carry[0] = 1.0
+    carry[1] = 1.0 if current_jac else 0.0
+    carry[2] = 1.0 if have_prev else 0.0
+    carry[3] = h_prev
+    carry[4] = 1.0 if rejected_last else 0.0
+    carry[5] = last_fail
+    carry[6] = 1.0 if steps_done else 0.0
+    carry[7] = t
+    o = _CARRY_HEAD
+    for i in range(ny):
+        for j in range(ny):
+            carry[o + i * ny + j] = J[i, j]
+    o += ny * ny
+    for k in range(3):
+        for i in range(ny):
+            carry[o + k * ny + i] = Zprev[k, i]
+    o += 3 * ny
+    for i in range(ny):
+        carry[o + i] = f0[i]
+        carry[o + ny + i] = scale[i]
+
+
 @njit(cache=True)
 def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
-                      t_out, Y_out, i_out, stats, max_steps):
+                      t_out, Y_out, i_out, stats, max_steps, carry):
     """Integrate ``y`` (in place) from ``t0`` to ``t1``; write dense output at ``t_out[i_out:]``
     ``<= t1`` into ``Y_out``. ``h``: proposed first step (<= 0: choose). ``stats`` (float64):
     ``[steps, rejected, fev, jev, lu, t_reached]`` accumulated.
+
+    ``carry`` (``(carry_size(ny),)`` float64): after ``max_steps`` accepted steps this call
+    returns status 4 with the integrator's state (Jacobian, last collocation polynomial, error
+    scale, flags) saved there; called again with ``t0 = stats[5]``, the returned ``h`` and the
+    same ``carry``, it goes on as if it had not stopped. ``carry[0] = 0`` starts afresh (and
+    any other return leaves it so).
 
     Returns ``(status, i_out, h_next)``; on failure ``y`` holds the last accepted state and
     ``stats[5]`` its time.
@@ -194,20 +237,51 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
     newton_tol = max(10.0 * eps / rtol, min(0.03, math.sqrt(rtol)))
 
     f0 = np.empty(ny)
-    st = rhs(t0, y, f0, ctx, work)
-    stats[2] += 1
-    if st != 0:
-        stats[5] = t0
-        return st, i_out, h
     J = np.empty((ny, ny))
-    st = _counted_jacobian(t0, y, f0, ctx, work, J, n_x, stats)
-    if st != 0:
-        stats[5] = t0
-        return st, i_out, h
-    current_jac = True
     scale = np.empty(ny)
-    for i in range(ny):
-        scale[i] = atol + abs(y[i]) * rtol
+    Z = np.zeros((3, ny))
+    W = np.zeros((3, ny))
+    F = np.zeros((3, ny))
+    Zprev = np.zeros((3, ny))
+    have_prev = False
+    h_prev = 1.0
+    last_fail = 0
+    rejected_last = False
+    steps_done = False
+    resume = carry[0] == 1.0 and carry[7] == t0 and h > 0.0
+    carry[0] = 0.0
+    if resume:
+        current_jac = carry[1] == 1.0
+        have_prev = carry[2] == 1.0
+        h_prev = carry[3]
+        rejected_last = carry[4] == 1.0
+        last_fail = int(carry[5])
+        steps_done = carry[6] == 1.0
+        o = _CARRY_HEAD
+        for i in range(ny):
+            for j in range(ny):
+                J[i, j] = carry[o + i * ny + j]
+        o += ny * ny
+        for k in range(3):
+            for i in range(ny):
+                Zprev[k, i] = carry[o + k * ny + i]
+        o += 3 * ny
+        for i in range(ny):
+            f0[i] = carry[o + i]
+            scale[i] = carry[o + ny + i]
+    else:
+        st = rhs(t0, y, f0, ctx, work)
+        stats[2] += 1
+        if st != 0:
+            stats[5] = t0
+            return st, i_out, h
+        st = _counted_jacobian(t0, y, f0, ctx, work, J, n_x, stats)
+        if st != 0:
+            stats[5] = t0
+            return st, i_out, h
+        current_jac = True
+        for i in range(ny):
+            scale[i] = atol + abs(y[i]) * rtol
     span = t1 - t0
     if h <= 0.0:
         # Hairer's starting step from the local scale of y and f
@@ -230,12 +304,6 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             h = min(100.0 * h0, h1)
     h = min(h, max_step, span)
 
-    Z = np.zeros((3, ny))
-    W = np.zeros((3, ny))
-    F = np.zeros((3, ny))
-    Zprev = np.zeros((3, ny))
-    have_prev = False
-    h_prev = 1.0
     LUr = np.empty((ny, ny))
     LUc = np.empty((ny, ny), dtype=np.complex128)
     piv_r = np.empty(ny, dtype=np.int64)
@@ -250,11 +318,11 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
     t = t0
     min_step_abs = 10.0 * eps * max(abs(t0), abs(t1), 1.0)
     n_steps = 0
-    last_fail = 0
-    rejected_last = False
     while t < t1:
         if n_steps >= max_steps:
             stats[5] = t
+            _save_carry(carry, t, current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done,
+                        J, Zprev, f0, scale)
             return 4, i_out, h
         if h < min_step_abs:
             stats[5] = t
@@ -364,7 +432,7 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             err[i] = f0[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
         _lu_solve(LUr, piv_r, err)
         en = _norm(err, scale)
-        if en > 1.0 and (n_steps == 0 or rejected_last):
+        if en > 1.0 and (not steps_done or rejected_last):
             for i in range(ny):
                 ys[i] = y[i] + err[i]
             st = rhs(t, ys, fs, ctx, work)
@@ -402,6 +470,7 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             y[i] = ynew[i]
         t = t_new
         n_steps += 1
+        steps_done = True
         stats[0] += 1
         for k in range(3):
             for i in range(ny):
