@@ -147,7 +147,7 @@ class compile_notice:  # noqa: N801 (a context manager used like a function)
                 pass
 
         self.listener = _Listener()
-        event.install_listener("numba:compile", self.listener)
+        event.register("numba:compile", self.listener)
         _state["active"] = True
         return self
 
@@ -158,7 +158,7 @@ class compile_notice:  # noqa: N801 (a context manager used like a function)
             return False
         from numba.core import event
 
-        event.remove_listener("numba:compile", self.listener)
+        event.unregister("numba:compile", self.listener)
         self.listener = None
         _state["active"] = False
         if self.t0 is not None:

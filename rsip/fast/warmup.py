@@ -78,30 +78,32 @@ def _integrate(group: str) -> None:
 
 
 def _kernel(group: str) -> None:
-    """The model kernel itself (the callee every closed-loop entry point links)."""
+    """The model kernel itself (the callee every closed-loop entry point links); ``"CP-parallel"``:
+    the blocked CP batch kernel on all cores (run beside the SP kernel to balance the processes)."""
     import numpy as np
 
     from rsip.fast import cp, engine, sp
 
-    dyn = _models(group)[0].regularized
+    dyn = _models(group[:2])[0].regularized
     _, data = engine._cached_kernel(dyn)
     nq = dyn.nq
     q, qd = np.full(nq, 0.1), np.zeros(nq)
     M, c, G = np.empty((nq, nq)), np.empty(nq), np.empty(nq)
+    if group == "SP":
+        sp.terms(q, qd, 0.0, data, M, c, G)
+        sp.gravity_potential(q, 0.0, data)
+        return
     if group == "CP":
         cp.terms(q, qd, 0.0, data, M, c, G)
         cp.terms_extra(q, qd, 0.0, data, M, c, G, np.empty(3))
         cp.gravity_potential(q, 0.0, data)
-        n = 100
-        Q = np.full((n, nq), 0.1)
-        out, T, DM = np.empty((n, nq)), np.zeros((n, 1)), np.zeros(n)
-        A, K, D = (np.ascontiguousarray(a, dtype=float)
-                   for a in (dyn.input_matrix(), dyn.stiffness_matrix(), dyn.damping_matrix()))
-        cp.forward_batch_blocks_serial(data, Q, Q * 0.0, T, DM, A, K, D, out)
-        cp.forward_batch_blocks(data, Q, Q * 0.0, T, DM, A, K, D, out)
-    else:
-        sp.terms(q, qd, 0.0, data, M, c, G)
-        sp.gravity_potential(q, 0.0, data)
+    n = 100
+    Q = np.full((n, nq), 0.1)
+    out, T, DM = np.empty((n, nq)), np.zeros((n, 1)), np.zeros(n)
+    A, K, D = (np.ascontiguousarray(a, dtype=float)
+               for a in (dyn.input_matrix(), dyn.stiffness_matrix(), dyn.damping_matrix()))
+    fn = cp.forward_batch_blocks if group == "CP-parallel" else cp.forward_batch_blocks_serial
+    fn(data, Q, Q * 0.0, T, DM, A, K, D, out)
 
 
 _TASKS = {"kernel": _kernel, "forward": _forward, "integrate": _integrate}
@@ -156,7 +158,7 @@ def warmup(groups=GROUPS, *, parallel: bool = True, progress: bool = True) -> di
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        plan = [("kernels", [[("kernel", "CP")], [("kernel", "SP")]]),
+        plan = [("kernels", [[("kernel", "CP")], [("kernel", "SP"), ("kernel", "CP-parallel")]]),
                 ("integrator | forward dynamics", [[("integrate", "CP")], [("forward", "SP"), ("forward", "CP")]])]
         shares = {"CP": 0.0, "SP": 0.0}
         with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
@@ -173,7 +175,8 @@ def warmup(groups=GROUPS, *, parallel: bool = True, progress: bool = True) -> di
         out.update(shares)
     else:
         for g in groups:
-            w = _run_tasks([("kernel", g), ("forward", g), ("integrate", g)])
+            tasks = [("kernel", g)] + ([("kernel", "CP-parallel")] if g == "CP" else [])
+            w = _run_tasks(tasks + [("forward", g), ("integrate", g)])
             out[g] = w
             say(f"{g}: {w:.0f} s")
     out["total"] = time.perf_counter() - t_all
