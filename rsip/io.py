@@ -2,7 +2,8 @@
 
 The writers: :func:`atomic_path` (any writer, through a temporary path), :func:`atomic_write_bytes`,
 :func:`atomic_write_text`, :func:`atomic_write_json` (with :func:`json_default` for numpy values)
-and :func:`atomic_write_csv` (cells by :func:`format_cell`: floats with ``repr``, a round trip).
+and :func:`atomic_write_csv` (cells by :func:`format_cell`: floats with ``repr``, a round trip);
+:func:`save_npz` / :func:`load_npz`: arrays with a JSON ``meta`` (the result objects' files).
 ``fsync=True`` makes the file durable (flushed to the disk) before it is put in place.
 
 Also what a writer needs to leave nothing behind when it fails or is interrupted: the record of
@@ -41,9 +42,11 @@ __all__ = [
     "interrupt_in_chain",
     "interrupts_ignored",
     "json_default",
+    "load_npz",
     "recording_writes",
     "remove_files",
     "remove_stale_temp_files",
+    "save_npz",
     "sigterm_as_interrupt",
 ]
 
@@ -159,6 +162,25 @@ def atomic_write_csv(path: str | os.PathLike, header: Sequence[str], rows: Itera
     for row in rows:
         wr.writerow([format_cell(x) for x in row])
     return atomic_write_text(path, buf.getvalue(), fsync=fsync)
+
+
+def save_npz(path: str | os.PathLike, arrays: dict[str, Any], meta: dict[str, Any]) -> Path:
+    """Write ``arrays`` and ``meta`` (JSON in the entry ``meta_json``, numpy values by
+    :func:`json_default`) to the compressed ``.npz`` ``path`` atomically (:func:`atomic_path`)."""
+    out = {k: np.asarray(v) for k, v in arrays.items()}
+    out["meta_json"] = np.array(json.dumps(meta, default=json_default))
+    with atomic_path(path, suffix=".npz") as tmp:  # the .npz suffix: numpy would append one
+        np.savez_compressed(tmp, **out)
+    return Path(path)
+
+
+def load_npz(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """``(arrays, meta)`` of a file written by :func:`save_npz` (``meta`` is ``{}`` without a
+    ``meta_json`` entry). No pickles are loaded."""
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "meta_json"}
+        meta = json.loads(str(z["meta_json"])) if "meta_json" in z.files else {}
+    return arrays, meta
 
 
 def remove_stale_temp_files(folder: str | os.PathLike) -> list[Path]:

@@ -40,7 +40,9 @@ from typing import Any
 
 import numpy as np
 
-from rsip.analysis.stability import check_model, check_payload, load_npz, new_figure, save_csv, save_npz
+from rsip._check import check_model, check_payload
+from rsip.analysis.stability import new_figure
+from rsip.io import atomic_write_csv, load_npz, save_npz
 
 __all__ = [
     "ConditionGrid",
@@ -122,7 +124,7 @@ class ConditionGrid:
         """Long format: one row per node, one column per label (``log10 cond``)."""
         T0, T1 = np.meshgrid(self.theta0, self.theta1, indexing="ij")
         cols = [np.log10(self.cond[i]).reshape(-1) for i in range(len(self.labels))]
-        save_csv(path, ["theta0", "theta1", *[f"log10_cond[{lab}]" for lab in self.labels]],
+        atomic_write_csv(path, ["theta0", "theta1", *[f"log10_cond[{lab}]" for lab in self.labels]],
                  zip(T0.reshape(-1), T1.reshape(-1), *cols))
 
     def plot(self, *, fig=None):
@@ -288,7 +290,7 @@ class CostTable:
         for i, lab in enumerate(self.labels):
             for j, t in enumerate(self.terms):
                 rows.append([lab, t, self.seconds[i, j] * 1e6, self.ratio[i, j], self.spread[i, j]])
-        save_csv(path, ["model", "term", "us_per_eval", "ratio_to_first", "spread"], rows)
+        atomic_write_csv(path, ["model", "term", "us_per_eval", "ratio_to_first", "spread"], rows)
 
     def plot(self, *, fig=None):
         if fig is None:

@@ -50,17 +50,12 @@ from typing import Any
 import numpy as np
 from scipy import linalg, optimize
 
-from rsip.analysis.stability import (
-    check_model,
-    check_payload,
-    check_real,
-    load_npz,
-    new_figure,
-    potential_hessian,
-    save_csv,
-    save_npz,
-)
+from rsip._check import check_model, check_payload, check_real
+from rsip.analysis.continuation import correct
+from rsip.analysis.problems import make_problem, potential_hessian
+from rsip.analysis.stability import new_figure
 from rsip.errors import NumericalError
+from rsip.io import atomic_write_csv, load_npz, save_npz
 
 __all__ = [
     "Controllability",
@@ -369,7 +364,7 @@ class ControllabilityScan:
 
     def to_csv(self, path) -> None:
         nq = self.q.shape[1]
-        save_csv(path, ["branch", "s", *[f"q{i}" for i in range(nq)], "tau", "margin", "margin_pbh",
+        atomic_write_csv(path, ["branch", "s", *[f"q{i}" for i in range(nq)], "tau", "margin", "margin_pbh",
                         "mass_regularized", "stable"],
                  [[int(self.branch[j]), self.s[j], *self.q[j], self.tau[j], self.margin[j], self.margin_pbh[j],
                    bool(self.mass_regularized[j]), bool(self.stable[j])] for j in range(len(self.s))])
@@ -408,10 +403,8 @@ def controllability_scan(model, emap, *, tol: float = TOL, refine: bool = True) 
     at isolated points of a one-parameter branch. Trace the map with a small ``h_max`` (e.g.
     0.05) so that neighbouring minima are resolved. The paper's claim "controllable at every
     equilibrium" holds on the scanned set iff :attr:`ControllabilityScan.controllable_everywhere`."""
-    from rsip.analysis.equilibria import _correct, _Problem
-
     tol = check_real("tol", tol)
-    prob = _Problem(model, emap.problem, emap.dm)
+    prob = make_problem(model, emap.problem, emap.dm)
     rows = {k: [] for k in ("branch", "s", "q", "tau", "margin", "margin_pbh", "reg", "stable")}
     minima = []
 
@@ -442,7 +435,7 @@ def controllability_scan(model, emap, *, tol: float = TOL, refine: bool = True) 
             s_hi = float(ta @ (Y[j + 1] - ya))
 
             def f(sig, ya=ya, ta=ta):
-                res = _correct(prob, ya + sig * ta, ta, ta @ ya + sig, maxit=20)
+                res = correct(prob, ya + sig * ta, ta, ta @ ya + sig, maxit=20)
                 if res is None:
                     return math.inf
                 y = res[0]
@@ -450,7 +443,7 @@ def controllability_scan(model, emap, *, tol: float = TOL, refine: bool = True) 
 
             r = optimize.minimize_scalar(f, bounds=(0.0, max(s_hi, 1e-12)), method="bounded",
                                          options={"xatol": 1e-12})
-            res = _correct(prob, ya + r.x * ta, ta, ta @ ya + r.x, maxit=20)
+            res = correct(prob, ya + r.x * ta, ta, ta @ ya + r.x, maxit=20)
             if res is None:
                 continue
             y = res[0]
