@@ -228,6 +228,23 @@ def test_critical_angle(cp, zd):
     assert len(zero_dynamics_equilibria(cp, th + 1e-6)) == 1
 
 
+def test_folds_of_a_one_coefficient_rod_are_found():
+    """Params(n=1) (constant curvature) has a single passive coordinate, so dF/dx is 1 x 1: the
+    extended-system check once compared its smallest singular value with its largest (the same
+    number) and dropped every fold, and critical_angle reported no snap. The fold must agree with
+    the continuation's own location and with an independent multistart count (3 -> 1)."""
+    m = CurvatureModel(Params(n=1))
+    emap = trace_zero_dynamics(m)
+    assert len(emap.folds) == 2
+    for f in emap.folds:
+        assert abs(f.value - f.value_continuation) < FOLD_AGREE
+        assert abs(f.eigenvalues).min() < 1e-9 and abs(f.index_before - f.index_after) == 1
+    th = critical_angle(m)
+    assert abs(th + min(f.value for f in emap.folds)) < 1e-12  # Z2 symmetry
+    assert len(multistart_equilibria(m, th - 0.01)) == 3
+    assert len(multistart_equilibria(m, th + 0.01)) == 1
+
+
 def test_critical_angle_map_continuation_equals_tracing(cp):
     dms = [0.0, 0.1, 0.2, 0.3]
     a = critical_angle_map(cp, dms)

@@ -448,7 +448,7 @@ def fold_newton(problem: ContinuationProblem, y0: np.ndarray, *, maxit: int = 40
 
     Raises :class:`~rsip.errors.NumericalError` (``where='solve_fold'``) if the system is singular,
     Newton diverges, or the result is not a fold (``|F| > 1e-9 residual_scale`` or the smallest
-    singular value of ``dF/dx`` above ``1e-8`` times the largest).
+    singular value of ``dF/dx`` above ``1e-8 |dF/dy|``).
     """
     n = problem.n
     y = np.array(y0, dtype=float)
@@ -473,7 +473,9 @@ def fold_newton(problem: ContinuationProblem, y0: np.ndarray, *, maxit: int = 40
             raise NumericalError("extended-system Newton diverged", where="solve_fold")
     F, J, aux = problem.eval(y)
     sv = np.linalg.svd(J[:, :n], compute_uv=False)
-    if np.linalg.norm(F) > 1e-9 * problem.residual_scale or sv[-1] > 1e-8 * sv[0]:
+    # singular relative to the whole Jacobian: for n = 1 the block's own largest singular value is
+    # its smallest, and dF/dlam != 0 at a fold (transversality) keeps the scale away from zero
+    if np.linalg.norm(F) > 1e-9 * problem.residual_scale or sv[-1] > 1e-8 * np.linalg.norm(J):
         raise NumericalError("extended-system Newton did not converge", where="solve_fold")
     return FoldSolution(y, float(np.linalg.norm(F)), float(np.linalg.det(J[:, :n])), J, aux)
 

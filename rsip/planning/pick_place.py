@@ -30,13 +30,15 @@ obeys ``m x'' + c x' + a (theta_rd - theta_fold) + b x^2 = 0`` (``m = v^T M22 v`
 ``x`` escapes; for the overdamped limit it is ``2.338 (|a b| rate / c^2)^(-1/3)``.
 
 Equilibria come from :mod:`rsip.analysis` (``zero_dynamics_equilibria``, ``critical_angle``,
-the folds of ``trace_zero_dynamics``); along a branch they are followed here by Newton
-continuation on ``G_2 + (K q)_2 = 0``.
+the folds of ``trace_zero_dynamics``); along a branch they are followed by the natural-parameter
+continuation of :mod:`rsip.analysis.continuation` (:func:`~rsip.analysis.continuation.follow`,
+Newton with a unit trust region) on the zero-dynamics problem
+(:class:`~rsip.analysis.problems.ZeroDynamicsProblem`: ``G_2 + (K q)_2 = 0``, Jacobian from the
+Hessian of eq. 32).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -45,6 +47,9 @@ from typing import Any
 import numpy as np
 from scipy import integrate, optimize, special
 
+from rsip._check import check_payload
+from rsip.analysis.continuation import follow, newton_fixed
+from rsip.analysis.problems import ZeroDynamicsProblem, potential_hessian
 from rsip.params import validate_payload, validate_range
 from rsip.planning.snap import SnapEvent, detect_snaps
 from rsip.references import RampReference
@@ -82,35 +87,44 @@ class SigmoidPayload:
 
 
 # --- equilibria of the zero dynamics --------------------------------------------------------
-def _residual(model, q, dm):
-    """Static residual of the zero dynamics ``G_2 + (K q)_2`` ``(nq - 1,)``."""
-    return (model.gravity(q, dm=dm) + model.stiffness_matrix() @ q)[1:]
+def _problem(model, dm) -> ZeroDynamicsProblem:
+    """The zero dynamics (eq. 46 at rest) at payload ``dm``: Newton from a known equilibrium needs
+    no seed search, so the analysis' load limit does not apply (any ``dm`` in ``[0, DM_MAX]``)."""
+    return ZeroDynamicsProblem(model, dm, load_check=False)
 
 
-def _newton(model, q, dm, *, tol: float = 1e-11, maxit: int = 30):
+def _solve(prob: ZeroDynamicsProblem, q, *, tol: float | None = None, maxit: int = 30):
+    """Equilibrium of ``prob`` with ``theta_r = q[0]`` fixed, from the guess ``q`` ``(nq,)``
+    (:func:`~rsip.analysis.continuation.newton_fixed` with a unit trust region: a continuation
+    step never needs more); None if not converged."""
+    q = np.asarray(q, dtype=float)
+    kw = {} if tol is None else {"tol": tol}
+    Y, conv, _ = newton_fixed(prob, prob.y_of(q, q[0])[None], maxit=maxit, max_step=1.0, **kw)
+    return prob.q_of(Y[0]) if conv[0] else None
+
+
+def _newton(model, q, dm, *, tol: float | None = None, maxit: int = 30):
     """Equilibrium of eq. (46) with ``theta_r = q[0]`` fixed, from the guess ``q``; None if not
-    converged."""
-    q = np.array(q, dtype=float)
-    for _ in range(maxit):
-        r = _residual(model, q, dm)
-        if not np.all(np.isfinite(r)):
-            return None
-        if np.linalg.norm(r) < tol:
-            return q
-        H = model.potential_hessian(q, dm=dm)[1:, 1:]
-        try:
-            dx = np.linalg.solve(H, -r)
-        except np.linalg.LinAlgError:
-            return None
-        n = np.linalg.norm(dx)
-        if n > 1.0:  # trust region: a continuation step never needs more
-            dx *= 1.0 / n
-        q[1:] += dx
-    return q if np.linalg.norm(_residual(model, q, dm)) < 1e3 * tol else None
+    converged (:func:`_solve`; ``tol``: its step tolerance, default the continuation's)."""
+    return _solve(_problem(model, dm), q, tol=tol, maxit=maxit)
 
 
-def _min_eig(model, q, dm) -> float:
-    return float(np.linalg.eigvalsh(model.potential_hessian(q, dm=dm)[1:, 1:])[0])
+def _stable(prob: ZeroDynamicsProblem, y) -> bool:
+    """Whether the equilibrium ``y = (q_sip, theta_rd)`` is a strict minimum (``H_22 > 0``, eq. 32)."""
+    return bool(np.linalg.eigvalsh(prob.block(prob.eval(y)[2]))[0] > 0.0)
+
+
+def _load(model, q, dm: float, *, require_stable: bool):
+    """The equilibrium at ``theta_r = q[0]`` followed as the payload grows from 0 to ``dm`` in five
+    equal steps (Newton from the previous one): ``(q, None)``, or ``(None, payload)`` with the
+    payload where it was lost (Newton failed, or the equilibrium is not stable when
+    ``require_stable``)."""
+    for dmi in np.linspace(0.0, dm, 6)[1:]:
+        prob = _problem(model, dmi)
+        q = _solve(prob, q)
+        if q is None or (require_stable and not _stable(prob, prob.y_of(q, q[0]))):
+            return None, float(dmi)
+    return q, None
 
 
 def _eq_q(eq, nq: int) -> np.ndarray:
@@ -120,7 +134,7 @@ def _eq_q(eq, nq: int) -> np.ndarray:
 
 def stable_equilibria(model, theta_rd: float, *, dm: float = 0.0) -> list[np.ndarray]:
     """Stable zero-dynamics equilibria at ``theta_rd`` (``rsip.analysis``), full ``q`` each."""
-    dm = validate_payload(dm)
+    dm = check_payload(model, dm)
     from rsip.analysis import zero_dynamics_equilibria
 
     out = []
@@ -140,7 +154,7 @@ def equilibrium_state(model, theta_rd: float, *, dm: float = 0.0, branch: int | 
     ``branch``: ``+1`` / ``-1`` picks the equilibrium with ``sign(theta_0)`` (the snap detector's
     branch label, :mod:`rsip.planning.snap`); None requires the stable equilibrium to be unique.
     """
-    dm = validate_payload(dm)
+    dm = check_payload(model, dm)
     theta_rd = validate_range("theta_rd", theta_rd, lo=-10.0, hi=10.0)
     eqs = stable_equilibria(model, theta_rd, dm=dm)
     if branch is not None:
@@ -158,24 +172,14 @@ def track_branch(model, q_start, thetas, *, dm: float = 0.0):
     """Follow a stable branch from the equilibrium ``q_start`` through the angles ``thetas``.
 
     Returns ``(thetas_done (k,), qs (k, nq), folded)``: the angles reached before the branch lost
-    stability or Newton failed (``folded = True``), with its equilibria.
+    stability, Newton failed or the solution jumped by more than 2 rad (``folded = True``), with
+    its equilibria. Natural-parameter continuation (:func:`~rsip.analysis.continuation.follow`).
     """
-    dm = validate_payload(dm)
+    prob = _problem(model, dm)
     q = np.asarray(q_start, dtype=float)
-    done, qs = [], []
-    for th in np.asarray(thetas, dtype=float):
-        guess = q.copy()
-        guess[0] = th
-        if len(qs) >= 2:  # secant predictor
-            slope = (qs[-1][1:] - qs[-2][1:]) / (done[-1] - done[-2])
-            guess[1:] = q[1:] + slope * (th - done[-1])
-        q_new = _newton(model, guess, dm)
-        if q_new is None or _min_eig(model, q_new, dm) <= 0.0 or np.linalg.norm(q_new[1:] - q[1:]) > 2.0:
-            return np.array(done), np.array(qs).reshape(-1, model.nq), True
-        q = q_new
-        done.append(th)
-        qs.append(q.copy())
-    return np.array(done), np.array(qs).reshape(-1, model.nq), False
+    done, Y, folded = follow(prob, prob.y_of(q, q[0]), thetas, accept=lambda y: _stable(prob, y), max_jump=2.0,
+                             max_step=1.0)
+    return done, prob.q_of(Y).reshape(-1, model.nq), folded
 
 
 def _unique_curve(model, theta_inner: float, theta_outer: float, dm: float, n: int):
@@ -220,11 +224,12 @@ def _nearest_on_curve(model, thetas, qs, tips, target, dm):
     d = np.linalg.norm(tips - target, axis=1)
     k = int(np.argmin(d))
     lo, hi = thetas[max(k - 1, 0)], thetas[min(k + 1, len(thetas) - 1)]
+    prob = _problem(model, dm)
 
     def eq(th):
         g = qs[k].copy()
         g[0] = th
-        return _newton(model, g, dm)
+        return _solve(prob, g)
 
     def dist(th):
         q = eq(th)
@@ -244,16 +249,16 @@ def fold_delay(model, q_fold, *, dm: float, rate: float, direction: float) -> di
 
     Returns ``{"delay", "delay_overdamped", "m", "c", "a", "b"}`` (delays in s).
     """
-    dm = validate_payload(dm)
+    dm = check_payload(model, dm)
     q_f = np.asarray(q_fold, dtype=float)
-    Hf = model.potential_hessian(q_f, dm=dm)
+    Hf = potential_hessian(model, q_f, dm=dm)
     V = np.linalg.eigh(Hf[1:, 1:])[1]
     v = V[:, 0]
     a = float(v @ Hf[1:, 0])
     eps = 1e-4
     e = np.r_[0.0, v]
-    hp = v @ model.potential_hessian(q_f + eps * e, dm=dm)[1:, 1:] @ v
-    hm = v @ model.potential_hessian(q_f - eps * e, dm=dm)[1:, 1:] @ v
+    hp = v @ potential_hessian(model, q_f + eps * e, dm=dm)[1:, 1:] @ v
+    hm = v @ potential_hessian(model, q_f - eps * e, dm=dm)[1:, 1:] @ v
     b = float(0.5 * (hp - hm) / (2 * eps))
     dyn = model.regularized
     m = float(v @ dyn.mass_matrix(q_f, dm=dm)[1:, 1:] @ v)
@@ -352,11 +357,9 @@ class PickPlacePlan:
         t = validate_range("t", t, lo=0.0, hi=self.t_fold)
         th, thd, _ = self.reference(t)
         dm = self.payload(t)
-        q = self.q_pick.copy()
-        for dmi in np.linspace(0.0, dm, 6)[1:]:  # load at theta_rd1, then follow theta
-            q = _newton(self.model, q, dmi)
-            if q is None:
-                raise ValueError(f"cannot follow the branch to dm = {dmi}")
+        q, lost = _load(self.model, self.q_pick, dm, require_stable=False)  # load at theta_rd1, then follow theta
+        if q is None:
+            raise ValueError(f"cannot follow the branch to dm = {lost}")
         d = self.reference.direction
         k = int(np.searchsorted(d * self.branch_thetas, d * th))
         ths = np.r_[self.branch_thetas[:k], th]
@@ -364,7 +367,7 @@ class PickPlacePlan:
         if folded:
             raise ValueError(f"t = {t}: the loaded branch is not followed to theta_rd = {th}")
         q = qs[-1]
-        H = self.model.potential_hessian(q, dm=dm)
+        H = potential_hessian(self.model, q, dm=dm)
         dq = -np.linalg.solve(H[1:, 1:], H[1:, 0])
         return np.r_[q, thd, dq * thd]
 
@@ -490,12 +493,10 @@ def plan_pick_and_place(
     reference = RampReference(start=th1, end=th2, t_start=t_act, rate=rate)
     payload = SigmoidPayload(m_obj=m_obj, a=a, t_act=t_act)
     # follow the loaded branch from the pick state towards the place angle: it must fold
-    q = q1.copy()
-    for dmi in np.linspace(0.0, m_obj, 6)[1:]:
-        q = _newton(model, q, dmi)
-        if q is None or _min_eig(model, q, dmi) <= 0.0:
-            raise ValueError(f"grasping at theta_rd1 = {th1:.4f}: the branch is lost while loading "
-                             f"(dm = {dmi:.3f}); choose a larger |theta_rd1|")
+    q, lost = _load(model, q1, m_obj, require_stable=True)
+    if q is None:
+        raise ValueError(f"grasping at theta_rd1 = {th1:.4f}: the branch is lost while loading "
+                         f"(dm = {lost:.3f}); choose a larger |theta_rd1|")
     step = 0.01 * np.sign(th2 - th1)
     ths = np.arange(th1 + step, th2, step)
     done, qs, folded = track_branch(model, q, ths, dm=m_obj)
@@ -602,12 +603,11 @@ class PickPlaceResult:
         """``<stem>.npz`` (trajectory) and ``<stem>.json`` (summary)."""
         from pathlib import Path
 
-        from rsip.io import atomic_path
+        from rsip.io import atomic_write_json
 
         stem = Path(path_stem)
         self.trajectory.save(stem.with_suffix(".npz"))
-        with atomic_path(stem.with_suffix(".json"), suffix=".json") as tmp:
-            Path(tmp).write_text(json.dumps(self.summary(), indent=2, default=float))
+        atomic_write_json(stem.with_suffix(".json"), self.summary(), indent=2)
 
     def plot(self, *, fig=None):
         """Fig. 6/7-style: ``q(t)`` with ``theta_rd``, the tip path, ``(theta_r, theta_0)`` phase
