@@ -88,7 +88,7 @@ def test_the_bottom_modules_import_nothing_above_them(module, allowed):
 
 def test_names_that_moved_are_importable_where_they_were_and_defined_once():
     import rsip._check as chk
-    import rsip.io as io
+    from rsip import io
     from rsip.analysis import problems, results
 
     stability = importlib.import_module("rsip.analysis.stability")  # rsip.analysis.stability is the function

@@ -57,7 +57,7 @@ def test_trace_branch_closes_the_circle_and_finds_both_folds():
     for f in folds:
         assert abs(f.solution.y[0]) < 1e-7 and abs(f.solution.det) < 1e-7
         assert abs(f.y_branch[-1]) == pytest.approx(1.0, abs=1e-10)  # Brent along the branch agrees
-    Y2, T2, A2, is_fold = C.insert_folds(Y, T, A, folds)
+    Y2, _T2, _A2, is_fold = C.insert_folds(Y, T, A, folds)
     assert len(Y2) == len(Y) + 2 and is_fold.sum() == 2
     np.testing.assert_array_equal(np.abs(Y2[is_fold, -1]).round(9), [1.0, 1.0])
 
@@ -126,7 +126,7 @@ def test_problem_jacobian_is_the_derivative_of_its_residual(cls):
     rng = np.random.default_rng(7)
     for _ in range(3):
         y = rng.uniform(-1.5, 1.5, prob.n + 1)
-        F, J, H = prob.eval(y)
+        _F, J, H = prob.eval(y)
         h = 1e-6
         Jfd = np.stack([(prob.eval(y + h * e, jac=False) - prob.eval(y - h * e, jac=False)) / (2 * h)
                         for e in np.eye(prob.n + 1)], axis=-1)

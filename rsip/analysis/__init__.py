@@ -2,8 +2,10 @@
 
 * :mod:`~rsip.analysis.equilibria`: equilibria under constant torque (eq. 31, Fig. 2) and of the
   zero dynamics (eq. 46, Fig. 4) by pseudo-arclength continuation; folds (the blue-sky angle
-  ``theta_rd*``) by the extended system.
-* :mod:`~rsip.analysis.stability`: the Hessian of eq. (32), classification, Morse index.
+  ``theta_rd*``) by the extended system. Built on :mod:`~rsip.analysis.continuation` (the generic
+  continuation core, also used by :mod:`rsip.planning`), :mod:`~rsip.analysis.problems` (the two
+  problems and the Hessian of eq. 32) and :mod:`~rsip.analysis.results` (maps, folds, tables).
+* :mod:`~rsip.analysis.stability`: classification of equilibria by eq. (32), Morse index.
 * :mod:`~rsip.analysis.controllability`: linearisation (eq. 35) and PBH controllability margins.
 * :mod:`~rsip.analysis.conditioning`: ``cond(M)`` maps (Fig. 3a) and evaluation cost (Fig. 3b).
 

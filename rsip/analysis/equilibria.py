@@ -85,13 +85,13 @@ from rsip.analysis.stability import kinds_of
 from rsip.errors import NumericalError
 
 __all__ = [
+    "MAX_LOAD",
     "Branch",
     "CriticalAngleMap",
     "Equilibrium",
     "EquilibriumMap",
     "EquilibriumTable",
     "Fold",
-    "MAX_LOAD",
     "check_load",
     "critical_angle",
     "critical_angle_map",
