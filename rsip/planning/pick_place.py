@@ -48,7 +48,7 @@ import numpy as np
 from scipy import integrate, optimize, special
 
 from rsip._check import check_payload
-from rsip.analysis.continuation import follow, newton_fixed
+from rsip.analysis.continuation import NEWTON_TOL, follow, newton_fixed
 from rsip.analysis.problems import ZeroDynamicsProblem, potential_hessian
 from rsip.params import validate_payload, validate_range
 from rsip.planning.snap import SnapEvent, detect_snaps
@@ -93,19 +93,18 @@ def _problem(model, dm) -> ZeroDynamicsProblem:
     return ZeroDynamicsProblem(model, dm, load_check=False)
 
 
-def _solve(prob: ZeroDynamicsProblem, q, *, tol: float | None = None, maxit: int = 30):
+def _solve(prob: ZeroDynamicsProblem, q, *, tol: float = NEWTON_TOL, maxit: int = 30):
     """Equilibrium of ``prob`` with ``theta_r = q[0]`` fixed, from the guess ``q`` ``(nq,)``
-    (:func:`~rsip.analysis.continuation.newton_fixed` with a unit trust region: a continuation
-    step never needs more); None if not converged."""
+    (:func:`~rsip.analysis.continuation.newton_fixed`, step tolerance ``tol``, with a unit trust
+    region: a continuation step never needs more); None if not converged."""
     q = np.asarray(q, dtype=float)
-    kw = {} if tol is None else {"tol": tol}
-    Y, conv, _ = newton_fixed(prob, prob.y_of(q, q[0])[None], maxit=maxit, max_step=1.0, **kw)
+    Y, conv, _ = newton_fixed(prob, prob.y_of(q, q[0])[None], maxit=maxit, tol=tol, max_step=1.0)
     return prob.q_of(Y[0]) if conv[0] else None
 
 
-def _newton(model, q, dm, *, tol: float | None = None, maxit: int = 30):
+def _newton(model, q, dm, *, tol: float = NEWTON_TOL, maxit: int = 30):
     """Equilibrium of eq. (46) with ``theta_r = q[0]`` fixed, from the guess ``q``; None if not
-    converged (:func:`_solve`; ``tol``: its step tolerance, default the continuation's)."""
+    converged (:func:`_solve` on the zero dynamics at payload ``dm``)."""
     return _solve(_problem(model, dm), q, tol=tol, maxit=maxit)
 
 
