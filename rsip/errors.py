@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["RsipError", "NumericalError", "SimulationError"]
+__all__ = ["RsipError", "NumericalError", "SimulationError", "UnsupportedModel"]
 
 
 class RsipError(RuntimeError):
@@ -37,3 +37,8 @@ class SimulationError(RsipError):
         self.t = t
         self.x = x
         self.trajectory = trajectory
+
+
+class UnsupportedModel(ValueError):
+    """An object has no compiled form, or the compiled backend does not cover a run (the message
+    says which object and why). Also importable as ``rsip.fast.UnsupportedModel``."""

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rsip.errors import UnsupportedModel
 from rsip.params import validate_range
 
 __all__ = [
@@ -68,6 +69,19 @@ class Reference:
     def __call__(self, t):  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def compiled_form(self) -> tuple[str, np.ndarray]:
+        """``(law, parameters)`` of the compiled reference in :mod:`rsip.fast.closed_loop`
+        (``"constant"``, ``"arctan"``, ``"step"``, ``"sine"``, ``"ramp"``), or
+        :class:`~rsip.errors.UnsupportedModel`: the base and any subclass that changes
+        ``__call__`` have none (the compiled code would not run the new law)."""
+        raise UnsupportedModel(f"reference {type(self).__name__} has no compiled form (use rsip.references)")
+
+    def _law(self, owner: type, law: str, values) -> tuple[str, np.ndarray]:
+        if type(self).__call__ is not owner.__call__:
+            raise UnsupportedModel(f"reference {type(self).__name__} overrides {owner.__name__}.__call__: "
+                                   "it has no compiled form")
+        return law, np.array([float(v) for v in values])
+
     def sample(self, t) -> np.ndarray:
         """``(len(t), 3)`` array of ``[th, thd, thdd]`` at the times ``t``."""
         th, thd, thdd = self(np.asarray(t, dtype=float).reshape(-1))
@@ -88,6 +102,9 @@ class ArctanReference(Reference):
         validate_range("arctan_reference.t_shift", self.t_shift, lo=-_T_MAX, hi=_T_MAX)
         validate_range("arctan_reference.rate", self.rate, lo=0.0, lo_open=True, hi=1e6)
         validate_range("arctan_reference.offset", self.offset, lo=-10.0, hi=10.0)
+
+    def compiled_form(self) -> tuple[str, np.ndarray]:
+        return self._law(ArctanReference, "arctan", (self.amplitude, self.t_shift, self.rate, self.offset))
 
     def __call__(self, t):
         z = self.rate * (_time(t) - self.t_shift)
@@ -118,6 +135,9 @@ class StepReference(Reference):
         if self.smooth == 0.0:
             return (self.t_step,)
         return (self.t_step - self.smooth / 2, self.t_step + self.smooth / 2)
+
+    def compiled_form(self) -> tuple[str, np.ndarray]:
+        return self._law(StepReference, "step", (self.amplitude, self.t_step, self.initial, self.smooth))
 
     def __call__(self, t):
         ta = _time(t)
@@ -155,6 +175,9 @@ class SineReference(Reference):
     @property
     def breakpoints(self) -> tuple[float, ...]:
         return (self.t_start,)
+
+    def compiled_form(self) -> tuple[str, np.ndarray]:
+        return self._law(SineReference, "sine", (self.amplitude, self.frequency, self.offset, self.phase, self.t_start))
 
     def __call__(self, t):
         ta = _time(t)
@@ -203,6 +226,9 @@ class RampReference(Reference):
             raise ValueError(f"theta = {theta} is not on the ramp [{lo}, {hi}]")
         return self.t_start + abs(theta - self.start) / self.rate
 
+    def compiled_form(self) -> tuple[str, np.ndarray]:
+        return self._law(RampReference, "ramp", (self.start, self.end, self.t_start, self.rate, self.t_end, self.direction))
+
     def __call__(self, t):
         ta = _time(t)
         on = (ta > self.t_start) & (ta < self.t_end)
@@ -218,6 +244,9 @@ class ConstantReference(Reference):
 
     def __post_init__(self):
         validate_range("constant_reference.value", self.value, lo=-10.0, hi=10.0)
+
+    def compiled_form(self) -> tuple[str, np.ndarray]:
+        return self._law(ConstantReference, "constant", (self.value,))
 
     def __call__(self, t):
         _time(t)

@@ -1,27 +1,37 @@
-"""Simulation of any model with the dynamics contract, and the :class:`Trajectory` result."""
+"""Simulation of any model with the dynamics contract: the driver :func:`simulate` and its backends.
+
+Two backends integrate a model with the dynamics contract (the driver picks one, ``backend=``):
+
+* ``"reference"``: scipy's integrators around the NumPy terms of the plant
+  (``forward_dynamics(backend="numpy")``) and the controller's Python law; the plain, slow oracle.
+* ``"compiled"``: rsip's compiled Radau IIA around the numba kernels (:mod:`rsip.fast.engine`),
+  which asks the plant, the controller, its reference and the payload for their compiled forms.
+
+A plant with its own driver (:class:`rsip.mujoco.Chain`) runs that instead. The driver imports
+the backends; no backend imports the driver. :class:`Trajectory` lives in :mod:`rsip.trajectory`.
+"""
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
-import zipfile
-import zlib
-from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy import integrate, optimize
 
-from rsip.errors import NumericalError, SimulationError
-from rsip.io import atomic_path
+from rsip.errors import NumericalError, SimulationError, UnsupportedModel
+from rsip.models.base import backend_name
 from rsip.params import validate_range
+from rsip.trajectory import Trajectory, _checked_arrays  # noqa: F401 (re-exported: rsip.simulate.Trajectory)
 
-__all__ = ["Trajectory", "simulate", "constant_payload", "RTOL_RANGE", "ATOL_RANGE", "MAX_STEPS"]
+__all__ = ["Trajectory", "simulate", "constant_payload", "BACKENDS", "RTOL_RANGE", "ATOL_RANGE", "MAX_STEPS"]
 
 _METHODS = ("Radau", "BDF", "LSODA", "RK45", "DOP853")
-_ENGINES = ("auto", "compiled", "scipy")
+BACKENDS = ("auto", "compiled", "reference")
+"""Values of ``backend=`` (``engine="scipy"``, the older spelling, means ``"reference"``)."""
+_ALIASES = {"scipy": "reference"}
 
 RTOL_RANGE = (1e-13, 0.1)
 """Accepted ``rtol``: below ~1e-13 the error test asks for less than the rounding of the
@@ -37,169 +47,6 @@ run takes ~10^3 steps at the default tolerances and ~10^5 at ``rtol = 1e-13``.""
 
 def constant_payload(dm: float) -> Callable[[float], float]:
     return lambda t: dm
-
-
-@dataclass(frozen=True, eq=False)
-class Trajectory:
-    """A sampled simulation result. ``nt`` samples, ``nq`` coordinates.
-
-    Attributes:
-      t: times ``(nt,)`` [s]; q, qd: ``(nt, nq)``; tau: inputs ``(nt, nu)`` [N m];
-      tip: tip positions ``(nt, 2)`` [m]; dm: payload ``(nt,)`` [kg];
-      kinetic, potential: energies ``(nt,)`` [J] of the integrated model;
-      work_in: input work ``int (A tau) . qd dt`` ``(nt,)`` [J];
-      dissipated: ``int qd^T D qd dt`` ``(nt,)`` [J];
-      events: ``{name: times}`` of the located events; meta: free-form description.
-    """
-
-    t: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    tau: np.ndarray
-    tip: np.ndarray
-    dm: np.ndarray
-    kinetic: np.ndarray
-    potential: np.ndarray
-    work_in: np.ndarray
-    dissipated: np.ndarray
-    events: dict[str, np.ndarray] = field(default_factory=dict)
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    _ARRAYS = ("t", "q", "qd", "tau", "tip", "dm", "kinetic", "potential", "work_in", "dissipated")
-
-    @property
-    def x(self) -> np.ndarray:
-        """States ``[q, qd]``, ``(nt, 2 nq)``."""
-        return np.concatenate([self.q, self.qd], axis=1)
-
-    @property
-    def energy(self) -> np.ndarray:
-        """Total mechanical energy ``T + U`` ``(nt,)`` [J]."""
-        return self.kinetic + self.potential
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    def save(self, path) -> None:
-        """Write to ``.npz`` atomically."""
-        arrays = {k: getattr(self, k) for k in self._ARRAYS}
-        for name, times in self.events.items():
-            arrays[f"event__{name}"] = np.asarray(times)
-        arrays["meta_json"] = np.array(json.dumps(self.meta, default=str))
-        with atomic_path(path, suffix=".npz") as tmp:
-            np.savez_compressed(tmp, **arrays)
-
-    @classmethod
-    def load(cls, path) -> "Trajectory":
-        """Read a file written by :meth:`save`.
-
-        Raises ``FileNotFoundError`` if there is no such file and ``ValueError`` naming the file
-        and the problem if it is not a readable ``.npz`` archive (truncated, empty, CRC error),
-        lacks an array, or holds arrays of inconsistent shape or non-finite values.
-        """
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                names = set(z.files)
-                missing = [k for k in cls._ARRAYS if k not in names]
-                if missing:
-                    raise ValueError(f"trajectory file {path}: missing array(s) {', '.join(missing)} "
-                                     f"(it holds {', '.join(sorted(names)) or 'nothing'})")
-                kw = {k: z[k] for k in cls._ARRAYS}
-                events = {k[len("event__"):]: z[k] for k in z.files if k.startswith("event__")}
-                meta_text = str(z["meta_json"]) if "meta_json" in names else "{}"
-        except FileNotFoundError:
-            raise
-        except ValueError as exc:
-            if str(exc).startswith(f"trajectory file {path}:"):
-                raise
-            raise ValueError(f"trajectory file {path} is not a readable .npz archive: {exc}") from exc
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, KeyError) as exc:
-            raise ValueError(f"trajectory file {path} is not a readable .npz archive "
-                             f"(truncated, empty or corrupt): {type(exc).__name__}: {exc}") from exc
-        try:
-            meta = json.loads(meta_text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"trajectory file {path}: meta_json is not valid JSON ({exc})") from None
-        if not isinstance(meta, dict):
-            raise ValueError(f"trajectory file {path}: meta_json must hold a JSON object, got {type(meta).__name__}")
-        kw = _checked_arrays(path, kw, cls._ARRAYS)
-        for name, times in events.items():
-            if times.ndim != 1 or not np.issubdtype(times.dtype, np.number) or not np.all(np.isfinite(times)):
-                raise ValueError(f"trajectory file {path}: event__{name} must be a finite 1-D array of "
-                                 f"times, got shape {times.shape}, dtype {times.dtype}")
-        return cls(**kw, events=events, meta=meta)
-
-    def plot(self, *, fig=None):
-        """Coordinates, input, tip path and energy balance; returns the figure (no ``show``)."""
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-
-        if fig is None:
-            fig = plt.figure(figsize=(9, 6), constrained_layout=True)
-        ax = fig.subplots(2, 2)
-        names = ["$\\theta_r$"] + [f"$\\theta_{i}$" for i in range(self.q.shape[1] - 1)]
-        for i, nm in enumerate(names):
-            ax[0, 0].plot(self.t, self.q[:, i], label=nm)
-        ax[0, 0].set(xlabel="t [s]", ylabel="q [rad]", title="coordinates")
-        ax[0, 0].legend(fontsize=8)
-        ax[0, 1].plot(self.t, self.tau)
-        ax[0, 1].set(xlabel="t [s]", ylabel="$\\tau$ [N m]", title="base torque")
-        ax[1, 0].plot(self.tip[:, 0], self.tip[:, 1])
-        ax[1, 0].set(xlabel="x [m]", ylabel="y [m]", title="tip path", aspect="equal")
-        e0 = self.energy[0]
-        ax[1, 1].plot(self.t, self.energy - e0, label="$E - E_0$")
-        ax[1, 1].plot(self.t, self.work_in - self.dissipated, "--", label="$W_{in} - W_{diss}$")
-        ax[1, 1].set(xlabel="t [s]", ylabel="[J]", title="energy balance")
-        ax[1, 1].legend(fontsize=8)
-        return fig
-
-
-def _checked_arrays(path, kw: dict, names: Sequence[str]) -> dict:
-    """The arrays of a loaded trajectory as float, or ValueError naming the file, the array and
-    the shapes when they do not fit together (``t (nt,)``, ``q, qd (nt, nq)``, ``tau (nt, nu)``,
-    ``tip (nt, 2)``, the rest ``(nt, ...)``), or when a value is not finite."""
-    out = {}
-    for k in names:
-        a = kw[k]
-        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-            raise ValueError(f"trajectory file {path}: array {k} must be real numbers, got dtype {a.dtype}")
-        out[k] = a.astype(float, copy=False)
-    t = out["t"]
-    if t.ndim != 1:
-        raise ValueError(f"trajectory file {path}: t must be 1-D (nt,), got shape {t.shape}")
-    nt = t.shape[0]
-    q = out["q"]
-    if q.ndim != 2 or q.shape[0] != nt or q.shape[1] < 1:
-        raise ValueError(f"trajectory file {path}: q must have shape (nt, nq) with nt = len(t) = {nt}, "
-                         f"got {q.shape}")
-    expect = {"qd": q.shape, "tip": (nt, 2)}
-    for k in ("dm", "kinetic", "potential", "work_in", "dissipated"):
-        expect[k] = (nt,)
-    for k in names:
-        a = out[k]
-        if k in ("t", "q"):
-            continue
-        if k in expect:
-            ok = a.shape == expect[k]
-            want = str(expect[k])
-        elif k == "tau":
-            ok = a.ndim == 2 and a.shape[0] == nt and a.shape[1] >= 1
-            want = f"({nt}, nu)"
-        else:  # arrays a subclass adds: one row per sample
-            ok = a.ndim >= 1 and a.shape[0] == nt
-            want = f"({nt}, ...)"
-        if not ok:
-            raise ValueError(f"trajectory file {path}: array {k} has shape {a.shape}, expected {want} "
-                             f"(t has {nt} samples, q is {q.shape})")
-    for k in names:
-        bad = ~np.isfinite(out[k])
-        if np.any(bad):
-            raise ValueError(f"trajectory file {path}: array {k} holds {int(bad.sum())} non-finite value(s)")
-    if nt > 1 and np.any(np.diff(t) < 0):
-        raise ValueError(f"trajectory file {path}: the times t are not in increasing order")
-    return out
 
 
 def _as_payload(payload) -> Callable[[float], float]:
@@ -230,8 +77,9 @@ def simulate(
     breakpoints: Sequence[float] = (),
     events: Sequence[Callable] = (),
     progress: bool | Callable[[float, float], None] = False,
-    engine: str = "auto",
+    engine: str | None = None,
     max_steps: int = MAX_STEPS,
+    backend: str | None = None,
 ) -> Trajectory:
     """Integrate ``M qdd + C qd + G + K q + D qd = A tau`` from ``x0 = [q0, qd0]``.
 
@@ -256,12 +104,15 @@ def simulate(
       events: callables ``e(t, x)`` (solve_ivp convention: attributes ``terminal``,
         ``direction``, optional ``name``); zero crossings are located on the dense output.
       progress: True prints a line every ~10 % of the horizon; a callable gets ``(t, t_final)``.
-      engine: ``"scipy"`` (scipy's integrators around the model's numpy terms: the reference),
-        ``"compiled"`` (rsip's compiled Radau IIA around the numba kernels, :mod:`rsip.fast`; raises
-        ``ValueError`` naming what it does not cover: events, custom controllers/payloads, models
-        without a kernel, methods other than Radau), or ``"auto"`` (default: compiled when it
-        covers the run, scipy otherwise). ``traj.meta["engine"]`` says which ran. Long compiled
-        runs return to Python every few thousand steps, so Ctrl-C (``KeyboardInterrupt``) works.
+      backend: ``"reference"`` (scipy's integrators around the NumPy terms of the plant and the
+        controller's Python law: the oracle), ``"compiled"`` (rsip's compiled Radau IIA around the
+        numba kernels, :mod:`rsip.fast.engine`; raises ``ValueError`` naming what it does not
+        cover: events, controllers/payloads/references without a compiled form, models without
+        one, methods other than Radau), or ``"auto"`` (default: compiled when it covers the run,
+        reference otherwise). ``traj.meta["backend"]`` says which ran (and ``meta["engine"]``,
+        ``"compiled"`` or ``"scipy"``, as before). Long compiled runs return to Python every few
+        thousand steps, so Ctrl-C (``KeyboardInterrupt``) works.
+      engine: the older name of ``backend`` (an alias; ``"scipy"`` means ``"reference"``).
       max_steps: most accepted integrator steps of the whole run (default :data:`MAX_STEPS`,
         10^6); reaching it raises SimulationError with the partial trajectory.
 
@@ -308,18 +159,16 @@ def simulate(
     if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
         raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
     max_steps = int(max_steps)
-    if engine not in _ENGINES:
-        raise ValueError(f"engine must be one of {_ENGINES}, got {engine!r}")
-    dm_of_t = _as_payload(payload)  # validates a constant payload for both engines
-    if engine != "scipy":
-        from rsip.fast import UnsupportedModel
+    backend = backend_name(backend, engine, choices=BACKENDS, default="auto", aliases=_ALIASES)
+    dm_of_t = _as_payload(payload)  # validates a constant payload for both backends
+    if backend != "reference":
         from rsip.fast.engine import compiled_plan, simulate_compiled
 
         try:
             plan = compiled_plan(model, controller=controller, payload=payload, events=events, method=method)
         except UnsupportedModel as exc:
-            if engine == "compiled":
-                raise ValueError(f"engine='compiled' cannot run this: {exc}") from None
+            if backend == "compiled":
+                raise ValueError(f"backend='compiled' (engine='compiled') cannot run this: {exc}") from None
         else:
             return simulate_compiled(model, t_final=t_final, x0=x0, controller=controller, payload=payload,
                                      t0=t0, dt_out=dt_out, rtol=rtol, atol=atol, max_step=max_step,
@@ -364,7 +213,7 @@ def simulate(
         q, qd = Y[:nq].T, Y[nq : 2 * nq].T
         dm = dm_of_t(t)
         tau = control(t, q, qd, dm)
-        qdd = model.forward_dynamics(q, qd, tau, dm=dm)
+        qdd = model.forward_dynamics(q, qd, tau, dm=dm, backend="numpy")  # the reference: no kernel
         p_in = model.generalized_force(q, qd, tau) + q @ K_mat.T + qd @ Dmat.T
         w_in = np.einsum("ki,ki->k", p_in, qd)
         w_d = np.einsum("ki,ij,kj->k", qd, Dmat, qd)
@@ -474,7 +323,8 @@ def simulate(
         i_out += 1
     traj = _assemble(model, samples, control, dm_of_t, found, ev_names)
     object.__setattr__(traj, "meta", {**traj.meta, "wall_s": time.perf_counter() - wall0,
-                                      "method": method, "rtol": rtol, "atol": atol, "engine": "scipy",
+                                      "method": method, "rtol": rtol, "atol": atol, "backend": "reference",
+                                      "engine": "scipy",
                                       "steps": n_steps})
     return traj
 

@@ -1,5 +1,8 @@
-"""Control of the R-SIP: collocated partial feedback linearisation (paper Section IV)."""
+"""Control of the R-SIP: the controller protocol (:mod:`rsip.control.base`), collocated partial
+feedback linearisation (paper Section IV) and the time-varying payloads."""
 
+from rsip.control.base import Controller
+from rsip.control.payload import SigmoidPayload
 from rsip.control.pfl import CollocatedPFL, ControllerLog, linear_error, lqr_gains
 
-__all__ = ["CollocatedPFL", "ControllerLog", "linear_error", "lqr_gains"]
+__all__ = ["CollocatedPFL", "Controller", "ControllerLog", "SigmoidPayload", "linear_error", "lqr_gains"]

@@ -55,6 +55,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import linalg
 
+from rsip.control.base import Controller
+from rsip.errors import UnsupportedModel
 from rsip.models.base import check_state
 from rsip.params import validate_range
 from rsip.references import ConstantReference
@@ -126,10 +128,29 @@ class ControllerLog:
     n_saturated: int = 0
     saturated_times: list[float] = field(default_factory=list)
 
+    CAPACITY = _MAX_LOGGED_TIMES
+    """Most times kept in each of the three lists."""
+
     @staticmethod
     def _add_time(times: list[float], t: float) -> None:
         if (not times or times[-1] != t) and len(times) < _MAX_LOGGED_TIMES:
             times.append(t)
+
+    def merge(self, *, n_calls: int = 0, n_near_singular: int = 0, n_damped: int = 0, min_rcond: float = math.inf,
+              t_min_rcond: float = math.nan, n_saturated: int = 0, near_singular_times=(), damped_times=(),
+              saturated_times=()) -> None:
+        """Add what another evaluator of the same law met (the compiled backend's counts and
+        times, in evaluation order) to this log, with the same de-duplication and cap."""
+        self.n_calls += int(n_calls)
+        self.n_near_singular += int(n_near_singular)
+        self.n_damped += int(n_damped)
+        if min_rcond < self.min_rcond:
+            self.min_rcond, self.t_min_rcond = float(min_rcond), float(t_min_rcond)
+        self.n_saturated += int(n_saturated)
+        for lst, new in ((self.near_singular_times, near_singular_times), (self.damped_times, damped_times),
+                         (self.saturated_times, saturated_times)):
+            for t in new:
+                self._add_time(lst, float(t))
 
     def summary(self, gap: float = 0.05) -> dict:
         """Counts, and the event times merged into intervals ``(t_first, t_last)`` (gaps <= ``gap``)."""
@@ -156,7 +177,7 @@ def _intervals(times, gap):
     return [(a, b) for a, b in out]
 
 
-class CollocatedPFL:
+class CollocatedPFL(Controller):
     """Collocated PFL (eq. 44) on ``theta_r`` with the PD outer loop (eq. 45).
 
     Args:
@@ -249,6 +270,30 @@ class CollocatedPFL:
 
     def reset_log(self) -> None:
         self.log = ControllerLog()
+
+    def compiled_form(self, plant) -> dict:
+        """The law for the compiled backend (the protocol of :mod:`rsip.control.base`): the
+        controller's model's kernel, its ``K, D``, the gains and the reference's compiled form.
+        UnsupportedModel when the model or the reference has none, or a subclass changed the law."""
+        if type(self).__call__ is not CollocatedPFL.__call__ or type(self)._blocks is not CollocatedPFL._blocks:
+            raise UnsupportedModel(f"controller {type(self).__name__} changes the CollocatedPFL law: it runs on the "
+                                   "reference backend (scipy)")
+        if self._dyn.nq != plant.nq:
+            raise ValueError(f"controller model has nq = {self._dyn.nq}, the plant {plant.nq}")
+        ask = getattr(self.reference, "compiled_form", None)
+        if ask is None:
+            raise UnsupportedModel(f"reference {type(self.reference).__name__} has no compiled form "
+                                   "(use rsip.references)")
+        lim = math.inf if self.torque_limit is None else float(self.torque_limit)
+        return {"law": "collocated_pfl", "model": self._dyn.compiled_kernel(), "K": self._K, "D": self._D,
+                "gains": {"kp": self.kp, "kd": self.kd, "rcond_tol": self.rcond_tol, "rcond_warn": self.rcond_warn,
+                          "torque_limit": lim},
+                "reference": ask(), "log_capacity": ControllerLog.CAPACITY, "on_finish": self._merge_compiled}
+
+    def _merge_compiled(self, stats, times, counts) -> None:
+        self.log.merge(n_calls=stats[0], n_near_singular=stats[1], n_damped=stats[2], min_rcond=stats[3],
+                       t_min_rcond=stats[4], n_saturated=stats[5], near_singular_times=times[0, : counts[0]],
+                       damped_times=times[1, : counts[1]], saturated_times=times[2, : counts[2]])
 
     # --- the law ----------------------------------------------------------------------------
     def _blocks(self, q, qd, dm):

@@ -7,16 +7,24 @@ same formulas to machine code (cached on disk after the first call), which remov
 without a C toolchain at install time. The numpy implementations in :mod:`rsip.models` stay the
 reference: every kernel is tested against them (``tests/test_fast_*.py``).
 
-Kernel interface (one module per model kind: :mod:`rsip.fast.cp`, :mod:`rsip.fast.sp`):
+Kernel interface (one module per model kind: :mod:`rsip.fast.cp`, :mod:`rsip.fast.sp`). The
+kernels are pure: they import numpy, numba, :mod:`rsip.fast.mathx` and low-level constants
+(:mod:`rsip._numerics`), never a model. Each model packs itself (``model.compiled_form()``, the
+packing code beside the model: :mod:`rsip.models.cp_kernel`, :mod:`rsip.models.sp_kernel`):
 
-* ``pack(model) -> data``: the model's constants as one numba-typable tuple
-  ``(F, I, A0, A1, A2, A3, A4, A5)``: ``F`` float64 1-D, ``I`` int64 1-D, ``A0..A5`` float64
-  2-D C-contiguous (unused ones ``np.zeros((1, 1))``). It packs exactly the model it is given
-  (callers pass ``model.regularized`` for forward dynamics) and raises
-  :class:`UnsupportedModel` naming what the kernel does not cover.
+* ``model.compiled_form() -> (kind, data)``: ``kind`` the kernel group (0 CP, 1 SP) and ``data``
+  the model's constants as one numba-typable tuple ``(F, I, A0, A1, A2, A3, A4, A5)``: ``F``
+  float64 1-D, ``I`` int64 1-D, ``A0..A5`` float64 2-D C-contiguous (unused ones
+  ``np.zeros((1, 1))``). It packs exactly the model it is given (callers pass
+  ``model.regularized`` for forward dynamics) and raises :class:`UnsupportedModel` naming what
+  the kernel does not cover. ``pack(model)`` in each kernel module asks the model for it.
 * ``terms(q, qd, dm, data, M, c, G)``: fills ``M (nq, nq)``, ``c = C(q, qd) qd (nq,)`` and
   ``G (nq,)`` for one state (``q, qd`` float64 1-D; ``dm`` the payload [kg]).
 * ``gravity_potential(q, dm, data) -> float``: ``U_g(q)`` [J].
+
+:mod:`rsip.fast.dispatch` runs the compiled forward dynamics for :mod:`rsip.models.base`;
+:mod:`rsip.fast.engine` is the compiled simulation backend of :func:`rsip.simulate`, which asks the
+plant, the controller, its reference and the payload for their compiled forms.
 
 The uniform tuple type lets one compiled closed-loop right-hand side
 (:mod:`rsip.fast.closed_loop`) dispatch on the model kind without recompiling.
@@ -35,6 +43,8 @@ import os
 import sys
 import time
 from pathlib import Path
+
+from rsip.errors import UnsupportedModel
 
 __all__ = ["UnsupportedModel", "available", "cache_dir", "compile_notice", "run_noticed", "GROUP_NAMES"]
 
@@ -81,10 +91,6 @@ def _configure_cache() -> None:
 
 
 _configure_cache()
-
-
-class UnsupportedModel(ValueError):
-    """The compiled path does not cover this model/controller/option (the message says which)."""
 
 
 def available() -> bool:

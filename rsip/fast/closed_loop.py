@@ -36,7 +36,7 @@ from numba import njit, prange
 
 from rsip.fast import cp as _cp
 from rsip.fast import sp as _sp
-from rsip.models.base import SINGULAR_RCOND
+from rsip._numerics import SINGULAR_RCOND
 
 __all__ = ["rhs", "control", "model_terms", "model_potential", "SINGULAR_RCOND"]
 

@@ -20,37 +20,21 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from rsip.fast import UnsupportedModel
+from rsip._numerics import SINGULAR_RCOND
+from rsip.errors import UnsupportedModel
 from rsip.fast.mathx import FASTMATH, SINCOS_MAX, sincos
-from rsip.models.base import SINGULAR_RCOND
 
 __all__ = ["pack", "terms", "gravity_potential"]
 
-_EMPTY = np.zeros((1, 1))
-
-
 def pack(model) -> tuple:
-    """Constants of a quadrature-route :class:`~rsip.models.cp.CurvatureModel` (exactly this one)."""
-    from rsip.models.cp import CurvatureModel
-
-    if not isinstance(model, CurvatureModel):
+    """``data`` of ``model.compiled_form()`` for a CP model (kind 0); UnsupportedModel otherwise."""
+    form = getattr(model, "compiled_form", None)
+    if form is None:
         raise UnsupportedModel(f"rsip.fast.cp packs a CurvatureModel, got {type(model).__name__}")
-    if model.route != "quadrature":
-        raise UnsupportedModel(f"the compiled CP kernel implements the quadrature route, not {model.route!r}")
-    p = model.params
-    nodes = model.nodes
-    F = np.array([p.L, p.g, p.phi, p.D, p.m, p.rho, model._reg_density], dtype=float)
-    I = np.array([model.nq, nodes.panels, nodes.per_panel], dtype=np.int64)
-    PhiT = np.ascontiguousarray(model._Phi.T, dtype=float)  # (nq, K): node loops innermost
-    w = np.ascontiguousarray(nodes.w, dtype=float).reshape(1, -1)
-    Q = np.ascontiguousarray(nodes.Q, dtype=float) if p.rho > 0.0 else _EMPTY
-    ends = np.ascontiguousarray(model._Phi_ends, dtype=float)
-    wr = np.ascontiguousarray(nodes.w * model._rod_weight, dtype=float).reshape(1, -1)
-    rod_rot = (np.ascontiguousarray(np.tensordot(nodes.w, model._PhiPhi, axes=(0, 0)), dtype=float)
-               if p.rho > 0.0 else _EMPTY)
-    # fresh writable C arrays: numba types read-only arrays apart, and one tuple type for every
-    # model kind keeps the closed loop to a single compilation
-    return tuple(np.array(a, order="C", copy=True) for a in (F, I, PhiT, w, Q, ends, wr, rod_rot))
+    kind, data = form()
+    if kind != 0:
+        raise UnsupportedModel(f"rsip.fast.cp packs a CurvatureModel, got {type(model).__name__}")
+    return data
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")

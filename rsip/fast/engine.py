@@ -1,17 +1,20 @@
-"""Python side of the compiled path: which runs it covers, packing, and the :class:`Trajectory`.
+"""The compiled simulation backend of :func:`rsip.simulate`: which runs it covers, and the run.
 
-:func:`rsip.simulate` calls :func:`simulate_compiled` when ``engine="compiled"``, or for
-``engine="auto"`` (the default) whenever :func:`compiled_plan` accepts the run:
+:func:`rsip.simulate` calls :func:`simulate_compiled` for ``backend="compiled"``, or for
+``backend="auto"`` (the default) whenever :func:`compiled_plan` accepts the run. The backend
+asks each object for its compiled form; it never inspects types or private attributes:
 
-* plant: a :class:`~rsip.models.cp.CurvatureModel` whose integrated model
-  (``model.regularized``) uses the quadrature route, or a planar
-  :class:`~rsip.models.sp.StrainModel` (``engine="se2"``);
-* controller: none (zero input) or a :class:`~rsip.control.CollocatedPFL` whose model is of the
-  same two kinds and whose reference is one of :mod:`rsip.references`;
-* payload: a constant or :class:`~rsip.planning.pick_place.SigmoidPayload`;
+* plant: ``model.regularized.compiled_kernel()`` (:meth:`~rsip.models.base.DynamicsModel.compiled_form`:
+  CP on the quadrature route, planar SP);
+* controller: none (zero input) or one with ``compiled_form(plant)`` (the protocol of
+  :mod:`rsip.control.base`; :class:`~rsip.control.CollocatedPFL` has one, its reference asks
+  ``reference.compiled_form()``);
+* payload: ``None``, a constant, or one with ``compiled_form()``
+  (:class:`~rsip.control.payload.SigmoidPayload`);
 * no ``events``; ``method="Radau"``.
 
-Anything else runs on scipy (``auto``) or is refused with the reason (``compiled``).
+Anything else runs on the reference backend (``auto``) or is refused with the reason
+(``compiled``). This module imports no model, controller or driver: the driver imports it.
 """
 
 from __future__ import annotations
@@ -22,65 +25,38 @@ import time
 
 import numpy as np
 
-from rsip.fast import UnsupportedModel, closed_loop, compile_notice, radau, run_noticed
+from rsip.errors import SimulationError, UnsupportedModel
+from rsip.fast import closed_loop, compile_notice, radau
+from rsip.trajectory import Trajectory
 
-__all__ = ["model_kernel", "compiled_plan", "simulate_compiled", "forward_dynamics"]
+__all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS"]
 
-
-
-def model_kernel(model) -> tuple[int, tuple]:
-    """``(kind, data)`` of the compiled kernel for exactly ``model``; raises UnsupportedModel."""
-    from rsip.models.cp import CurvatureModel
-    from rsip.models.sp import StrainModel
-
-    if isinstance(model, CurvatureModel):
-        from rsip.fast import cp
-
-        return 0, cp.pack(model)
-    if isinstance(model, StrainModel):
-        from rsip.fast import sp
-
-        return 1, sp.pack(model)
-    raise UnsupportedModel(f"no compiled kernel for {type(model).__name__} (CP and planar SP have one)")
+_CONTROLLER_KINDS = {"collocated_pfl": 1}  # the control laws of rsip.fast.closed_loop.control
+_PAYLOAD_KINDS = {"sigmoid": 1}  # the payload laws of rsip.fast.closed_loop.payload
+_REFERENCE_KINDS = {"constant": 0, "arctan": 1, "step": 2, "sine": 3, "ramp": 4}  # closed_loop.reference
 
 
-def _cached_kernel(model) -> tuple[int, tuple]:
-    k = getattr(model, "_fast_kernel", None)
-    if k is None:
-        kind, data = model_kernel(model)
-        # writable C copies: numba types read-only arrays apart, and one tuple type for all models
-        # keeps each compiled function (closed loop, integrator) to a single specialisation
-        k = (kind, tuple(np.array(a, order="C", copy=True) for a in data))
-        model._fast_kernel = k
-    return k
-
-
-def _reference_code(ref) -> tuple[int, np.ndarray]:
-    from rsip import references as R
-
-    if isinstance(ref, R.ConstantReference):
-        return 0, np.array([ref.value])
-    if isinstance(ref, R.ArctanReference):
-        return 1, np.array([ref.amplitude, ref.t_shift, ref.rate, ref.offset])
-    if isinstance(ref, R.StepReference):
-        return 2, np.array([ref.amplitude, ref.t_step, ref.initial, ref.smooth])
-    if isinstance(ref, R.SineReference):
-        return 3, np.array([ref.amplitude, ref.frequency, ref.offset, ref.phase, ref.t_start])
-    if isinstance(ref, R.RampReference):
-        return 4, np.array([ref.start, ref.end, ref.t_start, ref.rate, ref.t_end, ref.direction])
-    raise UnsupportedModel(f"reference {type(ref).__name__} has no compiled form (use rsip.references)")
+def _kernel_of(model, what: str) -> tuple[int, tuple]:
+    ask = getattr(model, "compiled_kernel", None)
+    if ask is None:
+        raise UnsupportedModel(f"{what} {type(model).__name__} has no compiled form")
+    return ask()
 
 
 def _payload_code(payload, params) -> np.ndarray:
     """``[kind, dm, m_obj, a, t_act]`` (see :mod:`rsip.fast.closed_loop`)."""
-    from rsip.planning.pick_place import SigmoidPayload
-
     if payload is None:
         return np.array([0.0, params.dm, 0.0, 0.0, 0.0])
-    if isinstance(payload, SigmoidPayload):
-        return np.array([1.0, 0.0, payload.m_obj, payload.a, payload.t_act])
     if callable(payload):
-        raise UnsupportedModel("a payload callable other than SigmoidPayload has no compiled form")
+        form = getattr(payload, "compiled_form", None)
+        if form is None:
+            raise UnsupportedModel(f"payload {type(payload).__name__} is a Python callable without a compiled form "
+                                   "(rsip.control.payload.SigmoidPayload has one)")
+        name, par = form()
+        if name not in _PAYLOAD_KINDS:
+            raise UnsupportedModel(f"payload law {name!r} has no compiled kernel (known: {', '.join(_PAYLOAD_KINDS)})")
+        m_obj, a, t_act = (float(v) for v in par)
+        return np.array([float(_PAYLOAD_KINDS[name]), 0.0, m_obj, a, t_act])
     dm = float(payload)
     if not (math.isfinite(dm) and params.m + dm >= 0.0):
         raise ValueError(f"dm = {dm} makes the tip mass negative or non-finite (m = {params.m})")
@@ -94,40 +70,52 @@ def _same_data(a: tuple, b: tuple) -> bool:
 def compiled_plan(model, *, controller=None, payload=None, events=(), method: str = "Radau") -> dict:
     """Everything the compiled run needs, or UnsupportedModel naming what it does not cover."""
     from rsip import fast
-    from rsip.control.pfl import CollocatedPFL
 
     if not fast.available():
         raise UnsupportedModel("numba is not importable")
     if method != "Radau":
-        raise UnsupportedModel(f"the compiled integrator is Radau IIA; method={method!r} runs on scipy")
+        raise UnsupportedModel(f"the compiled integrator is Radau IIA; method={method!r} runs on the reference "
+                               "backend (scipy)")
     if events:
-        raise UnsupportedModel("event functions are Python callables: they run on scipy")
+        raise UnsupportedModel("event functions are Python callables: they run on the reference backend (scipy)")
     dyn = model.regularized
-    p_kind, p_data = _cached_kernel(dyn)
+    p_kind, p_data = _kernel_of(dyn, "model")
     nq = dyn.nq
     A = np.asarray(dyn.input_matrix(), dtype=float)
     if not np.allclose(A[:, 0], np.eye(nq)[0]):
         raise UnsupportedModel("the compiled path drives the base torque: input_matrix()[:, 0] must be e_0")
     pay = _payload_code(payload, model.params)
+    on_finish = None
     if controller is None:
         c_kind, c_mkind, c_data, same = 0, p_kind, p_data, 1
         cf = np.array([0.0, 0.0, 1e-9, 1e-4, math.inf])
         ref_kind, ref_par = 0, np.zeros(1)
         Kc, Dc = np.zeros((nq, nq)), np.zeros((nq, nq))
-    elif type(controller) is CollocatedPFL:
-        cdyn = controller._dyn
-        if cdyn.nq != nq:
-            raise ValueError(f"controller model has nq = {cdyn.nq}, the plant {nq}")
-        c_mkind, c_data = _cached_kernel(cdyn)
-        same = int(cdyn is dyn or (c_mkind == p_kind and _same_data(c_data, p_data)))
-        c_kind = 1
-        lim = math.inf if controller.torque_limit is None else float(controller.torque_limit)
-        cf = np.array([controller.kp, controller.kd, controller.rcond_tol, controller.rcond_warn, lim])
-        ref_kind, ref_par = _reference_code(controller.reference)
-        Kc, Dc = controller._K, controller._D
+        log_cap = 1
     else:
-        raise UnsupportedModel(f"controller {type(controller).__name__} is a Python callable: it runs on scipy "
-                               "(the compiled path has rsip.control.CollocatedPFL)")
+        ask = getattr(controller, "compiled_form", None)
+        if ask is None:
+            raise UnsupportedModel(f"controller {type(controller).__name__} is a Python callable without a compiled "
+                                   "form: it runs on the reference backend (scipy) (rsip.control.CollocatedPFL has one)")
+        form = ask(dyn)
+        if form["law"] not in _CONTROLLER_KINDS:
+            raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel "
+                                   f"(known: {', '.join(_CONTROLLER_KINDS)})")
+        c_kind = _CONTROLLER_KINDS[form["law"]]
+        c_mkind, c_data = form["model"]
+        Kc, Dc = (np.asarray(form[k], dtype=float) for k in ("K", "D"))
+        if Kc.shape != (nq, nq):
+            raise ValueError(f"controller model has nq = {Kc.shape[0]}, the plant {nq}")
+        same = int(c_mkind == p_kind and (c_data is p_data or _same_data(c_data, p_data)))
+        g = form["gains"]
+        cf = np.array([g["kp"], g["kd"], g["rcond_tol"], g["rcond_warn"], g["torque_limit"]], dtype=float)
+        r_name, ref_par = form["reference"]
+        if r_name not in _REFERENCE_KINDS:
+            raise UnsupportedModel(f"reference law {r_name!r} has no compiled kernel "
+                                   f"(known: {', '.join(_REFERENCE_KINDS)})")
+        ref_kind = _REFERENCE_KINDS[r_name]
+        log_cap = int(form["log_capacity"])
+        on_finish = form["on_finish"]
     kinds = np.array([p_kind, c_kind, c_mkind, same, ref_kind, nq], dtype=np.int64)
     mats = np.zeros((5, nq, nq))
     mats[0], mats[1] = dyn.stiffness_matrix(), dyn.damping_matrix()
@@ -135,7 +123,8 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
     mats[4, 0] = A[:, 0]
     return {"kinds": kinds, "plant_data": p_data, "ctrl_data": c_data,
             "cf": np.concatenate([cf, pay]), "ref_par": np.asarray(ref_par, dtype=float),
-            "mats": mats, "nq": nq, "nu": A.shape[1], "dyn": dyn, "payload": payload}
+            "mats": mats, "nq": nq, "nu": A.shape[1], "dyn": dyn, "payload": payload,
+            "log_capacity": max(log_cap, 1), "on_finish": on_finish}
 
 
 def _work(nq: int) -> tuple:
@@ -145,11 +134,9 @@ def _work(nq: int) -> tuple:
 
 
 def _ctx(plan: dict) -> tuple:
-    from rsip.control.pfl import _MAX_LOGGED_TIMES
-
     log_stats = np.array([0.0, 0.0, 0.0, math.inf, math.nan, 0.0])
     return (plan["kinds"], plan["plant_data"], plan["ctrl_data"], plan["cf"], plan["ref_par"], plan["mats"],
-            log_stats, np.zeros((3, _MAX_LOGGED_TIMES)), np.zeros(3, dtype=np.int64))
+            log_stats, np.zeros((3, plan["log_capacity"])), np.zeros(3, dtype=np.int64))
 
 
 PAUSE_STEPS = 2000
@@ -161,9 +148,6 @@ exactly (see :func:`rsip.fast.radau.integrate_segment`), so this does not change
 def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rtol, atol, max_step,
                       breakpoints, progress, plan: dict | None = None, max_steps: int = 10**6):
     """The compiled counterpart of :func:`rsip.simulate` (same arguments, already validated)."""
-    from rsip.errors import SimulationError
-    from rsip.simulate import Trajectory
-
     if plan is None:
         plan = compiled_plan(model, controller=controller, payload=payload)
     nq, ny = plan["nq"], 2 * plan["nq"] + 2
@@ -222,10 +206,11 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
         Y[i_out] = y
         i_out += 1
     with compile_notice(plan["kinds"][0], "post"):
-        traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out], Trajectory)
-    _merge_log(controller, ctx)
+        traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out])
+    if plan["on_finish"] is not None:  # the controller takes what its compiled law met
+        plan["on_finish"](*ctx[6:9])
     meta = {**traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau", "rtol": rtol, "atol": atol,
-            "engine": "compiled", "steps": int(stats[0]), "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
+            "backend": "compiled", "engine": "compiled", "steps": int(stats[0]), "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
             "jacobians": int(stats[3]), "factorizations": int(stats[4])}
     object.__setattr__(traj, "meta", meta)
     if status != 0:
@@ -237,7 +222,7 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     return traj
 
 
-def _trajectory(model, plan, ctx, work, t, Y, Trajectory):
+def _trajectory(model, plan, ctx, work, t, Y):
     nq, n = plan["nq"], len(t)
     tau0, kin, pot, tip = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2))
     if n:
@@ -257,95 +242,3 @@ def _trajectory(model, plan, ctx, work, t, Y, Trajectory):
     return Trajectory(t=np.asarray(t, dtype=float).copy(), q=q, qd=qd, tau=tau, tip=tip, dm=dm, kinetic=kin,
                       potential=pot, work_in=Y[:, 2 * nq].copy(), dissipated=Y[:, 2 * nq + 1].copy(),
                       events={}, meta=meta)
-
-
-def _merge_log(controller, ctx) -> None:
-    if controller is None:
-        return
-    st, times, counts = ctx[6], ctx[7], ctx[8]
-    log = controller.log
-    log.n_calls += int(st[0])
-    log.n_near_singular += int(st[1])
-    log.n_damped += int(st[2])
-    if st[3] < log.min_rcond:
-        log.min_rcond, log.t_min_rcond = float(st[3]), float(st[4])
-    log.n_saturated += int(st[5])
-    for j, lst in enumerate((log.near_singular_times, log.damped_times, log.saturated_times)):
-        for tt in times[j, : counts[j]]:
-            log._add_time(lst, float(tt))
-
-
-def _singular(dyn, detail: str):
-    from rsip.errors import NumericalError
-
-    return NumericalError("mass matrix is not positive definite or numerically singular (rcond < 1e-13), or the "
-                          "accelerations are not finite; use the model's regularization or a rod density rho > 0 "
-                          f"({detail})", where=f"{dyn.name}.forward_dynamics (compiled)")
-
-
-_PARALLEL_MIN = 256  # states per call above which the batch runs on all cores
-_PARALLEL_BLOCKS_MIN = 4096  # the blocked CP kernel: ~0.4 us a state on one core, threads pay off later
-
-
-def forward_dynamics(dyn, q: np.ndarray, qd: np.ndarray, tau, dm) -> np.ndarray:
-    """Compiled ``qdd`` of ``dyn`` (the integrated model) for ``q, qd (..., nq)``; ``tau`` as in
-    :meth:`~rsip.models.base.DynamicsModel.generalized_force`, ``dm`` a float or ``(...)``.
-    Raises UnsupportedModel when ``dyn`` has no kernel, NumericalError like ``solve_spd``."""
-    consts = dyn.__dict__.get("_fast_consts")
-    if consts is None:
-        kind, data = _cached_kernel(dyn)
-        consts = (kind, data) + tuple(np.ascontiguousarray(a, dtype=float) for a in
-                                      (dyn.input_matrix(), dyn.stiffness_matrix(), dyn.damping_matrix()))
-        dyn._fast_consts = consts
-    kind, data, A, K, D = consts
-    nq = dyn.nq
-    nu = A.shape[1]
-    if q.ndim == 1 and qd.ndim == 1:  # the hot path: one state, no broadcasting
-        if nu == 1 and type(tau) is float:
-            tv = np.full(1, tau)
-        else:
-            tv = np.ascontiguousarray(np.asarray(tau, dtype=float).reshape(-1))
-            if tv.shape[0] != nu:
-                raise ValueError(f"tau must have {nu} entries for one state, got shape {np.shape(tau)}")
-        dmv = dyn.params.dm if dm is None else dyn._dm(dm)
-        out = np.empty(nq)
-        # one specialisation: C-contiguous writable float64 (a column view or a read-only array
-        # would make numba compile the kernel again for its own array type)
-        if not (q.flags.c_contiguous and q.flags.writeable):
-            q = np.array(q, dtype=float)
-        if not (qd.flags.c_contiguous and qd.flags.writeable):
-            qd = np.array(qd, dtype=float)
-        if run_noticed(kind, "single", closed_loop.forward_single, kind, data, q, qd, tv, float(dmv), A, K, D,
-                       out) != 0:
-            raise _singular(dyn, f"q = {q}")
-        return out
-    lead = np.broadcast_shapes(q.shape[:-1], qd.shape[:-1])
-    n = math.prod(lead)
-    Qb = np.ascontiguousarray(np.broadcast_to(q, lead + (nq,)).reshape(n, nq))
-    QDb = np.ascontiguousarray(np.broadcast_to(qd, lead + (nq,)).reshape(n, nq))
-    tau = np.asarray(tau, dtype=float)
-    if nu == 1:
-        if tau.ndim == len(lead) + 1 and tau.shape[-1] == 1:
-            tau = tau[..., 0]
-        T = np.broadcast_to(tau, lead).reshape(n, 1)
-    else:
-        if tau.shape[-1] != nu:
-            raise ValueError(f"tau must have shape (..., {nu}), got {tau.shape}")
-        T = np.broadcast_to(tau, lead + (nu,)).reshape(n, nu)
-    dmv = dyn._dm(dm)
-    DM = np.broadcast_to(np.asarray(dmv, dtype=float), lead).reshape(n)
-    out = np.empty((n, nq))
-    T, DM = np.ascontiguousarray(T), np.ascontiguousarray(DM)
-    if kind == 0 and data[0][5] == 0.0 and n >= 64:  # CP, lumped masses: batch-major blocks
-        from rsip.fast import cp
-
-        par = n >= _PARALLEL_BLOCKS_MIN
-        fn = cp.forward_batch_blocks if par else cp.forward_batch_blocks_serial
-        bad = run_noticed(kind, "blocks_parallel" if par else "blocks", fn, data, Qb, QDb, T, DM, A, K, D, out)
-    else:
-        par = n >= _PARALLEL_MIN
-        fn = closed_loop.forward_batch_parallel if par else closed_loop.forward_batch
-        bad = run_noticed(kind, "batch_parallel" if par else "batch", fn, kind, data, Qb, QDb, T, DM, A, K, D, out)
-    if bad >= 0:
-        raise _singular(dyn, f"state {bad} of the batch: q = {Qb[bad]}")
-    return out.reshape(lead + (nq,))

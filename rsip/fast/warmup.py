@@ -39,10 +39,10 @@ def _models(group: str):
 
 
 def _forward(group: str) -> None:
-    """Forward dynamics: one state and every batch size class of :func:`rsip.fast.engine.forward_dynamics`."""
+    """Forward dynamics: one state and every batch size class of :func:`rsip.fast.dispatch.forward_dynamics`."""
     import numpy as np
 
-    from rsip.fast import engine
+    from rsip.fast import dispatch
 
     for model in _models(group):
         dyn = model.regularized
@@ -53,7 +53,7 @@ def _forward(group: str) -> None:
         dyn.forward_dynamics(q, np.zeros(nq), 0.1, engine="compiled")
         sizes = [8, 300]
         if group == "CP" and dyn.params.rho == 0.0:
-            sizes = [8, 100, engine._PARALLEL_BLOCKS_MIN]
+            sizes = [8, 100, dispatch._PARALLEL_BLOCKS_MIN]
         for n in sizes:
             Q = rng.uniform(-0.5, 0.5, (n, nq))
             dyn.forward_dynamics(Q, np.zeros_like(Q), np.zeros(n), engine="compiled")
@@ -64,7 +64,7 @@ def _integrate(group: str) -> None:
     import numpy as np
 
     from rsip.control.pfl import CollocatedPFL
-    from rsip.planning.pick_place import SigmoidPayload
+    from rsip.control.payload import SigmoidPayload
     from rsip.references import arctan_reference
     from rsip.simulate import simulate
 
@@ -82,10 +82,10 @@ def _kernel(group: str) -> None:
     the blocked CP batch kernel on all cores (run beside the SP kernel to balance the processes)."""
     import numpy as np
 
-    from rsip.fast import cp, engine, sp
+    from rsip.fast import cp, sp
 
     dyn = _models(group[:2])[0].regularized
-    _, data = engine._cached_kernel(dyn)
+    _, data = dyn.compiled_kernel()
     nq = dyn.nq
     q, qd = np.full(nq, 0.1), np.zeros(nq)
     M, c, G = np.empty((nq, nq)), np.empty(nq), np.empty(nq)

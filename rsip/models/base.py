@@ -17,11 +17,12 @@ import math
 
 import numpy as np
 
-from rsip.errors import NumericalError
+from rsip._numerics import SINGULAR_RCOND
+from rsip.errors import NumericalError, UnsupportedModel
 from rsip.params import Params
 
 __all__ = [
-    "ANGLE_LIMIT", "DynamicsModel", "check_finite", "check_pair", "check_state", "empty_batch", "solve_spd",
+    "ANGLE_LIMIT", "BACKENDS", "DynamicsModel", "SINGULAR_RCOND", "check_finite", "check_pair", "check_state", "empty_batch", "solve_spd",
 ]
 
 ANGLE_LIMIT = 1e6
@@ -81,7 +82,6 @@ def empty_batch(fn, lead: tuple, nq: int, with_qd: bool, dm):
     return tuple(np.zeros(lead + np.shape(x)[1:], dtype=np.result_type(x)) for x in res)
 
 
-SINGULAR_RCOND = 1e-13  # cond(M) above ~1e13 is treated as singular
 
 
 def solve_spd(M: np.ndarray, b: np.ndarray, *, where: str) -> np.ndarray:
@@ -108,16 +108,36 @@ def solve_spd(M: np.ndarray, b: np.ndarray, *, where: str) -> np.ndarray:
     return x
 
 
+BACKENDS = ("auto", "compiled", "numpy")
+"""Values of ``backend=`` of :meth:`DynamicsModel.forward_dynamics`."""
+
 _FAST_FORWARD = []
 
 
 def _fast_forward():
-    """:func:`rsip.fast.engine.forward_dynamics`, imported once (it pulls in numba)."""
+    """:func:`rsip.fast.dispatch.forward_dynamics`, imported once (it pulls in numba)."""
     if not _FAST_FORWARD:
-        from rsip.fast.engine import forward_dynamics
+        from rsip.fast.dispatch import forward_dynamics
 
         _FAST_FORWARD.append(forward_dynamics)
     return _FAST_FORWARD[0]
+
+
+def backend_name(backend: str | None, engine: str | None, *, choices: tuple[str, ...], default: str,
+                 aliases: dict | None = None, where: str = "backend") -> str:
+    """The ``backend=`` value from ``backend`` and its older alias ``engine`` (one of them given,
+    or both equal); ``aliases`` maps older values (``"scipy"``) to the current ones. ValueError
+    naming the argument and the valid values otherwise."""
+    aliases = aliases or {}
+    vals = [aliases.get(v, v) for v in (backend, engine) if v is not None]
+    if len(vals) == 2 and vals[0] != vals[1]:
+        raise ValueError(f"{where}={backend!r} and its alias engine={engine!r} disagree; give one of them")
+    value = vals[0] if vals else default
+    if value not in choices:
+        shown = backend if backend is not None else engine
+        name = where if backend is not None else "engine"
+        raise ValueError(f"{name} must be one of {choices + tuple(aliases)}, got {shown!r}")
+    return value
 
 
 class DynamicsModel(abc.ABC):
@@ -272,14 +292,20 @@ class DynamicsModel(abc.ABC):
                 f"qd {qd.shape}"
             ) from None
 
-    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, engine: str = "auto") -> np.ndarray:
+    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, backend: str | None = None,
+                         engine: str | None = None) -> np.ndarray:
         """Accelerations ``qdd`` from eq. (9)/(25), ``(..., nq)``.
 
         Integrates :attr:`regularized` (see there). Raises :class:`NumericalError` if the mass
-        matrix is singular or the result non-finite. ``engine``: ``"numpy"`` (the model's own
-        terms, the reference), ``"compiled"`` (the numba kernel of :mod:`rsip.fast`; ValueError
-        if the model has none) or ``"auto"`` (compiled when available).
+        matrix is singular or the result non-finite. ``backend``: ``"numpy"`` (the model's own
+        terms, the reference), ``"compiled"`` (the numba kernel of :mod:`rsip.fast`, from
+        :meth:`compiled_form`; ValueError if the model has none) or ``"auto"`` (default: compiled
+        when available). ``engine`` is the older name of ``backend`` (an alias).
         """
+        if backend is None and engine is None:
+            backend = "auto"
+        elif not (backend in BACKENDS and engine is None):
+            backend = backend_name(backend, engine, choices=BACKENDS, default="auto")
         model = self.regularized
         q, qd = check_pair(q, qd, self.nq)
         # one cheap test; the named checks run only when it fails (or a sum overflows)
@@ -290,38 +316,62 @@ class DynamicsModel(abc.ABC):
             check_finite("tau", np.asarray(tau, dtype=float))
         if dm is not None and not (type(dm) is float or type(dm) is int):
             check_finite("dm", np.asarray(dm, dtype=float))
-        if engine != "numpy":
-            if engine not in ("auto", "compiled"):
-                raise ValueError(f"engine must be 'auto', 'compiled' or 'numpy', got {engine!r}")
-            if model._has_kernel(required=engine == "compiled"):
+        if backend != "numpy":
+            if model._has_kernel(required=backend == "compiled"):
                 # the kernels use the default discretisation: where it is not validated, the
                 # numpy terms (which refine or refuse) answer for "auto"; "compiled" refuses
                 if model._default_range_ok(q):
-                    return _fast_forward()(model, q, qd, tau, dm)
-                if engine == "compiled":
+                    return _fast_forward()(model._compiled_consts(), q, qd, tau, model._dm(dm), name=model.name)
+                if backend == "compiled":
                     model.check_state_range(q, compiled=True, where=f"{self.name}.forward_dynamics")
         M, c, G = model.cached_terms(q, qd, dm=dm)
         rhs = model.generalized_force(q, qd, tau) - c - G
         return solve_spd(M, rhs, where=f"{self.name}.forward_dynamics")
 
+    # --- compiled form ------------------------------------------------------------------------
+    def compiled_form(self) -> tuple[int, tuple]:
+        """``(kind, data)``: this exact model's constants for a compiled kernel of :mod:`rsip.fast`
+        (``kind`` the kernel group, ``data`` the tuple documented there), or
+        :class:`~rsip.errors.UnsupportedModel` saying why there is none. The base has none."""
+        raise UnsupportedModel(f"{type(self).__name__} has no compiled form (CP and planar SP have one)")
+
+    def compiled_kernel(self) -> tuple[int, tuple]:
+        """:meth:`compiled_form` as the compiled code takes it (memoised): every array a fresh
+        writable C-contiguous copy, so that one numba specialisation serves every model.
+        Raises :class:`~rsip.errors.UnsupportedModel` like :meth:`compiled_form`."""
+        k = self.__dict__.get("_fast_kernel")
+        if k is None:
+            kind, data = self.compiled_form()
+            k = (int(kind), tuple(np.array(a, order="C", copy=True) for a in data))
+            self._fast_kernel = k
+        return k
+
+    def _compiled_consts(self) -> tuple:
+        """``(kind, data, A, K, D)`` for :func:`rsip.fast.dispatch.forward_dynamics` (memoised)."""
+        consts = self.__dict__.get("_fast_consts")
+        if consts is None:
+            kind, data = self.compiled_kernel()
+            consts = (kind, data) + tuple(np.ascontiguousarray(a, dtype=float) for a in
+                                          (self.input_matrix(), self.stiffness_matrix(), self.damping_matrix()))
+            self._fast_consts = consts
+        return consts
+
     def _has_kernel(self, *, required: bool = False) -> bool:
-        """Whether :mod:`rsip.fast` has a compiled kernel for exactly this model (memoised)."""
+        """Whether this exact model has a compiled form and numba imports (memoised)."""
         ok = self.__dict__.get("_kernel_ok")
         if ok is None:
-            from rsip.fast import UnsupportedModel, available
+            from rsip.fast import available
 
             reason = "numba is not importable"
             ok = available()
             if ok:
                 try:
-                    from rsip.fast.engine import _cached_kernel
-
-                    _cached_kernel(self)
+                    self.compiled_kernel()
                 except UnsupportedModel as exc:
                     ok, reason = False, str(exc)
             self._kernel_ok, self._kernel_reason = ok, reason
         if required and not ok:
-            raise ValueError(f"engine='compiled': {self._kernel_reason}")
+            raise ValueError(f"backend='compiled': {self._kernel_reason}")
         return ok
 
     def kinetic_energy(self, q, qd, *, dm: float | None = None) -> np.ndarray:

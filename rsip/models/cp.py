@@ -169,6 +169,14 @@ class CurvatureModel(DynamicsModel):
             a.setflags(write=False)
         self._refined_models: dict[int, CurvatureModel] = {}
 
+    def compiled_form(self) -> tuple[int, tuple]:
+        """``(kind, data)`` for the compiled kernel :mod:`rsip.fast.cp` (packed by
+        :mod:`rsip.models.cp_kernel`); :class:`~rsip.errors.UnsupportedModel` for the closed-form
+        route, which the kernel does not implement."""
+        from rsip.models import cp_kernel
+
+        return cp_kernel.KIND, cp_kernel.pack(self)
+
     def __repr__(self) -> str:
         return f"CurvatureModel(route={self.route!r}, params={self.params})"
 

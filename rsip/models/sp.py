@@ -377,8 +377,10 @@ class StrainModel(DynamicsModel):
       gravity_direction: unit vector of gravity in the inertial frame (default
         ``-[sin phi, cos phi, 0]`` from ``params.phi``); a z component makes the model 3D.
       coriolis: ``"christoffel"`` (default) or ``"eq28"`` (see the module notes).
-      engine: ``"auto"`` (planar specialisation when possible: planar modes, gravity in the plane,
-        Magnus tensors below ``SE2_MAX_TENSOR`` entries), ``"se2"`` or ``"se3"``.
+      formulation: ``"auto"`` (planar specialisation when possible: planar modes, gravity in the
+        plane, Magnus tensors below ``SE2_MAX_TENSOR`` entries), ``"se2"`` or ``"se3"``; the
+        chosen one is :attr:`formulation` (only ``"se2"`` has a compiled form).
+      engine: the former name of ``formulation`` (an alias; give one of the two).
       actuators: normalised abscissae of embedded torque actuators about the local z axis (as CP's
         ``A_R(s_a)``, eq. 14); planar engine only.
     """
@@ -404,7 +406,12 @@ class StrainModel(DynamicsModel):
         coriolis: str = "christoffel",
         engine: str = "auto",
         actuators: Sequence[float] = (),
+        formulation: str | None = None,
     ) -> None:
+        if formulation is not None:
+            if engine != "auto" and engine != formulation:
+                raise ValueError(f"formulation={formulation!r} and its alias engine={engine!r} disagree; give one")
+            engine = formulation
         if not isinstance(params, Params):
             raise ValueError(f"params must be a rsip.Params, got {type(params).__name__}")
         self.params = params
@@ -452,7 +459,7 @@ class StrainModel(DynamicsModel):
         self.gravity_direction = gd
         self._gvec = params.g * gd
         if engine not in ENGINES:
-            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+            raise ValueError(f"formulation (engine) must be one of {ENGINES}, got {engine!r}")
         planar_ok = all(m in PLANAR_MODES for m in self.modes) and gd[2] == 0.0 and coriolis == "christoffel"
         if engine == "se2" and not planar_ok:
             raise ValueError(
@@ -984,6 +991,19 @@ class StrainModel(DynamicsModel):
         return tuple(np.concatenate(col, axis=0).reshape(lead + col[0].shape[1:]) for col in zip(*parts))
 
     # --- the contract -----------------------------------------------------------------------
+    @property
+    def formulation(self) -> str:
+        """``"se2"`` (the planar specialisation) or ``"se3"`` (the general GVS); also ``engine``."""
+        return self.engine
+
+    def compiled_form(self) -> tuple[int, tuple]:
+        """``(kind, data)`` for the compiled kernel :mod:`rsip.fast.sp` (packed by
+        :mod:`rsip.models.sp_kernel`); :class:`~rsip.errors.UnsupportedModel` for the SE(3)
+        formulation and the other cases the kernel does not cover (the message says which)."""
+        from rsip.models import sp_kernel
+
+        return sp_kernel.KIND, sp_kernel.pack(self)
+
     def __repr__(self) -> str:
         return (
             f"StrainModel(modes={self.modes}, basis={self.basis!r}, intervals={self.intervals}, "

@@ -43,8 +43,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import integrate, optimize, special
+from scipy import integrate, optimize
 
+from rsip.control.payload import SigmoidPayload  # noqa: F401 (moved; re-exported here)
 from rsip.params import validate_payload, validate_range
 from rsip.planning.snap import SnapEvent, detect_snaps
 from rsip.references import RampReference
@@ -60,25 +61,6 @@ __all__ = [
     "stable_equilibria",
     "track_branch",
 ]
-
-
-# --- payload ---------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class SigmoidPayload:
-    """``dm(t) = m_obj / (1 + exp(-a (t - t_act)))`` [kg] (Section V-A, typo corrected)."""
-
-    m_obj: float
-    a: float
-    t_act: float
-
-    def __post_init__(self):
-        validate_payload(self.m_obj, name="m_obj")
-        validate_range("a", self.a, lo=0.0, lo_open=True, hi=1e6)
-        validate_range("t_act", self.t_act, lo=0.0, hi=1e7)
-
-    def __call__(self, t):
-        v = self.m_obj * special.expit(self.a * (np.asarray(t, dtype=float) - self.t_act))
-        return float(v) if np.ndim(v) == 0 else v
 
 
 # --- equilibria of the zero dynamics --------------------------------------------------------
