@@ -253,3 +253,62 @@ def test_m22_singular_configuration_on_the_path(cp, use_regularized):
     intervals = log["near_singular_intervals"]
     assert intervals[0][0] <= 0.01 <= intervals[-1][1]
     assert ctrl.conditioning(traj).min() < 1e-4
+
+
+# --- the controller protocol and the compiled forms ------------------------------------------------
+def test_compiled_backend_asks_for_compiled_forms(cp):
+    """Only objects that offer a compiled form run compiled; a subclass that changes the law
+    (controller, reference or payload) falls back to the reference backend under ``auto``."""
+    from rsip.control import Controller, SigmoidPayload
+    from rsip.errors import UnsupportedModel
+    from rsip.references import ConstantReference
+
+    kw = dict(t_final=0.02, x0=np.array([0.1, 0, 0, 0, 0, 0]), dt_out=0.01)
+
+    class Doubled(CollocatedPFL):
+        def __call__(self, t, q, qd, *, dm=None):
+            return 2.0 * super().__call__(t, q, qd, dm=dm)
+
+    class Shifted(ConstantReference):
+        def __call__(self, t):
+            th, thd, thdd = super().__call__(t)
+            return th + 0.1, thd, thdd
+
+    class Late(SigmoidPayload):
+        def __call__(self, t):
+            return super().__call__(np.asarray(t) - 1.0)
+
+    assert simulate(cp, controller=CollocatedPFL(cp, 0.1), **kw).meta["backend"] == "compiled"
+    for ctrl, pay in [(Doubled(cp, 0.1), None), (CollocatedPFL(cp, Shifted(0.0)), None),
+                      (CollocatedPFL(cp, 0.1), Late(m_obj=0.1, a=4.0, t_act=0.0)),
+                      (lambda t, q, qd: 0.0, None)]:
+        assert simulate(cp, controller=ctrl, payload=pay, **kw).meta["backend"] == "reference"
+        with pytest.raises(ValueError, match="backend='compiled'"):
+            simulate(cp, controller=ctrl, payload=pay, backend="compiled", **kw)
+    with pytest.raises(UnsupportedModel, match="no compiled form"):
+        Controller().compiled_form(cp)
+    assert Controller.wants_payload is False and Controller.batched is False and Controller.breakpoints == ()
+    assert isinstance(CollocatedPFL(cp, 0.1), Controller)
+
+
+def test_compiled_and_reference_logs_agree_on_what_they_met(cp):
+    """The compiled law's log reaches the controller through ControllerLog.merge."""
+    kw = dict(t_final=0.2, x0=np.array([0.1, 0, 0, 0, 0, 0]), dt_out=0.05)
+    logs = {}
+    for be in ("compiled", "reference"):
+        ctrl = CollocatedPFL(cp, 0.5, torque_limit=0.05)
+        simulate(cp, controller=ctrl, backend=be, **kw)
+        logs[be] = ctrl.log
+    assert logs["compiled"].n_calls > 0 and logs["compiled"].n_saturated > 0
+    assert logs["reference"].n_saturated > 0
+    assert logs["compiled"].saturated_times[0] == pytest.approx(logs["reference"].saturated_times[0], abs=1e-6)
+
+
+def test_controller_log_merge_keeps_order_cap_and_minimum():
+    from rsip.control import ControllerLog
+
+    log = ControllerLog()
+    log.merge(n_calls=3, n_saturated=2, saturated_times=[0.1, 0.1, 0.2], min_rcond=0.5, t_min_rcond=0.3)
+    log.merge(n_calls=1, min_rcond=0.7, t_min_rcond=0.9, damped_times=np.array([1.0]))
+    assert log.n_calls == 4 and log.n_saturated == 2 and log.saturated_times == [0.1, 0.2]
+    assert (log.min_rcond, log.t_min_rcond) == (0.5, 0.3) and log.damped_times == [1.0]

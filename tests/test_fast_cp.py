@@ -250,3 +250,16 @@ def test_batch_major_cp_kernel_matches_per_state_kernel():
     tip.forward_dynamics(Q[:2], QD[:2], T[:2, 0])
     kind, data, A, K, D = tip._fast_consts
     assert fcp.forward_batch_blocks(data, Q, QD, T, DM, A, K, D, a) == 500  # singular M at q = 0
+
+
+def test_models_offer_their_compiled_form():
+    """The model packs itself; the kernel module's pack only asks it."""
+    model = CurvatureModel(Params(rho=0.1))
+    kind, data = model.compiled_form()
+    assert kind == 0
+    for a, b in zip(data, fcp.pack(model)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(UnsupportedModel, match="quadrature"):
+        CurvatureModel(Params(rho=0.1), route="closed_form").compiled_form()
+    k1, k2 = model.compiled_kernel(), model.compiled_kernel()
+    assert k1 is k2 and all(a.flags.c_contiguous and a.flags.writeable for a in k1[1])

@@ -227,3 +227,18 @@ def test_pack_rejects_other_models():
 
     with pytest.raises(UnsupportedModel, match="StrainModel"):
         fsp.pack(CurvatureModel(PAPER))
+
+
+def test_formulation_names_the_se2_se3_choice_and_engine_stays_an_alias():
+    a = StrainModel(PAPER, formulation="se3")
+    b = StrainModel(PAPER, engine="se3")
+    assert a.formulation == a.engine == b.formulation == "se3"
+    assert StrainModel(PAPER).formulation == "se2"
+    with pytest.raises(ValueError, match="disagree"):
+        StrainModel(PAPER, formulation="se2", engine="se3")
+    with pytest.raises(ValueError, match="formulation"):
+        StrainModel(PAPER, formulation="se4")
+    with pytest.raises(UnsupportedModel, match="formulation='se2'"):
+        a.regularized.compiled_form()
+    kind, data = StrainModel(PAPER).regularized.compiled_form()
+    assert kind == 1 and len(data) == 8

@@ -92,3 +92,54 @@ def test_failure_keeps_partial_trajectory():
 def test_bad_input(kw, match):
     with pytest.raises(ValueError, match=match):
         simulate(MODEL, **kw)
+
+
+# --- backends: one vocabulary, and a reference backend independent of the compiled one ----------
+def test_reference_backend_never_calls_the_compiled_kernels(monkeypatch):
+    """The reference backend integrates the NumPy terms: with the compiled forward dynamics
+    broken it still runs, and it agrees with the compiled backend (two implementations)."""
+    from rsip.models import base
+
+    def broken():
+        raise AssertionError("the reference backend called the compiled forward dynamics")
+
+    kw = dict(t_final=0.3, x0=X0, dt_out=0.1, rtol=1e-10, atol=1e-12)
+    compiled = simulate(MODEL, backend="compiled", **kw)
+    monkeypatch.setattr(base, "_fast_forward", broken)
+    ref = simulate(MODEL, backend="reference", **kw)
+    assert ref.meta["backend"] == "reference" and compiled.meta["backend"] == "compiled"
+    np.testing.assert_allclose(ref.q, compiled.q, rtol=0, atol=1e-7)
+    with pytest.raises(AssertionError, match="compiled forward dynamics"):
+        MODEL.forward_dynamics(X0[:3], X0[3:], 0.0, backend="compiled")
+
+
+def test_backend_vocabulary_and_its_engine_alias():
+    kw = dict(t_final=0.05, x0=X0, dt_out=0.05)
+    a = simulate(MODEL, backend="reference", **kw)
+    b = simulate(MODEL, engine="scipy", **kw)
+    assert a.meta["backend"] == b.meta["backend"] == "reference" and a.meta["engine"] == b.meta["engine"] == "scipy"
+    np.testing.assert_array_equal(a.q, b.q)
+    c = simulate(MODEL, backend="compiled", engine="compiled", **kw)  # both names, same value: fine
+    assert c.meta["backend"] == c.meta["engine"] == "compiled"
+    with pytest.raises(ValueError, match="disagree"):
+        simulate(MODEL, backend="compiled", engine="scipy", **kw)
+    with pytest.raises(ValueError, match="backend must be one of"):
+        simulate(MODEL, backend="fortran", **kw)
+    with pytest.raises(ValueError, match="engine must be one of"):
+        simulate(MODEL, engine="fortran", **kw)
+    q, qd = X0[:3], X0[3:]
+    np.testing.assert_array_equal(MODEL.forward_dynamics(q, qd, 0.1, backend="numpy"),
+                                  MODEL.forward_dynamics(q, qd, 0.1, engine="numpy"))
+    with pytest.raises(ValueError, match="disagree"):
+        MODEL.forward_dynamics(q, qd, 0.1, backend="numpy", engine="compiled")
+
+
+def test_trajectory_and_payload_live_in_low_modules():
+    import rsip.planning
+    import rsip.planning.pick_place
+    import rsip.simulate
+    import rsip.trajectory
+    from rsip.control.payload import SigmoidPayload
+
+    assert rsip.simulate.Trajectory is rsip.trajectory.Trajectory is Trajectory
+    assert rsip.planning.SigmoidPayload is rsip.planning.pick_place.SigmoidPayload is SigmoidPayload

@@ -210,7 +210,8 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     if plan["on_finish"] is not None:  # the controller takes what its compiled law met
         plan["on_finish"](*ctx[6:9])
     meta = {**traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau", "rtol": rtol, "atol": atol,
-            "backend": "compiled", "engine": "compiled", "steps": int(stats[0]), "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
+            "backend": "compiled", "engine": "compiled", "steps": int(stats[0]),
+            "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
             "jacobians": int(stats[3]), "factorizations": int(stats[4])}
     object.__setattr__(traj, "meta", meta)
     if status != 0:

@@ -8,6 +8,52 @@ names, for the equations of motion (paper eqs. 9 and 25)
 with state ``x = [q, qd]``. All array arguments accept leading batch dimensions: ``q`` has shape
 ``(..., nq)``. Mass-dependent methods take a keyword ``dm`` (payload at the tip [kg]) that
 overrides ``params.dm`` so that a time-varying payload (Section V-A) needs no new model.
+
+Adding a model
+--------------
+Derive from :class:`DynamicsModel` and put the model in a module of its own
+(``rsip/models/<name>.py``), then register its name in :mod:`rsip.registry`.
+
+1. Implement (abstract in the base; shapes for a batch ``q (..., nq)``):
+
+   * ``nq`` (property): the number of generalized coordinates.
+   * ``mass_matrix(q, *, dm=None) -> (..., nq, nq)``, symmetric positive definite where the model
+     is valid (else :attr:`regularized` must make it so).
+   * ``coriolis_matrix(q, qd, *, dm=None) -> (..., nq, nq)`` with ``Mdot - 2 C`` skew-symmetric.
+   * ``gravity(q, *, dm=None) -> (..., nq)`` and ``gravity_potential(q, *, dm=None) -> (...,)``
+     [J] with ``gravity = dU_g/dq``.
+   * ``stiffness_matrix()``, ``damping_matrix()`` ``(nq, nq)``; ``input_matrix(q=None) -> (nq,
+     nu)``, the base torque first (``A[:, 0] = e_0``) for the collocated controller.
+   * ``backbone(q, s) -> (..., len(s), 2)`` [m] at the normalised abscissae ``s``.
+   * ``regularized`` (property): the model :meth:`forward_dynamics` integrates, ``self`` when
+     ``M`` is never singular.
+
+   Set ``params`` (:class:`~rsip.params.Params`) and a class attribute ``name``.
+2. Optional, for speed or range:
+
+   * ``dynamics_terms(q, qd, *, dm=None) -> (M, C qd, G)`` when computing them together shares
+     work (the base calls the three methods).
+   * ``state_range_mask(q, *, compiled=False)``, ``_range_bound_text`` and ``_default_range_ok``
+     when the discretisation is validated only in a range (the base accepts every finite state).
+   * ``gravity_jacobian`` in closed form (the base uses central differences).
+   * ``compiled_form() -> (kind, data)``: the model's constants for a compiled kernel of
+     :mod:`rsip.fast` (``kind`` the kernel group, ``data`` the tuple documented there), packed
+     by code beside the model (as :mod:`rsip.models.cp_kernel`); raise
+     :class:`~rsip.errors.UnsupportedModel` with the reason for the variants the kernel does not
+     cover. A new kernel group also needs its kernel module in :mod:`rsip.fast` (pure: numpy,
+     numba, :mod:`rsip.fast.mathx`, :mod:`rsip._numerics`) and its dispatch in
+     :mod:`rsip.fast.closed_loop`. Without it the model runs on the NumPy terms everywhere.
+3. What the base gives you: :meth:`forward_dynamics` (``backend="auto"|"compiled"|"numpy"``,
+   the singular-mass check of :func:`solve_spd`), :meth:`cached_terms` (the memo that a collocated
+   controller and the plant share), :meth:`generalized_force`, the energies
+   (:meth:`kinetic_energy`, :meth:`elastic_potential`, :meth:`potential_energy`),
+   :meth:`tip_position`, :meth:`potential_hessian` (eq. 32), :meth:`check_state_range`, the
+   payload check ``_dm``, and :meth:`compiled_kernel` (the memoised, normalised compiled form).
+   With these the model runs in :func:`rsip.simulate` on both backends, in the controllers of
+   :mod:`rsip.control` and in the analyses.
+4. Test it like CP and SP: the identities of ``tests/test_contract.py`` (symmetric ``M``,
+   skew-symmetric ``Mdot - 2 C``, ``G = dU_g/dq``, energy balance), and a compiled form against
+   the NumPy terms (``tests/test_fast_cp.py``).
 """
 
 from __future__ import annotations
@@ -22,7 +68,8 @@ from rsip.errors import NumericalError, UnsupportedModel
 from rsip.params import Params
 
 __all__ = [
-    "ANGLE_LIMIT", "BACKENDS", "DynamicsModel", "SINGULAR_RCOND", "check_finite", "check_pair", "check_state", "empty_batch", "solve_spd",
+    "ANGLE_LIMIT", "BACKENDS", "DynamicsModel", "SINGULAR_RCOND", "backend_name", "check_finite", "check_pair",
+    "check_state", "empty_batch", "solve_spd",
 ]
 
 ANGLE_LIMIT = 1e6
