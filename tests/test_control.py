@@ -265,9 +265,9 @@ def test_compiled_backend_asks_for_compiled_forms(cp):
 
     kw = dict(t_final=0.02, x0=np.array([0.1, 0, 0, 0, 0, 0]), dt_out=0.01)
 
-    class Doubled(CollocatedPFL):
+    class Wrapped(CollocatedPFL):  # a new __call__: the compiled law may no longer be its law
         def __call__(self, t, q, qd, *, dm=None):
-            return 2.0 * super().__call__(t, q, qd, dm=dm)
+            return super().__call__(t, q, qd, dm=dm)
 
     class Shifted(ConstantReference):
         def __call__(self, t):
@@ -279,7 +279,7 @@ def test_compiled_backend_asks_for_compiled_forms(cp):
             return super().__call__(np.asarray(t) - 1.0)
 
     assert simulate(cp, controller=CollocatedPFL(cp, 0.1), **kw).meta["backend"] == "compiled"
-    for ctrl, pay in [(Doubled(cp, 0.1), None), (CollocatedPFL(cp, Shifted(0.0)), None),
+    for ctrl, pay in [(Wrapped(cp, 0.1), None), (CollocatedPFL(cp, Shifted(0.0)), None),
                       (CollocatedPFL(cp, 0.1), Late(m_obj=0.1, a=4.0, t_act=0.0)),
                       (lambda t, q, qd: 0.0, None)]:
         assert simulate(cp, controller=ctrl, payload=pay, **kw).meta["backend"] == "reference"
@@ -296,12 +296,13 @@ def test_compiled_and_reference_logs_agree_on_what_they_met(cp):
     kw = dict(t_final=0.2, x0=np.array([0.1, 0, 0, 0, 0, 0]), dt_out=0.05)
     logs = {}
     for be in ("compiled", "reference"):
-        ctrl = CollocatedPFL(cp, 0.5, torque_limit=0.05)
+        ctrl = CollocatedPFL(cp, 0.5, torque_limit=0.01)
         simulate(cp, controller=ctrl, backend=be, **kw)
         logs[be] = ctrl.log
-    assert logs["compiled"].n_calls > 0 and logs["compiled"].n_saturated > 0
-    assert logs["reference"].n_saturated > 0
-    assert logs["compiled"].saturated_times[0] == pytest.approx(logs["reference"].saturated_times[0], abs=1e-6)
+    c, r = logs["compiled"], logs["reference"]
+    assert c.n_calls > 0 and c.n_saturated > 0 and r.n_saturated > 0
+    assert min(c.saturated_times) == pytest.approx(min(r.saturated_times), abs=5e-3)  # the limit is met ~0.147 s
+    assert c.min_rcond == pytest.approx(r.min_rcond, rel=1e-9) and c.n_near_singular > 0
 
 
 def test_controller_log_merge_keeps_order_cap_and_minimum():

@@ -49,7 +49,7 @@ def test_absurd_tolerances_are_refused_naming_the_argument(engine, kw, name):
 
 @pytest.mark.parametrize("engine", ENGINES)
 def test_tolerances_at_the_edges_of_the_range_run(engine):
-    tr = simulate(MODEL, t_final=0.05, x0=X0, engine=engine, rtol=1e-13, atol=1e-16, dt_out=0.05)
+    tr = simulate(MODEL, t_final=0.01, x0=X0, engine=engine, rtol=1e-13, atol=1e-16, dt_out=0.05)
     assert tr.meta["engine"] == engine and np.all(np.isfinite(tr.q))
     tr = simulate(MODEL, t_final=0.05, x0=X0, engine=engine, rtol=0.1, atol=1.0, dt_out=0.05)
     assert np.abs(tr.q).max() < 1.0

@@ -135,11 +135,10 @@ def test_backend_vocabulary_and_its_engine_alias():
 
 
 def test_trajectory_and_payload_live_in_low_modules():
-    import rsip.planning
-    import rsip.planning.pick_place
-    import rsip.simulate
-    import rsip.trajectory
+    import importlib
+
     from rsip.control.payload import SigmoidPayload
 
-    assert rsip.simulate.Trajectory is rsip.trajectory.Trajectory is Trajectory
-    assert rsip.planning.SigmoidPayload is rsip.planning.pick_place.SigmoidPayload is SigmoidPayload
+    mod = importlib.import_module
+    assert mod("rsip.simulate").Trajectory is mod("rsip.trajectory").Trajectory is Trajectory
+    assert mod("rsip.planning").SigmoidPayload is mod("rsip.planning.pick_place").SigmoidPayload is SigmoidPayload

@@ -368,7 +368,9 @@ class DynamicsModel(abc.ABC):
                 # the kernels use the default discretisation: where it is not validated, the
                 # numpy terms (which refine or refuse) answer for "auto"; "compiled" refuses
                 if model._default_range_ok(q):
-                    return _fast_forward()(model._compiled_consts(), q, qd, tau, model._dm(dm), name=model.name)
+                    consts = model.__dict__.get("_fast_consts") or model._compiled_consts()
+                    dmv = model.params.dm if dm is None else model._dm(dm)
+                    return _fast_forward()(consts, q, qd, tau, dmv, name=model.name)
                 if backend == "compiled":
                     model.check_state_range(q, compiled=True, where=f"{self.name}.forward_dynamics")
         M, c, G = model.cached_terms(q, qd, dm=dm)
