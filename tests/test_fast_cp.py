@@ -133,10 +133,11 @@ def test_compiled_open_loop_matches_scipy_tight(model):
 def test_compiled_error_decreases_with_tolerance():
     """Global error against a tight scipy run falls with rtol (the error control works)."""
     model = CurvatureModel(Params(rho=0.1))
-    ref = simulate(model, t_final=1.0, x0=X0, dt_out=0.25, rtol=1e-11, atol=1e-13, engine="scipy")
+    # 0.5 s: the reference backend integrates the NumPy terms (~15x slower per step than before)
+    ref = simulate(model, t_final=0.5, x0=X0, dt_out=0.25, rtol=1e-11, atol=1e-13, engine="scipy")
     errs = []
     for rtol in (1e-5, 1e-7, 1e-9):
-        tr = simulate(model, t_final=1.0, x0=X0, dt_out=0.25, rtol=rtol, atol=rtol * 1e-2, engine="compiled")
+        tr = simulate(model, t_final=0.5, x0=X0, dt_out=0.25, rtol=rtol, atol=rtol * 1e-2, engine="compiled")
         errs.append(np.abs(tr.q - ref.q).max())
     assert errs[0] > 10 * errs[1] > 100 * errs[2] and errs[2] < 1e-7, errs
 
