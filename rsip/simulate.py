@@ -4,6 +4,8 @@ Two backends integrate a model with the dynamics contract (the driver picks one,
 
 * ``"reference"``: scipy's integrators around the NumPy terms of the plant
   (``forward_dynamics(backend="numpy")``) and the controller's Python law; the plain, slow oracle.
+  When ``"auto"`` cannot run compiled (a Python controller, events, another method), the same
+  scipy driver runs with the plant's default forward dynamics (compiled where it has a kernel).
 * ``"compiled"``: rsip's compiled Radau IIA around the numba kernels (:mod:`rsip.fast.engine`),
   which asks the plant, the controller, its reference and the payload for their compiled forms.
 
@@ -108,9 +110,11 @@ def simulate(
         controller's Python law: the oracle), ``"compiled"`` (rsip's compiled Radau IIA around the
         numba kernels, :mod:`rsip.fast.engine`; raises ``ValueError`` naming what it does not
         cover: events, controllers/payloads/references without a compiled form, models without
-        one, methods other than Radau), or ``"auto"`` (default: compiled when it covers the run,
-        reference otherwise). ``traj.meta["backend"]`` says which ran (and ``meta["engine"]``,
-        ``"compiled"`` or ``"scipy"``, as before). Long compiled runs return to Python every few
+        one, methods other than Radau), or ``"auto"`` (default: compiled when it covers the run;
+        otherwise scipy's integrators around the Python controller and the plant's default
+        forward dynamics, its compiled kernel where it has one). ``traj.meta["backend"]`` says
+        which ran: ``"compiled"``, ``"reference"``, or ``"scipy"`` for that fallback of ``"auto"``
+        (``meta["engine"]`` is ``"compiled"`` or ``"scipy"``, as before). Long compiled runs return to Python every few
         thousand steps, so Ctrl-C (``KeyboardInterrupt``) works.
       engine: the older name of ``backend`` (an alias; ``"scipy"`` means ``"reference"``).
       max_steps: most accepted integrator steps of the whole run (default :data:`MAX_STEPS`,
@@ -174,6 +178,10 @@ def simulate(
                                      t0=t0, dt_out=dt_out, rtol=rtol, atol=atol, max_step=max_step,
                                      breakpoints=breakpoints, progress=progress, plan=plan,
                                      max_steps=max_steps)
+    # "reference": the NumPy terms throughout (the oracle the compiled backend is tested against);
+    # "auto" falling back here (a Python controller, events, another method): the plant's own
+    # default forward dynamics, its compiled kernel where it has one
+    fd_backend = "numpy" if backend == "reference" else "auto"
     if dm_of_t is None:
         dm0 = model.params.dm
         dm_of_t = constant_payload(dm0)
@@ -213,7 +221,7 @@ def simulate(
         q, qd = Y[:nq].T, Y[nq : 2 * nq].T
         dm = dm_of_t(t)
         tau = control(t, q, qd, dm)
-        qdd = model.forward_dynamics(q, qd, tau, dm=dm, backend="numpy")  # the reference: no kernel
+        qdd = model.forward_dynamics(q, qd, tau, dm=dm, backend=fd_backend)
         p_in = model.generalized_force(q, qd, tau) + q @ K_mat.T + qd @ Dmat.T
         w_in = np.einsum("ki,ki->k", p_in, qd)
         w_d = np.einsum("ki,ij,kj->k", qd, Dmat, qd)
@@ -323,7 +331,7 @@ def simulate(
         i_out += 1
     traj = _assemble(model, samples, control, dm_of_t, found, ev_names)
     object.__setattr__(traj, "meta", {**traj.meta, "wall_s": time.perf_counter() - wall0,
-                                      "method": method, "rtol": rtol, "atol": atol, "backend": "reference",
+                                      "method": method, "rtol": rtol, "atol": atol, "backend": "reference" if backend == "reference" else "scipy",
                                       "engine": "scipy",
                                       "steps": n_steps})
     return traj

@@ -282,7 +282,7 @@ def test_compiled_backend_asks_for_compiled_forms(cp):
     for ctrl, pay in [(Wrapped(cp, 0.1), None), (CollocatedPFL(cp, Shifted(0.0)), None),
                       (CollocatedPFL(cp, 0.1), Late(m_obj=0.1, a=4.0, t_act=0.0)),
                       (lambda t, q, qd: 0.0, None)]:
-        assert simulate(cp, controller=ctrl, payload=pay, **kw).meta["backend"] == "reference"
+        assert simulate(cp, controller=ctrl, payload=pay, **kw).meta["backend"] == "scipy"  # auto's fallback
         with pytest.raises(ValueError, match="backend='compiled'"):
             simulate(cp, controller=ctrl, payload=pay, backend="compiled", **kw)
     with pytest.raises(UnsupportedModel, match="no compiled form"):

@@ -111,6 +111,8 @@ def test_reference_backend_never_calls_the_compiled_kernels(monkeypatch):
     np.testing.assert_allclose(ref.q, compiled.q, rtol=0, atol=1e-7)
     with pytest.raises(AssertionError, match="compiled forward dynamics"):
         MODEL.forward_dynamics(X0[:3], X0[3:], 0.0, backend="compiled")
+    with pytest.raises(AssertionError, match="compiled forward dynamics"):  # auto's scipy fallback uses it
+        simulate(MODEL, controller=lambda t, q, qd: 0.0, **kw)
 
 
 def test_backend_vocabulary_and_its_engine_alias():

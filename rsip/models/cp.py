@@ -34,7 +34,7 @@ Two routes for the integrals ``int_0^1 {cos, sin}(alpha) Phi`` and ``... Phi Phi
   (``MAX_REFINE_ROD`` with ``rho > 0``) or ``|alpha| > ANGLE_LIMIT`` the methods raise
   :class:`~rsip.errors.NumericalError` naming the state. The compiled kernels (:mod:`rsip.fast`)
   use the default nodes only: :meth:`state_range_mask` with ``compiled=True`` says where they are
-  valid, and ``forward_dynamics(engine="auto")`` falls back to these numpy terms elsewhere.
+  valid, and ``forward_dynamics(backend="auto")`` falls back to these numpy terms elsewhere.
 * ``"closed_form"``: the paper's route (ref. [2]) for affine curvature, Fresnel integrals of
   ``(theta_0 + s theta_1) / sqrt(pi theta_1)`` and the moment recurrence
   ``int v^k cos = (...) / theta_1``. It keeps the published codes' clamp ``|theta_1| < 1e-5 ->
