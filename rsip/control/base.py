@@ -15,12 +15,13 @@ Adding a controller
    * ``wants_payload = True``: the driver calls ``u(t, q, qd, dm=dm)`` with the payload ``dm(t)``
      [kg] of the run (the controller's model may then use the same tip mass as the plant).
    * ``batched = True``: ``__call__`` also takes ``q, qd (k, nq)`` and returns ``(k,)`` (or
-     ``(k, nu)``); the reference backend then evaluates its finite-difference Jacobian in one
+     ``(k, nu)``); the scipy driver then evaluates its finite-difference Jacobian in one
      call instead of ``2 nq`` calls.
    * ``breakpoints``: times [s] at which ``tau`` is not smooth (a reference step); the driver
      restarts its integrator there.
 3. Optional compiled form, ``compiled_form(plant) -> dict``, for the compiled backend
-   (:mod:`rsip.fast.engine`), which otherwise runs the controller on the reference backend.
+   (:mod:`rsip.fast.engine`); without one ``backend="auto"`` runs the controller under scipy's
+   integrators and ``backend="compiled"`` refuses.
    ``plant`` is the integrated model (``model.regularized``). Return the law and its data::
 
        {"law": "collocated_pfl",                 # a law rsip.fast.closed_loop implements
@@ -32,7 +33,7 @@ Adding a controller
         "on_finish": callable(stats, times, counts)}  # what the compiled law met, see below
 
    or raise :class:`~rsip.errors.UnsupportedModel` saying why there is none (then ``"auto"``
-   runs the reference backend and ``"compiled"`` refuses). ``on_finish`` gets ``stats (6,)``
+   runs under scipy and ``"compiled"`` refuses). ``on_finish`` gets ``stats (6,)``
    ``[n_calls, n_near_singular, n_damped, min_rcond, t_min_rcond, n_saturated]``, ``times (3,
    log_capacity)`` (near-singular, damped, saturated evaluation times) and ``counts (3,)``
    (how many of each row are filled). A subclass that changes ``__call__`` must not inherit a
@@ -67,5 +68,4 @@ class Controller:
 
     def compiled_form(self, plant) -> dict[str, Any]:
         """The compiled law (see the module documentation), or UnsupportedModel: none here."""
-        raise UnsupportedModel(f"controller {type(self).__name__} has no compiled form: it runs on the reference "
-                               "backend (scipy)")
+        raise UnsupportedModel(f"controller {type(self).__name__} has no compiled form: it runs under scipy")

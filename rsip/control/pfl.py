@@ -276,8 +276,8 @@ class CollocatedPFL(Controller):
         controller's model's kernel, its ``K, D``, the gains and the reference's compiled form.
         UnsupportedModel when the model or the reference has none, or a subclass changed the law."""
         if type(self).__call__ is not CollocatedPFL.__call__ or type(self)._blocks is not CollocatedPFL._blocks:
-            raise UnsupportedModel(f"controller {type(self).__name__} changes the CollocatedPFL law: it runs on the "
-                                   "reference backend (scipy)")
+            raise UnsupportedModel(f"controller {type(self).__name__} changes the CollocatedPFL law: it runs "
+                                   "under scipy")
         if self._dyn.nq != plant.nq:
             raise ValueError(f"controller model has nq = {self._dyn.nq}, the plant {plant.nq}")
         ask = getattr(self.reference, "compiled_form", None)

@@ -13,7 +13,7 @@ asks each object for its compiled form; it never inspects types or private attri
   (:class:`~rsip.control.payload.SigmoidPayload`);
 * no ``events``; ``method="Radau"``.
 
-Anything else runs on the reference backend (``auto``) or is refused with the reason
+Anything else runs under scipy's integrators (``auto``) or is refused with the reason
 (``compiled``). This module imports no model, controller or driver: the driver imports it.
 """
 
@@ -74,10 +74,10 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
     if not fast.available():
         raise UnsupportedModel("numba is not importable")
     if method != "Radau":
-        raise UnsupportedModel(f"the compiled integrator is Radau IIA; method={method!r} runs on the reference "
-                               "backend (scipy)")
+        raise UnsupportedModel(f"the compiled integrator is Radau IIA; method={method!r} runs under scipy's "
+                               "integrators")
     if events:
-        raise UnsupportedModel("event functions are Python callables: they run on the reference backend (scipy)")
+        raise UnsupportedModel("event functions are Python callables: they run under scipy's integrators")
     dyn = model.regularized
     p_kind, p_data = _kernel_of(dyn, "model")
     nq = dyn.nq
@@ -96,7 +96,7 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
         ask = getattr(controller, "compiled_form", None)
         if ask is None:
             raise UnsupportedModel(f"controller {type(controller).__name__} is a Python callable without a compiled "
-                                   "form: it runs on the reference backend (scipy) (rsip.control.CollocatedPFL has one)")
+                                   "form: it runs under scipy's integrators (rsip.control.CollocatedPFL has one)")
         form = ask(dyn)
         if form["law"] not in _CONTROLLER_KINDS:
             raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel "
