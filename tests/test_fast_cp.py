@@ -133,10 +133,11 @@ def test_compiled_open_loop_matches_scipy_tight(model):
 def test_compiled_error_decreases_with_tolerance():
     """Global error against a tight scipy run falls with rtol (the error control works)."""
     model = CurvatureModel(Params(rho=0.1))
-    ref = simulate(model, t_final=1.0, x0=X0, dt_out=0.25, rtol=1e-11, atol=1e-13, engine="scipy")
+    # 0.5 s: the reference backend integrates the NumPy terms (~15x slower per step than before)
+    ref = simulate(model, t_final=0.5, x0=X0, dt_out=0.25, rtol=1e-11, atol=1e-13, engine="scipy")
     errs = []
     for rtol in (1e-5, 1e-7, 1e-9):
-        tr = simulate(model, t_final=1.0, x0=X0, dt_out=0.25, rtol=rtol, atol=rtol * 1e-2, engine="compiled")
+        tr = simulate(model, t_final=0.5, x0=X0, dt_out=0.25, rtol=rtol, atol=rtol * 1e-2, engine="compiled")
         errs.append(np.abs(tr.q - ref.q).max())
     assert errs[0] > 10 * errs[1] > 100 * errs[2] and errs[2] < 1e-7, errs
 
@@ -250,3 +251,16 @@ def test_batch_major_cp_kernel_matches_per_state_kernel():
     tip.forward_dynamics(Q[:2], QD[:2], T[:2, 0])
     kind, data, A, K, D = tip._fast_consts
     assert fcp.forward_batch_blocks(data, Q, QD, T, DM, A, K, D, a) == 500  # singular M at q = 0
+
+
+def test_models_offer_their_compiled_form():
+    """The model packs itself; the kernel module's pack only asks it."""
+    model = CurvatureModel(Params(rho=0.1))
+    kind, data = model.compiled_form()
+    assert kind == 0
+    for a, b in zip(data, fcp.pack(model)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(UnsupportedModel, match="quadrature"):
+        CurvatureModel(Params(rho=0.1), route="closed_form").compiled_form()
+    k1, k2 = model.compiled_kernel(), model.compiled_kernel()
+    assert k1 is k2 and all(a.flags.c_contiguous and a.flags.writeable for a in k1[1])

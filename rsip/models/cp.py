@@ -34,7 +34,7 @@ Two routes for the integrals ``int_0^1 {cos, sin}(alpha) Phi`` and ``... Phi Phi
   (``MAX_REFINE_ROD`` with ``rho > 0``) or ``|alpha| > ANGLE_LIMIT`` the methods raise
   :class:`~rsip.errors.NumericalError` naming the state. The compiled kernels (:mod:`rsip.fast`)
   use the default nodes only: :meth:`state_range_mask` with ``compiled=True`` says where they are
-  valid, and ``forward_dynamics(engine="auto")`` falls back to these numpy terms elsewhere.
+  valid, and ``forward_dynamics(backend="auto")`` falls back to these numpy terms elsewhere.
 * ``"closed_form"``: the paper's route (ref. [2]) for affine curvature, Fresnel integrals of
   ``(theta_0 + s theta_1) / sqrt(pi theta_1)`` and the moment recurrence
   ``int v^k cos = (...) / theta_1``. It keeps the published codes' clamp ``|theta_1| < 1e-5 ->
@@ -168,6 +168,14 @@ class CurvatureModel(DynamicsModel):
         for a in (self.phase_weights, self.angle_weights, self._range_W, self._range_Ws, self._range_wmax):
             a.setflags(write=False)
         self._refined_models: dict[int, CurvatureModel] = {}
+
+    def compiled_form(self) -> tuple[int, tuple]:
+        """``(kind, data)`` for the compiled kernel :mod:`rsip.fast.cp` (packed by
+        :mod:`rsip.models.cp_kernel`); :class:`~rsip.errors.UnsupportedModel` for the closed-form
+        route, which the kernel does not implement."""
+        from rsip.models import cp_kernel
+
+        return cp_kernel.KIND, cp_kernel.pack(self)
 
     def __repr__(self) -> str:
         return f"CurvatureModel(route={self.route!r}, params={self.params})"
