@@ -114,10 +114,14 @@ def _scaled_range_ok(q: np.ndarray, Ws: np.ndarray, wmax: np.ndarray) -> bool:
     its weights ``(nq, k)`` scaled by their limits. A single state first tries the looser bound
     ``|q| . wmax`` with ``wmax = Ws.max(axis=1)`` (one dot product: the hot path of
     ``forward_dynamics``)."""
-    aq = np.abs(q)
-    if aq.ndim == 1 and np.dot(aq, wmax) <= 1.0:
-        return True
-    a = aq @ Ws
+    if q.ndim == 1:
+        # a few coordinates: plain floats beat three numpy calls (NaN compares False)
+        bound = 0.0
+        for x, w in zip(q.tolist(), wmax.tolist()):
+            bound += abs(x) * w
+        if bound <= 1.0:
+            return True
+    a = np.abs(q) @ Ws
     return a.size == 0 or bool(a.max() <= 1.0)
 
 
@@ -356,8 +360,14 @@ class DynamicsModel(abc.ABC):
         model = self.regularized
         q, qd = check_pair(q, qd, self.nq)
         # one cheap test; the named checks run only when it fails (or a sum overflows)
-        t_ok = math.isfinite(tau) if type(tau) is float else bool(np.all(np.isfinite(tau)))
-        if not (t_ok and math.isfinite(np.vdot(q, q) + np.vdot(qd, qd))):
+        if q.ndim == 1 and qd.ndim == 1 and type(tau) is float:
+            # one state: a float sum is finite iff every entry is (or it overflowed: the named
+            # checks below then pass); faster than numpy's reductions on three numbers
+            ok = math.isfinite(sum(q.tolist()) + sum(qd.tolist()) + tau)
+        else:
+            t_ok = math.isfinite(tau) if type(tau) is float else bool(np.all(np.isfinite(tau)))
+            ok = t_ok and math.isfinite(np.vdot(q, q) + np.vdot(qd, qd))
+        if not ok:
             check_finite("q", q)
             check_finite("qd", qd)
             check_finite("tau", np.asarray(tau, dtype=float))
