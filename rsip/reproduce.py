@@ -16,7 +16,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
@@ -414,7 +414,7 @@ def stage_videos(ctx: _Ctx) -> None:
         tracks = [track_from_model(models[lab], runs[("step", lab)], label=f"{lab}", times=times)
                   for lab in models if ("step", lab) in runs]
         ct = runs[("step", "chain")]
-        pts = np.array([chain.backbone(qp) for qp in ct.qpos])
+        pts = chain.backbone(ct.qpos)
         tracks.append(Track("MuJoCo chain", ct.t, pts))
         path = ctx.out / "video_step.mp4"
         res = render_tracks(tracks, path=path, fps=fps, speed=2.0 if ctx.quick else 1.0, t=times,
@@ -431,7 +431,7 @@ def stage_videos(ctx: _Ctx) -> None:
         tracks = [track_from_model(models[lab], r.trajectory, label=lab, times=times) for lab, r in pp.items()]
         if "pick_place_chain" in ctx.runs:
             chain, ct = ctx.runs["pick_place_chain"]
-            tracks.append(Track("MuJoCo chain", ct.t, np.array([chain.backbone(qp) for qp in ct.qpos]), dm=ct.dm))
+            tracks.append(Track("MuJoCo chain", ct.t, chain.backbone(ct.qpos), dm=ct.dm))
         release = float(pp["CP"].trajectory.t[-1] - 1.0)
         obj = PickPlace(release_time=release, pick=tuple(plan.pick), place=tuple(plan.place))
         path = ctx.out / "video_pick_place.mp4"
@@ -542,7 +542,7 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
     empty or unknown stage name; :class:`rsip.errors.RsipError` at the end if any stage failed.
     """
     from rsip.errors import RsipError
-    from rsip.io import atomic_write_text, interrupts_ignored, remove_stale_temp_files, sigterm_as_interrupt
+    from rsip.io import atomic_write_text, interrupts_ignored, json_default, remove_stale_temp_files, sigterm_as_interrupt
 
     names = check_stages(only)
     ctx = _Ctx(out=Path(out), quick=quick, t0=time.perf_counter())
@@ -563,7 +563,7 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
         ctx.summary["stages"] = {n: ("done" if n in done else "interrupted" if n == stopped
                                      else "failed" if n in ctx.failures else "not run") for n in names}
         ctx.summary["interrupted"] = interrupted
-        atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=_json_default))
+        atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=json_default))
 
     with sigterm_as_interrupt():
         try:
@@ -599,25 +599,10 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
                                        summary_path=path) from None
     ctx.log(f"done in {time.perf_counter() - ctx.t0:.1f} s; wrote {ctx.out}")
     if json_summary:
-        print(json.dumps(ctx.summary, default=_json_default))
+        print(json.dumps(ctx.summary, default=json_default))
     if ctx.failures:
         raise RsipError(f"stages failed: {ctx.failures}")
     return ctx.summary
-
-
-def _json_default(o: Any):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)
-
-
-def _fmt(x, nd=4):
-    try:
-        return f"{float(x):.{nd}g}"
-    except (TypeError, ValueError):
-        return str(x)
 
 
 def _findings(ctx: _Ctx) -> list:

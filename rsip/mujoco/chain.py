@@ -549,7 +549,6 @@ class Chain:
             "kd": kd,
             "backend": "mujoco",
             "steps": n_steps,
-            "rhs_evals": n_steps,
         }
         object.__setattr__(traj, "meta", meta)
         return traj
