@@ -84,6 +84,11 @@ class Params:
       n: number of curvature coefficients (``n = 2``: affine curvature, the paper's case).
       rho: distributed line density of the rod [kg / m]; 0 is the paper's tip-mass model.
       dm: payload mass added at the tip [kg] (the grasped object, Section V-A).
+      J_r: hub (rotor) inertia about the base axis [kg m^2], added to the base's mass-matrix entry
+        ``M[0, 0]`` of CP and SP and set as the base hinge's armature on the MuJoCo chain; 0 is the
+        paper's direct-drive base (a geared motor is typically 1e-3 to 1e-1).
+      tau_max: motor torque limit [N m]: every plant saturates the commanded base torque to
+        ``[-tau_max, tau_max]``; ``inf`` (default) is the paper's ideal motor.
 
     Use ``dataclasses.replace(p, m=1.3)`` for variants; every field is validated.
     """
@@ -100,6 +105,8 @@ class Params:
     n: int = 2
     rho: float = 0.0
     dm: float = 0.0
+    J_r: float = 0.0
+    tau_max: float = math.inf
 
     def __post_init__(self) -> None:
         checks = {
@@ -113,10 +120,16 @@ class Params:
             "g": dict(lo=0.0, hi=1e3),
             "phi": dict(lo=-math.pi, hi=math.pi),
             "rho": dict(lo=0.0, hi=1e6),
+            "J_r": dict(lo=0.0, hi=1e6),
         }
         for name, kw in checks.items():
             object.__setattr__(self, name, validate_range(f"Params.{name}", getattr(self, name), **kw))
         object.__setattr__(self, "dm", validate_payload(self.dm, name="Params.dm"))
+        tau_max = self.tau_max
+        if not (isinstance(tau_max, (int, float, np.integer, np.floating)) and not isinstance(tau_max, bool)
+                and tau_max > 0.0):
+            raise ValueError(f"Params.tau_max must be a positive number [N m] (inf: no limit), got {tau_max!r}")
+        object.__setattr__(self, "tau_max", float(tau_max))
         n = self.n
         if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 8:
             raise ValueError(f"Params.n must be an integer in [1, 8], got {n!r}")
