@@ -23,6 +23,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import integrate, optimize
 
+from rsip.control.base import held_at, hold_grid
 from rsip.errors import NumericalError, SimulationError, UnsupportedModel
 from rsip.models.base import backend_name
 from rsip.params import validate_range
@@ -82,6 +83,8 @@ def simulate(
     engine: str | None = None,
     max_steps: int = MAX_STEPS,
     backend: str | None = None,
+    control_period: float | None = None,
+    measurement=None,
 ) -> Trajectory:
     """Integrate ``M qdd + C qd + G + K q + D qd = A tau`` from ``x0 = [q0, qd0]``.
 
@@ -119,6 +122,25 @@ def simulate(
       engine: the older name of ``backend`` (an alias; ``"scipy"`` means ``"reference"``).
       max_steps: most accepted integrator steps of the whole run (default :data:`MAX_STEPS`,
         10^6); reaching it raises SimulationError with the partial trajectory.
+      control_period: a zero-order hold of the controller's output at this period ``T`` [s]
+        (finite, > 0, <= ``t_final - t0``); ``None`` (default) takes the controller's own
+        ``control_period`` attribute (a *sampled* controller, :mod:`rsip.control.base`), else the
+        controller acts in continuous time. Under a hold the controller is called exactly once
+        per sample, in time order, at ``t_k = t0 + k T`` with the state at ``t_k``; its torque is
+        held until ``t_{k+1}`` (the integrator restarts at every sample) and ``traj.tau`` holds
+        the held, saturated torque (right-continuous: at ``t_k`` the new value). The
+        controller's ``breakpoints`` then do not apply (the input jumps only at samples). On the
+        compiled backend a compiled controller runs the whole sampled loop in compiled code; a
+        Python controller is called from Python once per sample around compiled segments. On a
+        :class:`rsip.mujoco.Chain` it is passed to its driver (a multiple of its timestep).
+      measurement: what the controller sees on a :class:`rsip.mujoco.Chain` (a
+        :class:`rsip.mujoco.Measurement`), passed to its driver; ``ValueError`` on CP and SP,
+        whose controllers see the model's own state.
+
+    Actuation (every plant): the applied base torque is ``clip(tau, -params.tau_max,
+    params.tau_max)`` (the plant's motor limit; ``inf`` by default), and ``traj.tau`` records it.
+    The hub inertia ``params.J_r`` is part of the plant's mass matrix (``M[0, 0]``) and energies.
+    A controller's ``reset()``, if it has one, is called once at the start of the run.
 
     Returns:
       A :class:`Trajectory` sampled every ``dt_out`` (plus ``t_final``, or the terminal event).
@@ -139,8 +161,18 @@ def simulate(
             raise ValueError(f"{model!r} starts at t0 = 0, got t0 = {t0}")
         if callable(progress):
             raise ValueError(f"progress on {model!r} is True or False, not a callable")
+        period = _control_period(control_period, controller, t0=0.0, t_final=t_final)
+        extra = {}
+        if period is not None:
+            extra["control_period"] = period
+        if measurement is not None:
+            extra["measurement"] = measurement
         return native(t_final=t_final, x0=x0, controller=controller, payload=payload, dt_out=dt_out,
-                      progress=progress)
+                      progress=progress, **extra)
+    if measurement is not None:
+        raise ValueError(f"measurement= applies to a rsip.mujoco.Chain plant (what its controller sees); "
+                         f"{getattr(model, 'name', type(model).__name__)} controllers see the model's own state: "
+                         "pass measurement=None")
     nq = model.nq
     if x0 is None:
         x0 = np.zeros(2 * nq)
@@ -165,11 +197,16 @@ def simulate(
     max_steps = int(max_steps)
     backend = backend_name(backend, engine, choices=BACKENDS, default="auto", aliases=_ALIASES)
     dm_of_t = _as_payload(payload)  # validates a constant payload for both backends
+    period = _control_period(control_period, controller, t0=t0, t_final=t_final)
+    reset = getattr(controller, "reset", None)
+    if callable(reset):
+        reset()
     if backend != "reference":
         from rsip.fast.engine import compiled_plan, simulate_compiled
 
         try:
-            plan = compiled_plan(model, controller=controller, payload=payload, events=events, method=method)
+            plan = compiled_plan(model, controller=controller, payload=payload, events=events, method=method,
+                                 hold=period is not None)
         except UnsupportedModel as exc:
             if backend == "compiled":
                 raise ValueError(f"backend='compiled' (engine='compiled') cannot run this: {exc}") from None
@@ -177,7 +214,7 @@ def simulate(
             return simulate_compiled(model, t_final=t_final, x0=x0, controller=controller, payload=payload,
                                      t0=t0, dt_out=dt_out, rtol=rtol, atol=atol, max_step=max_step,
                                      breakpoints=breakpoints, progress=progress, plan=plan,
-                                     max_steps=max_steps)
+                                     max_steps=max_steps, control_period=period)
     # "reference": the NumPy terms throughout (the oracle the compiled backend is tested against);
     # "auto" falling back here (a Python controller, events, another method): the plant's own
     # default forward dynamics, its compiled kernel where it has one
@@ -216,11 +253,28 @@ def simulate(
             raise NumericalError(f"controller {ctrl_name} returned a non-finite input {tau}", where="controller")
         return tau_a
 
+    tau_max = float(model.params.tau_max)
+
+    def applied(tau):
+        """The torque the plant applies: the base torque (column 0) clipped to ``+-tau_max``."""
+        if tau_max == math.inf:
+            return tau
+        if nu == 1:
+            return np.clip(tau, -tau_max, tau_max)
+        tau = np.array(tau, dtype=float)
+        tau[..., 0] = np.clip(tau[..., 0], -tau_max, tau_max)
+        return tau
+
+    held = []  # under a hold: the applied input of each sample so far
+
     def rhs_batch(t, Y):
         """``Y (2 nq + 2, k)`` -> derivatives of the same shape (last two: input/dissipated work)."""
         q, qd = Y[:nq].T, Y[nq : 2 * nq].T
         dm = dm_of_t(t)
-        tau = control(t, q, qd, dm)
+        if period is None:
+            tau = applied(control(t, q, qd, dm))
+        else:
+            tau = np.broadcast_to(held[-1], q.shape[:-1] + held[-1].shape)
         qdd = model.forward_dynamics(q, qd, tau, dm=dm, backend=fd_backend)
         p_in = model.generalized_force(q, qd, tau) + q @ K_mat.T + qd @ Dmat.T
         w_in = np.einsum("ki,ki->k", p_in, qd)
@@ -243,9 +297,15 @@ def simulate(
         Jm[:, :n_x] = (F[:, 1:] - F[:, :1]) / h
         return Jm
 
-    bps = sorted({float(b) for b in list(breakpoints) + list(getattr(controller, "breakpoints", ()))
-                  if t0 < float(b) < t_final})
-    segments = [t0] + bps + [t_final]
+    if period is None:
+        bps = sorted({float(b) for b in list(breakpoints) + list(getattr(controller, "breakpoints", ()))
+                      if t0 < float(b) < t_final})
+        segments = [t0] + bps + [t_final]
+        is_sample = [False] * (len(segments) - 1)
+        sample_t = np.zeros(0)
+    else:  # zero-order hold: a segment per sample (plus the caller's breakpoints)
+        bounds, is_sample, sample_t = hold_grid(t0, t_final, period, breakpoints)
+        segments = bounds.tolist()
     n_out = int(math.floor((t_final - t0) / dt_out + 1e-9)) + 1
     t_out = t0 + dt_out * np.arange(n_out)
     if t_out[-1] < t_final - 1e-12:
@@ -267,12 +327,24 @@ def simulate(
         elif callable(progress):
             progress(t, t_final)
 
+    def inputs(t, q, qd, dm):
+        """The applied input at the output samples ``t (n,)``: the held one under a hold."""
+        if period is None:
+            return np.array([np.atleast_1d(applied(control(ti, q[i], qd[i], dm[i]))) for i, ti in enumerate(t)])
+        if not held:
+            return np.zeros((len(t), nu))
+        H = np.array([np.atleast_1d(h) for h in held])
+        return held_at(t, sample_t[: len(held)], H, period)
+
     stop = False
     t_cur = t0
     x_cur = x0
     n_steps = 0
     try:
-        for a, b in zip(segments[:-1], segments[1:]):
+        for a, b, sampled in zip(segments[:-1], segments[1:], is_sample):
+            if sampled:  # the controller, once, on the state at the sample
+                t_cur, x_cur = a, y[: 2 * nq].copy()
+                held.append(applied(control(a, y[:nq].copy(), y[nq:2 * nq].copy(), dm_of_t(a))))
             solver_cls = getattr(integrate, method)
             kw = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
             solver = solver_cls(rhs, a, y, b, rtol=rtol, atol=atol, max_step=max_step, **kw)
@@ -318,7 +390,7 @@ def simulate(
             if stop:
                 break
     except (SimulationError, NumericalError, np.linalg.LinAlgError, ArithmeticError) as exc:
-        partial = _assemble(model, samples, control, dm_of_t, found, ev_names)
+        partial = _assemble(model, samples, inputs, dm_of_t, found, ev_names)
         if isinstance(exc, SimulationError):
             exc.trajectory = partial
             raise
@@ -329,12 +401,37 @@ def simulate(
     while i_out < len(t_out) and not stop:  # the last sample at t_final exactly
         samples.append((t_out[i_out], y))
         i_out += 1
-    traj = _assemble(model, samples, control, dm_of_t, found, ev_names)
-    object.__setattr__(traj, "meta", {**traj.meta, "wall_s": time.perf_counter() - wall0,
+    traj = _assemble(model, samples, inputs, dm_of_t, found, ev_names)
+    hold_meta = {} if period is None else {"control_period": period, "samples": len(held)}
+    object.__setattr__(traj, "meta", {**traj.meta, **hold_meta, "wall_s": time.perf_counter() - wall0,
                                       "method": method, "rtol": rtol, "atol": atol, "backend": "reference" if backend == "reference" else "scipy",
                                       "engine": "scipy",
                                       "steps": n_steps})
     return traj
+
+
+def _control_period(control_period, controller, *, t0: float, t_final: float) -> float | None:
+    """The hold period of the run: ``control_period``, else the controller's own ``control_period``
+    attribute (a sampled controller), else None; ValueError naming the bad value."""
+    name = "control_period"
+    if control_period is None:
+        control_period = getattr(controller, "control_period", None)
+        name = f"controller {_describe(controller)}.control_period"
+        if control_period is None:
+            return None
+    if isinstance(control_period, bool) or not isinstance(control_period, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number of seconds (the zero-order-hold period), got {control_period!r}")
+    T = float(control_period)
+    if not (math.isfinite(T) and T > 0.0):
+        raise ValueError(f"{name} must be finite and > 0 [s], got {control_period!r}")
+    try:
+        span = float(t_final) - float(t0)
+    except (TypeError, ValueError):
+        span = math.inf  # a bad t_final is reported by its own check
+    if T > span * (1.0 + 1e-12):
+        raise ValueError(f"{name} = {T:g} s is longer than the run (t_final - t0 = {t_final - t0:g} s): the "
+                         "controller would be sampled once")
+    return T
 
 
 def _tolerance(name: str, value, rng: tuple[float, float]) -> float:
@@ -360,7 +457,7 @@ def _tau_shapes(lead: tuple, nu: int) -> tuple[tuple, ...]:
     return (lead, lead + (1,)) if nu == 1 else (lead + (nu,),)
 
 
-def _assemble(model, samples, control, dm_of_t, found, ev_names) -> Trajectory:
+def _assemble(model, samples, inputs, dm_of_t, found, ev_names) -> Trajectory:
     nq = model.nq
     dyn = model.regularized
     if samples:
@@ -371,7 +468,7 @@ def _assemble(model, samples, control, dm_of_t, found, ev_names) -> Trajectory:
         Y = np.zeros((0, 2 * nq + 2))
     q, qd = Y[:, :nq], Y[:, nq : 2 * nq]
     dm = np.array([dm_of_t(ti) for ti in t])
-    tau = np.array([np.atleast_1d(control(ti, q[i], qd[i], dm[i])) for i, ti in enumerate(t)])
+    tau = inputs(t, q, qd, dm)
     tau = tau.reshape(len(t), -1) if len(t) else np.zeros((0, model.nu))
     if len(t):
         tip = model.tip_position(q)

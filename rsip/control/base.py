@@ -18,7 +18,12 @@ Adding a controller
      ``(k, nu)``); the scipy driver then evaluates its finite-difference Jacobian in one
      call instead of ``2 nq`` calls.
    * ``breakpoints``: times [s] at which ``tau`` is not smooth (a reference step); the driver
-     restarts its integrator there.
+     restarts its integrator there (not under a hold: the input then jumps only at samples).
+   * ``control_period`` (a float [s]): a *sampled* controller, run under a zero-order hold at
+     that period when ``simulate(..., control_period=None)`` (an explicit ``control_period=``
+     overrides it). See "Sampled controllers" below.
+   * ``reset()``: called by the driver once at the start of each run, before the first call
+     (a controller with internal state: integrators, filters, the last sample).
 3. Optional compiled form, ``compiled_form(plant) -> dict``, for the compiled backend
    (:mod:`rsip.fast.engine`); without one ``backend="auto"`` runs the controller under scipy's
    integrators and ``backend="compiled"`` refuses.
@@ -39,6 +44,25 @@ Adding a controller
    (how many of each row are filled). A subclass that changes ``__call__`` must not inherit a
    compiled form of its parent (the compiled code would run the parent's law).
 
+Sampled controllers (a zero-order hold)
+---------------------------------------
+Under ``simulate(..., control_period=T)`` (or a controller's own ``control_period``) the driver,
+on every plant and backend:
+
+1. calls ``reset()`` once, if the controller has it;
+2. calls the controller exactly once per sample, in time order, at ``t_k = t0 + k T``
+   (``k = 0, 1, ...`` while ``t_k < t_final``) with the plant's state at ``t_k``
+   (:func:`hold_grid` gives the instants, both backends use it);
+3. holds the returned torque, saturated by the plant (``clip(tau, -params.tau_max,
+   params.tau_max)``), constant until ``t_{k+1}`` (the integrator restarts at each sample);
+4. records the held torque in ``traj.tau`` (right-continuous: at ``t_k`` the new value,
+   :func:`held_at`).
+
+So a controller with internal state (a discrete integrator, a filter) may update it on every
+call: each call is one sample. On the compiled backend a controller with a compiled form runs the
+whole sampled loop in compiled code; any other one is called from Python once per sample, the
+compiled integrator doing each segment (a 60 s run at 1 kHz costs 60 000 Python calls).
+
 Which plants. With the dynamics contract (CP, SP) the driver passes ``q, qd`` of the model;
 with :class:`rsip.mujoco.Chain` (``simulate(chain, controller=...)``) it passes the chain's
 reduced coordinates (the same meaning as CP's for ``nq = 3``) at the chain's fixed MuJoCo step,
@@ -48,11 +72,40 @@ on every plant.
 
 from __future__ import annotations
 
+import math
 from typing import Any
+
+import numpy as np
 
 from rsip.errors import UnsupportedModel
 
-__all__ = ["Controller"]
+__all__ = ["Controller", "hold_grid", "held_at"]
+
+
+def hold_grid(t0: float, t_final: float, period: float, breakpoints=()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Segments of a zero-order-hold run: the sample times ``t_k = t0 + k period`` (``< t_final``),
+    plus the ``breakpoints`` strictly inside and not on a sample, plus ``t_final``.
+
+    Returns ``bounds (n_seg + 1,)``, ``is_sample (n_seg,)`` (whether the controller is sampled at
+    ``bounds[i]``) and the sample times ``(n_samples,)``. Shared by both backends of
+    :func:`rsip.simulate`, so that they hold at the same instants."""
+    n = max(1, int(math.ceil((t_final - t0) / period - 1e-9)))
+    ts = t0 + period * np.arange(n)
+    tol = 1e-9 * period
+    extra = sorted({float(b) for b in breakpoints if t0 < float(b) < t_final - tol})
+    extra = [b for b in extra if abs(ts[min(int(round((b - t0) / period)), n - 1)] - b) > tol]
+    starts = np.concatenate([ts, np.asarray(extra, dtype=float)])
+    flag = np.concatenate([np.ones(n, dtype=bool), np.zeros(len(extra), dtype=bool)])
+    order = np.argsort(starts, kind="stable")
+    return np.append(starts[order], t_final), flag[order], ts
+
+
+def held_at(t: np.ndarray, sample_times: np.ndarray, held: np.ndarray, period: float) -> np.ndarray:
+    """The held value at each time ``t``: ``held[k]`` for ``t_k <= t < t_{k+1}`` (right-continuous:
+    at a sample time the new value), ``(len(t),)``."""
+    k = np.searchsorted(sample_times, np.asarray(t, dtype=float) + 1e-9 * period, side="right") - 1
+    return held[np.clip(k, 0, len(held) - 1)] if len(held) else np.full(len(t), np.nan)
+
 
 
 class Controller:
@@ -62,6 +115,7 @@ class Controller:
     wants_payload: bool = False
     batched: bool = False
     breakpoints: tuple[float, ...] = ()
+    control_period: float | None = None
 
     def __call__(self, t: float, q, qd, **kw):  # pragma: no cover - abstract
         raise NotImplementedError

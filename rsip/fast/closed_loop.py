@@ -16,13 +16,21 @@ with ``tau`` from eq. (44)-(45) (Tikhonov-damped ``M22^-1`` as in the Python con
   = no input, 1 = collocated PFL; ``ctrl_same`` 1 when the controller's model is the plant;
   ``ref_kind`` 0 constant, 1 arctan, 2 step, 3 sine, 4 ramp.
 * ``cf`` float64: ``[kp, kd, rcond_tol, rcond_warn, torque_limit (inf: none), payload_kind, dm,
-  m_obj, a, t_act]``: payload kind 0 is the constant ``dm``, 1 the pick-and-place sigmoid
-  ``m_obj / (1 + exp(-a (t - t_act)))`` (:class:`rsip.planning.pick_place.SigmoidPayload`).
+  m_obj, a, t_act, tau_max, hold, tau_held]``: payload kind 0 is the constant ``dm``, 1 the
+  pick-and-place sigmoid ``m_obj / (1 + exp(-a (t - t_act)))``
+  (:class:`rsip.planning.pick_place.SigmoidPayload`); ``tau_max`` the plant's motor limit
+  (``params.tau_max``: the applied torque is ``clip(tau, -tau_max, tau_max)``); ``hold`` 1 under a
+  zero-order hold: the right-hand side then applies ``tau_held`` (set at each sample by
+  :func:`sample_input` or by Python) instead of evaluating the controller.
 * ``mats`` float64 ``(5, nq, nq)``: plant ``K``, ``D``, controller ``K``, ``D``, and row 0 of
   slice 4 the plant's base-torque column ``A[:, 0]``.
 * ``log_stats`` float64 ``[n_calls, n_near, n_damped, min_rcond, t_min_rcond, n_saturated]``,
   ``log_times (3, cap)`` and ``log_counts (3,)``: near-singular, damped, saturated times (the
   controller's :class:`~rsip.control.pfl.ControllerLog`).
+
+The kernels' data tuples carry the hub (rotor) inertia ``params.J_r`` as the last entry of ``F``
+(every kernel group); :func:`model_terms` adds it to ``M[0, 0]``, so every caller of the model
+terms here (plant, controller's model, forward dynamics, energies) sees it.
 
 Status codes: 0 ok, 2 non-finite, 3 singular mass matrix (:data:`rsip.fast.radau.STATUS_TEXT`).
 """
@@ -38,15 +46,39 @@ from rsip.fast import cp as _cp
 from rsip.fast import sp as _sp
 from rsip._numerics import SINGULAR_RCOND
 
-__all__ = ["rhs", "control", "model_terms", "model_potential", "SINGULAR_RCOND"]
+__all__ = ["rhs", "control", "model_terms", "model_potential", "sample_input", "SINGULAR_RCOND", "CF_TAU_MAX",
+           "CF_HOLD", "CF_TAU_HELD", "CF_SIZE"]
+
+CF_TAU_MAX, CF_HOLD, CF_TAU_HELD = 10, 11, 12
+"""Slots of ``cf`` (see the module notes): the plant's torque limit, the hold flag, the held input."""
+CF_SIZE = 13
 
 
 @njit(cache=True, inline="always")
 def model_terms(kind, q, qd, dm, data, M, c, G):
+    """``M``, ``c = C qd``, ``G`` of one state, the hub inertia (last entry of ``F``) in ``M[0, 0]``."""
     if kind == 0:
         _cp.terms(q, qd, dm, data, M, c, G)
     else:
         _sp.terms(q, qd, dm, data, M, c, G)
+    M[0, 0] += hub_inertia(data)
+
+
+@njit(cache=True, inline="always")
+def hub_inertia(data):
+    """``J_r`` [kg m^2] of a kernel data tuple: the last entry of its ``F``."""
+    F = data[0]
+    return F[F.shape[0] - 1]
+
+
+@njit(cache=True, inline="always")
+def saturate(tau, lim):
+    """``clip(tau, -lim, lim)`` (``lim = inf``: unchanged; NaN passes through)."""
+    if tau > lim:
+        return lim
+    if tau < -lim:
+        return -lim
+    return tau
 
 
 @njit(cache=True, inline="always")
@@ -214,7 +246,10 @@ def rhs(t, y, dy, ctx, work):
     qd = y[nq:2 * nq]
     dm = payload(cf, t)
     model_terms(kinds[0], q, qd, dm, plant_data, Mp, cp, Gp)
-    tau = control(t, q, qd, dm, ctx, work, True)
+    if cf[CF_HOLD] != 0.0:
+        tau = cf[CF_TAU_HELD]
+    else:
+        tau = saturate(control(t, q, qd, dm, ctx, work, True), cf[CF_TAU_MAX])
     if not math.isfinite(tau):
         return 2
     Kp = mats[0]
@@ -241,6 +276,25 @@ def rhs(t, y, dy, ctx, work):
         if not math.isfinite(dy[i]):
             return 2
     return 0
+
+
+@njit(cache=True)
+def sample_input(t, y, ctx, work):
+    """Sample the compiled controller at ``t`` on the state ``y`` (logging it), saturate it by the
+    plant's limit and hold it (``cf[CF_TAU_HELD]``); returns the held torque (NaN: not finite)."""
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
+    Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
+    nq = kinds[5]
+    q = y[0:nq]
+    qd = y[nq:2 * nq]
+    dm = payload(cf, t)
+    if kinds[1] != 0 and kinds[3] == 1:
+        model_terms(kinds[0], q, qd, dm, plant_data, Mp, cp, Gp)
+    tau = saturate(control(t, q, qd, dm, ctx, work, True), cf[CF_TAU_MAX])
+    if not math.isfinite(tau):
+        tau = math.nan
+    cf[CF_TAU_HELD] = tau
+    return tau
 
 
 @njit(cache=True, inline="always")
@@ -282,8 +336,8 @@ def _chol_solve(M, dy, nq):
 
 @njit(cache=True)
 def post(t_out, Y, n, ctx, work, tau_out, kin, pot, tip):
-    """Input, kinetic and potential energy (and, for CP, the tip ``(n, 2)``; NaN otherwise) at the
-    first ``n`` samples (no controller logging)."""
+    """Applied input (NaN under a hold), kinetic and potential energy (and, for CP, the tip
+    ``(n, 2)``; NaN otherwise) at the first ``n`` samples (no controller logging)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
     nq = kinds[5]
@@ -300,7 +354,11 @@ def post(t_out, Y, n, ctx, work, tau_out, kin, pot, tip):
             extra[0] = _sp.gravity_potential(q, dm, plant_data)
             extra[1] = math.nan
             extra[2] = math.nan
-        tau_out[s] = control(t_out[s], q, qd, dm, ctx, work, False)
+        Mp[0, 0] += hub_inertia(plant_data)
+        if cf[CF_HOLD] != 0.0:
+            tau_out[s] = math.nan  # the held inputs: the caller fills them in
+        else:
+            tau_out[s] = saturate(control(t_out[s], q, qd, dm, ctx, work, False), cf[CF_TAU_MAX])
         e = 0.0
         u = 0.0
         for i in range(nq):

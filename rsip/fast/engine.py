@@ -13,8 +13,15 @@ asks each object for its compiled form; it never inspects types or private attri
   (:class:`~rsip.control.payload.SigmoidPayload`);
 * no ``events``; ``method="Radau"``.
 
+Under a zero-order hold (``control_period=T``) a compiled controller runs the whole sampled loop
+in compiled code (:func:`rsip.fast.radau.integrate_sampled`); a controller without a compiled
+form (a Python sampled controller) is called from Python once per sample and the compiled
+integrator does each sample's segment with the torque held. The plant's torque limit
+(``params.tau_max``) and hub inertia (``params.J_r``, in the kernel data) apply on every path.
+
 Anything else runs under scipy's integrators (``auto``) or is refused with the reason
-(``compiled``). This module imports no model, controller or driver: the driver imports it.
+(``compiled``). This module imports no model, controller or driver (only the sampling instants of the controller
+protocol, :func:`rsip.control.base.hold_grid`): the driver imports it.
 """
 
 from __future__ import annotations
@@ -25,11 +32,12 @@ import time
 
 import numpy as np
 
-from rsip.errors import SimulationError, UnsupportedModel
+from rsip.control.base import held_at, hold_grid
+from rsip.errors import NumericalError, SimulationError, UnsupportedModel
 from rsip.fast import closed_loop, compile_notice, radau
 from rsip.trajectory import Trajectory
 
-__all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS"]
+__all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS", "SAMPLED_CHUNK"]
 
 _CONTROLLER_KINDS = {"collocated_pfl": 1}  # the control laws of rsip.fast.closed_loop.control
 _PAYLOAD_KINDS = {"sigmoid": 1}  # the payload laws of rsip.fast.closed_loop.payload
@@ -67,8 +75,12 @@ def _same_data(a: tuple, b: tuple) -> bool:
     return all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b))
 
 
-def compiled_plan(model, *, controller=None, payload=None, events=(), method: str = "Radau") -> dict:
-    """Everything the compiled run needs, or UnsupportedModel naming what it does not cover."""
+def compiled_plan(model, *, controller=None, payload=None, events=(), method: str = "Radau",
+                  hold: bool = False) -> dict:
+    """Everything the compiled run needs, or UnsupportedModel naming what it does not cover.
+
+    ``hold``: the run has a zero-order hold; a controller without a compiled form is then run
+    from Python once per sample (``plan["python_controller"]``) instead of being refused."""
     from rsip import fast
 
     if not fast.available():
@@ -86,18 +98,33 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
         raise UnsupportedModel("the compiled path drives the base torque: input_matrix()[:, 0] must be e_0")
     pay = _payload_code(payload, model.params)
     on_finish = None
-    if controller is None:
+    python_controller = None
+    form = None
+    if controller is not None:
+        ask = getattr(controller, "compiled_form", None)
+        if ask is None:
+            if not hold:
+                raise UnsupportedModel(f"controller {type(controller).__name__} is a Python callable without a "
+                                       "compiled form: it runs under scipy's integrators (rsip.control.CollocatedPFL "
+                                       "has one)")
+        else:
+            try:
+                form = ask(dyn)
+            except UnsupportedModel:
+                if not hold:
+                    raise
+        if form is None:
+            if A.shape[1] != 1:
+                raise UnsupportedModel("a Python controller under a hold on the compiled backend drives the base "
+                                       f"torque only; this model has {A.shape[1]} inputs")
+            python_controller = controller
+    if form is None:
         c_kind, c_mkind, c_data, same = 0, p_kind, p_data, 1
         cf = np.array([0.0, 0.0, 1e-9, 1e-4, math.inf])
         ref_kind, ref_par = 0, np.zeros(1)
         Kc, Dc = np.zeros((nq, nq)), np.zeros((nq, nq))
         log_cap = 1
     else:
-        ask = getattr(controller, "compiled_form", None)
-        if ask is None:
-            raise UnsupportedModel(f"controller {type(controller).__name__} is a Python callable without a compiled "
-                                   "form: it runs under scipy's integrators (rsip.control.CollocatedPFL has one)")
-        form = ask(dyn)
         if form["law"] not in _CONTROLLER_KINDS:
             raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel "
                                    f"(known: {', '.join(_CONTROLLER_KINDS)})")
@@ -121,10 +148,14 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
     mats[0], mats[1] = dyn.stiffness_matrix(), dyn.damping_matrix()
     mats[2], mats[3] = Kc, Dc
     mats[4, 0] = A[:, 0]
+    tail = np.zeros(closed_loop.CF_SIZE - 10)
+    tail[closed_loop.CF_TAU_MAX - 10] = float(model.params.tau_max)
+    tail[closed_loop.CF_HOLD - 10] = 1.0 if hold else 0.0
     return {"kinds": kinds, "plant_data": p_data, "ctrl_data": c_data,
-            "cf": np.concatenate([cf, pay]), "ref_par": np.asarray(ref_par, dtype=float),
+            "cf": np.concatenate([cf, pay, tail]), "ref_par": np.asarray(ref_par, dtype=float),
             "mats": mats, "nq": nq, "nu": A.shape[1], "dyn": dyn, "payload": payload,
-            "log_capacity": max(log_cap, 1), "on_finish": on_finish}
+            "log_capacity": max(log_cap, 1), "on_finish": on_finish, "hold": bool(hold),
+            "python_controller": python_controller}
 
 
 def _work(nq: int) -> tuple:
@@ -135,7 +166,7 @@ def _work(nq: int) -> tuple:
 
 def _ctx(plan: dict) -> tuple:
     log_stats = np.array([0.0, 0.0, 0.0, math.inf, math.nan, 0.0])
-    return (plan["kinds"], plan["plant_data"], plan["ctrl_data"], plan["cf"], plan["ref_par"], plan["mats"],
+    return (plan["kinds"], plan["plant_data"], plan["ctrl_data"], plan["cf"].copy(), plan["ref_par"], plan["mats"],
             log_stats, np.zeros((3, plan["log_capacity"])), np.zeros(3, dtype=np.int64))
 
 
@@ -145,14 +176,46 @@ its signal handlers (Ctrl-C) and counts the steps against ``max_steps``; the int
 exactly (see :func:`rsip.fast.radau.integrate_segment`), so this does not change the results."""
 
 
+SAMPLED_CHUNK = 2000
+"""Segments per call into the compiled sampled loop (a zero-order hold): between calls Python
+handles signals and reports progress; the loop restarts the method at every segment anyway."""
+
+
+def _python_input(controller, t: float, q, qd, dm, lim: float) -> float:
+    """One sample of a Python controller on the compiled backend: checked, saturated by ``lim``."""
+    tau = controller(t, q, qd, dm=dm) if getattr(controller, "wants_payload", False) else controller(t, q, qd)
+    name = getattr(controller, "__qualname__", None) or type(controller).__name__
+    try:
+        a = np.asarray(tau, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"controller {name} returned {tau!r} at t = {t:.6g} s: expected a "
+                         "number or an array of shape (1,)") from None
+    if a.shape not in ((), (1,)):
+        raise ValueError(f"controller {name} returned an input of shape {a.shape} at "
+                         f"t = {t:.6g} s; expected () or (1,) (nu = 1)")
+    v = float(a.reshape(-1)[0])
+    if not math.isfinite(v):
+        raise NumericalError(f"controller {name} returned a non-finite input {tau}",
+                             where="controller")
+    return min(max(v, -lim), lim)
+
+
 def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rtol, atol, max_step,
-                      breakpoints, progress, plan: dict | None = None, max_steps: int = 10**6):
+                      breakpoints, progress, plan: dict | None = None, max_steps: int = 10**6,
+                      control_period: float | None = None):
     """The compiled counterpart of :func:`rsip.simulate` (same arguments, already validated)."""
+    hold = control_period is not None
     if plan is None:
-        plan = compiled_plan(model, controller=controller, payload=payload)
+        plan = compiled_plan(model, controller=controller, payload=payload, hold=hold)
+    if plan["hold"] != hold:
+        raise ValueError("the compiled plan was made for another control_period (hold= of compiled_plan)")
     nq, ny = plan["nq"], 2 * plan["nq"] + 2
     ctx = _ctx(plan)
     work = _work(nq)
+    if hold:
+        return _simulate_held(model, plan, ctx, work, t_final=t_final, x0=x0, t0=t0, dt_out=dt_out, rtol=rtol,
+                              atol=atol, max_step=max_step, breakpoints=breakpoints, progress=progress,
+                              max_steps=max_steps, period=float(control_period))
     bps = sorted({float(b) for b in list(breakpoints) + list(getattr(controller, "breakpoints", ()))
                   if t0 < float(b) < t_final})
     n_out = int(math.floor((t_final - t0) / dt_out + 1e-9)) + 1
@@ -202,6 +265,88 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
                               file=sys.stderr, flush=True)
             if status != 0:
                 break
+    return _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol)
+
+
+def _output_times(t0: float, t_final: float, dt_out: float) -> np.ndarray:
+    n_out = int(math.floor((t_final - t0) / dt_out + 1e-9)) + 1
+    t_out = t0 + dt_out * np.arange(n_out)
+    if t_out[-1] < t_final - 1e-12:
+        t_out = np.append(t_out, t_final)
+    return t_out
+
+
+def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, atol, max_step, breakpoints,
+                   progress, max_steps, period):
+    """The zero-order-hold run: the compiled sampled loop, or a Python controller sampled from here."""
+    nq, ny = plan["nq"], 2 * plan["nq"] + 2
+    bounds, is_sample, ts = hold_grid(t0, t_final, period, breakpoints)
+    n_seg = len(is_sample)
+    held = np.full(len(ts), np.nan)
+    t_out = _output_times(t0, t_final, dt_out)
+    Y = np.zeros((len(t_out), ny))
+    y = np.concatenate([np.asarray(x0, dtype=float), [0.0, 0.0]])
+    Y[0] = y
+    i_out = 1
+    stats = np.zeros(6)
+    stats[5] = t0
+    wall0 = time.perf_counter()
+    ms = math.inf if max_step is None else float(max_step)
+    carry = np.zeros(radau.carry_size(ny))
+    cf = ctx[3]
+    ctrl = plan["python_controller"]
+    pay = plan["payload"]
+    lim = float(cf[closed_loop.CF_TAU_MAX])
+    status, capped, i, k, h = 0, False, 0, 0, -1.0
+    step = max(1, n_seg // 10) if progress else SAMPLED_CHUNK
+    tab = radau.TABLEAU
+    error = None
+    with compile_notice(plan["kinds"][0], "integrate_sampled" if ctrl is None else "integrate"):
+        while i < n_seg and status == 0:
+            i1 = min(n_seg, i + min(step, SAMPLED_CHUNK))
+            if ctrl is None:
+                status, i_out, h, i, k = radau.integrate_sampled(bounds, is_sample, i, i1, y, h, rtol, atol, ms,
+                                                                 2 * nq, ctx, work, tab, t_out, Y, i_out, stats,
+                                                                 max_steps, carry, held, k)
+            else:
+                integrate = radau.integrate_segment
+                try:
+                    while i < i1:
+                        ta = bounds[i]
+                        if is_sample[i]:
+                            dm = float(cf[6]) if cf[5] == 0.0 else float(pay(ta))
+                            stats[5] = ta
+                            tau = _python_input(ctrl, float(ta), y[:nq].copy(), y[nq:2 * nq].copy(), dm, lim)
+                            cf[closed_loop.CF_TAU_HELD] = tau
+                            held[k] = tau
+                            k += 1
+                        carry[0] = 0.0
+                        status, i_out, h = integrate(ta, bounds[i + 1], y, h, rtol, atol, ms, 2 * nq, ctx, work,
+                                                     tab, t_out, Y, i_out, stats, max_steps - int(stats[0]), carry)
+                        if status != 0:
+                            break
+                        i += 1
+                except (NumericalError, ArithmeticError) as exc:
+                    error = exc
+                    status = -1
+            if status == 4:
+                capped = True
+            if status == 0 and progress:
+                ta = float(bounds[i])
+                if callable(progress):
+                    progress(ta, t_final)
+                else:
+                    print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall {time.perf_counter() - wall0:6.1f} s",
+                          file=sys.stderr, flush=True)
+    plan = {**plan, "held": (ts[:k], held[:k], period)}
+    return _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol,
+                   error=error, meta_extra={"control_period": period, "samples": int(k)})
+
+
+def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol, *,
+            error=None, meta_extra=None):
+    """The trajectory of a compiled run (partial on failure, then raised in a SimulationError)."""
+    nq = plan["nq"]
     while status == 0 and i_out < len(t_out):  # t_final itself
         Y[i_out] = y
         i_out += 1
@@ -209,7 +354,7 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
         traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out])
     if plan["on_finish"] is not None:  # the controller takes what its compiled law met
         plan["on_finish"](*ctx[6:9])
-    meta = {**traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau", "rtol": rtol, "atol": atol,
+    meta = {**(meta_extra or {}), **traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau", "rtol": rtol, "atol": atol,
             "backend": "compiled", "engine": "compiled", "steps": int(stats[0]),
             "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
             "jacobians": int(stats[3]), "factorizations": int(stats[4])}
@@ -218,6 +363,9 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
         text = radau.STATUS_TEXT.get(status, f"status {status}")
         if capped:
             text = f"maximum number of steps ({max_steps}) reached; loosen rtol/atol or raise max_steps"
+        if error is not None:
+            raise SimulationError(f"{type(error).__name__}: {error}", t=float(stats[5]), x=y[: 2 * nq].copy(),
+                                  trajectory=traj) from error
         raise SimulationError(f"compiled Radau ({getattr(model, 'name', 'model')}): {text}",
                               t=float(stats[5]), x=y[: 2 * nq].copy(), trajectory=traj)
     return traj
@@ -229,7 +377,8 @@ def _trajectory(model, plan, ctx, work, t, Y):
     if n:
         closed_loop.post(t, Y, n, ctx, work, tau0, kin, pot, tip)
     tau = np.zeros((n, plan["nu"]))
-    tau[:, 0] = tau0
+    held = plan.get("held")
+    tau[:, 0] = tau0 if held is None else held_at(t, *held[:2], held[2])
     q, qd = Y[:, :nq].copy(), Y[:, nq:2 * nq].copy()
     if n and plan["kinds"][0] != 0:  # the SP kernel has no tip output: numpy
         tip = model.tip_position(q)

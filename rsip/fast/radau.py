@@ -14,6 +14,10 @@ splits the horizon at breakpoints and output chunks, and has :func:`integrate_se
 every ``max_steps`` accepted steps (status 4) with its whole state in ``carry``: the next call
 resumes exactly where it stopped (same steps, same results), and in between Python can deliver
 signals (Ctrl-C) and count the steps against the run's cap.
+
+Under a zero-order hold (``simulate(..., control_period=T)``) :func:`integrate_sampled` runs the
+sampled loop: at each sample it evaluates the compiled controller once and holds its torque, then
+integrates to the next boundary, restarting the method there (the input jumps at the samples).
 """
 
 from __future__ import annotations
@@ -23,9 +27,9 @@ import math
 import numpy as np
 from numba import njit
 
-from rsip.fast.closed_loop import rhs
+from rsip.fast.closed_loop import rhs, sample_input
 
-__all__ = ["TABLEAU", "integrate_segment", "STATUS_TEXT", "carry_size"]
+__all__ = ["TABLEAU", "integrate_segment", "integrate_sampled", "STATUS_TEXT", "carry_size"]
 
 _S6 = math.sqrt(6.0)
 _A = np.array([
@@ -66,6 +70,7 @@ STATUS_TEXT = {
     2: "non-finite state or right-hand side",
     3: "mass matrix not positive definite or numerically singular",
     4: "maximum number of steps reached",
+    5: "the controller returned a non-finite torque at a sample",
 }
 
 _CARRY_HEAD = 8  # [valid, current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done, t]
@@ -503,3 +508,32 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
         h = h_next
         stats[5] = t
     return 0, i_out, h
+
+
+@njit(cache=True)
+def integrate_sampled(bounds, is_sample, i0, i1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
+                      t_out, Y_out, i_out, stats, max_steps, carry, held, k):
+    """Zero-order-hold closed loop over the segments ``[bounds[i], bounds[i + 1]]``, ``i0 <= i < i1``.
+
+    Where ``is_sample[i]`` the compiled controller is sampled on the state at ``bounds[i]``
+    (:func:`rsip.fast.closed_loop.sample_input`: once, logged, saturated) and the torque held,
+    stored in ``held[k]`` (``k`` counts the samples); every segment restarts the method (the
+    input jumps at samples). Other arguments as :func:`integrate_segment` (``max_steps``: the
+    accepted steps left to the whole run). Returns ``(status, i_out, h_next, i, k)``: ``i`` the
+    first segment not completed (``i1`` when all are); status 5 is a non-finite torque.
+    """
+    for i in range(i0, i1):
+        ta = bounds[i]
+        if is_sample[i]:
+            tau = sample_input(ta, y, ctx, work)
+            held[k] = tau
+            k += 1
+            if not math.isfinite(tau):
+                stats[5] = ta
+                return 5, i_out, h, i, k
+        carry[0] = 0.0
+        st, i_out, h = integrate_segment(ta, bounds[i + 1], y, h, rtol, atol, max_step, n_x, ctx, work, tab,
+                                         t_out, Y_out, i_out, stats, max_steps - int(stats[0]), carry)
+        if st != 0:
+            return st, i_out, h, i, k
+    return 0, i_out, h, i1, k

@@ -7,7 +7,8 @@ cost out of the first ``rsip simulate`` / ``rsip reproduce``. It exercises what 
 * ``CP``: the CP kernel (terms, tip and potential, the rod-density variant), its forward
   dynamics for one state and in batches (the per-state loop, the blocked batch kernel on one
   core and on all cores), and the compiled closed loop and Radau integrator for an open-loop run
-  and a collocated-PFL run (arctan reference, sigmoid payload);
+  and a collocated-PFL run (arctan reference, sigmoid payload; continuous and under a zero-order
+  hold);
 * ``SP``: the same for the planar SP kernel.
 
 Every closed-loop entry point links both kernels (the model kind is a run-time value), so the
@@ -75,6 +76,7 @@ def _integrate(group: str) -> None:
     ctrl = CollocatedPFL(model, arctan_reference(t_shift=0.0))
     simulate(model, t_final=0.02, x0=x0, controller=ctrl, engine="compiled",
              payload=SigmoidPayload(m_obj=0.1, a=4.0, t_act=0.01))
+    simulate(model, t_final=0.02, x0=x0, controller=ctrl, engine="compiled", control_period=0.005)  # sampled loop
 
 
 def _kernel(group: str) -> None:

@@ -11,6 +11,7 @@ Mass model: the tip mass ``m + dm`` at ``s = 1`` spread uniformly over the secti
 optional line density ``rho`` [kg/m] with the same section spread. Then
 
     M = sum over mass elements of  mu (J_p^T J_p + D^2/12 Phi Phi^T)          (eq. 10)
+        + J_r e_0 e_0^T   (the hub/rotor inertia ``params.J_r`` about the base axis; 0 in the paper)
     C = sum of mu J_p^T Jdot_p   (equal to the Christoffel form: Gamma_ijk = J_i . d^2p/dq_j dq_k)
     U_g = g L int_0^1 W(v) cos(alpha(v) + phi) dv,  W(v) = m_t + rho L (1 - v)     (eq. 12)
     G = -g L int_0^1 W(v) sin(alpha(v) + phi) Phi(v) dv
@@ -556,6 +557,8 @@ class CurvatureModel(DynamicsModel):
                 al = self._alpha_nodes(q)
                 wr = mu_r * w * self._rod_weight
                 out["G"] = out["G"] - p.g * L * (np.sin(al + p.phi) * wr) @ self._Phi
+        if "M" in need and p.J_r != 0.0:
+            out["M"][..., 0, 0] += p.J_r  # the hub (rotor) turns with theta_r: T gains J_r thd_r^2 / 2
         return tuple(out[k] for k in need)
 
     def dynamics_terms(self, q, qd, *, dm: float | None = None):

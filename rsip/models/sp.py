@@ -32,7 +32,7 @@ the body Jacobian is ``J_k = Ad_{g_k}^{-1} J^s_k``, and its time derivative foll
 
 Dynamics (eqs. 25-30), summed over the mass elements (Gauss points and lumped masses):
 
-    M = sum J^T M_cal J                                             (26)
+    M = sum J^T M_cal J  (+ J_r e_0 e_0^T, the hub inertia params.J_r)  (26)
     G = -sum J^T M_cal Ad_g^{-1} [0; g_vec]  (= dU_g/dq, U_g = -sum m g_vec . p)   (27)
     C = sum J^T (M_cal dJ/dt + C_b(eta) J)                          (28)
     K = blkdiag(k_r, int B^T Sigma B dX),  D = blkdiag(beta_r, int B^T Upsilon B dX)   (29, 30)
@@ -980,7 +980,7 @@ class StrainModel(DynamicsModel):
         self._check_range(q, where)
         chunk = max(1, CHUNK_STEPS // self._h.size)
         if n <= chunk:
-            return run(q, qd, dm, need)
+            return self._with_hub(run(q, qd, dm, need), need)
         q2 = q.reshape(n, -1)
         qd2 = None if qd is None else np.broadcast_to(qd, q.shape).reshape(n, -1)
         dm_arr = None if dm is None or np.ndim(dm) == 0 else np.broadcast_to(dm, lead).reshape(n)
@@ -988,7 +988,16 @@ class StrainModel(DynamicsModel):
         for i in range(0, n, chunk):
             sl = slice(i, i + chunk)
             parts.append(run(q2[sl], None if qd2 is None else qd2[sl], dm if dm_arr is None else dm_arr[sl], need))
-        return tuple(np.concatenate(col, axis=0).reshape(lead + col[0].shape[1:]) for col in zip(*parts))
+        return self._with_hub(tuple(np.concatenate(col, axis=0).reshape(lead + col[0].shape[1:])
+                                    for col in zip(*parts)), need)
+
+    def _with_hub(self, res: tuple, need) -> tuple:
+        """``res`` with the hub (rotor) inertia ``params.J_r`` added to ``M[..., 0, 0]``: it turns
+        with ``theta_r`` about the base axis (kinetic energy ``J_r thd_r^2 / 2``), as in CP."""
+        J_r = self.params.J_r
+        if J_r != 0.0 and "M" in need:
+            res[need.index("M")][..., 0, 0] += J_r
+        return res
 
     # --- the contract -----------------------------------------------------------------------
     @property
