@@ -30,6 +30,7 @@ from rsip.mujoco.spec import (
     link_lengths,
     scene_spec,
 )
+from rsip.mujoco.measurement import Measurement
 from rsip.mujoco.statics import ChainEquilibrium
 from rsip.params import PAPER, Params, validate_range
 from rsip.simulate import Trajectory, constant_payload
@@ -152,11 +153,9 @@ class Chain:
         )
         assert m.nq == m.nv == self.n_links and m.nu == 1
         # reduced view: joint j >= 1 spans the nodes s_{j-1}, s_j; q_j = int kappa ds over it
-        n = params.n
-        s = np.arange(self.n_links) / (self.n_links - 1)
-        powers = s[:, None] ** (np.arange(n) + 1) / (np.arange(n) + 1)  # alpha(s_j) - theta_r
-        self._joint_basis = np.diff(powers, axis=0)  # (N - 1, n)
+        self._joint_basis = _joint_basis(self.n_links, params.n)  # (N - 1, n)
         self._fit = np.linalg.pinv(self._joint_basis)  # (n, N - 1)
+        self._fits = {params.n: self._fit}
         # exact PFL: diagonal of the integrator's metric, M + h D (+ h^2 K for "discrete")
         hstep = m.opt.timestep
         self._discrete = integrator == "discrete"
@@ -266,19 +265,40 @@ class Chain:
         mujoco.mj_kinematics(self.model, self.data)
         return self.data.site_xpos[self._tip_site, :2].copy()
 
-    def reduced_coordinates(self, qpos=None) -> np.ndarray:
-        """Least-squares CP coordinates ``[theta_r, theta_0, .., theta_{n-1}]`` ``(..., 1 + n)``.
+    def fit_matrix(self, n: int | None = None) -> np.ndarray:
+        """The least-squares fit ``(n, N - 1)`` from the hinge angles to ``n`` curvature
+        coefficients (default ``params.n``; ``1 <= n <= N - 1``): the pseudo-inverse of the
+        basis ``[int_{cell j} s^i ds]`` of :meth:`qpos_from_reduced`."""
+        if n is None:
+            return self._fit
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= self.n_links - 1:
+            raise ValueError(
+                f"fit order n = {n!r} must be an integer in [1, {self.n_links - 1}] "
+                f"(a chain of {self.n_links} links has {self.n_links - 1} hinges to fit)"
+            )
+        n = int(n)
+        fit = self._fits.get(n)
+        if fit is None:
+            fit = np.linalg.pinv(_joint_basis(self.n_links, n))
+            self._fits[n] = fit
+        return fit
+
+    def reduced_coordinates(self, qpos=None, *, n: int | None = None) -> np.ndarray:
+        """Least-squares CP coordinates ``[theta_r, theta_0, .., theta_{n-1}]`` ``(..., 1 + n)``
+        of order ``n`` (default ``params.n``, at most ``N - 1``).
 
         ``theta_r`` is the base joint; ``theta_i`` fit the joint angles ``q_j ~ int kappa ds`` over
-        cell ``j`` (an L2 fit of the curvature). Exact for a chain set by :meth:`qpos_from_reduced`.
+        cell ``j`` (an L2 fit of the curvature, :meth:`fit_matrix`). Exact for a chain set by
+        :meth:`qpos_from_reduced` with a curvature polynomial of degree below ``n``.
         """
+        fit = self.fit_matrix(n)
         qpos = self.data.qpos if qpos is None else np.asarray(qpos, dtype=float)
-        return np.concatenate([qpos[..., :1], qpos[..., 1:] @ self._fit.T], axis=-1)
+        return np.concatenate([qpos[..., :1], qpos[..., 1:] @ fit.T], axis=-1)
 
-    def reduced_velocities(self, qvel=None) -> np.ndarray:
-        """The same linear fit applied to joint velocities, ``(..., 1 + n)``."""
+    def reduced_velocities(self, qvel=None, *, n: int | None = None) -> np.ndarray:
+        """The same linear fit of order ``n`` applied to joint velocities, ``(..., 1 + n)``."""
         qvel = self.data.qvel if qvel is None else np.asarray(qvel, dtype=float)
-        return self.reduced_coordinates(qvel)
+        return self.reduced_coordinates(qvel, n=n)
 
     def energy(self, qpos=None, qvel=None) -> tuple[float, float]:
         """``(kinetic, potential)`` [J] from MuJoCo (potential: gravity plus joint springs)."""
@@ -377,18 +397,37 @@ class Chain:
         qpos0=None,
         qvel0=None,
         progress: bool = False,
+        control_period: float | None = None,
+        measurement: Measurement | None = None,
+        backend: str = "auto",
     ) -> ChainTrajectory:
         """Simulate the chain with MuJoCo from time 0 to ``t_final``.
 
         Input, one of:
           * ``reference`` with gains ``kp, kd``: the exact collocated PFL (:meth:`pfl_torque`) with
             the outer loop ``v = thdd_d + kd (thd_d - thd_r) + kp (th_d - th_r)`` (eq. 45), where
-            ``reference(t) -> (th_d, thd_d, thdd_d)``;
-          * ``controller(t, q, qd) -> tau`` on the reduced view (fitted CP coordinates ``q, qd``,
-            ``(1 + n,)``): a CP- or SP-model-based controller driving the chain (model mismatch);
-            called with ``dm=`` too if it has ``wants_payload = True``;
+            ``reference(t) -> (th_d, thd_d, thdd_d)`` (or an :class:`rsip.mujoco.ExactPFL`
+            controller). It uses the full MuJoCo state and ignores ``measurement``;
+          * ``controller(t, q, qd) -> tau`` on the reduced view: ``q, qd`` ``(1 + n,)`` are what
+            ``measurement`` gives (fitted CP coordinates of order ``n``, plus noise): a CP- or
+            SP-model-based controller driving the chain (model mismatch); called with ``dm=`` too
+            if it has ``wants_payload = True``;
           * neither: zero torque.
-        The input is held over each step (zero-order hold at the step rate).
+
+        Sampling. The input is computed at the samples ``t_k = k T`` (``T = control_period``,
+        default: every timestep) from the state at ``t_k`` and held until the next one (zero-order
+        hold); the controller is called exactly once per sample, in time order (the sample at
+        ``t_final`` included). With ``control_period=None`` a controller's own float attribute
+        ``control_period`` (a sampled controller) is used; a sampled controller's ``reset()``, if
+        it has one, is called once at the start. The motor saturates the held input to
+        ``[-params.tau_max, params.tau_max]``; ``traj.tau`` is the applied torque.
+
+        Compiled controllers. A controller with a compiled form (``compiled_form(plant)``, the
+        protocol of :mod:`rsip.control.base`: :class:`rsip.control.CollocatedPFL` of a CP or SP
+        model) is evaluated in compiled code (:mod:`rsip.fast.chain_loop`, the law of
+        :func:`rsip.fast.closed_loop.control`) for ``backend="auto"`` (default) or
+        ``"compiled"`` (which refuses, naming why, a controller without one); ``"reference"``
+        calls its Python law. Its :class:`~rsip.control.pfl.ControllerLog` is filled either way.
 
         Args:
           t_final: end time [s], a multiple of the timestep.
@@ -397,24 +436,42 @@ class Chain:
           q0, qd0: initial CP coordinates (the chain samples that shape), or qpos0, qvel0 joint
             states; default straight, upright, at rest.
           progress: print a line every ~10 % of the horizon.
+          control_period: the hold period [s], a positive multiple of the timestep.
+          measurement: :class:`rsip.mujoco.Measurement` of a reduced-view controller (default
+            ``Measurement()``: the fit of the controller model's order, no noise).
+          backend: ``"auto"``, ``"compiled"`` or ``"reference"`` (how a controller is evaluated).
 
         Returns:
-          :class:`ChainTrajectory`: ``q, qd`` reduced, ``tau (nt, 1)``, ``tip``, ``dm``, MuJoCo's
-          kinetic and potential energies, ``work_in = sum h tau qvel_0^+``, ``dissipated =
-          sum h qvel^+ . D qvel^+`` (the discrete work of the integrator's update), and the chain
-          state ``qpos, qvel``. The run uses and leaves its final state in :attr:`data`.
+          :class:`ChainTrajectory`: ``q, qd`` reduced (order ``params.n``, no noise), ``tau (nt,
+          1)`` applied, ``tip``, ``dm``, MuJoCo's kinetic (armature ``J_r`` included) and potential
+          energies, ``work_in = sum h tau qvel_0^+``, ``dissipated = sum h qvel^+ . D qvel^+`` (the
+          discrete work of the integrator's update), and the chain state ``qpos, qvel``. ``meta``
+          adds ``control_period``, ``controller_backend`` and ``n_saturated`` (samples clipped by
+          ``tau_max``). The run uses and leaves its final state in :attr:`data`.
 
         Raises:
-          SimulationError: a MuJoCo warning (e.g. unstable step) or a non-finite state; its
-            ``trajectory`` holds the samples before the failure.
+          SimulationError: a MuJoCo warning (e.g. unstable step), a non-finite state or a
+            numerical failure of the controller; its ``trajectory`` holds the samples before it.
         """
         m, d = self.model, self.data
         hstep = m.opt.timestep
         t_final = validate_range("t_final", t_final, lo=0.0, lo_open=True, hi=1e7)
         n_steps = self._steps("t_final", t_final, hstep)
         every = self._steps("dt_out", dt_out, hstep)
+        if backend not in ("auto", "compiled", "reference"):
+            raise ValueError(f"backend must be 'auto', 'compiled' or 'reference', got {backend!r}")
+        if measurement is not None and not isinstance(measurement, Measurement):
+            raise ValueError(f"measurement must be a rsip.mujoco.Measurement or None, got {type(measurement).__name__}")
         if reference is not None and controller is not None:
             raise ValueError("give either reference (exact PFL) or controller, not both")
+        sampled = controller
+        if control_period is None and controller is not None:
+            own = getattr(controller, "control_period", None)
+            if own is not None:
+                if isinstance(own, bool) or not isinstance(own, (int, float, np.integer, np.floating)):
+                    raise ValueError(f"controller.control_period must be a number [s] or None, got {own!r}")
+                control_period = float(own)
+        hold = 1 if control_period is None else self._steps("control_period", control_period, hstep)
         if controller is not None and hasattr(controller, "chain_form"):
             # a controller with a chain-native form (rsip.mujoco.ExactPFL): its reference and gains
             if kp is not None or kd is not None:
@@ -444,6 +501,18 @@ class Chain:
             varying = False
         qpos_init, qvel_init = self._initial_state(q0, qd0, qpos0, qvel0)
         wants_dm = bool(getattr(controller, "wants_payload", False))
+        n_samples = n_steps // hold + 1
+        compiled = None
+        if controller is not None:
+            meas = Measurement() if measurement is None else measurement
+            n_meas = meas.order(controller, self.params.n)
+            fitc = self.fit_matrix(n_meas)
+            noise = meas.noise(n_samples, 1 + n_meas)
+            if backend != "reference":
+                compiled = _compiled_controller(controller, 1 + n_meas, required=backend == "compiled")
+        reset = getattr(sampled, "reset", None)
+        if callable(reset) and (control_period is not None) and sampled is not None:
+            reset()
 
         mujoco.mj_resetData(m, d)
         d.qpos[:] = qpos_init
@@ -451,7 +520,6 @@ class Chain:
         self.set_payload(dm_of_t(0.0))
         qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
         damping = m.dof_damping.copy()
-        fit = self._fit
         n_out = n_steps // every + 1 + (1 if n_steps % every else 0)
         rec_qpos = np.empty((n_out, self.n_links))
         rec_qvel = np.empty((n_out, self.n_links))
@@ -467,22 +535,44 @@ class Chain:
         )
         pfl = self.pfl_torque
 
-        def input_at(t: float, dm: float, k: int) -> float:
-            if table is not None:
+        if table is not None:
+
+            def input_at(t: float, dm: float, k: int) -> float:
                 th, thd, thdd = table[k]
                 return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
-            if reference is not None:
+
+        elif reference is not None:
+
+            def input_at(t: float, dm: float, k: int) -> float:
                 th, thd, thdd = reference(t)
                 return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
-            if controller is not None:
-                q_red = np.concatenate([qpos[:1], fit @ qpos[1:]])
-                qd_red = np.concatenate([qvel[:1], fit @ qvel[1:]])
+
+        elif compiled is not None:
+            from rsip.fast.chain_loop import measured_control as law
+
+            ctx, cwork, qbuf, qdbuf = compiled.ctx, compiled.work, compiled.q, compiled.qd
+            zero_noise = np.zeros((2, 1 + n_meas))
+            _warm_up(compiled, qpos, qvel, fitc, zero_noise, float(dm_of_t(0.0)))
+
+            def input_at(t: float, dm: float, k: int) -> float:
+                row = zero_noise if noise is None else noise[k // hold]
+                return law(t, qpos, qvel, fitc, row, dm, ctx, cwork, qbuf, qdbuf)
+
+        elif controller is not None:
+
+            def input_at(t: float, dm: float, k: int) -> float:
+                q_red = np.concatenate([qpos[:1], fitc @ qpos[1:]])
+                qd_red = np.concatenate([qvel[:1], fitc @ qvel[1:]])
+                if noise is not None:
+                    q_red += noise[k // hold, 0]
+                    qd_red += noise[k // hold, 1]
                 tau = controller(t, q_red, qd_red, dm=dm) if wants_dm else controller(t, q_red, qd_red)
-                tau = float(np.asarray(tau, dtype=float).reshape(-1)[0])
-                if not math.isfinite(tau):
-                    raise NumericalError(f"controller returned {tau}", where="controller")
-                return tau
-            return 0.0
+                return float(np.asarray(tau, dtype=float).reshape(-1)[0])
+
+        else:
+
+            def input_at(t: float, dm: float, k: int) -> float:
+                return 0.0
 
         def fail(msg: str, t: float):
             traj = self._assemble(rec_qpos[:i_out], rec_qvel[:i_out], rec[:i_out], dm_of_t, varying)
@@ -491,6 +581,11 @@ class Chain:
         dm = dm_of_t(0.0)
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         badqacc = mujoco.mjtWarning.mjWARN_BADQACC
+        tau_max = self.params.tau_max
+        isfinite = math.isfinite
+        checked = controller is not None
+        n_sat = 0
+        tau = 0.0
         # work and dissipation of each step use the velocity after it, qvel^+ (the one the
         # position update uses): sums of tau qvel_0^+ and qvel^+ . D qvel^+, times h
         work = diss = 0.0
@@ -501,7 +596,16 @@ class Chain:
                     dm = float(dm_of_t(t))
                     self._write_payload(dm)
                 step1(m, d)
-                tau = input_at(t, dm, k)
+                if k % hold == 0:
+                    tau = input_at(t, dm, k)
+                    if checked and not isfinite(tau):
+                        raise NumericalError(f"controller returned {tau}", where="controller")
+                    if tau > tau_max:
+                        tau = tau_max
+                        n_sat += 1
+                    elif tau < -tau_max:
+                        tau = -tau_max
+                        n_sat += 1
                 if k % every == 0 or k == n_steps:
                     if d.warning[badqacc].number > warn0:
                         raise fail(
@@ -509,7 +613,7 @@ class Chain:
                             "timestep or use integrator='discrete')",
                             t,
                         )
-                    if not (math.isfinite(qpos.sum()) and math.isfinite(qvel.sum())):
+                    if not (isfinite(qpos.sum()) and isfinite(qvel.sum())):
                         raise fail("non-finite state", t)
                     rec_qpos[i_out] = qpos
                     rec_qvel[i_out] = qvel
@@ -528,8 +632,11 @@ class Chain:
                 step2(m, d)
                 work += tau * qvel[0]
                 diss += damping.dot(qvel * qvel)
-        except NumericalError as exc:
+        except (NumericalError, ArithmeticError) as exc:
             raise fail(str(exc), d.time) from exc
+        finally:
+            if compiled is not None:
+                compiled.finish()
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0
         traj = self._assemble(rec_qpos[:i_out], rec_qvel[:i_out], rec[:i_out], dm_of_t, varying)
@@ -549,18 +656,30 @@ class Chain:
             "kd": kd,
             "backend": "mujoco",
             "steps": n_steps,
+            "control_period": hold * hstep,
+            "controller_backend": (
+                None if controller is None else ("compiled" if compiled is not None else "python")
+            ),
+            "n_saturated": n_sat,
         }
+        if controller is not None:
+            meta["measurement"] = {"n": n_meas, "noise_q": meas.noise_q, "noise_qd": meas.noise_qd,
+                                   "seed": meas.seed}
         object.__setattr__(traj, "meta", meta)
         return traj
 
     def simulate_native(self, *, t_final, x0=None, controller=None, payload=None, dt_out=0.01,
-                        progress=False) -> ChainTrajectory:
+                        progress=False, control_period=None, measurement=None,
+                        backend="auto") -> ChainTrajectory:
         """The chain's driver behind :func:`rsip.simulate` (``simulate(chain, ...)`` calls this).
 
         ``x0`` is ``[q, qd]`` in the reduced (CP) coordinates, ``(2 (1 + n),)``, or the joint
         state ``[qpos, qvel]``, ``(2 n_links,)``; default straight, upright, at rest. The
         controller is a reduced-view callable (e.g. :class:`rsip.control.CollocatedPFL` of a CP or
-        SP model) or an :class:`rsip.mujoco.ExactPFL` of this chain."""
+        SP model), seen through ``measurement`` (:class:`rsip.mujoco.Measurement`), or an
+        :class:`rsip.mujoco.ExactPFL` of this chain (full state: it ignores ``measurement``).
+        ``control_period``: zero-order hold [s], a multiple of the timestep (see :meth:`simulate`).
+        """
         kw = {}
         if x0 is not None:
             x0 = np.asarray(x0, dtype=float).reshape(-1)
@@ -575,7 +694,8 @@ class Chain:
                     f"joint state [qpos, qvel], shape ({2 * self.n_links},); got {x0.shape}"
                 )
         return self.simulate(t_final=t_final, controller=controller, payload=payload, dt_out=dt_out,
-                             progress=bool(progress), **kw)
+                             progress=bool(progress), control_period=control_period,
+                             measurement=measurement, backend="auto" if backend is None else backend, **kw)
 
     @staticmethod
     def _steps(name: str, value: float, hstep: float) -> int:
@@ -655,6 +775,42 @@ class Chain:
         finally:
             self.set_payload(old)
         return out
+
+
+def _compiled_controller(controller, nq: int, *, required: bool):
+    """The :class:`rsip.fast.chain_loop.ChainPlan` of ``controller``, or None (its Python law
+    runs); with ``required`` a controller without one is a ValueError naming why."""
+    if getattr(controller, "compiled_form", None) is None and not required:
+        return None  # a plain callable: no need to import numba
+    from rsip.errors import UnsupportedModel
+
+    try:
+        from rsip.fast.chain_loop import chain_plan
+
+        return chain_plan(controller, nq)
+    except (UnsupportedModel, ImportError) as exc:
+        if required:
+            raise ValueError(f"backend='compiled' cannot run controller {controller!r} on the chain: {exc}") from None
+        return None
+
+
+def _warm_up(plan, qpos, qvel, fit, noise, dm: float) -> None:
+    """One call of the compiled law on a scratch log (compiles it on a cold cache, with the
+    notice of :func:`rsip.fast.compile_notice`), so that the run's log counts only its samples."""
+    from rsip.fast import compile_notice
+    from rsip.fast.chain_loop import measured_control
+
+    ctx = plan.ctx[:6] + (plan.ctx[6].copy(), np.zeros((3, 1)), np.zeros(3, dtype=np.int64))
+    with compile_notice(int(plan.ctx[0][2]), "chain"):
+        measured_control(0.0, qpos, qvel, fit, noise, dm, ctx, plan.work, plan.q.copy(), plan.qd.copy())
+
+
+def _joint_basis(n_links: int, n: int) -> np.ndarray:
+    """``(N - 1, n)``: hinge ``j`` spans the nodes ``s_{j-1}, s_j``, so its angle is ``sum_i
+    theta_i (s_j^(i+1) - s_{j-1}^(i+1)) / (i+1)`` (``alpha(s_j) - theta_r`` differenced)."""
+    s = np.arange(n_links) / (n_links - 1)
+    powers = s[:, None] ** (np.arange(n) + 1) / (np.arange(n) + 1)
+    return np.diff(powers, axis=0)
 
 
 def _sample_reference(reference, t: np.ndarray) -> list | None:

@@ -27,7 +27,11 @@ Putting the first hinge at the clamp instead (equal links, no half link) misplac
 
 Each elastic hinge carries stiffness ``EJ / h = k L / h`` and damping ``beta L / h`` (the CP energy
 ``k/2 int kappa(s)^2 ds`` per metre of rod, see :attr:`rsip.params.Params.youngs_modulus`); the base
-hinge ``joint_0`` carries ``k_r`` and ``beta_r`` and the torque motor ``motor`` (gear 1, no limits).
+hinge ``joint_0`` carries ``k_r``, ``beta_r``, the hub (rotor) inertia ``J_r`` as its ``armature``
+(MuJoCo adds it to ``M[0, 0]``, so ``mj_fullM``, the kinetic energy of ``mj_energyVel`` and the
+exact PFL all include it, as CP and SP add it to ``M11``) and the torque motor ``motor`` (gear 1;
+with a finite ``tau_max`` its control is limited to ``[-tau_max, tau_max]``, ``ctrlrange``, so
+MuJoCo itself saturates every input, batched rollouts included).
 A link of length ``l`` has mass ``rho l``, centre of mass at its middle and inertia
 ``rho l (l^2 + D^2) / 12`` about ``z`` (the strip of the CP section, eq. 6). The body ``tip`` at
 ``X = L`` carries ``m`` with ``m D^2 / 12``; the body ``payload`` beside it carries ``dm`` (set at
@@ -170,6 +174,7 @@ def build_spec(
     base_cls = spec.add_default("base", root)
     base_cls.joint.stiffness = [p.k_r, 0.0, 0.0]
     base_cls.joint.damping = [p.beta_r, 0.0, 0.0]
+    base_cls.joint.armature = p.J_r
     elastic = spec.add_default("elastic", root)
     elastic.joint.stiffness = [ej / h, 0.0, 0.0]
     elastic.joint.damping = [damp / h, 0.0, 0.0]
@@ -213,7 +218,11 @@ def build_spec(
     tip.add_site(name="tip", size=[radius, 0, 0])
     payload = tip.add_body(name="payload")
     _set_point_mass(payload, p.dm, D)
-    spec.add_actuator(name="motor", target="joint_0", trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_motor()
+    motor = spec.add_actuator(name="motor", target="joint_0", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    motor.set_to_motor()
+    if math.isfinite(p.tau_max):
+        motor.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        motor.ctrlrange = [-p.tau_max, p.tau_max]
     spec.add_sensor(
         name="tip_pos",
         type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
