@@ -418,8 +418,8 @@ class Chain:
         default: every timestep) from the state at ``t_k`` and held until the next one (zero-order
         hold); the controller is called exactly once per sample, in time order (the sample at
         ``t_final`` included). With ``control_period=None`` a controller's own float attribute
-        ``control_period`` (a sampled controller) is used; a sampled controller's ``reset()``, if
-        it has one, is called once at the start. The motor saturates the held input to
+        ``control_period`` (a sampled controller) is used. Under a hold (either way) the
+        controller's ``reset()``, if it has one, is called once at the start of the run. The motor saturates the held input to
         ``[-params.tau_max, params.tau_max]``; ``traj.tau`` is the applied torque.
 
         Compiled controllers. A controller with a compiled form (``compiled_form(plant)``, the
@@ -511,7 +511,7 @@ class Chain:
             if backend != "reference":
                 compiled = _compiled_controller(controller, 1 + n_meas, required=backend == "compiled")
         reset = getattr(sampled, "reset", None)
-        if callable(reset) and (control_period is not None) and sampled is not None:
+        if callable(reset) and control_period is not None:
             reset()
 
         mujoco.mj_resetData(m, d)
