@@ -587,8 +587,20 @@ class Chain:
         n_sat = 0
         tau = 0.0
         # work and dissipation of each step use the velocity after it, qvel^+ (the one the
-        # position update uses): sums of tau qvel_0^+ and qvel^+ . D qvel^+, times h
+        # position update uses): sums of tau qvel_0^+ and qvel^+ . D qvel^+, times h. The
+        # velocities and torques of the steps since the last sample are buffered and summed at
+        # once (per step that costs a row copy, not two small numpy reductions)
         work = diss = 0.0
+        block = min(every, 512)
+        vbuf = np.empty((block, self.n_links))
+        tbuf = np.empty(block)
+        j = 0
+        warning = d.warning[badqacc]  # a live view of data's warning counter
+
+        def flush(j: int) -> tuple[float, float]:
+            v = vbuf[:j]
+            return float(tbuf[:j] @ v[:, 0]), float(np.sum((v * v) @ damping))
+
         try:
             for k in range(n_steps + 1):
                 t = k * hstep
@@ -607,7 +619,7 @@ class Chain:
                         tau = -tau_max
                         n_sat += 1
                 if k % every == 0 or k == n_steps:
-                    if d.warning[badqacc].number > warn0:
+                    if warning.number > warn0:
                         raise fail(
                             "MuJoCo reported bad accelerations (unstable step? reduce the "
                             "timestep or use integrator='discrete')",
@@ -615,6 +627,11 @@ class Chain:
                         )
                     if not (isfinite(qpos.sum()) and isfinite(qvel.sum())):
                         raise fail("non-finite state", t)
+                    if j:
+                        dw, dd = flush(j)
+                        work += dw
+                        diss += dd
+                        j = 0
                     rec_qpos[i_out] = qpos
                     rec_qvel[i_out] = qvel
                     rec[i_out] = (t, tau, dm, hstep * work, hstep * diss)
@@ -630,8 +647,14 @@ class Chain:
                         break
                 ctrl[0] = tau
                 step2(m, d)
-                work += tau * qvel[0]
-                diss += damping.dot(qvel * qvel)
+                vbuf[j] = qvel
+                tbuf[j] = tau
+                j += 1
+                if j == block:
+                    dw, dd = flush(j)
+                    work += dw
+                    diss += dd
+                    j = 0
         except (NumericalError, ArithmeticError) as exc:
             raise fail(str(exc), d.time) from exc
         finally:
