@@ -642,7 +642,8 @@ def _chain_cp_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, group:
     cp = CurvatureModel(p)
 
     def run(backend: str):
-        return ch.simulate(t_final=t_sim, controller=scn.build_controller(cp, ref), qpos0=qpos0, backend=backend)
+        return ch.simulate(t_final=t_sim, controller=scn.build_controller(cp, ref), qpos0=qpos0,
+                           backend=backend)
 
     ch.simulate(t_final=0.01, controller=scn.build_controller(cp, ref), qpos0=qpos0)  # load the kernels first
     walls, peak, how, tr = _measure(lambda: run("compiled"), repeat)
@@ -650,9 +651,10 @@ def _chain_cp_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, group:
                      note=f"rsip.fast.chain_loop per 1 ms sample; theta_r end {tr.q[-1, 0]:.4f}")
     w_py, _, _, tr_py = _measure(lambda: run("reference"), 1)
     dq = float(np.max(np.abs(tr_py.qpos - tr.qpos)))
-    rows.append(BenchRow(f"{label}, Python law: real-time factor", t_sim / w_py[0], t_sim / w_py[0], t_sim / w_py[0],
-                         "x", f"1 run; simulated s per wall s; joint angles differ from the compiled run by "
-                              f"{dq:.1e} rad", group))
+    rtf_py = t_sim / w_py[0]
+    rows.append(BenchRow(f"{label}, Python law: real-time factor", rtf_py, rtf_py, rtf_py, "x",
+                         f"1 run; simulated s per wall s; joint angles differ from the compiled run by "
+                         f"{dq:.1e} rad", group))
     r = w_py[0] / statistics.median(walls)
     rows.append(BenchRow(f"ratio chain N={n} CP controller Python / compiled", r, w_py[0] / max(walls),
                          w_py[0] / min(walls), "x", "speed-up of the compiled controller path", group))

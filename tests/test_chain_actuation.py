@@ -239,8 +239,8 @@ def test_noise_is_reproducible_with_the_seed_and_absent_at_zero():
 
 
 def test_bad_measurements_are_refused_by_name():
-    for kw, name in ((dict(n=0), "Measurement.n"), (dict(noise_q=-1.0), "noise_q"),
-                     (dict(noise_qd=math.nan), "noise_qd"), (dict(seed=-1), "seed")):
+    for kw, name in (({"n": 0}, "Measurement.n"), ({"noise_q": -1.0}, "noise_q"),
+                     ({"noise_qd": math.nan}, "noise_qd"), ({"seed": -1}, "seed")):
         with pytest.raises(ValueError, match=name):
             Measurement(**kw)
     with pytest.raises(ValueError, match="measurement"):
@@ -277,7 +277,8 @@ def test_compiled_controller_path_matches_the_python_path():
 
 def test_compiled_path_is_the_default_and_logs_saturation():
     chain = Chain(PAPER, 11)
-    ctrl = CollocatedPFL(CurvatureModel(PAPER), step_reference(t_step=0.1), kp=10.0, kd=4.0, torque_limit=0.05)
+    ctrl = CollocatedPFL(CurvatureModel(PAPER), step_reference(t_step=0.1), kp=10.0, kd=4.0,
+                         torque_limit=0.05)
     traj = chain.simulate(t_final=0.5, controller=ctrl)
     assert traj.meta["controller_backend"] == "compiled"
     assert ctrl.log.n_calls == 501 and ctrl.log.n_saturated > 0
@@ -289,3 +290,18 @@ def test_compiled_backend_refuses_a_plain_callable_by_name():
         Chain(PAPER, 6).simulate(t_final=0.01, controller=_Recorder(), backend="compiled")
     traj = Chain(PAPER, 6).simulate(t_final=0.01, controller=_Recorder())
     assert traj.meta["controller_backend"] == "python"
+
+
+def test_compiled_sp_controller_on_the_chain_matches_its_python_law():
+    from rsip.models.sp import StrainModel
+
+    chain = Chain(PAPER, 11)
+    qpos0 = _initial_qpos(chain)
+    runs = []
+    for backend in ("compiled", "reference"):
+        ctrl = CollocatedPFL(StrainModel(PAPER), step_reference(t_step=0.2), kp=10.0, kd=math.sqrt(21.0))
+        runs.append((chain.simulate(t_final=0.5, controller=ctrl, qpos0=qpos0, backend=backend), ctrl.log))
+    (a, log_a), (b, log_b) = runs
+    assert a.meta["controller_backend"] == "compiled"
+    assert np.max(np.abs(a.qpos - b.qpos)) < PATHS_AGREE
+    assert log_a.n_calls == log_b.n_calls == 501

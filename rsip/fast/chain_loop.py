@@ -85,14 +85,16 @@ def chain_plan(controller, nq: int) -> ChainPlan:
         raise UnsupportedModel(f"controller {type(controller).__name__} has no compiled form")
     form = ask(_ReducedView(int(nq)))
     if form["law"] not in _CONTROLLER_KINDS:
-        raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel (known: {', '.join(_CONTROLLER_KINDS)})")
+        raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel "
+                               f"(known: {', '.join(_CONTROLLER_KINDS)})")
     c_mkind, c_data = form["model"]
     Kc, Dc = (np.asarray(form[k], dtype=float) for k in ("K", "D"))
     if Kc.shape != (nq, nq) or Dc.shape != (nq, nq):
         raise ValueError(f"controller model has nq = {Kc.shape[0]}, the measurement gives {nq}")
     r_name, ref_par = form["reference"]
     if r_name not in _REFERENCE_KINDS:
-        raise UnsupportedModel(f"reference law {r_name!r} has no compiled kernel (known: {', '.join(_REFERENCE_KINDS)})")
+        raise UnsupportedModel(f"reference law {r_name!r} has no compiled kernel "
+                               f"(known: {', '.join(_REFERENCE_KINDS)})")
     g = form["gains"]
     cf = np.array([g["kp"], g["kd"], g["rcond_tol"], g["rcond_warn"], g["torque_limit"],
                    0.0, 0.0, 0.0, 0.0, 0.0], dtype=float)  # payload slots unused: dm is passed

@@ -419,8 +419,9 @@ class Chain:
         hold); the controller is called exactly once per sample, in time order (the sample at
         ``t_final`` included). With ``control_period=None`` a controller's own float attribute
         ``control_period`` (a sampled controller) is used. Under a hold (either way) the
-        controller's ``reset()``, if it has one, is called once at the start of the run. The motor saturates the held input to
-        ``[-params.tau_max, params.tau_max]``; ``traj.tau`` is the applied torque.
+        controller's ``reset()``, if it has one, is called once at the start of the run. The
+        motor saturates the held input to ``[-params.tau_max, params.tau_max]``; ``traj.tau`` is
+        the applied torque.
 
         Compiled controllers. A controller with a compiled form (``compiled_form(plant)``, the
         protocol of :mod:`rsip.control.base`: :class:`rsip.control.CollocatedPFL` of a CP or SP
@@ -461,7 +462,9 @@ class Chain:
         if backend not in ("auto", "compiled", "reference"):
             raise ValueError(f"backend must be 'auto', 'compiled' or 'reference', got {backend!r}")
         if measurement is not None and not isinstance(measurement, Measurement):
-            raise ValueError(f"measurement must be a rsip.mujoco.Measurement or None, got {type(measurement).__name__}")
+            raise ValueError(
+                f"measurement must be a rsip.mujoco.Measurement or None, got {type(measurement).__name__}"
+            )
         if reference is not None and controller is not None:
             raise ValueError("give either reference (exact PFL) or controller, not both")
         sampled = controller
@@ -813,7 +816,9 @@ def _compiled_controller(controller, nq: int, *, required: bool):
         return chain_plan(controller, nq)
     except (UnsupportedModel, ImportError) as exc:
         if required:
-            raise ValueError(f"backend='compiled' cannot run controller {controller!r} on the chain: {exc}") from None
+            raise ValueError(
+                f"backend='compiled' cannot run controller {controller!r} on the chain: {exc}"
+            ) from None
         return None
 
 

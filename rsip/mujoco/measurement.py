@@ -38,7 +38,9 @@ class Measurement:
     def __post_init__(self) -> None:
         if self.n is not None:
             if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
-                raise ValueError(f"Measurement.n must be None or an integer >= 1 (the fit order), got {self.n!r}")
+                raise ValueError(
+                    f"Measurement.n must be None or an integer >= 1 (the fit order), got {self.n!r}"
+                )
             object.__setattr__(self, "n", int(self.n))
         for name in ("noise_q", "noise_qd"):
             v = getattr(self, name)

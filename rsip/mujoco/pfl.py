@@ -9,6 +9,10 @@ angle. It is passed like any other controller::
 It needs the chain's MuJoCo state after ``mj_step1``, which only the chain's own driver has, so
 it drives exactly the chain it was built for: :meth:`chain_form` gives that driver the
 reference and gains; on any other plant it refuses with a clear error.
+
+It uses the chain's full state, so the ``measurement`` of :meth:`rsip.mujoco.Chain.simulate`
+(fit order, sensor noise) does not apply to it and is ignored; a ``control_period`` holds its
+torque like any other controller's, and the motor's ``tau_max`` saturates it.
 """
 
 from __future__ import annotations
