@@ -305,3 +305,13 @@ def test_compiled_sp_controller_on_the_chain_matches_its_python_law():
     assert a.meta["controller_backend"] == "compiled"
     assert np.max(np.abs(a.qpos - b.qpos)) < PATHS_AGREE
     assert log_a.n_calls == log_b.n_calls == 501
+
+
+@pytest.mark.parametrize("nq", [2, 3, 5])
+def test_chain_loop_scratch_is_the_engines_work_layout(nq):
+    """chain_loop makes closed_loop.control's work arrays inside the call; their layout must stay
+    the compiled engine's."""
+    from rsip.fast.chain_loop import scratch
+    from rsip.fast.engine import _work
+
+    assert [a.shape for a in scratch(nq)] == [a.shape for a in _work(nq)]

@@ -6,7 +6,12 @@ chain's joint state (the measurement of :class:`rsip.mujoco.Measurement`: the le
 ``q = [qpos_0, fit @ qpos_1:] + noise``, the same for the velocities) and evaluates the
 controller's law with :func:`rsip.fast.closed_loop.control` -- the compiled law of the Radau
 backend, with the context built as :func:`rsip.fast.engine.compiled_plan` builds it. The
-controller's model is never the plant here (``ctrl_same = 0``): the chain has no compiled model.
+controller's model is never the plant here (``ctrl_same = 0``): the chain has no compiled model,
+so the context's plant slot is an empty tuple.
+
+The cost of a call is mostly numba unboxing its array arguments (~0.1-0.2 us each): the law's
+scratch arrays are therefore made inside the call (:func:`scratch`, the layout of
+:func:`rsip.fast.engine._work`, checked by the tests) and the plant slot stays empty.
 
 :func:`chain_plan` asks the controller for its compiled form (the protocol of
 :mod:`rsip.control.base`) and raises :class:`~rsip.errors.UnsupportedModel` naming what it does not
@@ -23,18 +28,27 @@ from numba import njit
 
 from rsip.errors import UnsupportedModel
 from rsip.fast import closed_loop
-from rsip.fast.engine import _CONTROLLER_KINDS, _REFERENCE_KINDS, _work
+from rsip.fast.engine import _CONTROLLER_KINDS, _REFERENCE_KINDS
 
-__all__ = ["ChainPlan", "chain_plan", "measured_control"]
+__all__ = ["ChainPlan", "chain_plan", "measured_control", "scratch"]
+
+
+@njit(cache=True, inline="always")
+def scratch(nq):
+    """The work arrays of :func:`rsip.fast.closed_loop.control` for ``nq`` coordinates."""
+    m = max(nq - 1, 1)
+    return (np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq), np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq),
+            np.zeros((m, m)), np.zeros(m), np.zeros((m, m)), np.zeros(nq))
 
 
 @njit(cache=True)
-def measured_control(t, qpos, qvel, fit, noise, dm, ctx, work, q, qd):
+def measured_control(t, qpos, qvel, fit, noise, dm, ctx, q, qd):
     """Base torque of the compiled law at the measured state (logged in ``ctx``).
 
     ``qpos, qvel (N,)`` the chain's joint state, ``fit (n, N - 1)``, ``noise (2, 1 + n)`` the
     sample's ``[dq, dqd]``; ``q, qd (1 + n,)`` receive the measurement."""
     nq = q.shape[0]
+    work = scratch(nq)
     nh = qpos.shape[0] - 1
     q[0] = qpos[0] + noise[0, 0]
     qd[0] = qvel[0] + noise[1, 0]
@@ -58,11 +72,10 @@ class _ReducedView:
 
 @dataclass(frozen=True, eq=False)
 class ChainPlan:
-    """The compiled law of one run: ``ctx``, ``work`` and the measurement buffers ``q, qd``
-    of :func:`measured_control`, and the controller's ``on_finish`` (or None)."""
+    """The compiled law of one run: ``ctx`` and the measurement buffers ``q, qd`` of
+    :func:`measured_control`, and the controller's ``on_finish`` (or None)."""
 
     ctx: tuple
-    work: tuple
     q: np.ndarray
     qd: np.ndarray
     on_finish: object
@@ -105,6 +118,6 @@ def chain_plan(controller, nq: int) -> ChainPlan:
     mats[4, 0, 0] = 1.0
     cap = max(int(form["log_capacity"]), 1)
     log_stats = np.array([0.0, 0.0, 0.0, math.inf, math.nan, 0.0])
-    ctx = (kinds, c_data, c_data, cf, np.asarray(ref_par, dtype=float), mats, log_stats, np.zeros((3, cap)),
+    ctx = (kinds, (), c_data, cf, np.asarray(ref_par, dtype=float), mats, log_stats, np.zeros((3, cap)),
            np.zeros(3, dtype=np.int64))
-    return ChainPlan(ctx=ctx, work=_work(nq), q=np.zeros(nq), qd=np.zeros(nq), on_finish=form["on_finish"])
+    return ChainPlan(ctx=ctx, q=np.zeros(nq), qd=np.zeros(nq), on_finish=form["on_finish"])

@@ -553,13 +553,13 @@ class Chain:
         elif compiled is not None:
             from rsip.fast.chain_loop import measured_control as law
 
-            ctx, cwork, qbuf, qdbuf = compiled.ctx, compiled.work, compiled.q, compiled.qd
+            ctx, qbuf, qdbuf = compiled.ctx, compiled.q, compiled.qd
             zero_noise = np.zeros((2, 1 + n_meas))
             _warm_up(compiled, qpos, qvel, fitc, zero_noise, float(dm_of_t(0.0)))
 
             def input_at(t: float, dm: float, k: int) -> float:
                 row = zero_noise if noise is None else noise[k // hold]
-                return law(t, qpos, qvel, fitc, row, dm, ctx, cwork, qbuf, qdbuf)
+                return law(t, qpos, qvel, fitc, row, dm, ctx, qbuf, qdbuf)
 
         elif controller is not None:
 
@@ -830,7 +830,7 @@ def _warm_up(plan, qpos, qvel, fit, noise, dm: float) -> None:
 
     ctx = plan.ctx[:6] + (plan.ctx[6].copy(), np.zeros((3, 1)), np.zeros(3, dtype=np.int64))
     with compile_notice(int(plan.ctx[0][2]), "chain"):
-        measured_control(0.0, qpos, qvel, fit, noise, dm, ctx, plan.work, plan.q.copy(), plan.qd.copy())
+        measured_control(0.0, qpos, qvel, fit, noise, dm, ctx, plan.q.copy(), plan.qd.copy())
 
 
 def _joint_basis(n_links: int, n: int) -> np.ndarray:
