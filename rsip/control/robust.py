@@ -1,0 +1,237 @@
+"""A collocated controller that transfers: sampled PFL with a disturbance observer on the base.
+
+The paper's collocated PFL (eq. 44) computes the base torque from the controller's model,
+
+    tau = J(q) v + b(q, qd),   J = M11 - M12 M22^-1 M12^T,   b = h1 + G1 - M12 M22^-1 (h2 + G2),
+
+and makes ``thdd_r = v`` only when the model is the plant. On another plant (the MuJoCo chain,
+another ``J_r``, ``k`` or ``m``) the base obeys ``J_p thdd_r = tau - b_p``: the static part of
+``b_p - b`` (the model's statics at the plant's equilibria) becomes a steady offset of the base,
+the dynamic part a large transient wherever ``J_p`` is small (issue 14).
+
+:func:`robust_controller` keeps the model's law as the nominal part and adds a discrete
+disturbance observer (DOB) on the base channel. At each sample ``t_k`` (period ``T``) it
+
+1. measures the base acceleration over the last interval, ``a_k = (thd_k - thd_{k-1}) / dt``;
+2. forms the lumped torque error that the last held torque ``tau_{k-1}`` did not explain,
+   ``d_k = tau_{k-1} - b_{k-1} - J_{k-1} a_k`` (exactly ``b_p - b + (J_p - J) a``);
+3. filters it, ``dhat_k = dhat_{k-1} + g (d_k - dhat_{k-1})`` (``g = observer_gain``);
+4. applies ``tau_k = J_k v_k + b_k + dhat_k`` with ``v`` of eq. (45), held until ``t_{k+1}``.
+
+With ``J`` the plant's inertia the base then follows ``thdd_r = v`` up to the change of ``b_p`` over
+one sample (one-sample delay), as the exact PFL does; a constant torque error is removed exactly
+(integral action), so the base ends on the reference. The observer's own loop has the pole
+``1 - g J / J_p`` (``rsip.analysis.actuation.discrete_stability_limit`` with ``observer_gain``):
+it needs ``J / J_p < 2 / g``. That is why a plant whose effective base inertia is far below the
+model's (the chain at ``J_r = 0``: 6e-8 against CP's 1.4e-3 kg m^2) cannot be served at any rate
+by the model's ``J``; ``inertia=`` then sets the nominal inertia explicitly.
+
+Sampled controller: ``control_period`` (read by :func:`rsip.simulate`, which holds the output
+and calls the controller once per sample in time order) and :meth:`RobustPFL.reset` (called
+by the driver at the start of each run). Per sample it costs two single-state evaluations of
+the model's compiled forward dynamics (``[M^-1 (e_0 tau - c - K q - D qd - G)]_0`` at
+``tau = 0, 1`` gives ``J`` and ``b``, the route of :meth:`rsip.mujoco.Chain.pfl_torque`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from rsip.control.base import Controller
+from rsip.params import validate_range
+from rsip.references import ConstantReference
+
+__all__ = ["RobustPFL", "robust_controller"]
+
+
+class RobustPFL(Controller):
+    """Sampled collocated PFL (eq. 44-45) with a disturbance observer on the base channel.
+
+    Args:
+      model: the controller's model (dynamics contract, e.g. CP or SP with the plant's ``J_r``);
+        the only plant knowledge used.
+      reference: ``ref(t) -> (th_rd, thd_rd, thdd_rd)`` or a constant [rad].
+      kp, kd: outer-loop gains of eq. (45) [1/s^2], [1/s].
+      control_period: sample period ``T`` [s] (> 0); default 1 ms.
+      observer_gain: ``g`` in ``(0, 1]``: the fraction of the new torque-error measurement taken
+        per sample (1: dead-beat, the error of the last interval is applied at once; smaller:
+        a first-order filter of time constant ``~T / g``, less noise, slower); 0 switches the
+        observer off (the paper's law, sampled).
+      inertia: ``None`` (default): the model's Schur complement ``J(q)`` at each sample; a float
+        [kg m^2]: that constant nominal base inertia instead (for a plant whose effective base
+        inertia is far from the model's, see the module documentation).
+      torque_limit: clip ``|tau|`` [N m]; default the model's ``params.tau_max`` (the plant
+        saturates there too, so the observer sees the torque that was applied).
+
+    Attributes:
+      disturbance: the current estimate ``dhat`` [N m]; ``n_calls``: samples taken since reset.
+    """
+
+    wants_payload = True
+
+    def __init__(self, model, reference, *, kp: float, kd: float, control_period: float = 1e-3,
+                 observer_gain: float = 1.0, inertia: float | None = None,
+                 torque_limit: float | None = None) -> None:
+        if not hasattr(model, "forward_dynamics") or not hasattr(model, "nq"):
+            raise ValueError(f"model must follow the dynamics contract, got {type(model).__name__}")
+        if model.nq < 2:
+            raise ValueError(f"the collocated PFL needs passive coordinates (nq >= 2), got nq = {model.nq}")
+        A = np.asarray(model.regularized.input_matrix(), dtype=float)
+        if A.ndim != 2 or A.shape[1] != 1 or not np.allclose(A[:, 0], np.eye(model.nq)[0]):
+            raise ValueError("the model's only input must be the base torque (input_matrix() = e_0)")
+        self.model = model
+        if isinstance(reference, (int, float)) and not isinstance(reference, bool):
+            reference = ConstantReference(float(reference))
+        if not callable(reference):
+            raise ValueError(f"reference must be callable ref(t) -> (th, thd, thdd) or a number, "  # noqa: TRY004
+                             f"got {type(reference).__name__}")
+        self.reference: Callable = reference
+        self.kp = validate_range("kp", kp, lo=0.0, lo_open=True, hi=1e8)
+        self.kd = validate_range("kd", kd, lo=0.0, hi=1e8)
+        self.control_period = validate_range("control_period", control_period, lo=0.0, lo_open=True, hi=10.0)
+        self.observer_gain = validate_range("observer_gain", observer_gain, lo=0.0, hi=1.0)
+        self.inertia = (None if inertia is None else
+                        validate_range("inertia", inertia, lo=0.0, lo_open=True, hi=1e6))
+        if torque_limit is None:
+            torque_limit = float(getattr(getattr(model, "params", None), "tau_max", math.inf))
+        torque_limit = float(torque_limit)
+        if not torque_limit > 0.0:  # inf allowed (no limit); nan fails here too
+            raise ValueError(f"torque_limit must be > 0 [N m] (inf: none), got {torque_limit}")
+        self.torque_limit = torque_limit
+        self._extra_inertia = 0.0  # hub inertia a model without J_r support lacks (experiments)
+        self._hot = self._hot_path(model)
+        self._table_t0, self._table = math.nan, None
+        self.reset()
+
+    @staticmethod
+    def _hot_path(model):
+        """The model's compiled single-state kernel and a one-dot-product bound of the range
+        where it is validated, or None (then :meth:`model_terms` uses ``model.forward_dynamics``).
+
+        The bound ``sum_i |q_i| w_i <= 1`` with ``w_i`` the largest of the model's range
+        weights scaled by their limits is looser than ``model.state_range_mask(q,
+        compiled=True)`` only in the safe direction: a state it passes is inside that mask."""
+        reg = model.regularized
+        need = ("compiled_kernel", "angle_weights", "angle_limit", "phase_weights", "phase_limit")
+        if not all(hasattr(reg, a) for a in need):
+            return None
+        try:
+            from rsip.fast import closed_loop
+            kind, data = reg.compiled_kernel()
+        except Exception:  # noqa: BLE001 - no kernel (numba missing, model without one): numpy route
+            return None
+        w_angle = np.abs(np.asarray(reg.angle_weights, dtype=float)).reshape(reg.nq, -1) / reg.angle_limit
+        w_phase = np.abs(np.asarray(reg.phase_weights, dtype=float)).reshape(-1, reg.nq).T / reg.phase_limit
+        w = np.max(np.concatenate([w_angle, w_phase], axis=1), axis=1).tolist()
+        mats = tuple(np.ascontiguousarray(a, dtype=float) for a in
+                     (reg.input_matrix(), reg.stiffness_matrix(), reg.damping_matrix()))
+        return closed_loop.forward_single, kind, data, mats, w, np.zeros(1), np.ones(1), np.empty(reg.nq)
+
+    def __repr__(self) -> str:
+        return (f"RobustPFL(model={getattr(self.model, 'name', type(self.model).__name__)}, kp={self.kp:.6g}, "
+                f"kd={self.kd:.6g}, control_period={self.control_period:g}, observer_gain={self.observer_gain:g}, "
+                f"inertia={self.inertia})")
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return tuple(getattr(self.reference, "breakpoints", ()))
+
+    def reset(self) -> None:
+        """Forget the observer's state (the driver calls this at the start of each run)."""
+        self.disturbance = 0.0
+        self.n_calls = 0
+        self._t_prev = -math.inf
+        self._tau_prev = 0.0
+        self._prev = None  # (thd_r, J, b) at the last sample
+
+    def model_terms(self, q, qd, dm=None) -> tuple[float, float]:
+        """``(J, b)`` of the model at one state: the Schur complement [kg m^2] and the bias torque
+        [N m] of eq. (44), from two compiled forward-dynamics evaluations."""
+        hot = self._hot
+        a0 = a1 = math.nan
+        if hot is not None:
+            fn, kind, data, (A, K, D), w, zero, one, out = hot
+            bound = 0.0
+            for x, wi in zip(q.tolist(), w):
+                bound += abs(x) * wi
+            if bound <= 1.0:
+                dmv = float(self.model.params.dm if dm is None else dm)
+                if fn(kind, data, q, qd, zero, dmv, A, K, D, out) == 0:
+                    a0 = float(out[0])
+                    if fn(kind, data, q, qd, one, dmv, A, K, D, out) == 0:
+                        a1 = float(out[0])
+        if not math.isfinite(a1 - a0):  # outside the kernel's range, or it failed: the checked route
+            fd = self.model.forward_dynamics
+            a0 = float(fd(q, qd, 0.0, dm=dm)[0])
+            a1 = float(fd(q, qd, 1.0, dm=dm)[0])
+        gain = a1 - a0  # [M^-1]_00 = 1 / J
+        if not (gain > 0.0 and math.isfinite(gain)):
+            raise FloatingPointError(f"RobustPFL: model's [M^-1]_00 = {gain} at q = {q} (singular mass matrix?)")
+        J = 1.0 / gain + self._extra_inertia
+        return J, -a0 / gain
+
+    def __call__(self, t, q, qd, *, dm: float | None = None) -> float:
+        nq = self.model.nq
+        q = np.array(q, dtype=float)  # a fresh C-contiguous copy: the kernel's one specialisation
+        qd = np.array(qd, dtype=float)
+        if q.shape != (nq,) or qd.shape != (nq,):
+            raise ValueError(f"RobustPFL is sampled: one state q, qd of shape ({nq},) per call, got "
+                             f"{q.shape}, {qd.shape}")
+        t = float(t)
+        if t == self._t_prev:
+            return self._tau_prev  # the same sample asked again: the held output
+        if t < self._t_prev:
+            raise ValueError(f"RobustPFL is a sampled controller: time went back from {self._t_prev} to {t} "
+                             "(call reset() before a new run)")
+        J, b = self.model_terms(q, qd, dm)
+        thd_r = float(qd[0])
+        if self._prev is not None and self.observer_gain > 0.0:
+            thd_prev, J_prev, b_prev = self._prev
+            acc = (thd_r - thd_prev) / (t - self._t_prev)
+            d_meas = self._tau_prev - b_prev - J_prev * acc
+            self.disturbance += self.observer_gain * (d_meas - self.disturbance)
+        J_n = J if self.inertia is None else self.inertia
+        th, thd, thdd = self._reference(t)
+        v = thdd + self.kd * (thd - thd_r) + self.kp * (th - float(q[0]))
+        tau = J_n * v + b + self.disturbance
+        if not math.isfinite(tau):
+            raise FloatingPointError(f"RobustPFL: non-finite torque at t = {t} (q = {q})")
+        lim = self.torque_limit
+        tau = min(max(tau, -lim), lim)
+        self._prev = (thd_r, J_n, b)
+        self._t_prev, self._tau_prev = t, tau
+        self.n_calls += 1
+        return tau
+
+
+    _TABLE = 1024  # samples of the reference evaluated per vectorised call
+
+    def _reference(self, t: float) -> tuple[float, float, float]:
+        """``reference(t)`` from a table on the sample grid ``t0 + k T`` (one vectorised call per
+        1024 samples instead of one call per sample); off the grid, the reference itself."""
+        T = self.control_period
+        k = round((t - self._table_t0) / T) if self._table is not None else -1
+        if not 0 <= k < self._TABLE or abs(t - (self._table_t0 + k * T)) > 1e-9 * max(1.0, abs(t)):
+            grid = t + T * np.arange(self._TABLE)
+            if any(t < b <= grid[-1] for b in self.breakpoints):
+                return tuple(float(x) for x in self.reference(t))  # a jump ahead: no table across it
+            self._table = np.stack([np.asarray(x, dtype=float) for x in self.reference(grid)], axis=1).tolist()
+            self._table_t0, k = t, 0
+        return self._table[k]
+
+
+def robust_controller(model, *, reference, kp: float, kd: float, **options) -> RobustPFL:
+    """A controller designed from ``model`` alone that transfers to other plants (issue 14 item 4):
+    :class:`RobustPFL`, the sampled collocated PFL with a disturbance observer on the base.
+
+    ``options``: ``control_period`` (default 1e-3 s), ``observer_gain`` (default 1),
+    ``inertia`` (default: the model's Schur complement), ``torque_limit`` (default
+    ``model.params.tau_max``); any other name is a ValueError."""
+    allowed = {"control_period", "observer_gain", "inertia", "torque_limit"}
+    bad = sorted(set(options) - allowed)
+    if bad:
+        raise ValueError(f"robust_controller: unknown option(s) {bad}; valid: {sorted(allowed)}")
+    return RobustPFL(model, reference, kp=kp, kd=kd, **options)
