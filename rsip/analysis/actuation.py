@@ -110,6 +110,11 @@ class StaticTorqueError:
       error: ``tau_model - tau_chain`` [N m].
       passive_residual: ``max |G_i + (K q)_i|`` over the model's passive rows at ``q`` [N m]:
         how far ``q`` is from the model's own equilibrium.
+      tau_pfl: the static torque the collocated PFL (eq. 44) feeds forward there, ``G_1 + (K q)_1
+        - M12 M22^-1 (G_2 + (K q)_2)`` (at rest, ``v = 0``) [N m]; pfl_error: ``tau_pfl -
+        tau_chain``. At rest the paper's PFL holds the chain's base at about ``theta_rd +
+        pfl_error / (kp J)`` (``J`` the model's effective base inertia, :func:`effective_base_inertia`;
+        0.052 rad for N = 21, J_r = 0.1, kp = 10 at theta_rd = pi/2, measured: 0.054).
     """
 
     theta_rd: float
@@ -121,6 +126,8 @@ class StaticTorqueError:
     tau_model: float
     error: float
     passive_residual: float
+    tau_pfl: float
+    pfl_error: float
 
 
 def static_torque_error(model, chain, theta_rd: float, dm: float = 0.0) -> tuple[StaticTorqueError, ...]:
@@ -141,10 +148,13 @@ def static_torque_error(model, chain, theta_rd: float, dm: float = 0.0) -> tuple
             raise ValueError(f"the chain's reduced coordinates have {q.size} entries, the model {model.nq}: "
                              "build both from the same Params (n)")
         static = np.asarray(model.gravity(q, dm=dm), dtype=float) + K @ q
+        M = np.asarray(model.mass_matrix(q, dm=dm), dtype=float)
+        tau_pfl = float(static[0] - M[0, 1:] @ np.linalg.solve(M[1:, 1:], static[1:]))
         out.append(StaticTorqueError(theta_rd=theta_rd, dm=dm, tip_angle=float(eq.tip_angle), stable=bool(eq.stable),
                                      q=q, tau_chain=float(eq.base_torque), tau_model=float(static[0]),
                                      error=float(static[0] - eq.base_torque),
-                                     passive_residual=float(np.max(np.abs(static[1:])))))
+                                     passive_residual=float(np.max(np.abs(static[1:]))), tau_pfl=tau_pfl,
+                                     pfl_error=float(tau_pfl - eq.base_torque)))
     return tuple(out)
 
 
