@@ -243,3 +243,27 @@ def test_calibrated_plan_holds_where_the_chain_rests_at_the_targets(cp, chain11)
     d_cp = np.linalg.norm(tip_cp - plan.place_point)
     assert cal.place_offset < 0.5 * d_cp
     assert cal.t_fold == pytest.approx(plan.t_act + (cal.theta_rd1 - cal.theta_fold) / plan.rate, rel=1e-12)
+
+
+def test_stability_limit_predicts_the_observer_on_the_chain(cp):
+    # at J_r = 0 what one MuJoCo step drives is the one-step inertia (first link + h D of its
+    # hinge), not the first link alone: at h = 0.5 ms it is below half CP's, so the dead-beat
+    # observer (g = 1, edge r < 2) must diverge and g = 0.5 (edge r < 4) must hold
+    from rsip.errors import SimulationError
+
+    h = 5e-4
+    chain = Chain(Params(), n_links=11, timestep=h)
+    J_model = effective_base_inertia(cp, Q_FIG5)
+    J_step = effective_base_inertia(chain, Q_FIG5, discrete_time=True)
+    ref = step_reference(amplitude=0.5, t_step=0.2)
+    for g in (1.0, 0.5):
+        lim = discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=g)
+        ctrl = robust_controller(cp, reference=ref, kp=KP, kd=KD, control_period=h, observer_gain=g)
+        if lim.stable:
+            tr = chain.simulate(t_final=1.0, controller=ctrl, q0=Q_FIG5)
+            assert np.all(np.isfinite(tr.q)) and abs(tr.q[-1, 0] - 0.5) < 0.2
+        else:
+            with pytest.raises(SimulationError):
+                chain.simulate(t_final=1.0, controller=ctrl, q0=Q_FIG5)
+    assert not discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=1.0).stable
+    assert discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=0.5).stable
