@@ -193,6 +193,25 @@ def test_robust_controller_bad_options(cp):
         robust_controller(cp, reference=0.0, kp=KP, kd=KD, control_period=0.0)
     with pytest.raises(ValueError, match="observer_gain"):
         robust_controller(cp, reference=0.0, kp=KP, kd=KD, observer_gain=1.5)
+    with pytest.raises(ValueError, match="inertia must be 'initial'"):
+        robust_controller(cp, reference=0.0, kp=KP, kd=KD, inertia="model")
+    with pytest.raises(ValueError, match="inertia"):
+        robust_controller(cp, reference=0.0, kp=KP, kd=KD, inertia=-1.0)
+
+
+@pytest.mark.parametrize("inertia", ["initial", None, 2e-3])
+def test_robust_controller_nominal_inertia(cp, inertia):
+    # the observer off, two samples at two shapes: the applied J is the option's
+    ctrl = robust_controller(cp, reference=0.0, kp=KP, kd=KD, observer_gain=0.0, inertia=inertia)
+    qd = np.zeros(3)
+    (q0, q1) = (Q_FIG5, np.array([0.2, 4.0, -3.0]))
+    J0, _ = ctrl.model_terms(q0, qd)
+    J1, b1 = ctrl.model_terms(q1, qd)
+    assert abs(J1 - J0) > 0.1 * J0  # the shapes differ enough to tell
+    ctrl(0.0, q0, qd)
+    v = -KP * q1[0]
+    expect = {"initial": J0, None: J1, 2e-3: 2e-3}[inertia]
+    assert ctrl(1e-3, q1, qd) == pytest.approx(expect * v + b1, rel=1e-12)
 
 
 def test_robust_controller_tracks_on_the_chain_where_the_paper_law_does_not(cp):

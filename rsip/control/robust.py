@@ -14,17 +14,21 @@ disturbance observer (DOB) on the base channel. At each sample ``t_k`` (period `
 
 1. measures the base acceleration over the last interval, ``a_k = (thd_k - thd_{k-1}) / dt``;
 2. forms the lumped torque error that the last held torque ``tau_{k-1}`` did not explain,
-   ``d_k = tau_{k-1} - b_{k-1} - J_{k-1} a_k`` (exactly ``b_p - b + (J_p - J) a``);
+   ``d_k = tau_{k-1} - b_{k-1} - J a_k`` (exactly ``b_p - b + (J_p - J) a``; ``J`` the nominal
+   base inertia, by default the model's Schur complement at the first sample);
 3. filters it, ``dhat_k = dhat_{k-1} + g (d_k - dhat_{k-1})`` (``g = observer_gain``);
-4. applies ``tau_k = J_k v_k + b_k + dhat_k`` with ``v`` of eq. (45), held until ``t_{k+1}``.
+4. applies ``tau_k = J v_k + b_k + dhat_k`` with ``v`` of eq. (45), held until ``t_{k+1}``.
 
 With ``J`` the plant's inertia the base then follows ``thdd_r = v`` up to the change of ``b_p`` over
 one sample (one-sample delay), as the exact PFL does; a constant torque error is removed exactly
 (integral action), so the base ends on the reference. The observer's own loop has the pole
 ``1 - g J / J_p`` (``rsip.analysis.actuation.discrete_stability_limit`` with ``observer_gain``):
-it needs ``J / J_p < 2 / g``. That is why a plant whose effective base inertia is far below the
-model's (the chain at ``J_r = 0``: 6e-8 against CP's 1.4e-3 kg m^2) cannot be served at any rate
-by the model's ``J``; ``inertia=`` then sets the nominal inertia explicitly.
+it needs ``J / J_p < 2 / g``, where ``J_p`` is the inertia the plant's base shows over one
+sample. On the MuJoCo chain at ``J_r = 0`` that is not its first link's 6e-8 kg m^2 but the first
+link plus ``h D`` of its hinge, 1.25e-3 at a 1 ms step (``rsip.analysis.actuation.
+effective_base_inertia(chain, discrete_time=True)``), close to CP's 1.4e-3: the observer
+transfers at 1 kHz; at 0.5 ms the ratio exceeds 2 and ``g = 1`` diverges (``g = 0.5`` holds).
+``J`` is held constant by default (``inertia="initial"``, see :class:`RobustPFL`).
 
 Sampled controller: ``control_period`` (read by :func:`rsip.simulate`, which holds the output
 and calls the controller once per sample in time order) and :meth:`RobustPFL.reset` (called
@@ -60,9 +64,15 @@ class RobustPFL(Controller):
         per sample (1: dead-beat, the error of the last interval is applied at once; smaller:
         a first-order filter of time constant ``~T / g``, less noise, slower); 0 switches the
         observer off (the paper's law, sampled).
-      inertia: ``None`` (default): the model's Schur complement ``J(q)`` at each sample; a float
-        [kg m^2]: that constant nominal base inertia instead (for a plant whose effective base
-        inertia is far from the model's, see the module documentation).
+      inertia: the nominal base inertia ``J`` of step 4: ``"initial"`` (default): the model's
+        Schur complement at the first sample after :meth:`reset`, then held; ``None``: the
+        model's ``J(q)`` at every sample (eq. 44 literally); a float [kg m^2]: that constant. A
+        constant is the default because the observer needs ``J / J_p < 2 / g`` at every state,
+        and CP's ``J(q)`` swings over decades along a snap (from ~0 for the straight rod to
+        4e-2 kg m^2 over |theta_i| <= 10) while a plant's base inertia with its hub varies far
+        less: on the chain at ``J_r = 0`` the state-dependent choice peaks at 1.6x the exact
+        PFL's error (N = 41, step), the initial one at 1.06x. Start from a bent state or give a
+        float: at the straight upright rod the tip-mass CP's ``J`` vanishes.
       torque_limit: clip ``|tau|`` [N m]; default the model's ``params.tau_max`` (the plant
         saturates there too, so the observer sees the torque that was applied).
 
@@ -73,7 +83,7 @@ class RobustPFL(Controller):
     wants_payload = True
 
     def __init__(self, model, reference, *, kp: float, kd: float, control_period: float = 1e-3,
-                 observer_gain: float = 1.0, inertia: float | None = None,
+                 observer_gain: float = 1.0, inertia: float | str | None = "initial",
                  torque_limit: float | None = None) -> None:
         if not hasattr(model, "forward_dynamics") or not hasattr(model, "nq"):
             raise ValueError(f"model must follow the dynamics contract, got {type(model).__name__}")
@@ -93,8 +103,12 @@ class RobustPFL(Controller):
         self.kd = validate_range("kd", kd, lo=0.0, hi=1e8)
         self.control_period = validate_range("control_period", control_period, lo=0.0, lo_open=True, hi=10.0)
         self.observer_gain = validate_range("observer_gain", observer_gain, lo=0.0, hi=1.0)
-        self.inertia = (None if inertia is None else
-                        validate_range("inertia", inertia, lo=0.0, lo_open=True, hi=1e6))
+        if inertia is None or inertia == "initial":
+            self.inertia = inertia
+        elif isinstance(inertia, str):
+            raise ValueError(f"inertia must be 'initial', None or a float [kg m^2], got {inertia!r}")
+        else:
+            self.inertia = validate_range("inertia", inertia, lo=0.0, lo_open=True, hi=1e6)
         if torque_limit is None:
             torque_limit = float(getattr(getattr(model, "params", None), "tau_max", math.inf))
         torque_limit = float(torque_limit)
@@ -146,6 +160,7 @@ class RobustPFL(Controller):
         self._t_prev = -math.inf
         self._tau_prev = 0.0
         self._prev = None  # (thd_r, J, b) at the last sample
+        self._J_initial = None
 
     def model_terms(self, q, qd, dm=None) -> tuple[float, float]:
         """``(J, b)`` of the model at one state: the Schur complement [kg m^2] and the bias torque
@@ -193,7 +208,12 @@ class RobustPFL(Controller):
             acc = (thd_r - thd_prev) / (t - self._t_prev)
             d_meas = self._tau_prev - b_prev - J_prev * acc
             self.disturbance += self.observer_gain * (d_meas - self.disturbance)
-        J_n = J if self.inertia is None else self.inertia
+        if self.inertia == "initial":
+            if self._J_initial is None:
+                self._J_initial = J
+            J_n = self._J_initial
+        else:
+            J_n = J if self.inertia is None else self.inertia
         th, thd, thdd = self._reference(t)
         v = thdd + self.kd * (thd - thd_r) + self.kp * (th - float(q[0]))
         tau = J_n * v + b + self.disturbance
