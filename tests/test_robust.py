@@ -286,3 +286,22 @@ def test_stability_limit_predicts_the_observer_on_the_chain(cp):
                 chain.simulate(t_final=1.0, controller=ctrl, q0=Q_FIG5)
     assert not discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=1.0).stable
     assert discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=0.5).stable
+
+
+def test_robust_controller_removes_the_static_error_on_a_perturbed_cp():
+    # designed on CP with J_r = 0.01, driving CP with another stiffness and tip mass under the
+    # driver's 1 kHz hold (the controller's control_period): the paper's law settles off the
+    # reference by the static torque error / (kp J), the observer removes it
+    import rsip
+
+    model = CurvatureModel(Params(J_r=0.01))
+    plant = CurvatureModel(Params(J_r=0.01, k=1.2, m=1.1))
+    ref = step_reference(amplitude=0.3, t_step=0.5)
+    x0 = np.r_[Q_FIG5, np.zeros(3)]
+    final = {}
+    for name, ctrl in (("paper", CollocatedPFL(model, ref, kp=KP, kd=KD)),
+                       ("robust", robust_controller(model, reference=ref, kp=KP, kd=KD))):
+        tr = rsip.simulate(plant, t_final=5.0, x0=x0, controller=ctrl, control_period=T)
+        final[name] = abs(tr.q[-1, 0] - 0.3)
+    assert final["robust"] < 1e-3
+    assert final["paper"] > 10 * final["robust"]
