@@ -34,18 +34,9 @@ def fig5_x0() -> np.ndarray:
     return scn.initial_state(CurvatureModel(Params()), scn.build_reference())
 
 
-def hub_model(J_r: float) -> tuple[CurvatureModel, float]:
-    """CP with J_r, and the inertia the model still lacks (before CP carried J_r itself)."""
-    model = CurvatureModel(Params(J_r=J_r))
-    q = np.array([0.0, -1.0, 0.5])
-    missing = J_r - (model.mass_matrix(q)[0, 0] - CurvatureModel(Params()).mass_matrix(q)[0, 0])
-    return model, missing if abs(missing) > 1e-12 else 0.0
-
-
 def hub_chain(J_r: float, n: int) -> Chain:
     chain = Chain(Params(J_r=J_r), n_links=n)
-    if abs(chain.model.dof_armature[0] - J_r) > 1e-15:  # before the chain carried J_r itself
-        chain.model.dof_armature[0] = J_r
+    assert chain.model.dof_armature[0] == J_r  # the hub inertia is the base hinge's armature
     return chain
 
 
@@ -61,7 +52,7 @@ def tracking(out: Path, jrs, ns, t_final: float, refs) -> None:
     x0 = fig5_x0()
     rows = json.loads(out.read_text()) if out.exists() else []
     for J_r in jrs:
-        model, missing = hub_model(J_r)
+        model = CurvatureModel(Params(J_r=J_r))
         for n in ns:
             chain = hub_chain(J_r, n)
             for name in refs:
@@ -71,7 +62,6 @@ def tracking(out: Path, jrs, ns, t_final: float, refs) -> None:
                         ctrl = ExactPFL(chain, reference=ref, kp=KP, kd=KD)
                     else:
                         ctrl = robust_controller(model, reference=ref, kp=KP, kd=KD, control_period=1e-3)
-                        ctrl._extra_inertia = missing
                         ctrl.reset()
                     row = {"plant": f"chain(N={n})", "n_links": n, "J_r": J_r, "reference": name,
                            "controller": ctrl_name}

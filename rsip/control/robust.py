@@ -115,7 +115,6 @@ class RobustPFL(Controller):
         if not torque_limit > 0.0:  # inf allowed (no limit); nan fails here too
             raise ValueError(f"torque_limit must be > 0 [N m] (inf: none), got {torque_limit}")
         self.torque_limit = torque_limit
-        self._extra_inertia = 0.0  # hub inertia a model without J_r support lacks (experiments)
         self._hot = self._hot_path(model)
         self._table_t0, self._table = math.nan, None
         self.reset()
@@ -185,7 +184,7 @@ class RobustPFL(Controller):
         gain = a1 - a0  # [M^-1]_00 = 1 / J
         if not (gain > 0.0 and math.isfinite(gain)):
             raise FloatingPointError(f"RobustPFL: model's [M^-1]_00 = {gain} at q = {q} (singular mass matrix?)")
-        J = 1.0 / gain + self._extra_inertia
+        J = 1.0 / gain
         return J, -a0 / gain
 
     def __call__(self, t, q, qd, *, dm: float | None = None) -> float:
