@@ -177,6 +177,31 @@ class CurvatureModel(DynamicsModel):
 
         return cp_kernel.KIND, cp_kernel.pack(self)
 
+    def statics_form(self) -> tuple[int, tuple]:
+        """``(kind, data)`` for the compiled static terms :mod:`rsip.fast.statics` (``G``, ``dG/dq``
+        on the default nodes): ``data = (F, PhiT, w, W1)`` with ``F = [g, L, phi, m]``, the shape
+        functions ``PhiT (nq, K)``, the node weights ``w (K)`` (the tip mass sees every node) and
+        ``W1 (K)``, the payload-independent weights of the regularization's lumped masses (a mass
+        at the end of panel ``j`` sees the nodes of panels ``<= j``) and of the rod
+        (``rho L w (1 - s)``). :class:`~rsip.errors.UnsupportedModel` for the closed-form route."""
+        from rsip.errors import UnsupportedModel
+
+        if self.route != "quadrature":
+            raise UnsupportedModel(f"the compiled static terms implement the quadrature route, not {self.route!r}")
+        p = self.params
+        w = np.asarray(self.nodes.w, dtype=float)
+        K = w.size
+        W1 = np.zeros(K)
+        if self._reg_density > 0.0:
+            P = self._mass_panels
+            panel = np.arange(K) // (K // P)
+            W1 += self._reg_density * p.L / P * (P - panel) * w
+        if p.rho > 0.0:
+            W1 += p.rho * p.L * w * self._rod_weight
+        F = np.array([p.g, p.L, p.phi, p.m], dtype=float)
+        return 0, tuple(np.array(a, dtype=float, order="C", copy=True)
+                        for a in (F, self._Phi.T, w, W1))
+
     def __repr__(self) -> str:
         return f"CurvatureModel(route={self.route!r}, params={self.params})"
 

@@ -1004,6 +1004,31 @@ class StrainModel(DynamicsModel):
 
         return sp_kernel.KIND, sp_kernel.pack(self)
 
+    def statics_form(self) -> tuple[int, tuple]:
+        """``(kind, data)`` for the compiled static terms :mod:`rsip.fast.statics` (``G``, ``dG/dq`` of
+        the planar formulation, Hessian in closed form): ``data = (F, Zw, As, Cre, Cim, E, Mu)`` with
+        ``F = [g_x, g_y, m]``, the step and section angle Jacobians ``(nq, S)``, the Magnus
+        polynomials as coefficients ``(nu, S)`` of the monomials ``E (nu, nq)``, and ``Mu (S)``
+        the mass (tip excepted) beyond each step. :class:`~rsip.errors.UnsupportedModel` for the
+        SE(3) formulation."""
+        from rsip.errors import UnsupportedModel
+        from rsip.models.sp_kernel import _expand_tensor
+
+        if self.engine != "se2":
+            raise UnsupportedModel(f"the compiled static terms cover the planar formulation, not {self.engine!r}")
+        nq, S, r = int(self.nq), int(self._h.size), int(self._r)
+        W3 = np.asarray(self._W3)
+        E, C = _expand_tensor(W3[:, 0::2] + 1j * W3[:, 1::2], nq, r)
+        mk = np.asarray(self._mk)
+        Mu = np.array([self._mu0[mk > j].sum() for j in range(S)], dtype=float)
+        g = np.asarray(self._gvec, dtype=float)
+        F = np.array([g[0], g[1], self.params.m], dtype=float)
+
+        def c(a, dtype=float):
+            return np.array(a, dtype=dtype, order="C", copy=True)
+
+        return 1, (c(F), c(self._Zw1.T), c(self._A_steps.T), c(C.real), c(C.imag), c(E, np.int64), c(Mu))
+
     def __repr__(self) -> str:
         return (
             f"StrainModel(modes={self.modes}, basis={self.basis!r}, intervals={self.intervals}, "
