@@ -17,7 +17,9 @@ the parameter ``lam = y[..., -1]`` last; a problem has
 * ``residual_scale``: the size of ``F`` (an extended-system solution is accepted when
   ``|F| <= 1e-9 residual_scale``);
 * ``in_range(y)``: where ``F`` may be evaluated, a boolean mask ``(...)`` (only
-  :func:`newton_damped` asks).
+  :func:`newton_damped` asks);
+* optionally ``newton_tol``: the step tolerance of the Newton correctors for this problem (default
+  :data:`NEWTON_TOL`), for problems whose unknowns rounding fixes only more loosely.
 
 The methods:
 
@@ -98,6 +100,11 @@ class ContinuationProblem(Protocol):
     def in_range(self, y: np.ndarray) -> np.ndarray: ...
 
 
+def newton_tol(problem) -> float:
+    """The problem's Newton step tolerance (``problem.newton_tol``, else :data:`NEWTON_TOL`)."""
+    return float(getattr(problem, "newton_tol", NEWTON_TOL))
+
+
 def wrap_first(y: np.ndarray, period: float | None) -> np.ndarray:
     """A copy of ``y (..., d)`` with ``y[..., 0]`` in ``(-period/2, period/2]`` (unchanged for None)."""
     y = np.array(y, dtype=float)
@@ -125,7 +132,7 @@ def solve_batch(A: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.linalg.solve(A + 1e-13 * scale * eye, b[..., None])[..., 0]
 
 
-def newton_fixed(problem: ContinuationProblem, Y0: np.ndarray, *, maxit: int = 30, tol: float = NEWTON_TOL,
+def newton_fixed(problem: ContinuationProblem, Y0: np.ndarray, *, maxit: int = 30, tol: float | None = None,
                  max_step: float | None = None):
     """Plain Newton in ``x`` at fixed ``lam`` for a batch ``Y0 (m, n + 1)`` of good guesses.
 
@@ -135,6 +142,7 @@ def newton_fixed(problem: ContinuationProblem, Y0: np.ndarray, *, maxit: int = 3
     ``~tol``). A non-finite step stops the iteration (those points stay unconverged).
     """
     n = problem.n
+    tol = newton_tol(problem) if tol is None else tol
     Y = np.array(Y0, dtype=float)
     conv = np.zeros(len(Y), dtype=bool)
     aux_out = None
@@ -161,7 +169,7 @@ def newton_fixed(problem: ContinuationProblem, Y0: np.ndarray, *, maxit: int = 3
 
 
 def newton_damped(problem: ContinuationProblem, Y0: np.ndarray, *, box: tuple[np.ndarray, np.ndarray],
-                  maxit: int = 40, max_step: float = 3.0, halvings: int = 8, tol: float = NEWTON_TOL) -> np.ndarray:
+                  maxit: int = 40, max_step: float = 3.0, halvings: int = 8, tol: float | None = None) -> np.ndarray:
     """Damped Newton in ``x`` at fixed ``lam`` with a backtracking (Armijo) line search on ``|F|^2``
     for a batch of far starts ``Y0 (m, n + 1)`` (a multistart search).
 
@@ -171,6 +179,7 @@ def newton_damped(problem: ContinuationProblem, Y0: np.ndarray, *, box: tuple[np
     periodic problem); they may still repeat within ``DEDUP_TOL`` (see :func:`dedupe`).
     """
     n = problem.n
+    tol = newton_tol(problem) if tol is None else tol
     period = problem.period
     Y = np.array(Y0, dtype=float)
     alive = np.ones(len(Y), dtype=bool)
@@ -253,10 +262,11 @@ class Corrected(NamedTuple):
 
 
 def correct(problem: ContinuationProblem, y_pred: np.ndarray, row: np.ndarray, target: float, *,
-            maxit: int = 10, tol: float = NEWTON_TOL) -> Corrected | None:
+            maxit: int = 10, tol: float | None = None) -> Corrected | None:
     """Newton on the bordered system ``[F(y); row . y - target] = 0`` from ``y_pred`` (``row``: the
     tangent for pseudo-arclength, ``e_lam`` to pin the parameter). None if it does not converge
     within ``maxit``, meets a singular matrix or a non-finite step, or a step longer than 10."""
+    tol = newton_tol(problem) if tol is None else tol
     y = y_pred.copy()
     for it in range(1, maxit + 1):
         F, J, aux = problem.eval(y)
@@ -622,7 +632,7 @@ def trace_all(problem: ContinuationProblem, seeds: np.ndarray, window: tuple[flo
 # Natural-parameter continuation
 # =============================================================================================
 def follow(problem: ContinuationProblem, y0: np.ndarray, lams, *, accept: Callable[[np.ndarray], bool] | None = None,
-           max_jump: float = math.inf, maxit: int = 30, tol: float = NEWTON_TOL, max_step: float | None = None):
+           max_jump: float = math.inf, maxit: int = 30, tol: float | None = None, max_step: float | None = None):
     """Follow the solution ``y0 (n + 1,)`` through the parameter values ``lams (k,)`` in order.
 
     Each guess is the previous solution moved by the secant of the last two (the previous solution

@@ -351,6 +351,7 @@ def _follow_folds(model, dm, prev):
     for y0, f0 in prev:
         if y0 is None:
             return None
+        y0 = prob.from_raw(y0)  # (q_sip, theta_rd) -> the problem's unknowns
         try:
             sol = fold_newton(prob, y0)
         except NumericalError:
@@ -359,7 +360,7 @@ def _follow_folds(model, dm, prev):
             return None
         f = fold_record(prob, sol, value_continuation=np.nan, branch=-1, index_before=f0.index_before,
                         index_after=f0.index_after)
-        out.append((sol.y, f))
+        out.append((prob.to_raw(sol.y), f))
     return tuple(out)
 
 
@@ -424,7 +425,7 @@ def multistart_equilibria(model, value, *, problem: str = "zero_dynamics", dm: f
             raise ValueError("multistart for the torque problem needs k_r = 0 (theta_r periodic)")
         th = -math.pi + TWO_PI * np.arange(theta_r_points) / theta_r_points
         X = np.concatenate([np.repeat(th, len(X))[:, None], np.tile(X, (len(th), 1))], axis=-1)
-    Y0 = np.concatenate([X, np.full((len(X), 1), value)], axis=-1)
+    Y0 = prob.from_raw(np.concatenate([X, np.full((len(X), 1), value)], axis=-1))
     Yc = multistart(prob, Y0, box=prob.x_box((value, value)))
     if len(Yc) == 0:
         return []
