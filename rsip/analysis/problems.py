@@ -118,13 +118,27 @@ def _kernel(model):
     return None if k is _NO_KERNEL else k
 
 
+def _refined_kernel(model, r: int):
+    """The model's compiled static terms on ``r`` sub-panels per panel, built once per model and ``r``."""
+    from rsip.fast.statics import StaticsKernel
+
+    cache = _REFINED.setdefault(model, {})
+    if r not in cache:
+        cache[r] = StaticsKernel(model, refinement=r)
+    return cache[r]
+
+
+_REFINED: weakref.WeakKeyDictionary[Any, dict] = weakref.WeakKeyDictionary()
+
+
 def statics(model, q: np.ndarray, dm: float, *, hessian: bool, compiled: bool = True):
     """``G(q) (..., nq)`` and, with ``hessian``, ``dG/dq (..., nq, nq)`` (else None) at payload ``dm``.
 
     ``compiled``: the model's compiled static terms (:mod:`rsip.fast.statics`, closed-form
     derivatives) for the states where its compiled kernels are valid
-    (``state_range_mask(q, compiled=True)``) and its numpy routes (``gravity``,
-    ``gravity_jacobian``) for the rest; False: the numpy routes only (the reference)."""
+    (``state_range_mask(q, compiled=True)``), the same kernels on the refined nodes the model
+    asks for (``statics_refinement``, CP) for strongly curved states, and its numpy routes
+    (``gravity``, ``gravity_jacobian``) for the rest; False: the numpy routes only (the reference)."""
     q = np.asarray(q, dtype=float)
     kern = _kernel(model) if compiled else None
     if kern is None or q.size == 0:
@@ -144,10 +158,21 @@ def statics(model, q: np.ndarray, dm: float, *, hessian: bool, compiled: bool = 
             G[ok] = Gk
             if hessian:
                 dG[ok] = dGk
-        bad = ~ok
-        G[bad] = np.asarray(model.gravity(Q[bad], dm=dm))
-        if hessian:
-            dG[bad] = np.asarray(model.gravity_jacobian(Q[bad], dm=dm))
+        bad = np.flatnonzero(~ok)
+        levels = getattr(model, "statics_refinement", None)
+        if levels is not None:  # strongly curved states: the same kernel on refined nodes
+            r = np.asarray(levels(Q[bad]))
+            for lev in np.unique(r[r > 1]):
+                sel = bad[r == lev]
+                Gk, dGk = _refined_kernel(model, int(lev)).evaluate(Q[sel], dm, hessian)
+                G[sel] = Gk
+                if hessian:
+                    dG[sel] = dGk
+            bad = bad[r <= 1]  # beyond the refinement cap (the numpy route names the state)
+        if bad.size:
+            G[bad] = np.asarray(model.gravity(Q[bad], dm=dm))
+            if hessian:
+                dG[bad] = np.asarray(model.gravity_jacobian(Q[bad], dm=dm))
     G = G.reshape(lead + G.shape[-1:])
     return G, (dG.reshape(lead + dG.shape[-2:]) if hessian else None)
 

@@ -208,11 +208,11 @@ class StaticsKernel:
     Raises :class:`~rsip.errors.UnsupportedModel` for a model without a compiled static form.
     """
 
-    def __init__(self, model) -> None:
+    def __init__(self, model, *, refinement: int = 1) -> None:
         form = getattr(model, "statics_form", None)
         if form is None:
             raise UnsupportedModel(f"{type(model).__name__} has no compiled static terms (no statics_form)")
-        kind, data = form()
+        kind, data = form() if refinement == 1 else form(refinement=refinement)
         if kind not in (KIND_CP, KIND_SP):
             raise UnsupportedModel(f"unknown statics kind {kind!r} from {type(model).__name__}")
         self.kind = int(kind)

@@ -177,17 +177,29 @@ class CurvatureModel(DynamicsModel):
 
         return cp_kernel.KIND, cp_kernel.pack(self)
 
-    def statics_form(self) -> tuple[int, tuple]:
+    def statics_refinement(self, q) -> np.ndarray:
+        """Sub-panels per panel (a power of two; 1 = the default nodes) on which the static terms
+        of each state ``q (..., nq)`` are resolved, ``(...,)``; 0 where no refinement is
+        allowed (beyond ``MAX_REFINE``: the numpy route raises for those)."""
+        q = check_state("q", q, self.nq)
+        r = self._refinement(q)
+        return np.where(r <= self._max_refine(), r, 0)
+
+    def statics_form(self, *, refinement: int = 1) -> tuple[int, tuple]:
         """``(kind, data)`` for the compiled static terms :mod:`rsip.fast.statics` (``G``, ``dG/dq``
         on the default nodes): ``data = (F, PhiT, w, W1)`` with ``F = [g, L, phi, m]``, the shape
         functions ``PhiT (nq, K)``, the node weights ``w (K)`` (the tip mass sees every node) and
         ``W1 (K)``, the payload-independent weights of the regularization's lumped masses (a mass
         at the end of panel ``j`` sees the nodes of panels ``<= j``) and of the rod
-        (``rho L w (1 - s)``). :class:`~rsip.errors.UnsupportedModel` for the closed-form route."""
+        (``rho L w (1 - s)``); ``refinement``: on that many sub-panels per panel (the nodes
+        :meth:`statics_refinement` asks for). :class:`~rsip.errors.UnsupportedModel` for the
+        closed-form route."""
         from rsip.errors import UnsupportedModel
 
         if self.route != "quadrature":
             raise UnsupportedModel(f"the compiled static terms implement the quadrature route, not {self.route!r}")
+        if refinement != 1:
+            return self._refined(int(refinement)).statics_form()
         p = self.params
         w = np.asarray(self.nodes.w, dtype=float)
         K = w.size
