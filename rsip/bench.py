@@ -561,6 +561,7 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
                         BenchRow(f"{label}: peak memory", peak, peak, peak, "MiB", how, g_ana)]
 
             table += guarded(label, g_ana, zd_rows)
+    table += guarded("analysis at higher orders", g_ana, lambda: _order_rows(quick=quick, repeat=repeat, log=log))
     if quick:
         table.append(_na("quick reproduction (rsip reproduce --quick)", "not run in --quick", g_ana))
     else:
@@ -577,6 +578,45 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     table.meta["loadavg_end"] = list(os.getloadavg())
     table.meta["wall_s"] = time.perf_counter() - t_start
     return table
+
+
+def _order_rows(*, quick: bool, repeat: int, log) -> list[BenchRow]:
+    """Analysis at higher orders (issue 15, item 1): ``critical_angle`` of CP(n) for n = 2 and 8
+    (a fresh model per run, so nothing is cached), their ratio (target: at most 5), and the
+    721-angle zero-dynamics sweep of CP(8) (target: under 10 s; not run in --quick)."""
+    from dataclasses import replace
+
+    from rsip.analysis import critical_angle, zero_dynamics_sweep
+    from rsip.models.cp import CurvatureModel
+    from rsip.params import Params
+
+    group = "analysis at higher orders"
+    rows: list[BenchRow] = []
+    runs = 1 if quick else max(1, repeat)
+    med = {}
+    for n in (2, 8):
+        label = f"critical_angle, CP(n = {n})"
+        log(label)
+        walls, val = [], float("nan")
+        for _ in range(runs):
+            model = CurvatureModel(replace(Params(), n=n))
+            t0 = time.perf_counter()
+            val = critical_angle(model, dm=0.0)
+            walls.append(time.perf_counter() - t0)
+        med[n] = float(np.median(walls))
+        rows.append(_row(f"{label}: wall time", walls, "s", f"{len(walls)} runs; theta_rd* = {val:.10f} rad", group))
+    rows.append(BenchRow("ratio critical_angle CP(8) / CP(2)", med[8] / med[2], med[8] / med[2], med[8] / med[2],
+                         "x", "target <= 5 (issue 15)", group))
+    label = "zero-dynamics sweep (721 angles), CP(n = 8)"
+    if quick:
+        rows.append(_na(label, "not run in --quick", group))
+        return rows
+    log(label)
+    model8 = CurvatureModel(replace(Params(), n=8))
+    walls, peak, how, out = _measure(lambda: zero_dynamics_sweep(model8, n_angles=721), repeat)
+    rows.append(_row(f"{label}: wall time", walls, "s",
+                     f"{len(walls)} runs; folds {len(out.meta['folds'])}; target < 10 s (issue 15)", group))
+    return rows
 
 
 def _step_run(scn, model, x0, t_sim: float, engine: str = "auto") -> tuple[float, int, dict]:

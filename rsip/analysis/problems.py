@@ -162,13 +162,14 @@ def statics(model, q: np.ndarray, dm: float, *, hessian: bool, compiled: bool = 
         levels = getattr(model, "statics_refinement", None)
         if levels is not None:  # strongly curved states: the same kernel on refined nodes
             r = np.asarray(levels(Q[bad]))
-            for lev in np.unique(r[r > 1]):
+            for lev in np.unique(r[r > 0]):
                 sel = bad[r == lev]
-                Gk, dGk = _refined_kernel(model, int(lev)).evaluate(Q[sel], dm, hessian)
+                k = kern if lev == 1 else _refined_kernel(model, int(lev))
+                Gk, dGk = k.evaluate(Q[sel], dm, hessian)
                 G[sel] = Gk
                 if hessian:
                     dG[sel] = dGk
-            bad = bad[r <= 1]  # beyond the refinement cap (the numpy route names the state)
+            bad = bad[r == 0]  # outside the model's range: the numpy route names the state
         if bad.size:
             G[bad] = np.asarray(model.gravity(Q[bad], dm=dm))
             if hessian:

@@ -179,11 +179,10 @@ class CurvatureModel(DynamicsModel):
 
     def statics_refinement(self, q) -> np.ndarray:
         """Sub-panels per panel (a power of two; 1 = the default nodes) on which the static terms
-        of each state ``q (..., nq)`` are resolved, ``(...,)``; 0 where no refinement is
-        allowed (beyond ``MAX_REFINE``: the numpy route raises for those)."""
+        of each state ``q (..., nq)`` are resolved, ``(...,)``; 0 outside :meth:`state_range_mask`
+        (beyond ``MAX_REFINE`` or the angle limit: the numpy route raises for those)."""
         q = check_state("q", q, self.nq)
-        r = self._refinement(q)
-        return np.where(r <= self._max_refine(), r, 0)
+        return np.where(self.state_range_mask(q), self._refinement(q), 0)
 
     def statics_form(self, *, refinement: int = 1) -> tuple[int, tuple]:
         """``(kind, data)`` for the compiled static terms :mod:`rsip.fast.statics` (``G``, ``dG/dq``

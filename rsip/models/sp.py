@@ -1004,6 +1004,20 @@ class StrainModel(DynamicsModel):
 
         return sp_kernel.KIND, sp_kernel.pack(self)
 
+    def statics_refinement(self, q) -> np.ndarray:
+        """1 where the static terms of ``q (..., nq)`` are resolved on this grid, else 0, ``(...,)``.
+
+        Finer than :meth:`state_range_mask`, which bounds each step's rotation by
+        ``|q| . phase_weights`` (every coefficient at its worst sign): here the rotation of each
+        step is measured, ``h |k_z(X)|`` at its Magnus points, and must stay below
+        :attr:`phase_limit`; high orders have large coefficients of alternating sign whose bound
+        is far above the rotation they make. Also ``|alpha| <= angle_limit``."""
+        q = check_state("q", q, self.nq)
+        rot = np.einsum("...i,smi->...sm", q, self._hB[..., 2])  # h k_z at the Magnus points
+        ok = np.all(np.isfinite(q), axis=-1) & (np.max(np.abs(rot), axis=(-1, -2)) <= self.phase_limit)
+        ok &= np.abs(q) @ self.angle_weights <= self.angle_limit
+        return ok.astype(np.int64)
+
     def statics_form(self) -> tuple[int, tuple]:
         """``(kind, data)`` for the compiled static terms :mod:`rsip.fast.statics` (``G``, ``dG/dq`` of
         the planar formulation, Hessian in closed form): ``data = (F, Zw, As, Cre, Cim, E, Mu)`` with
