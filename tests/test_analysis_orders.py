@@ -86,9 +86,11 @@ def test_problem_compiled_equals_numpy_route(n):
     Y = a.y_of(Q, rng.uniform(-2.0, 2.0, len(Q)))
     Fa, Ja, Ha = a.eval(Y)
     Fb, Jb, Hb = b.eval(Y)
-    assert np.allclose(Fa, Fb, rtol=1e-10, atol=1e-10)
-    assert np.allclose(Ja, Jb, rtol=1e-10, atol=1e-10)
     assert np.allclose(Ha, Hb, rtol=1e-12, atol=1e-12)
+    assert np.allclose(Fa, Fb, rtol=1e-10, atol=1e-10)
+    # beyond two passive coordinates J is in the energy basis of K_22, which multiplies the
+    # rounding of H by up to |P^-1|^2 (~1e10 for n = 8): the two routes agree to that
+    assert np.allclose(Ja, Jb, rtol=0.0, atol=(1e-12 if n <= 2 else 1e-5) * np.max(np.abs(Jb)))
 
 
 def _cp(n):
@@ -113,13 +115,22 @@ def test_known_values(n, dm, value):
 
 
 def test_zero_dynamics_equilibria_any_order():
-    """At theta_rd = 0 the straight rod is an equilibrium of every order (G_2 = 0 there), stable
-    below the snap; SP gives the same equilibria as CP."""
+    """At theta_rd = 0 the straight rod is an equilibrium of every order (G_2 = 0 there), a saddle
+    (the paper's load, (m g L / k = 9.8), is above the buckling load pi^2 / 4), with a stable
+    buckled pair beside it; SP(n) has the same equilibria as CP(n) (L = 1 m: the same coordinates,
+    ``cp_sp_scaling`` is the identity)."""
     for n in (3, 8):
+        found = []
         for model in (_cp(n), _sp(n)):
-            eqs = zero_dynamics_equilibria(model, 0.0)
+            eqs = sorted(zero_dynamics_equilibria(model, 0.0), key=lambda e: tuple(e.q[1:3]))
             straight = [e for e in eqs if np.max(np.abs(e.q)) < 1e-8]
-            assert len(straight) == 1 and straight[0].stable, (model.name, n, eqs)
+            assert len(straight) == 1 and straight[0].kind == "saddle", (model.name, n, eqs)
+            assert sum(e.stable for e in eqs) == 2, (model.name, n, eqs)
+            found.append(eqs)
+        cp_eqs, sp_eqs = found
+        assert [e.kind for e in cp_eqs] == [e.kind for e in sp_eqs]
+        for a, b in zip(cp_eqs, sp_eqs):
+            assert np.max(np.abs(a.q - b.q)) < 1e-6 * (1.0 + np.max(np.abs(a.q))), (n, a.q, b.q)
 
 
 def test_convergence_toward_elastica():
