@@ -28,9 +28,11 @@ with ``tau`` from eq. (44)-(45) (Tikhonov-damped ``M22^-1`` as in the Python con
   ``log_times (3, cap)`` and ``log_counts (3,)``: near-singular, damped, saturated times (the
   controller's :class:`~rsip.control.pfl.ControllerLog`).
 
-The kernels' data tuples carry the hub (rotor) inertia ``params.J_r`` as the last entry of ``F``
-(every kernel group); :func:`model_terms` adds it to ``M[0, 0]``, so every caller of the model
-terms here (plant, controller's model, forward dynamics, energies) sees it.
+The kernels' data tuples carry the hub (rotor) inertia ``params.J_r`` where the kernel does not
+look (:func:`hub_inertia`: CP ``F[7]``, SP the unused slot ``data[5] = [[J_r]]``, packed by
+:mod:`rsip.models.cp_kernel` / :mod:`rsip.models.sp_kernel`); :func:`model_terms` adds it to
+``M[0, 0]``, so every caller of the model terms here (plant, controller's model, forward
+dynamics, energies) sees it.
 
 Status codes: 0 ok, 2 non-finite, 3 singular mass matrix (:data:`rsip.fast.radau.STATUS_TEXT`).
 """
@@ -61,14 +63,15 @@ def model_terms(kind, q, qd, dm, data, M, c, G):
         _cp.terms(q, qd, dm, data, M, c, G)
     else:
         _sp.terms(q, qd, dm, data, M, c, G)
-    M[0, 0] += hub_inertia(data)
+    M[0, 0] += hub_inertia(kind, data)
 
 
 @njit(cache=True, inline="always")
-def hub_inertia(data):
-    """``J_r`` [kg m^2] of a kernel data tuple: the last entry of its ``F``."""
-    F = data[0]
-    return F[F.shape[0] - 1]
+def hub_inertia(kind, data):
+    """``J_r`` [kg m^2] of a kernel data tuple of group ``kind`` (see the module notes)."""
+    if kind == 0:
+        return data[0][7]
+    return data[5][0, 0]
 
 
 @njit(cache=True, inline="always")
@@ -354,7 +357,7 @@ def post(t_out, Y, n, ctx, work, tau_out, kin, pot, tip):
             extra[0] = _sp.gravity_potential(q, dm, plant_data)
             extra[1] = math.nan
             extra[2] = math.nan
-        Mp[0, 0] += hub_inertia(plant_data)
+        Mp[0, 0] += hub_inertia(kinds[0], plant_data)
         if cf[CF_HOLD] != 0.0:
             tau_out[s] = math.nan  # the held inputs: the caller fills them in
         else:

@@ -321,10 +321,14 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
                             held[k] = tau
                             k += 1
                         carry[0] = 0.0
-                        status, i_out, h = integrate(ta, bounds[i + 1], y, h, rtol, atol, ms, 2 * nq, ctx, work,
-                                                     tab, t_out, Y, i_out, stats, max_steps - int(stats[0]), carry)
+                        n0 = stats[0]
+                        status, i_out, h_end = integrate(ta, bounds[i + 1], y, h, rtol, atol, ms, 2 * nq, ctx,
+                                                         work, tab, t_out, Y, i_out, stats,
+                                                         max_steps - int(stats[0]), carry)
                         if status != 0:
                             break
+                        # as radau.integrate_sampled: the cut last step must not shrink the next start
+                        h = max(h_end, (bounds[i + 1] - ta) / max(stats[0] - n0, 1.0))
                         i += 1
                 except (NumericalError, ArithmeticError) as exc:
                     error = exc

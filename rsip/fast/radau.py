@@ -532,8 +532,12 @@ def integrate_sampled(bounds, is_sample, i0, i1, y, h, rtol, atol, max_step, n_x
                 stats[5] = ta
                 return 5, i_out, h, i, k
         carry[0] = 0.0
-        st, i_out, h = integrate_segment(ta, bounds[i + 1], y, h, rtol, atol, max_step, n_x, ctx, work, tab,
-                                         t_out, Y_out, i_out, stats, max_steps - int(stats[0]), carry)
+        n0 = stats[0]
+        st, i_out, h_end = integrate_segment(ta, bounds[i + 1], y, h, rtol, atol, max_step, n_x, ctx, work, tab,
+                                             t_out, Y_out, i_out, stats, max_steps - int(stats[0]), carry)
         if st != 0:
-            return st, i_out, h, i, k
+            return st, i_out, h_end, i, k
+        # the last step was cut to end on the boundary, so h_end may be tiny: start the next
+        # segment with the mean step of this one if larger (else a few steps regrow it 10x each)
+        h = max(h_end, (bounds[i + 1] - ta) / max(stats[0] - n0, 1.0))
     return 0, i_out, h, i1, k

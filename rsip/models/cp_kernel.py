@@ -25,8 +25,8 @@ def pack(model) -> tuple:
         raise UnsupportedModel(f"the compiled CP kernel implements the quadrature route, not {model.route!r}")
     p = model.params
     nodes = model.nodes
-    # the last entry of F is the hub inertia J_r for every kernel group: rsip.fast.closed_loop's
-    # model_terms adds it to M[0, 0] (the kernel itself reads F[0:7])
+    # F[7] is the hub inertia J_r, which rsip.fast.closed_loop.model_terms adds to M[0, 0]
+    # (rsip.fast.closed_loop.hub_inertia; the kernel itself reads F[0:7])
     F = np.array([p.L, p.g, p.phi, p.D, p.m, p.rho, model._reg_density, p.J_r], dtype=float)
     I = np.array([model.nq, nodes.panels, nodes.per_panel], dtype=np.int64)
     PhiT = np.ascontiguousarray(model._Phi.T, dtype=float)  # (nq, K): node loops innermost

@@ -121,9 +121,7 @@ def pack(model) -> tuple:
     mu0 = np.asarray(model._mu0, dtype=float)
     # Mu_j: the mass (tip mass m + dm excepted) at the nodes beyond step j, i.e. mk > j
     Mu = np.array([mu0[mk > j].sum() for j in range(S)], dtype=float)
-    # the hub inertia J_r last (every kernel group): rsip.fast.closed_loop's model_terms adds it
-    # to M[0, 0]; the kernel reads F up to the node masses only
-    F = np.concatenate([[g[0], g[1], float(model.params.m)], mu0, Mu, [float(model.params.J_r)]])
+    F = np.concatenate([[g[0], g[1], float(model.params.m)], mu0, Mu])
 
     def c2(a):
         return np.ascontiguousarray(np.asarray(a, dtype=np.float64).reshape(np.shape(a)[0], -1))
@@ -134,7 +132,9 @@ def pack(model) -> tuple:
         c2(np.asarray(model._Zw1).T),
         c2(np.asarray(model._A_steps).T),
         c2(coef),
-        np.zeros((1, 1)),
+        # the slot the kernel leaves unused carries the hub inertia J_r, which
+        # rsip.fast.closed_loop.model_terms adds to M[0, 0] (rsip.fast.closed_loop.hub_inertia)
+        np.full((1, 1), float(model.params.J_r)),
         c2(model._Irot0),
         c2(model._Irot_tip),
     )
