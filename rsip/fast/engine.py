@@ -358,7 +358,8 @@ def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, 
         traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out])
     if plan["on_finish"] is not None:  # the controller takes what its compiled law met
         plan["on_finish"](*ctx[6:9])
-    meta = {**(meta_extra or {}), **traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau", "rtol": rtol, "atol": atol,
+    meta = {**(meta_extra or {}), **traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau",
+            "rtol": rtol, "atol": atol,
             "backend": "compiled", "engine": "compiled", "steps": int(stats[0]),
             "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
             "jacobians": int(stats[3]), "factorizations": int(stats[4])}
