@@ -321,10 +321,14 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
                             held[k] = tau
                             k += 1
                         carry[0] = 0.0
-                        status, i_out, h = integrate(ta, bounds[i + 1], y, h, rtol, atol, ms, 2 * nq, ctx, work,
-                                                     tab, t_out, Y, i_out, stats, max_steps - int(stats[0]), carry)
+                        n0 = stats[0]
+                        status, i_out, h_end = integrate(ta, bounds[i + 1], y, h, rtol, atol, ms, 2 * nq, ctx,
+                                                         work, tab, t_out, Y, i_out, stats,
+                                                         max_steps - int(stats[0]), carry)
                         if status != 0:
                             break
+                        # as radau.integrate_sampled: the cut last step must not shrink the next start
+                        h = max(h_end, (bounds[i + 1] - ta) / max(stats[0] - n0, 1.0))
                         i += 1
                 except (NumericalError, ArithmeticError) as exc:
                     error = exc
@@ -354,7 +358,8 @@ def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, 
         traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out])
     if plan["on_finish"] is not None:  # the controller takes what its compiled law met
         plan["on_finish"](*ctx[6:9])
-    meta = {**(meta_extra or {}), **traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau", "rtol": rtol, "atol": atol,
+    meta = {**(meta_extra or {}), **traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau",
+            "rtol": rtol, "atol": atol,
             "backend": "compiled", "engine": "compiled", "steps": int(stats[0]),
             "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
             "jacobians": int(stats[3]), "factorizations": int(stats[4])}
