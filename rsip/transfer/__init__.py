@@ -1,0 +1,26 @@
+"""Transfer studies: what is designed on a cheap model (CP, SP), run on other plants (the chain).
+
+* :mod:`~rsip.transfer.plants`: the plant specs (``"CP"``, ``"chain:41:J_r=0.01"``) and their parsing.
+* :mod:`~rsip.transfer.controllers`: the controller designs by name (:data:`CONTROLLERS`:
+  ``"exact"``, ``"paper"``, ``"robust"``).
+* :mod:`~rsip.transfer.study`: :func:`transfer_study` and its result :class:`TransferStudy`.
+"""
+
+from rsip.transfer.controllers import CONTROLLERS, ControllerDesign, Design, controller_names
+from rsip.transfer.plants import PlantSpec, parse_plant, parse_plants
+from rsip.transfer.study import ROW_KEYS, TransferStudy, error_window_start, run_metrics, transfer_study
+
+__all__ = [
+    "CONTROLLERS",
+    "ROW_KEYS",
+    "ControllerDesign",
+    "Design",
+    "PlantSpec",
+    "TransferStudy",
+    "controller_names",
+    "error_window_start",
+    "parse_plant",
+    "parse_plants",
+    "run_metrics",
+    "transfer_study",
+]
