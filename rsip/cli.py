@@ -276,6 +276,30 @@ def _cmd_models(args) -> int:
     return 0
 
 
+DEFAULT_TRANSFER_PLANTS = "CP,chain:21"
+
+
+def _cmd_transfer(args) -> int:
+    from rsip.transfer import controller_names, parse_plants, transfer_study
+    from rsip.transfer.controllers import resolve_controllers
+
+    plants = parse_plants(args.plants)  # bad specs and names fail here, before anything runs
+    names = [c.strip() for c in (args.controller or ",".join(controller_names())).split(",")]
+    resolve_controllers(names)
+    out = _out_dir(args.out)
+    study = transfer_study(plants, controllers=names, scenario=args.scenario, t_final=args.t_final,
+                           control_period=args.control_period, progress=not args.json)
+    paths = study.save(out)
+    study.plot(out / "transfer")
+    if args.json:
+        print(json.dumps({"rows": study.rows, "files": [str(p) for p in paths]
+                          + [str(out / "transfer.png"), str(out / "transfer.pdf")]}))
+    else:
+        print(study.table())
+        print(f"wrote {', '.join(str(p) for p in paths)} and {out / 'transfer.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from rsip.registry import ALIASES, model_names
     from rsip.simulate import simulate
@@ -343,6 +367,22 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--quick", action="store_true", help="tiny batch and a 2 s run (for tests)")
     bp.add_argument("--json", action="store_true", help="print the rows as JSON")
     bp.set_defaults(func=_cmd_bench)
+
+    tp = sub.add_parser("transfer", help="run a design (controllers on a reference or plan) on a list of plants")
+    tp.add_argument("scenario", nargs="?", default="fig5_step",
+                    help="scenario name or TOML path: the design model, reference or plan, gains, x0, t_final "
+                         "(default fig5_step)")
+    tp.add_argument("--plants", default=DEFAULT_TRANSFER_PLANTS,
+                    help="comma-separated plant specs KIND[:N][:FIELD=VALUE]..., e.g. "
+                         f"CP,SP,chain:21,chain:41:J_r=0.01 (default {DEFAULT_TRANSFER_PLANTS})")
+    tp.add_argument("--controller", default=None,
+                    help="comma-separated controllers: exact, paper, robust (default all available)")
+    tp.add_argument("--t-final", type=float, default=None, help="end time [s] (default the scenario's)")
+    tp.add_argument("--control-period", type=float, default=None,
+                    help="zero-order hold of the controller output [s] (default none: the plant's own)")
+    tp.add_argument("--out", default="out", help="output folder (default out/)")
+    tp.add_argument("--json", action="store_true", help="print the rows as JSON (no progress lines)")
+    tp.set_defaults(func=_cmd_transfer)
     return ap
 
 

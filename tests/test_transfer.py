@@ -1,0 +1,237 @@
+"""rsip.transfer: plant specs, the error window, failed rows, files, the command line."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rsip.control.pfl import linear_error
+from rsip.errors import NumericalError
+from rsip.params import Params
+from rsip.references import step_reference
+from rsip.transfer import (
+    ROW_KEYS,
+    PlantSpec,
+    TransferStudy,
+    error_window_start,
+    parse_plant,
+    parse_plants,
+    transfer_study,
+)
+from rsip.transfer.controllers import resolve_controllers
+
+KP, KD = 10.0, math.sqrt(21.0)  # Fig. 5's LQR gains
+
+
+# --- plant specs ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("text, kind, n, overrides, canonical", [
+    ("CP", "CP", None, (), "CP"),
+    ("sp", "SP", None, (), "SP"),
+    (" chain:21 ", "chain", 21, (), "chain:21"),
+    ("chain:41:J_r=0.01", "chain", 41, (("J_r", 0.01),), "chain:41:J_r=0.01"),
+    ("chain:81:rho=0.1:J_r=1e-3", "chain", 81, (("J_r", 0.001), ("rho", 0.1)), "chain:81:J_r=0.001:rho=0.1"),
+    ("CP:dm=0.3", "CP", None, (("dm", 0.3),), "CP:dm=0.3"),
+    ("chain:J_r=0.1", "chain", None, (("J_r", 0.1),), "chain:J_r=0.1"),
+])
+def test_parse_plant(text, kind, n, overrides, canonical):
+    s = parse_plant(text)
+    assert (s.kind, s.n_links, s.overrides) == (kind, n, overrides)
+    assert str(s) == canonical
+    assert parse_plant(str(s)) == s  # the canonical text reads back to the same spec
+    p = s.params(Params())
+    for k, v in overrides:
+        assert getattr(p, k) == v
+
+
+@pytest.mark.parametrize("text, names", [
+    ("chian:21", ["'chian'", "CP, SP, chain"]),
+    ("chain:x", ["'chain:x'", "integer >= 2"]),
+    ("chain:1", ["integer >= 2", "got 1"]),
+    ("CP:21", ["'21'", "only 'chain:N'"]),
+    ("chain:21:Jr=0.1", ["'Jr'", "J_r"]),
+    ("chain:21:J_r=abc", ["J_r must be a number", "'abc'"]),
+    ("chain:21:J_r=-1", ["chain:21:J_r=-1", "Params.J_r"]),
+    ("chain:21:J_r=0.1:J_r=0.2", ["given twice"]),
+    ("chain:J_r=0.1:21", ["right after 'chain'"]),
+    ("chain::21", ["empty part"]),
+    ("", ["empty plant spec"]),
+    ("CP:rho=nan", ["rho must be finite"]),
+])
+def test_parse_plant_errors_name_the_problem(text, names):
+    with pytest.raises(ValueError) as exc:
+        parse_plant(text)
+    for n in names:
+        assert n in str(exc.value)
+
+
+def test_parse_plants_list_and_string():
+    assert [str(s) for s in parse_plants("CP, chain:21,chain:41:J_r=0.01")] == ["CP", "chain:21", "chain:41:J_r=0.01"]
+    assert parse_plants([PlantSpec("CP"), "SP"])[1].kind == "SP"
+    with pytest.raises(ValueError, match="'chain:21' given more than once"):
+        parse_plants("chain:21,chain:21")
+    with pytest.raises(ValueError, match="at least one"):
+        parse_plants([])
+
+
+def test_controller_names_and_labels():
+    assert [lab for lab, _ in resolve_controllers(["exact", "paper"])] == ["exact", "paper"]
+
+    def mine(plant):
+        return None
+
+    assert resolve_controllers(mine)[0][0] == "mine"
+    assert resolve_controllers({"a": "paper", "b": mine})[1][0] == "b"
+    with pytest.raises(ValueError, match="unknown controller 'exakt'; valid: exact, paper"):
+        resolve_controllers("exakt")
+    with pytest.raises(ValueError, match="more than once"):
+        resolve_controllers(["paper", "paper"])
+    with pytest.raises(ValueError, match="must be a name"):
+        resolve_controllers([3])
+
+
+# --- the error window -----------------------------------------------------------------------------
+def test_error_window_start():
+    assert error_window_start(step_reference(1.0, 15.0)) == 16.0
+    assert error_window_start(step_reference(1.0, 15.0, smooth=2.0)) == 17.0  # after the blend ends
+    from rsip.references import arctan_reference
+
+    assert error_window_start(arctan_reference(), t0=0.0) == 1.0  # smooth: after the first second
+
+
+def test_base_error_max_ignores_the_jump_exact_pfl_on_cp():
+    """The exact PFL on CP makes e = theta_rd - theta_r obey e'' + kd e' + kp e = 0 from the jump
+    (e = jump, e' = 0, at rest before it); base_error_max is that solution's largest |e| from 1 s
+    after the jump, on the same samples, not the jump itself."""
+    t_step, jump, t_final = 1.0, 0.5, 3.5
+    study = transfer_study(["CP"], controllers="exact", reference=step_reference(jump, t_step), kp=KP, kd=KD,
+                           t_final=t_final)
+    row = study.rows[0]
+    assert not row["failed"]
+    t = study.trajectories[0]["t"]
+    after = t[t >= t_step + 1.0 - 1e-9]
+    e = linear_error(after - t_step, jump, 0.0, KP, KD)
+    assert row["base_error_max"] == pytest.approx(np.max(np.abs(e)), rel=1e-4, abs=1e-7)
+    assert row["base_error_final"] == pytest.approx(abs(e[-1]), rel=1e-4, abs=1e-7)
+    assert row["base_error_max"] < 0.2 * jump  # the jump itself (0.5 rad) does not count
+
+
+# --- failed rows ----------------------------------------------------------------------------------
+def test_paper_controller_on_chain_6_is_a_failed_row():
+    """Issue 14: CP's collocated PFL on the 6-link chain diverges at 1.3 s; the study reports it
+    as a failed row (with its time) and runs the other pair."""
+    study = transfer_study(["chain:6"], controllers=["paper", "exact"], t_final=2.0)
+    paper, exact = study.row("chain:6", "paper"), study.row("chain:6", "exact")
+    assert paper["failed"] is True
+    assert 1.2 < paper["failure_time"] < 1.4
+    assert "bad accelerations" in paper["failure_reason"]
+    assert exact["failed"] is False and exact["failure_time"] is None and exact["failure_reason"] is None
+    assert exact["base_error_final"] < 1e-9  # at rest on its equilibrium before the step (t = 15 s)
+    assert paper["n_links"] == exact["n_links"] == 6
+
+
+def test_a_controller_that_goes_non_finite_is_a_failed_row():
+    def unstable(plant):
+        def u(t, q, qd):
+            if t > 0.5:
+                raise NumericalError("gain blew up", where="test controller")
+            return 0.0
+        return u
+
+    study = transfer_study(["CP"], controllers={"unstable": unstable, "exact": "exact"},
+                           reference=step_reference(0.5, 1.0), kp=KP, kd=KD, t_final=1.5)
+    bad = study.row("CP", "unstable")
+    assert bad["failed"] and bad["failure_time"] == pytest.approx(0.5, abs=0.05)
+    assert "gain blew up" in bad["failure_reason"]
+    assert not study.row("CP", "exact")["failed"]
+
+
+# --- rows, files, figures -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def small_study():
+    return transfer_study(["CP", "chain:6"], controllers=["exact", "paper"], reference=step_reference(0.5, 1.0),
+                          kp=KP, kd=KD, t_final=2.5)
+
+
+def test_rows_have_all_keys(small_study):
+    assert len(small_study.rows) == 4
+    for r in small_study.rows:
+        assert tuple(r) == ROW_KEYS
+        assert r["place_error"] is None  # no plan
+        assert isinstance(r["failed"], bool) and isinstance(r["snapped"], bool)
+        assert r["final_branch"] in (-1, 0, 1)
+    assert small_study.row("CP", "exact")["n_links"] is None
+    assert small_study.row("chain:6", "exact")["n_links"] == 6
+
+
+def test_save_load_round_trip(small_study, tmp_path):
+    paths = small_study.save(tmp_path / "st")
+    assert {p.name for p in paths} == {"transfer.json", "transfer.csv", "transfer_trajectories.npz"}
+    back = TransferStudy.load(tmp_path / "st")
+    assert back.rows == small_study.rows
+    assert back.meta["kp"] == KP and back.meta["plants"] == ["CP", "chain:6"]
+    for a, b in zip(small_study.trajectories, back.trajectories):
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
+    lines = (tmp_path / "st" / "transfer.csv").read_text().splitlines()
+    assert lines[0].split(",") == list(ROW_KEYS) and len(lines) == 1 + len(small_study.rows)
+    with pytest.raises(ValueError, match="cannot read transfer study"):
+        TransferStudy.load(tmp_path / "nowhere")
+
+
+def test_plot(small_study, tmp_path):
+    import matplotlib.pyplot as plt
+
+    fig = small_study.plot(tmp_path / "fig")
+    assert len(fig.axes) == 2
+    assert (tmp_path / "fig.png").stat().st_size > 0 and (tmp_path / "fig.pdf").exists()
+    fig2, ax = plt.subplots()
+    assert small_study.plot(ax=ax, x="J_r") is fig2
+    with pytest.raises(ValueError, match="x must be"):
+        small_study.plot(x="rho")
+    plt.close("all")
+
+
+def test_bad_arguments_raise_before_running():
+    with pytest.raises(ValueError, match="either reference or plan"):
+        transfer_study(["CP"], reference=step_reference(), plan=object())
+    with pytest.raises(ValueError, match="both kp and kd"):
+        transfer_study(["CP"], kp=1.0)
+    with pytest.raises(ValueError, match="known"):
+        transfer_study(["CP"], known=("Jr",))
+
+
+# --- command line ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("argv, names", [
+    (["--plants", "CP,chain:x"], ["'chain:x'"]),
+    (["--plants", "pendulum"], ["'pendulum'", "CP, SP, chain"]),
+    (["--controller", "exact,best"], ["'best'", "exact, paper"]),
+    (["no_such_scenario"], ["'no_such_scenario' not found"]),
+])
+def test_cli_errors_are_one_line_exit_2(argv, names, tmp_path, capsys):
+    from rsip.cli import main
+
+    out = tmp_path / "o"
+    assert main(["transfer", *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rsip transfer: error: ")
+    for n in names:
+        assert n in err[0]
+    assert not out.exists()
+
+
+def test_cli_transfer_runs(tmp_path, capsys):
+    from rsip.cli import main
+
+    out = tmp_path / "o"
+    assert main(["transfer", "--plants", "CP", "--controller", "exact", "--t-final", "1.5", "--out", str(out),
+                 "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert [(r["plant"], r["controller"], r["failed"]) for r in res["rows"]] == [("CP", "exact", False)]
+    assert {p.name for p in out.iterdir()} >= {"transfer.json", "transfer.csv", "transfer.png"}
+    with pytest.raises(SystemExit) as exc:
+        main(["transfer", "--help"])
+    assert exc.value.code == 0
