@@ -325,7 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quick", action="store_true", help="coarser grids, shorter runs (CI)")
     rp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     rp.add_argument("--only", default=None, help="comma-separated stages (fig2,fig3,fig4,fig5,pick_place,"
-                    "convergence,videos); default all")
+                    "convergence,transfer,videos); default all")
     rp.set_defaults(func=_cmd_reproduce)
     ep = sub.add_parser("equilibria", help="zero-dynamics equilibria map and blue-sky angle")
     ep.add_argument("--model", default="CP", help=f"{models}; default CP")

@@ -240,6 +240,98 @@ def key_numbers(summary: Mapping[str, Any]) -> list[Row]:
     return rows
 
 
+# --- transfer (issue 14): the design on other plants ------------------------------------------------
+TRANSFER_HEAD = ("plant", "controller", "max base error [rad]", "final base error [rad]", "snap [s]",
+                 "final branch", "place error [mm]", "peak |τ| [N m]", "run")
+
+
+def _transfer_cells(r: Mapping[str, Any]) -> list[str]:
+    """One row of the transfer table (keys of :data:`rsip.transfer.ROW_KEYS`) as text."""
+    if _get(r, "failed"):
+        t = _finite(_get(r, "failure_time"))
+        run = "diverged" + (f" at {t:.3g} s" if t is not None else "") + f": {_get(r, 'failure_reason') or '?'}"
+    else:
+        run = "ok"
+    snap = fixed(_get(r, "snap_time"), 3) if _get(r, "snapped") else "no snap"
+    branch = _get(r, "final_branch")
+    return [str(_get(r, "plant", default=MISSING)), str(_get(r, "controller", default=MISSING)),
+            sig(_get(r, "base_error_max"), 3), sig(_get(r, "base_error_final"), 3), snap,
+            MISSING if branch is None else f"{int(branch):+d}", mm(_get(r, "place_error")),
+            sig(_get(r, "peak_torque"), 3), run]
+
+
+def _diag_text(v) -> str:
+    """A diagnosis value (number, bool, list or dict of them) as short text."""
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, Mapping):
+        return ", ".join(f"{k} = {_diag_text(x)}" for k, x in v.items()) or MISSING
+    if isinstance(v, Sequence) and not isinstance(v, str):
+        return ", ".join(_diag_text(x) for x in v) or MISSING
+    return sig(v, 3) if _finite(v) is not None else (MISSING if v is None else str(v))
+
+
+def transfer_tables(summary: Mapping[str, Any]) -> list[tuple[str, list[str], list[list[str]], str]]:
+    """The transfer section's tables ``(title, header, rows, note)``: the plant x controller rows,
+    and the diagnosis (effective base inertia of CP, SP and chain(N); CP's static base-torque error
+    at the chain's equilibria; the discrete-time stability limit), each where the run has it.
+    Empty when the ``transfer`` stage did not run."""
+    tr = _get(summary, "transfer")
+    if not isinstance(tr, Mapping):
+        return []
+    ref = _get(tr, "reference", default={})
+    note = (f"Step of {sig(_get(ref, 'amplitude'), 4)} rad at t = {sig(_get(ref, 't_step'), 3)} s, "
+            f"{sig(_get(tr, 't_final'), 3)} s, kp = {sig(_get(tr, 'kp'), 3)}, kd = {sig(_get(tr, 'kd'), 3)}"
+            + (f", control period {sig(_get(tr, 'control_period'), 3)} s" if _get(tr, "control_period") else "")
+            + ". Max base error: from 1 s after the step to the end (the jump itself does not count).")
+    tables = [("Transfer: every controller on every plant", list(TRANSFER_HEAD),
+               [_transfer_cells(r) for r in _get(tr, "rows", default=[])], note)]
+    dg = _get(tr, "diagnosis", default={})
+    eff = _get(dg, "effective_base_inertia")
+    if isinstance(eff, Mapping) and eff:
+        cols = list(dict.fromkeys(k for col in eff.values() if isinstance(col, Mapping) for k in col))
+        tables.append(("Diagnosis: effective base inertia M11 − M12 M22⁻¹ M21 at the initial state [kg m²]",
+                       ["J_r [kg m²]", *cols],
+                       [[j, *(_diag_text(_get(col, c)) for c in cols)] for j, col in eff.items()],
+                       f"at q = {_diag_text(_get(dg, 'q'))}; chain: from mj_fullM at the same shape"))
+    for key, title, note2 in (
+            ("static_torque_error", "Diagnosis: CP's static base torque minus the chain's at the chain's "
+             "equilibria [N m]", "per chain and θ_rd [rad]"),
+            ("discrete_stability_limit", "Diagnosis: discrete-time stability of the sampled collocated loop "
+             "(CP's inertia on the chain's)", f"control period {sig(_get(dg, 'period'), 3)} s")):
+        d = _get(dg, key)
+        if isinstance(d, Mapping) and d:
+            tables.append((title, ["plant", "value"], [[k, _diag_text(v)] for k, v in d.items()], note2))
+    if len(tables) == 1:
+        tables.append(("Diagnosis", ["what", "value"],
+                       [["rsip.analysis.actuation", "not in this version (no diagnosis computed)"]], ""))
+    return tables
+
+
+def transfer_section_md(summary: Mapping[str, Any]) -> list[str]:
+    """The transfer section of ``report.md`` (lines; none when the stage did not run)."""
+    parts: list[str] = []
+    for title, head, rows, note in transfer_tables(summary):
+        parts += [f"## {title}" if not parts else f"### {title}", "",
+                  "| " + " | ".join(_md(h) for h in head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
+        parts += ["| " + " | ".join(_md(c) for c in r) + " |" for r in rows]
+        parts += ["", _md(note), ""] if note else [""]
+    return parts
+
+
+def transfer_section_html(summary: Mapping[str, Any]) -> str:
+    """The transfer section of ``index.html`` (escaped; empty when the stage did not run)."""
+    out = []
+    for i, (title, head, rows, note) in enumerate(transfer_tables(summary)):
+        out.append(f"<h{2 if i == 0 else 3}>{html.escape(title)}</h{2 if i == 0 else 3}>")
+        out.append('<table class="key"><thead><tr>' + "".join(f"<th>{html.escape(h)}</th>" for h in head)
+                   + "</tr></thead><tbody>" + "".join("<tr>" + "".join(_td(c) for c in r) + "</tr>" for r in rows)
+                   + "</tbody></table>")
+        if note:
+            out.append(f'<p class="small">{html.escape(note)}</p>')
+    return "".join(out)
+
+
 # --- Markdown ----------------------------------------------------------------------------------
 def _md(text: str) -> str:
     """A Markdown table cell: pipes and emphasis markers escaped, one line."""
@@ -272,6 +364,7 @@ def report_md(*, summary: Mapping[str, Any], quick: bool, failures: Mapping[str,
         cells = [r.quantity, r.unit, *(r.cell(k) for k, _ in COLUMNS), r.paper, r.note or ""]
         parts.append("| " + " | ".join(_md(c) for c in cells) + " |")
     parts += ["", _md(_legend()), ""]
+    parts += transfer_section_md(summary)
     parts += ["## Figures", ""]
     for stem, cap in figures:
         parts += [f"![{stem}]({stem}.png)", "", _md(cap), ""]
@@ -322,6 +415,7 @@ def report_html(*, summary: Mapping[str, Any], quick: bool, failures: Mapping[st
     body.append("<h2>Key numbers: rsip beside the paper</h2>")
     body.append(key_numbers_html(summary))
     body.append(f'<p class="small">{esc(_legend())}</p>')
+    body.append(transfer_section_html(summary))
     body.append("<h2>Figures</h2>")
     out = Path(out)
     for stem, cap in figures:

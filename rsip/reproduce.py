@@ -442,6 +442,116 @@ def stage_videos(ctx: _Ctx) -> None:
         ctx.summary.setdefault("videos", {})["video_pick_place.mp4"] = {"frames": res.n_frames}
 
 
+# --- transfer (issue 14): the paper's design on the chain -----------------------------------------
+def _transfer_runs(quick: bool) -> dict:
+    """What the ``transfer`` stage runs (sized to stay under 2 minutes on 2 cores): the Fig. 5 step
+    (pi/2, from rest on the theta_0 < 0 branch) moved earlier, so that a run is short, on CP, SP
+    and the chain at several N (the N study) and on the 21-link chain with several hub inertias
+    (the J_r study), every registered controller on every plant."""
+    n_links = [6, 11, 21, 41] if quick else [6, 11, 21, 41, 81]
+    j_r = [0.01, 0.1] if quick else [0.001, 0.01, 0.1]
+    return {"t_step": 3.0 if quick else 5.0, "t_final": 8.0 if quick else 15.0,
+            "plants_n": ["CP"] + ([] if quick else ["SP"]) + [f"chain:{n}" for n in n_links],
+            "plants_jr": [f"chain:21:J_r={j:g}" for j in j_r], "n_links": n_links, "j_r": [0.0] + j_r,
+            "control_period": None, "diagnosis_period": 1e-3}
+
+
+def _jsonable(v):
+    """A diagnosis value as JSON: numbers, lists, dicts (dataclasses as dicts), else its text."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        v = dataclasses.asdict(v)
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_jsonable(x) for x in np.asarray(v, dtype=object).tolist()] if np.ndim(v) else _jsonable(
+            np.asarray(v).item())
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return float(v)
+    return None if v is None else str(v)
+
+
+def _transfer_diagnosis(runs: dict, x0: np.ndarray, kp: float, kd: float) -> dict:
+    """Issue 14 item 3, side by side at the same configurations, from
+    :mod:`rsip.analysis.actuation` (each function where this version has it; ``{"available":
+    [...]}`` lists which): the effective base inertia of CP, SP and chain(N) at the initial state
+    (for each J_r of the study), the CP model's static base-torque error at the chains'
+    equilibria (theta_rd = 0 and pi/2), and the discrete-time stability limit of the collocated
+    loop with the CP model's inertia on the chain's, at the diagnosis control period."""
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec("rsip.analysis.actuation") is None:
+        return {"available": []}
+    act = importlib.import_module("rsip.analysis.actuation")
+    from rsip.models.cp import CurvatureModel
+    from rsip.models.sp import StrainModel
+    from rsip.mujoco import Chain
+    from rsip.params import Params
+
+    names = [n for n in ("effective_base_inertia", "static_torque_error", "discrete_stability_limit")
+             if hasattr(act, n)]
+    out: dict = {"available": names, "q": x0[:3].tolist(), "period": runs["diagnosis_period"]}
+    period = runs["diagnosis_period"]
+    if "effective_base_inertia" in names:
+        eff: dict = {}
+        for j in runs["j_r"]:
+            p = Params(J_r=j)
+            col = {"CP": act.effective_base_inertia(CurvatureModel(p), q=x0[:3]),
+                   "SP": act.effective_base_inertia(StrainModel(p), q=x0[:3])}
+            for n in runs["n_links"]:
+                ch = Chain(p, n_links=n)
+                col[f"chain:{n}"] = act.effective_base_inertia(ch, qpos=ch.qpos_from_reduced(x0[:3]))
+            eff[f"{j:g}"] = _jsonable(col)
+        out["effective_base_inertia"] = eff
+    cp = CurvatureModel(Params())
+    chains = {n: Chain(Params(), n_links=n) for n in runs["n_links"]}
+    if "static_torque_error" in names:
+        out["static_torque_error"] = {f"chain:{n}": {f"{th:.4g}": _jsonable(act.static_torque_error(cp, ch, th))
+                                                     for th in (0.0, math.pi / 2)} for n, ch in chains.items()}
+    if "discrete_stability_limit" in names and "effective_base_inertia" in names:
+        j_cp = float(act.effective_base_inertia(cp, q=x0[:3]))
+        out["discrete_stability_limit"] = {
+            f"chain:{n}": _jsonable(act.discrete_stability_limit(
+                j_cp, float(act.effective_base_inertia(ch, qpos=ch.qpos_from_reduced(x0[:3]))), kp, kd, period))
+            for n, ch in chains.items()}
+    return out
+
+
+def stage_transfer(ctx: _Ctx) -> None:
+    from rsip.references import step_reference
+    from rsip.transfer import controller_names, transfer_study
+
+    runs = _transfer_runs(ctx.quick)
+    ref = step_reference(math.pi / 2, runs["t_step"])
+    extra = {} if runs["control_period"] is None else {"control_period": runs["control_period"]}
+    study = transfer_study(runs["plants_n"] + runs["plants_jr"], controllers=list(controller_names()),
+                           scenario="fig5_step", reference=ref, t_final=runs["t_final"],
+                           progress=lambda msg: ctx.log("  " + msg), **extra)
+    study.save(ctx.out)
+    what = (f"the Fig. 5 step (pi/2 at t = {runs['t_step']:g} s, from rest on the theta_0 < 0 branch, "
+            f"{runs['t_final']:g} s), kp = {study.meta['kp']:.3g}, kd = {study.meta['kd']:.3g}; controllers: "
+            + ", ".join(study.meta["controllers"]) + " (exact: the plant's own exact PFL; paper: CP's collocated PFL)")
+    ctx.save(study.plot(x="n_links"), None, "transfer_error_vs_N",
+             "Transfer: largest base error |theta_r - theta_rd| from 1 s after the step to the end, on the chain "
+             f"vs its number of links N (CP{'' if ctx.quick else ', SP'}: horizontal lines), for {what}; crosses: "
+             "runs that diverged, with the time.")
+    ctx.save(study.plot(x="J_r"), None, "transfer_error_vs_J_r",
+             "Transfer: the same base error on the 21-link chain vs the hub inertia J_r (known to the design: "
+             f"the CP controller's M11 includes it), for {what}.")
+    x0 = np.asarray(study.meta["x0"], dtype=float)
+    ctx.summary["transfer"] = {
+        "rows": study.rows,
+        "reference": {"kind": "step", "amplitude": math.pi / 2, "t_step": runs["t_step"]},
+        "t_final": runs["t_final"], "kp": study.meta["kp"], "kd": study.meta["kd"],
+        "control_period": runs["control_period"], "controllers": study.meta["controllers"],
+        "diagnosis": _transfer_diagnosis(runs, x0, study.meta["kp"], study.meta["kd"]),
+    }
+
+
 STAGES: dict[str, Callable[[_Ctx], None]] = {
     "fig2": stage_fig2,
     "fig3": stage_fig3,
@@ -449,6 +559,7 @@ STAGES: dict[str, Callable[[_Ctx], None]] = {
     "fig5": stage_fig5,
     "pick_place": stage_pick_place,
     "convergence": stage_convergence,
+    "transfer": stage_transfer,
     "videos": stage_videos,
 }
 

@@ -235,3 +235,58 @@ def test_cli_transfer_runs(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["transfer", "--help"])
     assert exc.value.code == 0
+
+
+# --- the report section and the reproduce stage ---------------------------------------------------
+def _summary(rows, diagnosis=None):
+    return {"transfer": {"rows": rows, "reference": {"kind": "step", "amplitude": math.pi / 2, "t_step": 1.0},
+                         "t_final": 2.5, "kp": KP, "kd": KD, "control_period": None,
+                         "diagnosis": diagnosis or {"available": []}}}
+
+
+def test_report_section_lists_every_row_and_failures(small_study):
+    from rsip.report import report_html, report_md, transfer_section_html, transfer_section_md
+
+    rows = [dict(r) for r in small_study.rows]
+    rows[3].update(failed=True, failure_time=1.31, failure_reason="SimulationError: MuJoCo <bad> accelerations")
+    md = "\n".join(transfer_section_md(_summary(rows)))
+    assert "## Transfer: every controller on every plant" in md
+    assert sum(line.startswith("| chain:6 |") or line.startswith("| CP |") for line in md.splitlines()) == 4
+    assert "diverged at 1.31 s: SimulationError: MuJoCo <bad> accelerations" in md
+    assert "not in this version" in md  # no diagnosis computed: said so, not left out silently
+    html_text = transfer_section_html(_summary(rows))
+    assert "&lt;bad&gt;" in html_text and "<bad>" not in html_text
+    assert transfer_section_md({}) == [] and transfer_section_html({}) == ""  # the stage did not run
+    full = report_md(summary=_summary(rows), quick=True, failures={}, figures=[], videos=[])
+    assert full.index("Transfer: every controller") < full.index("## Figures")
+    assert "Transfer" in report_html(summary=_summary(rows), quick=True, failures={}, figures=[], videos=[],
+                                     out=".")
+
+
+def test_report_diagnosis_tables():
+    from rsip.report import transfer_tables
+
+    dg = {"available": ["effective_base_inertia", "discrete_stability_limit"], "q": [0.0, -6.19, 6.87],
+          "period": 1e-3, "effective_base_inertia": {"0": {"CP": 1.4e-3, "SP": 1.4e-3, "chain:21": 6e-8}},
+          "discrete_stability_limit": {"chain:21": {"stable": False, "max_period": 2e-5}}}
+    tables = {t[0]: t for t in transfer_tables(_summary([], dg))}
+    eff = next(t for k, t in tables.items() if "effective base inertia" in k)
+    assert eff[1] == ["J_r [kg m²]", "CP", "SP", "chain:21"] and eff[2] == [["0", "0.0014", "0.0014", "6.00e-8"]]
+    lim = next(t for k, t in tables.items() if "stability" in k)
+    assert lim[2] == [["chain:21", "stable = no, max_period = 2.00e-5"]]
+
+
+def test_reproduce_transfer_stage(tmp_path, monkeypatch):
+    import rsip.reproduce as rep
+
+    monkeypatch.setattr(rep, "_transfer_runs", lambda quick: {
+        "t_step": 1.0, "t_final": 2.5, "plants_n": ["CP", "chain:6"], "plants_jr": ["chain:6:J_r=0.01"],
+        "n_links": [6], "j_r": [0.0, 0.01], "control_period": None, "diagnosis_period": 1e-3})
+    summary = rep.reproduce(out=tmp_path, quick=True, only=["transfer"])
+    tr = summary["transfer"]
+    n_ctrl = len(tr["controllers"])
+    assert len(tr["rows"]) == 3 * n_ctrl and summary["stages"] == {"transfer": "done"}
+    for name in ("transfer.csv", "transfer.json", "transfer_error_vs_N.png", "transfer_error_vs_J_r.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert TransferStudy.load(tmp_path).rows == tr["rows"]
+    assert "Transfer: every controller on every plant" in (tmp_path / "report.md").read_text()

@@ -36,7 +36,6 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -252,15 +251,15 @@ class TransferStudy:
         for p in panels:
             if p not in ("n_links", "J_r"):
                 raise ValueError(f"x must be 'n_links', 'J_r' or None (both), got {x!r}")
-        if ax is not None:
-            panels = panels[:1]
-            axes, fig = [ax], ax.figure
-        else:
-            fig, axs = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 2.9), constrained_layout=True,
-                                    squeeze=False)
-            axes = list(axs[0])
         with plt.rc_context({"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "legend.fontsize": 6.5,
                              "xtick.labelsize": 7, "ytick.labelsize": 7, "lines.linewidth": 1.1}):
+            if ax is not None:
+                panels = panels[:1]
+                axes, fig = [ax], ax.figure
+            else:
+                fig, axs = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 2.9), constrained_layout=True,
+                                        squeeze=False)
+                axes = list(axs[0])
             for a, p in zip(axes, panels):
                 (_panel_n if p == "n_links" else _panel_jr)(a, self.rows)
         if path is not None:
@@ -347,7 +346,8 @@ def _panel_jr(ax, rows):
     lines = 0
     for i, c in enumerate(ctrls):
         color, marker = _style(c, i)
-        for j, fam in enumerate(fams):
+        j = 0
+        for fam in fams:
             rs = sorted((r for r in rows if r["controller"] == c and _plant_key(r) == fam),
                         key=lambda r: r["J_r"] or 0.0)
             if len({r["J_r"] or 0.0 for r in rs}) < 2:
@@ -356,6 +356,7 @@ def _panel_jr(ax, rows):
             ok = [r for r in rs if not r["failed"]]
             ax.plot([r["J_r"] or 0.0 for r in ok], _finite_y(ok), ["-", "--", ":", "-."][j % 4], color=color,
                     marker=marker, ms=4, label=f"{c}, {fam}")
+            j += 1
             _mark_failures(ax, xs, rs, color, None)
             lines += 1
     ax.set_xscale("symlog", linthresh=1e-3)
@@ -636,4 +637,11 @@ def _run_one(plant, controller, ref, x0, t_final, payload, dt_out, extra, place,
 
 
 def _reason(exc: BaseException) -> str:
-    return " ".join(f"{type(exc).__name__}: {exc}".split())
+    """One line: the exception's class and message (a SimulationError's without its time, which
+    the row has in ``failure_time``)."""
+    import re
+
+    msg = str(exc)
+    if isinstance(exc, SimulationError):
+        msg = re.sub(r"^simulation failed at t = [^:]*: ", "", msg)
+    return " ".join(f"{type(exc).__name__}: {msg}".split())
