@@ -290,3 +290,39 @@ def test_reproduce_transfer_stage(tmp_path, monkeypatch):
         assert (tmp_path / name).stat().st_size > 0
     assert TransferStudy.load(tmp_path).rows == tr["rows"]
     assert "Transfer: every controller on every plant" in (tmp_path / "report.md").read_text()
+
+
+def test_plan_rows_place_error_and_snaps_after_the_grasp():
+    """A plan (anything with reference, payload, x0, t_final, place_point, t_act; here a stand-in,
+    so that the test runs in a second) gives place_error = |tip(t_final) - place point|, checked
+    against a direct run, and counts only the snaps after t_act; a plan factory is called once
+    per plant with that plant."""
+    from types import SimpleNamespace
+
+    from rsip.control import CollocatedPFL
+    from rsip.models.cp import CurvatureModel
+    from rsip.planning.pick_place import equilibrium_state
+    from rsip.simulate import simulate
+
+    cp = CurvatureModel(Params())
+    ref = step_reference(math.pi / 2, 1.0)  # snaps at ~3.2 s (2.2 s after the step, as Fig. 5)
+    x0 = equilibrium_state(cp, 0.0, branch=-1)
+    place = np.array([0.1, -0.9])
+
+    def plan_for(t_act):
+        return SimpleNamespace(reference=ref, payload=0.0, x0=x0, t_final=4.0, place_point=place, t_act=t_act)
+
+    seen = []
+
+    def factory(plant):
+        seen.append(plant)
+        return plan_for(0.0)
+
+    study = transfer_study(["CP"], controllers="exact", plan=factory, kp=KP, kd=KD)
+    row = study.rows[0]
+    assert len(seen) == 1 and seen[0].params == Params()
+    direct = simulate(cp, t_final=4.0, x0=x0, controller=CollocatedPFL(cp, ref, kp=KP, kd=KD))
+    assert row["place_error"] == pytest.approx(np.linalg.norm(direct.tip[-1] - place), abs=1e-6)
+    assert row["snapped"] and 2.5 < row["snap_time"] < 4.0
+    late = transfer_study(["CP"], controllers="exact", plan=plan_for(3.9), kp=KP, kd=KD).rows[0]
+    assert not late["snapped"] and late["snap_time"] is None  # the snap came before the grasp

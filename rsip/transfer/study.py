@@ -575,6 +575,8 @@ def transfer_study(
                 x_init = x0
         else:
             ref, payload, x_init, t_end, place, t_act = reference, None, x0, t_final, None, None
+        # the horizon on the output grid (a chain runs whole timesteps; dt_out is a multiple of one)
+        t_end = round(math.ceil(t_end / dt_out - 1e-9) * dt_out, 12)
         design = Design(model=dmodel, reference=ref, kp=kp, kd=kd)
         for label, build in ctrls:
             k += 1
