@@ -190,6 +190,7 @@ def test_plot(small_study, tmp_path):
     assert (tmp_path / "fig.png").stat().st_size > 0 and (tmp_path / "fig.pdf").exists()
     fig2, ax = plt.subplots()
     assert small_study.plot(ax=ax, x="J_r") is fig2
+    assert small_study.plot(ax) is fig2  # "path or ax"
     with pytest.raises(ValueError, match="x must be"):
         small_study.plot(x="rho")
     plt.close("all")
@@ -202,6 +203,10 @@ def test_bad_arguments_raise_before_running():
         transfer_study(["CP"], kp=1.0)
     with pytest.raises(ValueError, match="known"):
         transfer_study(["CP"], known=("Jr",))
+    with pytest.raises(ValueError, match="either controller"):
+        transfer_study(["CP"], controller="paper", controllers=["exact"])
+    with pytest.raises(ValueError, match="unknown controller 'best'"):
+        transfer_study(["CP"], controller="best")
 
 
 # --- command line ---------------------------------------------------------------------------------

@@ -239,14 +239,17 @@ class TransferStudy:
         as horizontal lines on the N panel; failed runs as crosses at the top with their time.
 
         ``path``: also save it there (``.png`` and ``.pdf`` beside each other, atomically; a path
-        with a suffix writes that format only). ``ax``: draw one panel into this Axes (``x``
-        default ``"n_links"``); otherwise a new figure with both panels (or the one ``x`` names).
+        with a suffix writes that format only). ``ax`` (or an Axes as the first argument): draw one
+        panel into it (``x`` default ``"n_links"``); otherwise a new figure with both panels (or
+        the one ``x`` names).
         Returns the figure (never shows it)."""
         import matplotlib
 
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
+        if ax is None and isinstance(path, matplotlib.axes.Axes):  # plot(ax): "path or ax"
+            path, ax = None, path
         panels = ("n_links", "J_r") if x is None else (x,)
         for p in panels:
             if p not in ("n_links", "J_r"):
@@ -431,6 +434,7 @@ def transfer_study(
     plants: Sequence[str | PlantSpec] | str,
     *,
     controllers: str | Callable | Sequence | Mapping = ("exact", "paper"),
+    controller: str | Callable | None = None,
     scenario=None,
     model=None,
     reference=None,
@@ -455,6 +459,7 @@ def transfer_study(
       controllers: names of :data:`rsip.transfer.CONTROLLERS` (``"exact"``, ``"paper"``,
         ``"robust"``), callables ``factory(plant) -> controller``, a list of them, or a dict
         ``{label: name or factory}`` (the row's ``controller`` is the label, else the name).
+      controller: one controller (a name or a factory), the same as ``controllers=[controller]``.
       scenario: a :class:`rsip.scenario.Scenario` or a scenario name/path (``"fig5_step"``,
         ``"fig5_arctan"``, ``"pick_place"``): the design model's parameters, the reference (or the
         plan, for a ``pick_place`` scenario), the gains, ``x0`` and ``t_final``, each overridden by
@@ -488,6 +493,10 @@ def transfer_study(
     from rsip.scenario import Scenario, load_scenario
 
     specs = parse_plants(plants)
+    if controller is not None:
+        if controllers != ("exact", "paper"):
+            raise ValueError("give either controller (one) or controllers (several), not both")
+        controllers = [controller]
     ctrls = resolve_controllers(controllers)
     known = tuple(known)
     bad = [k for k in known if k not in Params.__dataclass_fields__]
