@@ -260,6 +260,9 @@ def _transfer_cells(r: Mapping[str, Any]) -> list[str]:
             sig(_get(r, "peak_torque"), 3), run]
 
 
+_DIAG_HIDDEN = ("q", "dm", "kp", "kd", "period", "observer_gain")  # the same in every record, or shapes
+
+
 def _diag_text(v) -> str:
     """A diagnosis value (number, bool, list or dict of them) as short text."""
     if isinstance(v, bool):
@@ -295,13 +298,18 @@ def transfer_tables(summary: Mapping[str, Any]) -> list[tuple[str, list[str], li
                        [[j, *(_diag_text(_get(col, c)) for c in cols)] for j, col in eff.items()],
                        f"at q = {_diag_text(_get(dg, 'q'))}; chain: from mj_fullM at the same shape"))
     for key, title, note2 in (
-            ("static_torque_error", "Diagnosis: CP's static base torque minus the chain's at the chain's "
-             "equilibria [N m]", "per chain and θ_rd [rad]"),
-            ("discrete_stability_limit", "Diagnosis: discrete-time stability of the sampled collocated loop "
-             "(CP's inertia on the chain's)", f"control period {sig(_get(dg, 'period'), 3)} s")):
-        d = _get(dg, key)
-        if isinstance(d, Mapping) and d:
-            tables.append((title, ["plant", "value"], [[k, _diag_text(v)] for k, v in d.items()], note2))
+            ("static_torque_error", "Diagnosis: CP's static base torque at the chain's equilibria [N m]",
+             "error = CP's G_0 + (K q)_0 − the chain's holding torque; pfl_error: the same for the collocated "
+             "PFL's static feed-forward (with the coupling through M22)"),
+            ("discrete_stability_limit", "Diagnosis: discrete-time stability of the sampled collocated loop",
+             f"the paper's law with CP's effective base inertia (J_model) on the chain's (J_plant), sample period "
+             f"{sig(_get(dg, 'period'), 3)} s; min_hub_inertia: the smallest J_r that makes it stable, max_period: "
+             "the longest stable sample period")):
+        recs = _get(dg, key)
+        if isinstance(recs, Sequence) and not isinstance(recs, str) and recs:
+            cols = [c for c in dict.fromkeys(k for r in recs if isinstance(r, Mapping) for k in r)
+                    if c not in _DIAG_HIDDEN]
+            tables.append((title, cols, [[_diag_text(_get(r, c)) for c in cols] for r in recs], note2))
     if len(tables) == 1:
         tables.append(("Diagnosis", ["what", "value"],
                        [["rsip.analysis.actuation", "not in this version (no diagnosis computed)"]], ""))

@@ -474,13 +474,24 @@ def _jsonable(v):
     return None if v is None else str(v)
 
 
+def _records(items, plant: str, **extra) -> list[dict]:
+    """Diagnosis results (dataclasses or dicts) as JSON records with ``plant`` and ``extra`` first."""
+    return [{"plant": plant, **extra, **_jsonable(it)} for it in (items if isinstance(items, (list, tuple)) else [items])]
+
+
 def _transfer_diagnosis(runs: dict, x0: np.ndarray, kp: float, kd: float) -> dict:
     """Issue 14 item 3, side by side at the same configurations, from
-    :mod:`rsip.analysis.actuation` (each function where this version has it; ``{"available":
-    [...]}`` lists which): the effective base inertia of CP, SP and chain(N) at the initial state
-    (for each J_r of the study), the CP model's static base-torque error at the chains'
-    equilibria (theta_rd = 0 and pi/2), and the discrete-time stability limit of the collocated
-    loop with the CP model's inertia on the chain's, at the diagnosis control period."""
+    :mod:`rsip.analysis.actuation` (each function where this version has it; ``available`` lists
+    which):
+
+    * ``effective_base_inertia``: ``{J_r: {"CP": J, "SP": J, "chain:N": J}}`` [kg m^2] at the initial
+      state (the chain at the same shape), for each J_r of the study;
+    * ``static_torque_error``: one record per stable equilibrium of each chain (theta_rd = 0 and
+      pi/2): CP's static base torque there minus the chain's;
+    * ``discrete_stability_limit``: one record per (chain, J_r): the sampled collocated loop with CP's
+      effective inertia on the chain's at the diagnosis period (the paper's law, no observer), with
+      the smallest stabilising hub inertia and the longest stable period.
+    """
     import importlib
     import importlib.util
 
@@ -494,30 +505,31 @@ def _transfer_diagnosis(runs: dict, x0: np.ndarray, kp: float, kd: float) -> dic
 
     names = [n for n in ("effective_base_inertia", "static_torque_error", "discrete_stability_limit")
              if hasattr(act, n)]
-    out: dict = {"available": names, "q": x0[:3].tolist(), "period": runs["diagnosis_period"]}
     period = runs["diagnosis_period"]
+    q0 = x0[:3]
+    out: dict = {"available": names, "q": q0.tolist(), "period": period}
     if "effective_base_inertia" in names:
         eff: dict = {}
         for j in runs["j_r"]:
             p = Params(J_r=j)
-            col = {"CP": act.effective_base_inertia(CurvatureModel(p), q=x0[:3]),
-                   "SP": act.effective_base_inertia(StrainModel(p), q=x0[:3])}
+            col = {"CP": act.effective_base_inertia(CurvatureModel(p), q=q0),
+                   "SP": act.effective_base_inertia(StrainModel(p), q=q0)}
             for n in runs["n_links"]:
                 ch = Chain(p, n_links=n)
-                col[f"chain:{n}"] = act.effective_base_inertia(ch, qpos=ch.qpos_from_reduced(x0[:3]))
+                col[f"chain:{n}"] = act.effective_base_inertia(ch, qpos=ch.qpos_from_reduced(q0))
             eff[f"{j:g}"] = _jsonable(col)
         out["effective_base_inertia"] = eff
-    cp = CurvatureModel(Params())
-    chains = {n: Chain(Params(), n_links=n) for n in runs["n_links"]}
+        if "discrete_stability_limit" in names:
+            out["discrete_stability_limit"] = [
+                rec for j, col in eff.items() for n in runs["n_links"]
+                for rec in _records(act.discrete_stability_limit(col["CP"], col[f"chain:{n}"], kp, kd, period),
+                                    f"chain:{n}", J_r=float(j))]
     if "static_torque_error" in names:
-        out["static_torque_error"] = {f"chain:{n}": {f"{th:.4g}": _jsonable(act.static_torque_error(cp, ch, th))
-                                                     for th in (0.0, math.pi / 2)} for n, ch in chains.items()}
-    if "discrete_stability_limit" in names and "effective_base_inertia" in names:
-        j_cp = float(act.effective_base_inertia(cp, q=x0[:3]))
-        out["discrete_stability_limit"] = {
-            f"chain:{n}": _jsonable(act.discrete_stability_limit(
-                j_cp, float(act.effective_base_inertia(ch, qpos=ch.qpos_from_reduced(x0[:3]))), kp, kd, period))
-            for n, ch in chains.items()}
+        cp = CurvatureModel(Params())
+        out["static_torque_error"] = [  # the stable equilibria (where a controller holds the rod)
+            rec for n in runs["n_links"] for th in (0.0, math.pi / 2)
+            for rec in _records(act.static_torque_error(cp, Chain(Params(), n_links=n), th), f"chain:{n}")
+            if rec.get("stable", True)]
     return out
 
 

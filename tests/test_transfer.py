@@ -273,12 +273,15 @@ def test_report_diagnosis_tables():
 
     dg = {"available": ["effective_base_inertia", "discrete_stability_limit"], "q": [0.0, -6.19, 6.87],
           "period": 1e-3, "effective_base_inertia": {"0": {"CP": 1.4e-3, "SP": 1.4e-3, "chain:21": 6e-8}},
-          "discrete_stability_limit": {"chain:21": {"stable": False, "max_period": 2e-5}}}
+          "discrete_stability_limit": [{"plant": "chain:21", "J_r": 0.0, "kp": 10.0, "stable": False,
+                                        "max_period": 2e-5}]}
     tables = {t[0]: t for t in transfer_tables(_summary([], dg))}
     eff = next(t for k, t in tables.items() if "effective base inertia" in k)
     assert eff[1] == ["J_r [kg m²]", "CP", "SP", "chain:21"] and eff[2] == [["0", "0.0014", "0.0014", "6.00e-8"]]
     lim = next(t for k, t in tables.items() if "stability" in k)
-    assert lim[2] == [["chain:21", "stable = no, max_period = 2.00e-5"]]
+    assert lim[1] == ["plant", "J_r", "stable", "max_period"]  # kp: the same in every record, not shown
+    assert lim[2] == [["chain:21", "0", "no", "2.00e-5"]]
+    assert not any("static" in k for k in tables)  # not computed: no table
 
 
 def test_reproduce_transfer_stage(tmp_path, monkeypatch):
