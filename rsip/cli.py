@@ -287,7 +287,8 @@ def _cmd_transfer(args) -> int:
     names = [c.strip() for c in (args.controller or ",".join(controller_names())).split(",")]
     resolve_controllers(names)
     out = _out_dir(args.out)
-    study = transfer_study(plants, controllers=names, scenario=args.scenario, t_final=args.t_final,
+    plans = None if args.plan is None else [p.strip() for p in args.plan.split(",")]
+    study = transfer_study(plants, controllers=names, scenario=args.scenario, plan=plans, t_final=args.t_final,
                            control_period=args.control_period, progress=not args.json)
     paths = study.save(out)
     study.plot(out / "transfer")
@@ -377,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
                          f"CP,SP,chain:21,chain:41:J_r=0.01 (default {DEFAULT_TRANSFER_PLANTS})")
     tp.add_argument("--controller", default=None,
                     help="comma-separated controllers: exact, paper, robust (default all available)")
+    tp.add_argument("--plan", default=None,
+                    help="pick_place scenarios: comma-separated plans, model (made on the design model; the "
+                         "default) and/or calibrated (re-made on each plant)")
     tp.add_argument("--t-final", type=float, default=None, help="end time [s] (default the scenario's)")
     tp.add_argument("--control-period", type=float, default=None,
                     help="zero-order hold of the controller output [s] (default none: the plant's own)")

@@ -254,7 +254,8 @@ def _transfer_cells(r: Mapping[str, Any]) -> list[str]:
         run = "ok"
     snap = fixed(_get(r, "snap_time"), 3) if _get(r, "snapped") else "no snap"
     branch = _get(r, "final_branch")
-    return [str(_get(r, "plant", default=MISSING)), str(_get(r, "controller", default=MISSING)),
+    ctrl = str(_get(r, "controller", default=MISSING)) + (f" ({_get(r, 'plan')} plan)" if _get(r, "plan") else "")
+    return [str(_get(r, "plant", default=MISSING)), ctrl,
             sig(_get(r, "base_error_max"), 3), sig(_get(r, "base_error_final"), 3), snap,
             MISSING if branch is None else f"{int(branch):+d}", mm(_get(r, "place_error")),
             sig(_get(r, "peak_torque"), 3), run]

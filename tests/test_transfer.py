@@ -198,7 +198,7 @@ def test_plot(small_study, tmp_path):
 
 def test_bad_arguments_raise_before_running():
     with pytest.raises(ValueError, match="either reference or plan"):
-        transfer_study(["CP"], reference=step_reference(), plan=object())
+        transfer_study(["CP"], reference=step_reference(), plan="model")
     with pytest.raises(ValueError, match="both kp and kd"):
         transfer_study(["CP"], kp=1.0)
     with pytest.raises(ValueError, match="known"):
@@ -215,6 +215,7 @@ def test_bad_arguments_raise_before_running():
     (["--plants", "pendulum"], ["'pendulum'", "CP, SP, chain"]),
     (["--controller", "exact,best"], ["'best'", "exact, paper"]),
     (["no_such_scenario"], ["'no_such_scenario' not found"]),
+    (["--plan", "calibrated"], ["need a pick_place scenario"]),
 ])
 def test_cli_errors_are_one_line_exit_2(argv, names, tmp_path, capsys):
     from rsip.cli import main
@@ -329,8 +330,23 @@ def test_plan_rows_place_error_and_snaps_after_the_grasp():
     study = transfer_study(["CP"], controllers="exact", plan=factory, kp=KP, kd=KD)
     row = study.rows[0]
     assert len(seen) == 1 and seen[0].params == Params()
+    assert row["plan"] == "factory" and study.row("CP", "exact", "factory") is row
     direct = simulate(cp, t_final=4.0, x0=x0, controller=CollocatedPFL(cp, ref, kp=KP, kd=KD))
     assert row["place_error"] == pytest.approx(np.linalg.norm(direct.tip[-1] - place), abs=1e-6)
     assert row["snapped"] and 2.5 < row["snap_time"] < 4.0
-    late = transfer_study(["CP"], controllers="exact", plan=plan_for(3.9), kp=KP, kd=KD).rows[0]
+    two = transfer_study(["CP"], controllers="exact", plan={"early": plan_for(0.0), "late": plan_for(3.9)},
+                         kp=KP, kd=KD)
+    late = two.row("CP", "exact", "late")
     assert not late["snapped"] and late["snap_time"] is None  # the snap came before the grasp
+    assert two.row("CP", "exact", "early")["snap_time"] == row["snap_time"]
+    with pytest.raises(KeyError, match="2 rows"):
+        two.row("CP", "exact")  # which plan?
+
+
+def test_plan_names_are_checked_before_running():
+    with pytest.raises(ValueError, match="unknown plan 'calibrate'; valid: model, calibrated"):
+        transfer_study(["CP"], scenario="pick_place", plan="calibrate")
+    with pytest.raises(ValueError, match="need a pick_place scenario"):
+        transfer_study(["CP"], scenario="fig5_step", plan="model")
+    with pytest.raises(ValueError, match="must be a PickPlacePlan"):
+        transfer_study(["CP"], plan=3)

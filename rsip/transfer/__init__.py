@@ -8,10 +8,11 @@
 
 from rsip.transfer.controllers import CONTROLLERS, ControllerDesign, Design, controller_names
 from rsip.transfer.plants import PlantSpec, parse_plant, parse_plants
-from rsip.transfer.study import ROW_KEYS, TransferStudy, error_window_start, run_metrics, transfer_study
+from rsip.transfer.study import PLAN_NAMES, ROW_KEYS, TransferStudy, error_window_start, run_metrics, transfer_study
 
 __all__ = [
     "CONTROLLERS",
+    "PLAN_NAMES",
     "ROW_KEYS",
     "ControllerDesign",
     "Design",

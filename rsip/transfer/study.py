@@ -23,6 +23,7 @@ Row quantities:
   :class:`NumericalError`, another ``ArithmeticError``, or a non-finite sample) is a row with
   ``failed = True``, the time [s] and the reason; the other quantities are then those of the part
   computed before the failure (None where it is too short). The study never stops at a failure.
+* ``plan``: the plan's label for a pick-and-place task, None for a reference.
 * ``n_links`` (chains; None for CP/SP), ``J_r``, ``rho``, ``dm``: the plant's; ``wall_s``: the run's
   wall time [s].
 """
@@ -36,6 +37,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,10 +46,10 @@ from rsip.params import validate_range
 from rsip.transfer.controllers import Design, resolve_controllers
 from rsip.transfer.plants import PlantSpec, parse_plants
 
-__all__ = ["ROW_KEYS", "TransferStudy", "error_window_start", "run_metrics", "transfer_study"]
+__all__ = ["PLAN_NAMES", "ROW_KEYS", "TransferStudy", "error_window_start", "run_metrics", "transfer_study"]
 
 ROW_KEYS: tuple[str, ...] = (
-    "plant", "controller", "n_links", "J_r", "rho", "dm", "base_error_max", "base_error_final", "snapped",
+    "plant", "controller", "plan", "n_links", "J_r", "rho", "dm", "base_error_max", "base_error_final", "snapped",
     "snap_time", "final_branch", "place_error", "peak_torque", "failed", "failure_time", "failure_reason",
     "wall_s",
 )
@@ -149,16 +151,18 @@ class TransferStudy:
     meta: dict = field(default_factory=dict)
     trajectories: list[dict | None] = field(default_factory=list)
 
-    def row(self, plant: str, controller: str) -> dict:
-        """The row of ``plant`` (its spec text, canonical or not) and ``controller`` (its label)."""
+    def row(self, plant: str, controller: str, plan: str | None = None) -> dict:
+        """The row of ``plant`` (its spec text, canonical or not), ``controller`` (its label) and
+        ``plan`` (its label; None: any, if only one matches)."""
         from rsip.transfer.plants import parse_plant
 
         key = str(parse_plant(plant))
-        for r in self.rows:
-            if r["plant"] == key and r["controller"] == controller:
-                return r
-        raise KeyError(f"no row for plant {key!r} and controller {controller!r}; rows: "
-                       + ", ".join(f"{r['plant']}/{r['controller']}" for r in self.rows))
+        found = [r for r in self.rows if r["plant"] == key and r["controller"] == controller
+                 and (plan is None or r["plan"] == plan)]
+        if len(found) == 1:
+            return found[0]
+        raise KeyError(f"{len(found)} rows for plant {key!r}, controller {controller!r}, plan {plan!r}; rows: "
+                       + ", ".join(f"{r['plant']}/{_label(r)}" for r in self.rows))
 
     # --- files ----------------------------------------------------------------------------------
     def to_csv(self, path) -> Path:
@@ -226,7 +230,7 @@ class TransferStudy:
         for r in self.rows:
             status = (f"FAILED at {r['failure_time']:.3g} s" if r["failure_time"] is not None else "FAILED") \
                 if r["failed"] else "ok"
-            lines.append((r["plant"], r["controller"], _g(r["base_error_max"]), _g(r["base_error_final"]),
+            lines.append((r["plant"], _label(r), _g(r["base_error_max"]), _g(r["base_error_final"]),
                           _g(r["snap_time"]) if r["snapped"] else "no", _g(r["final_branch"]),
                           "-" if r["place_error"] is None else f"{1e3 * r['place_error']:.3g} mm",
                           _g(r["peak_torque"]), status))
@@ -268,6 +272,11 @@ class TransferStudy:
         if path is not None:
             _save_figure(fig, Path(path))
         return fig
+
+
+def _label(r: dict) -> str:
+    """The controller, with the plan's label when the row ran a plan."""
+    return r["controller"] if r.get("plan") is None else f"{r['controller']} ({r['plan']} plan)"
 
 
 def _g(v) -> str:
@@ -317,12 +326,12 @@ def _variant(r: dict) -> str:
 
 
 def _panel_n(ax, rows):
-    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    ctrls = list(dict.fromkeys(_label(r) for r in rows))
     chain = [r for r in rows if r["n_links"] is not None and not r["J_r"]]
     any_data = False
     for i, c in enumerate(ctrls):
         color, marker = _style(c, i)
-        mine = [r for r in chain if r["controller"] == c]
+        mine = [r for r in chain if _label(r) == c]
         for j, fam in enumerate(dict.fromkeys(_variant(r) for r in mine)):
             rs = sorted((r for r in mine if _variant(r) == fam), key=lambda r: r["n_links"])
             ok = [r for r in rs if not r["failed"]]
@@ -331,7 +340,7 @@ def _panel_n(ax, rows):
             _mark_failures(ax, [r["n_links"] for r in rs], rs, color, None)
             any_data = True
         for r in rows:
-            if r["n_links"] is None and r["controller"] == c and not r["J_r"] and not r["failed"] \
+            if r["n_links"] is None and _label(r) == c and not r["J_r"] and not r["failed"] \
                     and r["base_error_max"] is not None:
                 ax.axhline(r["base_error_max"], color=color, ls="--" if r["plant"].startswith("CP") else ":",
                            lw=0.8, label=f"{c}, {r['plant']}")
@@ -344,14 +353,14 @@ def _panel_n(ax, rows):
 
 
 def _panel_jr(ax, rows):
-    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    ctrls = list(dict.fromkeys(_label(r) for r in rows))
     fams = list(dict.fromkeys(_plant_key(r) for r in rows))
     lines = 0
     for i, c in enumerate(ctrls):
         color, marker = _style(c, i)
         j = 0
         for fam in fams:
-            rs = sorted((r for r in rows if r["controller"] == c and _plant_key(r) == fam),
+            rs = sorted((r for r in rows if _label(r) == c and _plant_key(r) == fam),
                         key=lambda r: r["J_r"] or 0.0)
             if len({r["J_r"] or 0.0 for r in rs}) < 2:
                 continue  # a J_r sweep needs two values
@@ -430,6 +439,85 @@ def _say(progress, msg: str) -> None:
         progress(msg)
 
 
+PLAN_NAMES = ("model", "calibrated")
+"""Plans by name: ``"model"``, the scenario's pick-and-place plan made on the design model (the
+same on every plant); ``"calibrated"``, that plan re-made on each plant from what can be measured
+there (:func:`rsip.planning.calibrate.calibrated_plan`)."""
+
+
+def _is_plan(p) -> bool:
+    return all(hasattr(p, a) for a in ("reference", "x0", "t_final", "place_point", "t_act"))
+
+
+def _resolve_plans(plan, scn, model) -> list[tuple[str, Callable[[Any], Any]]]:
+    """``[(label, plan_for(plant))]`` from ``plan`` (None: no plan; a plan, a name of
+    :data:`PLAN_NAMES`, a callable ``plan(plant)``, or a list or dict of them)."""
+    if plan is None:
+        return []
+    items = list(plan.items()) if isinstance(plan, Mapping) else [
+        (None, p) for p in (plan if isinstance(plan, (list, tuple)) else [plan])]
+    if not items:
+        raise ValueError(f"plan: give at least one (a PickPlacePlan, a callable, or {', '.join(PLAN_NAMES)})")
+    made: dict = {}
+
+    def model_plan():
+        if "plan" not in made:
+            if scn is None or scn.kind != "pick_place":
+                raise ValueError("plan 'model' and 'calibrated' need a pick_place scenario (e.g. scenario='pick_place')")
+            made["plan"] = scn.plan(model)
+        return made["plan"]
+
+    out = []
+    for label, p in items:
+        if isinstance(p, str):
+            if p not in PLAN_NAMES:
+                raise ValueError(f"unknown plan {p!r}; valid: {', '.join(PLAN_NAMES)} (or a PickPlacePlan, or a "
+                                 "callable plan(plant) -> PickPlacePlan)")
+            model_plan()  # made now: a planning error is an error of the arguments, before any run
+            if p == "model":
+                out.append((label or p, lambda plant: model_plan()))
+            else:
+                calibrated = _calibrated_plan()
+                out.append((label or p, lambda plant, f=calibrated: f(model_plan(), plant)))
+        elif _is_plan(p):
+            out.append((label or "plan", lambda plant, p=p: p))
+        elif callable(p):
+            out.append((label or getattr(p, "__name__", "plan"), p))
+        else:
+            raise ValueError(f"plan {label or p!r}: must be a PickPlacePlan, a callable plan(plant) -> PickPlacePlan "
+                             f"or one of {', '.join(PLAN_NAMES)}; got {type(p).__name__}")
+    labels = [lab for lab, _ in out]
+    dup = sorted({lab for lab in labels if labels.count(lab) > 1})
+    if dup:
+        raise ValueError(f"plans: label(s) {dup} given more than once (use a dict {{label: ...}})")
+    return out
+
+
+def _calibrated_plan():
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec("rsip.planning.calibrate") is None:
+        raise ValueError("plan 'calibrated' needs rsip.planning.calibrate, which this version of rsip does not have")
+    return importlib.import_module("rsip.planning.calibrate").calibrated_plan
+
+
+def _tasks(plans, plant, reference, x0, t_final):
+    """``(plan label, reference, payload, x0, t_final, place point, t_act)`` of each task on ``plant``."""
+    if not plans:
+        return [(None, reference, None, x0, t_final, None, None)]
+    out = []
+    for label, plan_for in plans:
+        p = plan_for(plant)
+        if not _is_plan(p):
+            raise ValueError(f"plan {label!r} gave {type(p).__name__} for {plant!r}, not a PickPlacePlan")
+        out.append((label, p.reference, getattr(p, "payload", None),
+                    np.asarray(p.x0, dtype=float) if x0 is None else x0,
+                    float(p.t_final) if t_final is None else t_final, np.asarray(p.place_point, dtype=float),
+                    float(p.t_act)))
+    return out
+
+
 def transfer_study(
     plants: Sequence[str | PlantSpec] | str,
     *,
@@ -467,8 +555,11 @@ def transfer_study(
       model: the design model (dynamics contract, CP or SP); default the scenario's (CP).
       reference: ``ref(t) -> (th, thd, thdd)`` (:mod:`rsip.references`) instead of the scenario's.
       plan: a :class:`rsip.planning.PickPlacePlan` (its reference, payload, ``x0``, ``t_final`` and
-        place point), or a callable ``plan(plant) -> PickPlacePlan`` (a plan made per plant, e.g.
-        calibrated on it); not with ``reference``.
+        place point), a callable ``plan(plant) -> PickPlacePlan`` (a plan made per plant), a name of
+        :data:`PLAN_NAMES` (``"model"``: the pick_place scenario's plan on the design model;
+        ``"calibrated"``: that plan re-made on each plant), or a list or dict ``{label: ...}`` of
+        them (each row's ``plan`` is the label); default ``"model"`` for a pick_place scenario;
+        not with ``reference``.
       kp, kd: outer-loop gains (both or neither; default the scenario's, or Fig. 5's LQR gains).
       x0: initial state ``[q, qd]`` of the design model's coordinates ``(2 nq,)`` (a chain samples
         that shape); default the plan's or the scenario's initial state, or (a reference without a
@@ -515,13 +606,14 @@ def transfer_study(
         raise ValueError(f"model must be a design model of the dynamics contract (CP, SP), got {type(model).__name__}")
     kp, kd = _gains(kp, kd, scn)
     if plan is None and reference is None and scn is not None and scn.kind == "pick_place":
-        plan = scn.plan(model)
-    if reference is None and plan is None:
+        plan = "model"
+    plans = _resolve_plans(plan, scn, model)
+    if reference is None and not plans:
+        if scn.kind != "reference":
+            raise ValueError(f"{scn.source} is a '{scn.kind}' scenario: give a reference or a plan")
         reference = scn.build_reference()
     if reference is not None and not callable(reference):
         raise ValueError("reference must be a callable ref(t) -> (th, thd, thdd)")
-    if plan is not None and not (callable(plan) or hasattr(plan, "reference")):
-        raise ValueError(f"plan must be a PickPlacePlan or a callable plan(plant) -> PickPlacePlan, got {plan!r}")
     if x0 is not None:
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if x0.shape != (2 * model.nq,) or not np.all(np.isfinite(x0)):
@@ -560,8 +652,7 @@ def transfer_study(
         "design_params": model.params.to_dict(),
         "scenario": None if scn is None else scn.name,
         "reference": repr(reference) if plan is None else "plan",
-        "plan": None if plan is None else ("per plant" if callable(plan) and not hasattr(plan, "reference")
-                                           else "fixed"),
+        "plans": [lab for lab, _ in plans],
         "kp": kp, "kd": kd, "x0": None if x0 is None else x0.tolist(), "t_final": t_final,
         "control_period": control_period, "dt_out": dt_out, "known": list(known),
         "measurement": None if measurement is None else repr(measurement),
@@ -569,43 +660,37 @@ def transfer_study(
     }
     rows, trajs = [], []
     design_cache: dict = {}
-    n_runs = len(specs) * len(ctrls)
+    n_runs = len(specs) * len(ctrls) * max(1, len(plans))
     k = 0
     for spec in specs:
         plant_params = spec.params(model.params)
         plant = spec.build(model.params)
         dmodel = _design_model(model, {kk: v for kk, v in spec.overrides if kk in known}, design_cache)
-        if plan is not None:
-            the_plan = plan if hasattr(plan, "reference") else plan(plant)
-            ref, payload, x_init = the_plan.reference, the_plan.payload, np.asarray(the_plan.x0, dtype=float)
-            t_end = t_final if t_final is not None else float(the_plan.t_final)
-            place, t_act = the_plan.place_point, float(the_plan.t_act)
-            if x0 is not None:
-                x_init = x0
-        else:
-            ref, payload, x_init, t_end, place, t_act = reference, None, x0, t_final, None, None
-        # the horizon on the output grid (a chain runs whole timesteps; dt_out is a multiple of one)
-        t_end = round(math.ceil(t_end / dt_out - 1e-9) * dt_out, 12)
-        design = Design(model=dmodel, reference=ref, kp=kp, kd=kd)
-        for label, build in ctrls:
-            k += 1
-            row = {"plant": str(spec), "controller": label, "n_links": spec.n_links if spec.is_chain else None,
-                   "J_r": plant_params.J_r, "rho": plant_params.rho, "dm": plant_params.dm}
-            if spec.is_chain and row["n_links"] is None:
-                row["n_links"] = int(plant.n_links)
-            extra = dict(sim_extra)
-            if measurement is not None and spec.is_chain:
-                extra["measurement"] = measurement
-            row_traj, res = _run_one(plant, build(plant, design), ref, x_init, t_end, payload, dt_out, extra,
-                                     place, t_act)
-            row.update(res)
-            rows.append({kk: row.get(kk) for kk in ROW_KEYS})
-            trajs.append(row_traj if keep_trajectories else None)
-            status = (f"FAILED at t = {_g(row['failure_time'])} s: {row['failure_reason']}" if row["failed"]
-                      else f"base error max {_g(row['base_error_max'])} rad, final {_g(row['base_error_final'])} rad, "
-                           f"{'snap at ' + _g(row['snap_time']) + ' s' if row['snapped'] else 'no snap'}"
-                           + ("" if row["place_error"] is None else f", place error {1e3 * row['place_error']:.3g} mm"))
-            _say(progress, f"transfer [{k}/{n_runs}] {row['plant']} / {label}: {status} ({row['wall_s']:.1f} s)")
+        for plan_label, ref, payload, x_init, t_end, place, t_act in _tasks(plans, plant, reference, x0, t_final):
+            # the horizon on the output grid (a chain runs whole timesteps; dt_out is a multiple of one)
+            t_end = round(math.ceil(t_end / dt_out - 1e-9) * dt_out, 12)
+            design = Design(model=dmodel, reference=ref, kp=kp, kd=kd)
+            for label, build in ctrls:
+                k += 1
+                row = {"plant": str(spec), "controller": label, "plan": plan_label,
+                       "n_links": spec.n_links if spec.is_chain else None,
+                       "J_r": plant_params.J_r, "rho": plant_params.rho, "dm": plant_params.dm}
+                if spec.is_chain and row["n_links"] is None:
+                    row["n_links"] = int(plant.n_links)
+                extra = dict(sim_extra)
+                if measurement is not None and spec.is_chain:
+                    extra["measurement"] = measurement
+                row_traj, res = _run_one(plant, build(plant, design), ref, x_init, t_end, payload, dt_out, extra,
+                                         place, t_act)
+                row.update(res)
+                rows.append({kk: row.get(kk) for kk in ROW_KEYS})
+                trajs.append(row_traj if keep_trajectories else None)
+                status = (f"FAILED at t = {_g(row['failure_time'])} s: {row['failure_reason']}" if row["failed"]
+                          else f"base error max {_g(row['base_error_max'])} rad, final {_g(row['base_error_final'])} rad, "
+                               f"{'snap at ' + _g(row['snap_time']) + ' s' if row['snapped'] else 'no snap'}"
+                               + ("" if row["place_error"] is None else f", place error {1e3 * row['place_error']:.3g} mm"))
+                what = label if plan_label is None else f"{label}, plan {plan_label}"
+                _say(progress, f"transfer [{k}/{n_runs}] {row['plant']} / {what}: {status} ({row['wall_s']:.1f} s)")
     return TransferStudy(rows=rows, meta=meta, trajectories=trajs)
 
 
