@@ -350,3 +350,31 @@ def test_plan_names_are_checked_before_running():
         transfer_study(["CP"], scenario="fig5_step", plan="model")
     with pytest.raises(ValueError, match="must be a PickPlacePlan"):
         transfer_study(["CP"], plan=3)
+
+
+def test_a_trajectory_that_goes_non_finite_is_failed_at_that_sample():
+    """A plant driver that returns non-finite samples instead of raising: the row fails at the
+    first non-finite sample and its numbers come from the finite part before it."""
+    from rsip.simulate import Trajectory
+    from rsip.transfer.study import _run_one
+
+    nt = 301
+    t = np.linspace(0.0, 3.0, nt)
+    q = np.zeros((nt, 3))
+    q[:, 0] = 0.5 * (t >= 1.0) * np.exp(-(t - 1.0))  # theta_r follows the step with an error decaying
+    q[:, 0] = 0.5 * (t >= 1.0) - q[:, 0]
+    q[250:, :] = np.nan  # from t = 2.5 s
+
+    class Driver:
+        nq = 3
+
+        def simulate_native(self, *, t_final, x0, controller, payload, dt_out, progress):
+            z = np.zeros(nt)
+            return Trajectory(t=t, q=q, qd=np.zeros_like(q), tau=np.ones((nt, 1)), tip=np.zeros((nt, 2)), dm=z,
+                              kinetic=z, potential=z, work_in=z, dissipated=z)
+
+    arrays, res = _run_one(Driver(), None, step_reference(0.5, 1.0), None, 3.0, None, 0.01, {}, None, None)
+    assert res["failed"] and res["failure_time"] == pytest.approx(2.5) and res["failure_reason"] == "non-finite state"
+    assert len(arrays["t"]) == 250 and np.all(np.isfinite(arrays["theta_r"]))
+    assert res["base_error_max"] == pytest.approx(0.5 * math.exp(-1.0), rel=1e-12)  # at t = 2 s
+    assert res["base_error_final"] == pytest.approx(0.5 * math.exp(-(t[249] - 1.0)), rel=1e-12)

@@ -62,7 +62,6 @@ MAX_SAVED_VALUES = 2_000_000
 """:meth:`TransferStudy.save` writes the trajectories (``t, theta_r, theta_rd, theta_0, tau`` per
 row) only if they hold at most this many numbers in all (~16 MB before compression)."""
 
-_TRAJ_KEYS = ("t", "theta_r", "theta_rd", "theta_0", "tau")
 DEFAULT_KNOWN = ("J_r", "tau_max")
 
 
