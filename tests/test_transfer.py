@@ -135,15 +135,15 @@ def test_paper_controller_on_chain_6_is_a_failed_row():
 def test_a_controller_that_goes_non_finite_is_a_failed_row():
     def unstable(plant):
         def u(t, q, qd):
-            if t > 0.5:
+            if t > 0.4:
                 raise NumericalError("gain blew up", where="test controller")
             return 0.0
         return u
 
     study = transfer_study(["CP"], controllers={"unstable": unstable, "exact": "exact"},
-                           reference=step_reference(0.5, 1.0), kp=KP, kd=KD, t_final=1.5)
+                           reference=step_reference(0.5, 1.0), kp=KP, kd=KD, t_final=0.8)
     bad = study.row("CP", "unstable")
-    assert bad["failed"] and bad["failure_time"] == pytest.approx(0.5, abs=0.05)
+    assert bad["failed"] and bad["failure_time"] == pytest.approx(0.4, abs=0.05)
     assert "gain blew up" in bad["failure_reason"]
     assert not study.row("CP", "exact")["failed"]
 
