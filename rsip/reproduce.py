@@ -450,7 +450,9 @@ def _transfer_runs(quick: bool) -> dict:
     (the J_r study), every registered controller on every plant."""
     n_links = [6, 11, 21, 41] if quick else [6, 11, 21, 41, 81]
     j_r = [0.01, 0.1] if quick else [0.001, 0.01, 0.1]
-    return {"t_step": 3.0 if quick else 5.0, "t_final": 8.0 if quick else 15.0,
+    # control_period None: the chain holds the torque over its 1 ms step, CP and SP run continuous
+    # control as in the paper (a 1 kHz hold on CP costs ~10x the run)
+    return {"t_step": 3.0 if quick else 5.0, "t_final": 8.0 if quick else 20.0,
             "plants_n": ["CP"] + ([] if quick else ["SP"]) + [f"chain:{n}" for n in n_links],
             "plants_jr": [f"chain:21:J_r={j:g}" for j in j_r], "n_links": n_links, "j_r": [0.0] + j_r,
             "control_period": None, "diagnosis_period": 1e-3}
