@@ -454,7 +454,7 @@ def _transfer_runs(quick: bool) -> dict:
     # control as in the paper (a 1 kHz hold on CP costs ~10x the run)
     return {"t_step": 3.0 if quick else 5.0, "t_final": 8.0 if quick else 20.0,
             "plants_n": ["CP"] + ([] if quick else ["SP"]) + [f"chain:{n}" for n in n_links],
-            "plants_jr": [f"chain:21:J_r={j:g}" for j in j_r], "n_links": n_links, "j_r": [0.0] + j_r,
+            "plants_jr": [f"chain:21:J_r={j:g}" for j in j_r], "n_links": n_links, "j_r": [0.0] + j_r, "jr_links": 21,
             "control_period": None, "diagnosis_period": 1e-3}
 
 
@@ -490,7 +490,8 @@ def _transfer_diagnosis(runs: dict, x0: np.ndarray, kp: float, kd: float) -> dic
       state (the chain at the same shape), for each J_r of the study;
     * ``static_torque_error``: one record per stable equilibrium of each chain (theta_rd = 0 and
       pi/2): CP's static base torque there minus the chain's;
-    * ``discrete_stability_limit``: one record per (chain, J_r): the sampled collocated loop with CP's
+    * ``discrete_stability_limit``: one record per chain at J_r = 0 and per J_r of the study on its
+      chain: the sampled collocated loop with CP's
       effective inertia on the chain's at the diagnosis period (the paper's law, no observer), with
       the smallest stabilising hub inertia and the longest stable period.
     """
@@ -522,8 +523,9 @@ def _transfer_diagnosis(runs: dict, x0: np.ndarray, kp: float, kd: float) -> dic
             eff[f"{j:g}"] = _jsonable(col)
         out["effective_base_inertia"] = eff
         if "discrete_stability_limit" in names:
+            # every chain at the paper's J_r = 0, the J_r study's chain at the other hub inertias
             out["discrete_stability_limit"] = [
-                rec for j, col in eff.items() for n in runs["n_links"]
+                rec for j, col in eff.items() for n in runs["n_links"] if float(j) == 0.0 or n == runs["jr_links"]
                 for rec in _records(act.discrete_stability_limit(col["CP"], col[f"chain:{n}"], kp, kd, period),
                                     f"chain:{n}", J_r=float(j))]
     if "static_torque_error" in names:

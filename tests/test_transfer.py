@@ -290,7 +290,7 @@ def test_reproduce_transfer_stage(tmp_path, monkeypatch):
 
     monkeypatch.setattr(rep, "_transfer_runs", lambda quick: {
         "t_step": 1.0, "t_final": 2.5, "plants_n": ["CP", "chain:6"], "plants_jr": ["chain:6:J_r=0.01"],
-        "n_links": [6], "j_r": [0.0, 0.01], "control_period": None, "diagnosis_period": 1e-3})
+        "n_links": [6], "j_r": [0.0, 0.01], "jr_links": 6, "control_period": None, "diagnosis_period": 1e-3})
     summary = rep.reproduce(out=tmp_path, quick=True, only=["transfer"])
     tr = summary["transfer"]
     n_ctrl = len(tr["controllers"])
@@ -299,6 +299,14 @@ def test_reproduce_transfer_stage(tmp_path, monkeypatch):
         assert (tmp_path / name).stat().st_size > 0
     assert TransferStudy.load(tmp_path).rows == tr["rows"]
     assert "Transfer: every controller on every plant" in (tmp_path / "report.md").read_text()
+    dg = tr["diagnosis"]
+    assert set(dg["available"]) == {"effective_base_inertia", "static_torque_error", "discrete_stability_limit"}
+    eff = dg["effective_base_inertia"]
+    # the hub inertia adds to the base's Schur complement of every plant
+    assert eff["0.01"]["CP"] == pytest.approx(eff["0"]["CP"] + 0.01, rel=1e-9)
+    assert eff["0.01"]["chain:6"] == pytest.approx(eff["0"]["chain:6"] + 0.01, rel=1e-6)
+    assert [(r["plant"], r["J_r"]) for r in dg["discrete_stability_limit"]] == [("chain:6", 0.0), ("chain:6", 0.01)]
+    assert all(r["stable"] for r in dg["static_torque_error"])
 
 
 def test_plan_rows_place_error_and_snaps_after_the_grasp():
