@@ -310,7 +310,7 @@ def _mark_failures(ax, xs, rows, color, marker_label):
     for x, r in zip(xs, rows):
         if r["failed"] and r["failure_time"] is not None:
             ax.annotate(f"{r['failure_time']:.3g} s", (x, 0.96), xycoords=ax.get_xaxis_transform(),
-                        textcoords="offset points", xytext=(3, -9), fontsize=5.5, color=color)
+                        textcoords="offset points", xytext=(0, -10), ha="center", fontsize=5.5, color=color)
 
 
 def _finite_y(rows):
@@ -346,6 +346,12 @@ def _panel_n(ax, rows):
                 any_data = True
     if any(r["failed"] for r in chain):
         ax.plot([], [], "x", color="0.3", label="diverged (at time)")
+    ns = sorted({r["n_links"] for r in chain})
+    if ns:  # N roughly doubles from one chain to the next: a log axis spaces them evenly
+        ax.set_xscale("log")
+        ax.set_xticks(ns, [str(n) for n in ns])
+        ax.minorticks_off()
+        ax.set_xlim(ns[0] / 1.25, ns[-1] * 1.25)
     ax.set(xlabel="chain links N", ylabel=r"max $|\theta_r - \theta_{rd}|$ after settling [rad]",
            title="base error vs N")
     _log_y(ax, any_data)
