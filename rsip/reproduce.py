@@ -442,6 +442,132 @@ def stage_videos(ctx: _Ctx) -> None:
         ctx.summary.setdefault("videos", {})["video_pick_place.mp4"] = {"frames": res.n_frames}
 
 
+# --- transfer (issue 14): the paper's design on the chain -----------------------------------------
+def _transfer_runs(quick: bool) -> dict:
+    """What the ``transfer`` stage runs (sized to stay under 2 minutes on 2 cores): the Fig. 5 step
+    (pi/2, from rest on the theta_0 < 0 branch) moved earlier, so that a run is short, on CP, SP
+    and the chain at several N (the N study) and on the 21-link chain with several hub inertias
+    (the J_r study), every registered controller on every plant."""
+    n_links = [6, 11, 21, 41] if quick else [6, 11, 21, 41, 81]
+    j_r = [0.01, 0.1] if quick else [0.001, 0.01, 0.1]
+    # control_period None: the chain holds the torque over its 1 ms step, CP and SP run continuous
+    # control as in the paper (a 1 kHz hold on CP costs ~10x the run)
+    return {"t_step": 3.0 if quick else 5.0, "t_final": 8.0 if quick else 20.0,
+            "plants_n": ["CP"] + ([] if quick else ["SP"]) + [f"chain:{n}" for n in n_links],
+            "plants_jr": [f"chain:21:J_r={j:g}" for j in j_r], "n_links": n_links, "j_r": [0.0] + j_r, "jr_links": 21,
+            "control_period": None, "diagnosis_period": 1e-3}
+
+
+def _jsonable(v):
+    """A diagnosis value as JSON: numbers, lists, dicts (dataclasses as dicts), else its text."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        v = dataclasses.asdict(v)
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_jsonable(x) for x in np.asarray(v, dtype=object).tolist()] if np.ndim(v) else _jsonable(
+            np.asarray(v).item())
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return float(v)
+    return None if v is None else str(v)
+
+
+def _records(items, plant: str, **extra) -> list[dict]:
+    """Diagnosis results (dataclasses or dicts) as JSON records with ``plant`` and ``extra`` first."""
+    return [{"plant": plant, **extra, **_jsonable(it)} for it in (items if isinstance(items, (list, tuple)) else [items])]
+
+
+def _transfer_diagnosis(runs: dict, x0: np.ndarray, kp: float, kd: float) -> dict:
+    """Issue 14 item 3, side by side at the same configurations, from
+    :mod:`rsip.analysis.actuation` (each function where this version has it; ``available`` lists
+    which):
+
+    * ``effective_base_inertia``: ``{J_r: {"CP": J, "SP": J, "chain:N": J}}`` [kg m^2] at the initial
+      state (the chain at the same shape), for each J_r of the study;
+    * ``static_torque_error``: one record per stable equilibrium of each chain (theta_rd = 0 and
+      pi/2): CP's static base torque there minus the chain's;
+    * ``discrete_stability_limit``: one record per chain at J_r = 0 and per J_r of the study on its
+      chain: the sampled collocated loop with CP's
+      effective inertia on the chain's at the diagnosis period (the paper's law, no observer), with
+      the smallest stabilising hub inertia and the longest stable period.
+    """
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec("rsip.analysis.actuation") is None:
+        return {"available": []}
+    act = importlib.import_module("rsip.analysis.actuation")
+    from rsip.models.cp import CurvatureModel
+    from rsip.models.sp import StrainModel
+    from rsip.mujoco import Chain
+    from rsip.params import Params
+
+    names = [n for n in ("effective_base_inertia", "static_torque_error", "discrete_stability_limit")
+             if hasattr(act, n)]
+    period = runs["diagnosis_period"]
+    q0 = x0[:3]
+    out: dict = {"available": names, "q": q0.tolist(), "period": period}
+    if "effective_base_inertia" in names:
+        eff: dict = {}
+        for j in runs["j_r"]:
+            p = Params(J_r=j)
+            col = {"CP": act.effective_base_inertia(CurvatureModel(p), q=q0),
+                   "SP": act.effective_base_inertia(StrainModel(p), q=q0)}
+            for n in runs["n_links"]:
+                ch = Chain(p, n_links=n)
+                col[f"chain:{n}"] = act.effective_base_inertia(ch, qpos=ch.qpos_from_reduced(q0))
+            eff[f"{j:g}"] = _jsonable(col)
+        out["effective_base_inertia"] = eff
+        if "discrete_stability_limit" in names:
+            # every chain at the paper's J_r = 0, the J_r study's chain at the other hub inertias
+            out["discrete_stability_limit"] = [
+                rec for j, col in eff.items() for n in runs["n_links"] if float(j) == 0.0 or n == runs["jr_links"]
+                for rec in _records(act.discrete_stability_limit(col["CP"], col[f"chain:{n}"], kp, kd, period),
+                                    f"chain:{n}", J_r=float(j))]
+    if "static_torque_error" in names:
+        cp = CurvatureModel(Params())
+        out["static_torque_error"] = [  # the stable equilibria (where a controller holds the rod)
+            rec for n in runs["n_links"] for th in (0.0, math.pi / 2)
+            for rec in _records(act.static_torque_error(cp, Chain(Params(), n_links=n), th), f"chain:{n}")
+            if rec.get("stable", True)]
+    return out
+
+
+def stage_transfer(ctx: _Ctx) -> None:
+    from rsip.references import step_reference
+    from rsip.transfer import controller_names, transfer_study
+
+    runs = _transfer_runs(ctx.quick)
+    ref = step_reference(math.pi / 2, runs["t_step"])
+    extra = {} if runs["control_period"] is None else {"control_period": runs["control_period"]}
+    study = transfer_study(runs["plants_n"] + runs["plants_jr"], controllers=list(controller_names()),
+                           scenario="fig5_step", reference=ref, t_final=runs["t_final"],
+                           progress=lambda msg: ctx.log("  " + msg), **extra)
+    study.save(ctx.out)
+    what = (f"the Fig. 5 step (pi/2 at t = {runs['t_step']:g} s, from rest on the theta_0 < 0 branch, "
+            f"{runs['t_final']:g} s), kp = {study.meta['kp']:.3g}, kd = {study.meta['kd']:.3g}; controllers: "
+            + ", ".join(study.meta["controllers"]) + " (exact: the plant's own exact PFL; paper: CP's collocated PFL)")
+    ctx.save(study.plot(x="n_links"), None, "transfer_error_vs_N",
+             "Transfer: largest base error |theta_r - theta_rd| from 1 s after the step to the end, on the chain "
+             f"vs its number of links N (CP{'' if ctx.quick else ', SP'}: horizontal lines), for {what}; crosses: "
+             "runs that diverged, with the time.")
+    ctx.save(study.plot(x="J_r"), None, "transfer_error_vs_J_r",
+             "Transfer: the same base error on the 21-link chain vs the hub inertia J_r (known to the design: "
+             f"the CP controller's M11 includes it), for {what}.")
+    x0 = np.asarray(study.meta["x0"], dtype=float)
+    ctx.summary["transfer"] = {
+        "rows": study.rows,
+        "reference": {"kind": "step", "amplitude": math.pi / 2, "t_step": runs["t_step"]},
+        "t_final": runs["t_final"], "kp": study.meta["kp"], "kd": study.meta["kd"],
+        "control_period": runs["control_period"], "controllers": study.meta["controllers"],
+        "diagnosis": _transfer_diagnosis(runs, x0, study.meta["kp"], study.meta["kd"]),
+    }
+
+
 STAGES: dict[str, Callable[[_Ctx], None]] = {
     "fig2": stage_fig2,
     "fig3": stage_fig3,
@@ -449,6 +575,7 @@ STAGES: dict[str, Callable[[_Ctx], None]] = {
     "fig5": stage_fig5,
     "pick_place": stage_pick_place,
     "convergence": stage_convergence,
+    "transfer": stage_transfer,
     "videos": stage_videos,
 }
 
