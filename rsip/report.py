@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["COLUMNS", "MISSING", "PAPER", "PaperValue", "Row", "key_numbers", "key_numbers_html", "report_html",
-           "report_md"]
+__all__ = ["COLUMNS", "MISSING", "PAPER", "PaperValue", "Row", "convergence_section_html", "convergence_section_md",
+           "convergence_tables", "key_numbers", "key_numbers_html", "report_html", "report_md"]
 
 MISSING = "—"  # a value the run did not produce (stage not run, failed, or not applicable)
 
@@ -272,6 +272,7 @@ def report_md(*, summary: Mapping[str, Any], quick: bool, failures: Mapping[str,
         cells = [r.quantity, r.unit, *(r.cell(k) for k, _ in COLUMNS), r.paper, r.note or ""]
         parts.append("| " + " | ".join(_md(c) for c in cells) + " |")
     parts += ["", _md(_legend()), ""]
+    parts += convergence_section_md(summary)
     parts += ["## Figures", ""]
     for stem, cap in figures:
         parts += [f"![{stem}]({stem}.png)", "", _md(cap), ""]
@@ -322,6 +323,7 @@ def report_html(*, summary: Mapping[str, Any], quick: bool, failures: Mapping[st
     body.append("<h2>Key numbers: rsip beside the paper</h2>")
     body.append(key_numbers_html(summary))
     body.append(f'<p class="small">{esc(_legend())}</p>')
+    body.append(convergence_section_html(summary))
     body.append("<h2>Figures</h2>")
     out = Path(out)
     for stem, cap in figures:
@@ -337,3 +339,85 @@ def report_html(*, summary: Mapping[str, Any], quick: bool, failures: Mapping[st
     body.append("<p>All numbers: <code>summary.json</code>.</p>")
     return ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>rsip report</title>"
             f"<style>{_CSS}</style></head><body>" + "".join(body) + "</body></html>")
+
+
+# --- the convergence study (rsip.convergence) ----------------------------------------------------
+def _res_label(model, resolution) -> str:
+    if model == "chain":
+        return f"chain N = {resolution}"
+    return "elastica" if model == "elastica" else f"{model}({resolution})"
+
+
+def convergence_tables(summary: Mapping[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
+    """The convergence study's tables of a ``reproduce`` summary as ``(title, header, rows)`` of
+    text: the observed orders, the blue-sky angles, the dynamics runs and the Pareto front. Empty
+    when the study did not run."""
+    cs = _get(summary, "convergence_study")
+    if not isinstance(cs, Mapping):
+        return []
+    out = []
+    rows = [[str(_get(r, "quantity")), str(_get(r, "model")), str(_get(r, "case")), fixed(_get(r, "order"), 2),
+             sig(_get(r, "geometric_factor"), 3), str(_get(r, "n_points")),
+             ", ".join(str(x) for x in _get(r, "resolutions", default=[]))]
+            for r in _get(cs, "orders", default=[])]
+    out.append(("Observed convergence orders (error ~ resolution^-p; CP/SP also error ~ r^n)",
+                ["quantity", "model", "case", "order p", "factor r", "points", "resolutions"], rows))
+    rows = [[_res_label(_get(r, "model"), _get(r, "resolution")), sig(_get(r, "dm"), 3), fixed(_get(r, "theta_star"), 6),
+             sig(_get(r, "error"), 3), sig(_get(r, "wall_s"), 3)]
+            for r in _get(cs, "bluesky", default=[])]
+    out.append(("Blue-sky angle θ_rd*(dm) against the exact elastica",
+                ["model", "dm [kg]", "θ_rd* [rad]", "error [rad]", "solve [s]"], rows))
+    rows = [[str(_get(r, "scenario")), _res_label(_get(r, "model"), _get(r, "resolution")),
+             mm(_get(r, "error_pre_snap")), fixed(_get(r, "snap_time"), 3), sig(_get(r, "snap_time_error"), 3),
+             sig(_get(r, "cost"), 3), str(_get(r, "note", default="") or "")]
+            for r in _get(cs, "dynamics", default=[])]
+    out.append(("Dynamics against the reference run (tip error before the snap, snap time, cost)",
+                ["run", "model", "tip error [mm]", "snap [s]", "snap error [s]", "wall / sim s", "note"], rows))
+    rows = [[str(_get(r, "measure")), _res_label(_get(r, "model"), _get(r, "resolution")),
+             f"{sig(_get(r, 'error'), 3)} {_get(r, 'error_unit', default='')}",
+             f"{sig(_get(r, 'cost'), 3)} {_get(r, 'cost_unit', default='')}"]
+            for r in _get(cs, "pareto", default=[]) if _get(r, "pareto")]
+    out.append(("Pareto front: error vs cost", ["measure", "model", "error", "cost"], rows))
+    return out
+
+
+def _convergence_notes(summary) -> list[str]:
+    cs = _get(summary, "convergence_study", default={})
+    notes = list(_get(cs, "sentences", default=[]))
+    for sc, v in (_get(cs, "reference", default={}) or {}).items():
+        if _get(v, "model"):
+            notes.append(f"{sc} reference: {_res_label(_get(v, 'model'), _get(v, 'resolution'))}, "
+                         f"{'converged' if _get(v, 'converged') else 'NOT converged'} (distance to "
+                         f"{_get(v, 'next')} before the snap: {mm(_get(v, 'self_error'))} mm)")
+    fails = _get(cs, "failures", default={}) or {}
+    notes += [f"failed: {k}: {v}" for k, v in fails.items()]
+    return notes
+
+
+def convergence_section_md(summary: Mapping[str, Any]) -> list[str]:
+    """The report's "Model hierarchy" section (Markdown lines); nothing if the study did not run."""
+    tables = convergence_tables(summary)
+    if not tables:
+        return []
+    parts = ["## Model hierarchy: CP(n), SP(n) and the chain(N) against the exact rod", ""]
+    parts += [f"- {_md(n)}" for n in _convergence_notes(summary)] + [""]
+    for title, head, rows in tables:
+        parts += [f"**{_md(title)}**", "", "| " + " | ".join(_md(h) for h in head) + " |",
+                  "|" + "|".join(["---"] * len(head)) + "|"]
+        parts += ["| " + " | ".join(_md(c) for c in r) + " |" for r in rows] + [""]
+    return parts
+
+
+def convergence_section_html(summary: Mapping[str, Any]) -> str:
+    """The "Model hierarchy" section as HTML (escaped text); empty if the study did not run."""
+    tables = convergence_tables(summary)
+    if not tables:
+        return ""
+    esc = html.escape
+    body = ["<h2>Model hierarchy: CP(n), SP(n) and the chain(N) against the exact rod</h2><ul>"
+            + "".join(f"<li>{esc(n)}</li>" for n in _convergence_notes(summary)) + "</ul>"]
+    for title, head, rows in tables:
+        body.append(f"<p><b>{esc(title)}</b></p><table class=\"key\"><thead><tr>"
+                    + "".join(f"<th>{esc(h)}</th>" for h in head) + "</tr></thead><tbody>"
+                    + "".join("<tr>" + "".join(_td(c) for c in r) + "</tr>" for r in rows) + "</tbody></table>")
+    return "".join(body)

@@ -397,6 +397,46 @@ def stage_convergence(ctx: _Ctx) -> None:
         "observed_order": {f"{th:g}": float(np.log(rr[-2]["err"] / rr[-1]["err"]) / np.log(rr[-1]["n"] / rr[-2]["n"]))
                            for th, rr in e.items()},
     }
+    _convergence_study(ctx)
+
+
+# the model-hierarchy study of the convergence stage (rsip.convergence): CP(n), SP(n), the chain(N)
+CONVERGENCE_FULL = dict(orders=(2, 3, 4, 5, 6, 7, 8), chain_links=(11, 21, 41, 81, 161), dms=(0.0, 0.3, 1.0),
+                        static_angles=(0.5, 1.0, 2.0), dynamics_orders=(2, 3), dynamics_links=(11, 21, 41),
+                        t_step=20.0, t_fall=3.0)
+CONVERGENCE_QUICK = dict(orders=(2,), chain_links=(11, 21, 41, 81, 161), dms=(0.0, 0.3), static_angles=(0.5, 2.0),
+                         static_links=(11, 21, 41), dynamics_orders=(2, 3), dynamics_links=(11, 21), t_step=20.0,
+                         t_fall=3.0)
+
+
+def _convergence_study(ctx: _Ctx) -> None:
+    """CP(n), SP(n) and the chain(N) against the exact elastica (:func:`rsip.convergence.convergence_study`):
+    its JSON, CSV tables, four figures and the summary entry ``convergence_study``."""
+    from rsip.convergence import convergence_study
+
+    study = convergence_study(**(CONVERGENCE_QUICK if ctx.quick else CONVERGENCE_FULL), log=ctx.log)
+    study.save(ctx.out / "convergence_study.json")
+    study.to_csv(ctx.out)
+    captions = {
+        "convergence_bluesky": "Blue-sky angle theta_rd*(dm) against the exact elastica: CP(n) and SP(n) (open "
+                               "markers; an independent Newton solve on SP's own equations) vs the order n, the chain "
+                               "vs its links N (against the elastica of its light rod); dashed: 1e-3 rad.",
+        "convergence_statics": "Statics: largest tip distance to the exact elastica over all equilibria with the base "
+                               "held at theta_rd, CP(n) vs n and the chain vs N; dashed: 1 mm.",
+        "convergence_dynamics": "Dynamics: tip error before the snap and snap-time error against the reference run ("
+                                + "; ".join(f"{sc}: {v.get('model')}({v.get('resolution')})"
+                                            + ("" if v.get("converged") else ", not converged")
+                                            for sc, v in study.reference.items()) + ").",
+        "convergence_pareto": "Error vs cost (solve time for theta_rd* and the statics, wall time per simulated "
+                              "second for the runs); black line: the Pareto front, dashed: the tolerance.",
+    }
+    for stem, (fig, data) in study.plot().items():
+        ctx.save(fig, data, stem, captions[stem])
+    ctx.summary["convergence_study"] = {
+        "orders": list(study.orders), "pareto": list(study.pareto), "reference": study.reference,
+        "selection": study.selection, "sentences": study.sentences(), "elastica": study.elastica,
+        "bluesky": list(study.bluesky), "dynamics": list(study.dynamics), "failures": study.meta["failures"],
+        "wall_s": study.meta["wall_s"]}
 
 
 def stage_videos(ctx: _Ctx) -> None:

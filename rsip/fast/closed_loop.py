@@ -36,6 +36,7 @@ from numba import njit, prange
 
 from rsip.fast import cp as _cp
 from rsip.fast import sp as _sp
+from rsip.fast.linalg import sym_eig_jacobi
 from rsip._numerics import SINGULAR_RCOND
 
 __all__ = ["rhs", "control", "model_terms", "model_potential", "SINGULAR_RCOND"]
@@ -107,7 +108,8 @@ def reference(kind, par, t):
 
 @njit(cache=True, inline="always")
 def _sym_eig(A, w, V):
-    """Eigenvalues ascending ``w`` and vectors (columns of ``V``) of a small symmetric matrix."""
+    """Eigenvalues ascending ``w`` and vectors (columns of ``V``) of a small symmetric matrix
+    (``A`` is destroyed when it is larger than 2 x 2)."""
     n = A.shape[0]
     if n == 1:
         w[0] = A[0, 0]
@@ -123,12 +125,8 @@ def _sym_eig(A, w, V):
         ct, st = math.cos(th), math.sin(th)
         V[0, 1], V[1, 1] = ct, st
         V[0, 0], V[1, 0] = -st, ct
-    else:
-        ww, vv = np.linalg.eigh(A)
-        for i in range(n):
-            w[i] = ww[i]
-            for j in range(n):
-                V[i, j] = vv[i, j]
+    else:  # cyclic Jacobi, in place: ``A`` (the caller's scratch copy of M22) is overwritten
+        sym_eig_jacobi(A, w, V, A)
 
 
 @njit(cache=True, inline="always")
