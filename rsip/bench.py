@@ -506,6 +506,9 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
         table += guarded(label, g_step, lambda n=n, label=label: _chain_step_rows(n, p, scn, t_sim, repeat,
                                                                                      label, g_step))
 
+    table += _higher_order_step_rows(scn if pfl_err is None else None, p, t_sim=t_sim, quick=quick, log=log,
+                                     guarded=guarded, group=g_step)
+
     # --- open loop ---------------------------------------------------------------------------
     g_open = f"open loop ({t_sim:g} s from theta_r = 0.3 at rest)"
     x0 = np.zeros(6)
@@ -577,6 +580,39 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     table.meta["loadavg_end"] = list(os.getloadavg())
     table.meta["wall_s"] = time.perf_counter() - t_start
     return table
+
+
+HIGHER_ORDERS = (3, 4, 6)  # CP(n) of the Fig. 5 step rows beyond the paper's n = 2 (issue 15: n = 6 at >= 100x)
+
+
+def _higher_order_step_rows(scn, p, *, t_sim: float, quick: bool, log, guarded, group: str) -> list[BenchRow]:
+    """The Fig. 5 step on CP(n), n in :data:`HIGHER_ORDERS` (``--quick``: n = 3 only), one run each
+    (the kernels loaded by a 1 s run first), from CP(n)'s own rest on the ``theta_0 < 0`` branch;
+    the real-time factor in the note. A model that cannot be simulated gets a 'failed' row."""
+    from dataclasses import replace
+
+    from rsip.models.cp import CurvatureModel
+
+    rows: list[BenchRow] = []
+    for n in (HIGHER_ORDERS[:1] if quick else HIGHER_ORDERS):
+        label = f"Fig. 5 step {t_sim:g} s, CP({n})"
+        if scn is None:
+            rows.append(_na(label, "not available: the PFL or the scenarios", group))
+            continue
+        log(f"{label} (1 run)")
+
+        def run(n=n, label=label):
+            model = CurvatureModel(replace(p, n=n))
+            x0 = scn.initial_state(model, scn.build_reference())
+            _step_run(scn, model, x0, min(t_sim, 1.0))
+            wall, snaps, meta = _step_run(scn, model, x0, t_sim)
+            return [BenchRow(f"{label}: wall time", wall, wall, wall, "s",
+                             f"1 run, {t_sim / wall:.0f}x real time; {meta.get('engine')} Radau rtol "
+                             f"{meta.get('rtol'):g}, {meta.get('steps', '?')} steps, {meta.get('rejected', '?')} "
+                             f"rejected; {snaps} snap(s)", group)]
+
+        rows += guarded(label, group, run)
+    return rows
 
 
 def _step_run(scn, model, x0, t_sim: float, engine: str = "auto") -> tuple[float, int, dict]:

@@ -412,10 +412,20 @@ def convergence_study(
                             selection=selection, meta=meta)
 
 
+_CP_CACHE: dict = {}
+
+
 def _cp(params, n):
+    """CP(n) of ``params``, one object per ``(params, n)`` so that the analysis' per-model caches
+    (traced branches) serve every part of the study."""
     from rsip.models.cp import CurvatureModel
 
-    return CurvatureModel(replace(params, n=n))
+    key = (params, n)
+    if key not in _CP_CACHE:
+        if len(_CP_CACHE) > 32:
+            _CP_CACHE.clear()
+        _CP_CACHE[key] = CurvatureModel(replace(params, n=n))
+    return _CP_CACHE[key]
 
 
 def _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say, fail):
@@ -745,7 +755,8 @@ def _plot_bluesky(study: ConvergenceStudy):
     for a in ax:
         a.axhline(ANGLE_TOLERANCE, color="k", lw=0.5, ls="--")
         a.grid(alpha=0.3, which="both")
-        a.legend(frameon=False, ncol=2)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(frameon=False, ncol=2)
     return fig, {**d1, **d2}
 
 
@@ -761,7 +772,8 @@ def _plot_statics(study: ConvergenceStudy):
     for a in ax:
         a.axhline(TIP_TOLERANCE, color="k", lw=0.5, ls="--")
         a.grid(alpha=0.3, which="both")
-        a.legend(frameon=False)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(frameon=False)
     return fig, {**d1, **d2}
 
 
@@ -824,5 +836,6 @@ def _plot_pareto(study: ConvergenceStudy):
         a.axhline(ANGLE_TOLERANCE if unit == "rad" else TIP_TOLERANCE, color="k", lw=0.5, ls="--")
         a.set(xlabel=f"cost [{rows[0]['cost_unit'] if rows else ''}]", ylabel=f"error [{unit}]", title=m)
         a.grid(alpha=0.3, which="both")
-        a.legend(frameon=False)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(frameon=False)
     return fig, data

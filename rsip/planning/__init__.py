@@ -11,6 +11,7 @@ from rsip.planning.pick_place import (
     stable_equilibria,
     track_branch,
 )
+from rsip.planning.hierarchy import plan_orders_on_chain
 from rsip.planning.snap import SnapEvent, branch_labels, detect_snaps
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "branch_labels",
     "detect_snaps",
     "equilibrium_state",
+    "plan_orders_on_chain",
     "plan_pick_and_place",
     "reachable_tips",
     "run_pick_and_place",

@@ -1,0 +1,195 @@
+"""The convergence study (rsip.convergence): CP(n) = SP(n), the chain's second order, CP toward the
+elastica, the Pareto selection, save/load; the planner at n = 3; the compiled PFL's Jacobi solver."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rsip.convergence import (
+    ConvergenceStudy,
+    cheapest_within,
+    convergence_study,
+    observed_order,
+    pareto_front,
+    pareto_table,
+)
+from rsip.io import json_default
+from rsip.params import PAPER
+
+
+@pytest.fixture(scope="module")
+def small_study():
+    """Blue-sky angles of CP(2), CP(3), SP(2), SP(3) and the chain, chain statics at three
+    resolutions, no dynamics: a few seconds once the analysis is compiled."""
+    return convergence_study(orders=(2, 3), chain_links=(11, 21, 41), dms=(0.0, 0.3), static_angles=(0.5,),
+                             static_orders=(), static_links=(11, 21, 41), scenarios=())
+
+
+def _theta(study, model, n, dm):
+    (row,) = [r for r in study.bluesky if r["model"] == model and r["resolution"] == n and r["dm"] == dm]
+    return row["theta_star"]
+
+
+@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("dm", [0.0, 0.3])
+def test_cp_and_sp_blue_sky_angles_agree(small_study, n, dm):
+    # SP's fold is an independent Newton solve on SP's own equations (started from CP's fold mapped
+    # by eq. 42); the two parametrisations of one rod must fold at one angle
+    cp, sp = _theta(small_study, "CP", n, dm), _theta(small_study, "SP", n, dm)
+    assert math.isfinite(cp)
+    assert abs(cp - sp) < 1e-9
+
+
+def test_cp_converges_toward_the_elastica(small_study):
+    for dm in (0.0, 0.3):
+        ref = small_study.elastica[f"rho={PAPER.rho:g}"][f"{dm:g}"]
+        e2, e3 = (abs(_theta(small_study, "CP", n, dm) - ref) for n in (2, 3))
+        assert e3 < 0.5 * e2  # issue 15: 0.085 -> 0.024 rad at dm = 0
+    # the paper's n = 2 is ~0.085 rad above the exact rod (README: elastica 1.49916 rad)
+    assert abs(_theta(small_study, "CP", 2, 0.0) - small_study.elastica["rho=0"]["0"] - 0.0847) < 1e-3
+
+
+def test_chain_statics_and_blue_sky_are_second_order(small_study):
+    # rsip/mujoco/spec.py: midpoint links make the statics second order in h = L / (N - 1)
+    p = small_study.order("statics tip", "chain", "theta_rd=0.5")
+    assert 1.8 < p < 2.3
+    for dm in ("dm=0", "dm=0.3"):
+        assert 1.8 < small_study.order("theta_star", "chain", dm) < 2.3
+
+
+def test_observed_order_of_exact_power_and_geometric_laws():
+    n = np.array([10.0, 20.0, 40.0, 80.0])
+    p, _, k = observed_order(n, 3.0 * n**-2.0)
+    assert k == 4 and abs(p - 2.0) < 1e-12
+    m = np.array([2.0, 3.0, 4.0, 5.0])
+    _, r, _ = observed_order(m, 0.5 * 0.1**m)
+    assert abs(r - 0.1) < 1e-12
+    p, r, k = observed_order([2, 3], [1e-3, math.nan])  # one usable point: no fit
+    assert k == 1 and math.isnan(p) and math.isnan(r)
+    with pytest.raises(ValueError, match="resolutions and errors"):
+        observed_order([1, 2, 3], [1.0, 2.0])
+
+
+def test_pareto_front_and_cheapest_within_on_a_synthetic_table():
+    rows = [
+        {"name": "a", "error": 1e-1, "cost": 1.0},   # front: cheapest
+        {"name": "b", "error": 1e-2, "cost": 2.0},   # front
+        {"name": "c", "error": 2e-2, "cost": 3.0},   # dominated by b
+        {"name": "d", "error": 1e-4, "cost": 10.0},  # front: most accurate
+        {"name": "e", "error": 1e-2, "cost": 2.0},   # ties b: neither dominates the other
+        {"name": "f", "error": math.nan, "cost": 0.1},  # no error: never on the front
+        {"name": "g", "error": 1e-3, "cost": math.inf},  # no finite cost: never
+    ]
+    front = dict(zip([r["name"] for r in rows], pareto_front(rows)))
+    assert front == {"a": True, "b": True, "c": False, "d": True, "e": True, "f": False, "g": False}
+    assert cheapest_within(rows, 1e-2)["name"] == "b"  # b and e tie: the first
+    assert cheapest_within(rows, 0.5)["name"] == "a"
+    assert cheapest_within(rows, 1e-3)["name"] == "d"  # g is as accurate but has no cost
+    assert cheapest_within(rows, 1e-5) is None
+    with pytest.raises(ValueError, match="tolerance"):
+        cheapest_within(rows, 0.0)
+
+
+def test_pareto_table_leaves_out_the_reference_run_and_the_elastica():
+    dyn = [{"model": "CP", "resolution": 2, "scenario": "step", "error_pre_snap": 0.1, "snap_time_error": 0.2,
+            "cost": 0.01, "note": ""},
+           {"model": "CP", "resolution": 4, "scenario": "step", "error_pre_snap": 0.0, "snap_time_error": 0.0,
+            "cost": 1.0, "note": "reference"},
+           {"model": "chain", "resolution": 21, "scenario": "step", "error_pre_snap": 0.05,
+            "snap_time_error": 0.05, "cost": 0.1, "note": ""}]
+    bs = [{"model": "elastica", "resolution": 0, "dm": 0.0, "error": 0.0, "wall_s": math.nan},
+          {"model": "CP", "resolution": 2, "dm": 0.0, "error": 0.08, "wall_s": 0.5}]
+    table = pareto_table({"dynamics": dyn, "bluesky": bs})
+    assert {(r["model"], r["resolution"]) for r in table if r["measure"] == "step tip before the snap"} == {
+        ("CP", 2), ("chain", 21)}
+    assert [r["model"] for r in table if r["measure"] == "theta_star dm=0"] == ["CP"]
+
+
+def test_study_save_load_and_csv(small_study, tmp_path):
+    path = small_study.save(tmp_path / "study.json")
+    back = ConvergenceStudy.load(path)
+    dump = lambda s: json.dumps(s.to_dict(), default=json_default, sort_keys=True)  # noqa: E731
+    assert dump(back) == dump(small_study)
+    paths = small_study.to_csv(tmp_path)
+    assert [p.name for p in paths] == [f"convergence_{t}.csv" for t in ("bluesky", "statics", "dynamics", "orders",
+                                                                        "pareto")]
+    lines = (tmp_path / "convergence_bluesky.csv").read_text().splitlines()
+    assert lines[0].startswith("model,resolution,dm,theta_star") and len(lines) == 1 + len(small_study.bluesky)
+    (tmp_path / "bad.json").write_text('{"kind": "something else"}')
+    with pytest.raises(ValueError, match="bad.json"):
+        ConvergenceStudy.load(tmp_path / "bad.json")
+    figs = small_study.plot()
+    assert set(figs) == {"convergence_bluesky", "convergence_statics", "convergence_dynamics", "convergence_pareto"}
+    import matplotlib.pyplot as plt
+
+    for fig, _ in figs.values():
+        plt.close(fig)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(orders=(1,)), "orders"),
+    (dict(chain_links=(21, 21)), "chain_links: repeated"),
+    (dict(dms=(-0.1,)), "dms"),
+    (dict(scenarios=("jump",)), "scenarios"),
+    (dict(reference="exact"), "reference"),
+    (dict(t_step=0.0), "t_step"),
+])
+def test_study_rejects_bad_options_by_name(bad, match):
+    with pytest.raises(ValueError, match=match):
+        convergence_study(**bad)
+
+
+def test_jacobi_eigen_solver_against_lapack():
+    from rsip.fast.linalg import sym_eig_jacobi
+
+    rng = np.random.default_rng(3)
+    for m in (3, 5, 8):
+        Q = np.linalg.qr(rng.standard_normal((m, m)))[0]
+        lam = np.logspace(-10, 0, m)  # graded like the PFL's M22
+        A = Q @ np.diag(lam) @ Q.T
+        A = 0.5 * (A + A.T)
+        w, V, S = np.empty(m), np.empty((m, m)), np.empty((m, m))
+        assert sym_eig_jacobi(A, w, V, S) >= 0
+        assert np.all(np.diff(w) >= 0.0)
+        assert np.allclose(w, np.linalg.eigvalsh(A), rtol=0.0, atol=1e-15)
+        assert np.allclose(V.T @ V, np.eye(m), atol=1e-14)
+        assert np.allclose(A @ V, V * w, atol=1e-14)
+
+
+def test_compiled_pfl_at_n3_matches_the_python_controller():
+    # the compiled closed loop (Jacobi for the 3 x 3 M22) against the Python CollocatedPFL on the
+    # scipy engine: same torque law, two implementations
+    from rsip.models.cp import CurvatureModel
+    from rsip.planning.pick_place import equilibrium_state
+    from rsip.scenario import load_scenario
+    from rsip.simulate import simulate
+
+    scn = load_scenario("fig5_step")
+    model = CurvatureModel(replace(PAPER, n=3))
+    ref = scn.build_reference()
+    x0 = equilibrium_state(CurvatureModel(PAPER), 0.0, branch=-1)
+    x0 = np.r_[x0[:3], 0.0, x0[3:], 0.0]  # not an equilibrium of CP(3): a transient to follow
+    runs = [simulate(model, x0=x0, controller=scn.build_controller(model, ref), t_final=1.0, dt_out=0.05,
+                     engine=eng) for eng in ("compiled", "scipy")]
+    assert runs[0].meta["engine"] == "compiled"
+    assert np.max(np.abs(runs[0].q - runs[1].q)) < 1e-5
+
+
+def test_planner_at_n3():
+    from rsip.models.cp import CurvatureModel
+    from rsip.planning import plan_pick_and_place
+    from rsip.scenario import load_scenario
+
+    task = dict(load_scenario("pick_place").task)
+    model = CurvatureModel(replace(PAPER, n=3))
+    plan = plan_pick_and_place(model, **{k: (np.asarray(v) if k in ("pick", "place") else v)
+                                         for k, v in task.items()})
+    assert plan.x0.shape == (8,) and plan.q_fold.shape == (4,)
+    assert plan.pick_offset < 1e-6 and plan.place_offset < 1e-6  # the points lie on CP(3)'s curves
+    assert np.sign(plan.theta_rd1) == -np.sign(plan.theta_rd2)
+    assert abs(abs(plan.theta_fold) - plan.critical_loaded) < 1e-6
