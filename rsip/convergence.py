@@ -41,7 +41,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -718,7 +718,10 @@ def _plt():
     return plt
 
 
-def _loglog_family(ax, rows, key, group_key, groups, *, models=("CP", "SP", "chain"), styles=("o-", "s--", "^:")):
+def _loglog_family(ax, rows, key, group_key, groups, *, models=("CP", "SP", "chain"), styles=("o-", "s--", "^:"),
+                   logx: bool = True):
+    """Error vs resolution per model and group; log-log (algebraic orders are lines) or, with
+    ``logx=False``, semi-log (geometric convergence in the curvature order n is a line)."""
     data = {}
     for model in models:
         for j, g in enumerate(groups):
@@ -729,7 +732,7 @@ def _loglog_family(ax, rows, key, group_key, groups, *, models=("CP", "SP", "cha
             if not ok.any():
                 continue
             mk = styles[j % len(styles)]
-            ax.loglog(x[ok], y[ok], mk, color=_COLORS[model], ms=3.5, mfc="none" if model == "SP" else None,
+            (ax.loglog if logx else ax.semilogy)(x[ok], y[ok], mk, color=_COLORS[model], ms=3.5, mfc="none" if model == "SP" else None,
                       label=f"{model}, {group_key} = {g:g}")
             data[f"{model}_{group_key}{g:g}"] = np.column_stack([x, y])
     return data
@@ -741,7 +744,7 @@ def _plot_bluesky(study: ConvergenceStudy):
     rows = list(study.bluesky)
     dms = sorted({r["dm"] for r in rows})
     d1 = _loglog_family(ax[0], [r for r in rows if r["model"] in ("CP", "SP")], "error", "dm", dms,
-                        models=("CP", "SP"))
+                        models=("CP", "SP"), logx=False)
     ax[0].set(xlabel="curvature order n", ylabel=r"$|\theta_{rd}^* - \theta_{rd,elastica}^*|$ [rad]",
               title="CP(n), SP(n) vs the exact elastica")
     d2 = _loglog_family(ax[1], [r for r in rows if r["model"] == "chain"], "error", "dm", dms, models=("chain",))
@@ -765,7 +768,7 @@ def _plot_statics(study: ConvergenceStudy):
     fig, ax = plt.subplots(1, 2, figsize=(7.2, 3.0), constrained_layout=True)
     rows = list(study.statics)
     ths = sorted({r["theta_rd"] for r in rows})
-    d1 = _loglog_family(ax[0], rows, "tip_error", "theta_rd", ths, models=("CP",))
+    d1 = _loglog_family(ax[0], rows, "tip_error", "theta_rd", ths, models=("CP",), logx=False)
     ax[0].set(xlabel="curvature order n", ylabel="tip error vs elastica [m]", title="statics: CP(n)")
     d2 = _loglog_family(ax[1], rows, "tip_error", "theta_rd", ths, models=("chain",))
     ax[1].set(xlabel="chain links N", ylabel="tip error vs elastica [m]", title="statics: chain(N)")
@@ -810,6 +813,8 @@ def _plot_dynamics(study: ConvergenceStudy):
 
 
 def _plot_pareto(study: ConvergenceStudy):
+    from matplotlib.ticker import NullFormatter
+
     plt = _plt()
     measures = [m for m in dict.fromkeys(r["measure"] for r in study.pareto)
                 if m in ("theta_star dm=0", "statics tip", "step tip before the snap", "fall tip before the snap")]
@@ -835,6 +840,7 @@ def _plot_pareto(study: ConvergenceStudy):
         unit = rows[0]["error_unit"] if rows else ""
         a.axhline(ANGLE_TOLERANCE if unit == "rad" else TIP_TOLERANCE, color="k", lw=0.5, ls="--")
         a.set(xlabel=f"cost [{rows[0]['cost_unit'] if rows else ''}]", ylabel=f"error [{unit}]", title=m)
+        a.xaxis.set_minor_formatter(NullFormatter())
         a.grid(alpha=0.3, which="both")
         if a.get_legend_handles_labels()[0]:
             a.legend(frameon=False)

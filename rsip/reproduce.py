@@ -364,40 +364,25 @@ def stage_pick_place(ctx: _Ctx) -> None:
 
 
 def stage_convergence(ctx: _Ctx) -> None:
-    from rsip.analysis import zero_dynamics_equilibria
-    from rsip.elastica import elastica_equilibria
+    """The model hierarchy against the exact rod (:func:`_convergence_study`), and from its statics
+    the chain-vs-elastica figure and summary entry ``convergence`` (rows, observed order)."""
     from rsip.figures import convergence_plot
-    from rsip.models.cp import CurvatureModel
-    from rsip.mujoco import Chain
-    from rsip.params import Params
 
-    p = Params()
-    cp = CurvatureModel(p)
-    ns = [5, 10, 20, 40] if ctx.quick else [5, 10, 20, 40, 80, 100]
-    rows = []
-    for th in (0.5, 2.0):
-        ref0 = elastica_equilibria(p, th)
-        cps = zero_dynamics_equilibria(cp, th)
-        cp_err = max(float(np.linalg.norm(cp.tip_position(e.q) - r.tip)) for e, r in zip(cps, ref0)) \
-            if len(cps) == len(ref0) else float("nan")
-        for n in ns:
-            chain = Chain(p, n_links=n)
-            ref = elastica_equilibria(p, th, rho=chain.rho)
-            eqs = chain.static_equilibria(th)
-            err = max(float(np.linalg.norm(e.tip - r.tip)) for e, r in zip(eqs, ref)) \
-                if len(eqs) == len(ref) else float("nan")
-            rows.append({"theta_rd": th, "n": n, "err": err, "cp_err": cp_err})
+    study = _convergence_study(ctx)
+    cp_err = {r["theta_rd"]: r["tip_error"] for r in study.statics if r["model"] == "CP" and r["resolution"] == 2}
+    rows = [{"theta_rd": r["theta_rd"], "n": r["resolution"], "err": r["tip_error"],
+             "cp_err": cp_err.get(r["theta_rd"], float("nan"))}
+            for r in study.statics if r["model"] == "chain" and r["theta_rd"] in (0.5, 2.0)]
     fig, data = convergence_plot(rows)
     ctx.save(fig, data, "convergence_chain_elastica",
              "Statics: tip error of the MuJoCo chain (all equilibria, base held at theta_rd) against the exact "
              "elastica vs the number of links, and the affine-curvature (CP) error at the same angle.")
-    e = {th: [r for r in rows if r["theta_rd"] == th] for th in (0.5, 2.0)}
+    e = {th: sorted((r for r in rows if r["theta_rd"] == th), key=lambda r: r["n"]) for th in (0.5, 2.0)}
     ctx.summary["convergence"] = {
         "rows": rows,
         "observed_order": {f"{th:g}": float(np.log(rr[-2]["err"] / rr[-1]["err"]) / np.log(rr[-1]["n"] / rr[-2]["n"]))
-                           for th, rr in e.items()},
+                           for th, rr in e.items() if len(rr) >= 2},
     }
-    _convergence_study(ctx)
 
 
 # the model-hierarchy study of the convergence stage (rsip.convergence): CP(n), SP(n), the chain(N)
@@ -406,10 +391,10 @@ CONVERGENCE_FULL = dict(orders=(2, 3, 4, 5, 6, 7, 8), chain_links=(11, 21, 41, 8
                         t_step=20.0, t_fall=3.0)
 CONVERGENCE_QUICK = dict(orders=(2,), chain_links=(11, 21, 41, 81, 161), dms=(0.0, 0.3), static_angles=(0.5, 2.0),
                          static_links=(11, 21, 41), dynamics_orders=(2, 3), dynamics_links=(11, 21), t_step=20.0,
-                         t_fall=3.0)
+                         t_fall=3.0)  # the blue-sky angle at n = 2 only: CP(3)'s costs more than the rest
 
 
-def _convergence_study(ctx: _Ctx) -> None:
+def _convergence_study(ctx: _Ctx):
     """CP(n), SP(n) and the chain(N) against the exact elastica (:func:`rsip.convergence.convergence_study`):
     its JSON, CSV tables, four figures and the summary entry ``convergence_study``."""
     from rsip.convergence import convergence_study
@@ -437,6 +422,7 @@ def _convergence_study(ctx: _Ctx) -> None:
         "selection": study.selection, "sentences": study.sentences(), "elastica": study.elastica,
         "bluesky": list(study.bluesky), "dynamics": list(study.dynamics), "failures": study.meta["failures"],
         "wall_s": study.meta["wall_s"]}
+    return study
 
 
 def stage_videos(ctx: _Ctx) -> None:

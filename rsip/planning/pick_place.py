@@ -488,7 +488,9 @@ def plan_pick_and_place(
     end = qs[-1] if len(qs) else q
     folds = trace_zero_dynamics(model, dm=m_obj).folds
     fold = min(folds, key=lambda f: np.linalg.norm(np.asarray(f.q) - end)).q if folds else None
-    if fold is None or np.linalg.norm(np.asarray(fold) - end) > 0.5:
+    # the tracked branch stops within a step of its fold in theta_r; in q the last step can be long
+    # near a fold (square-root branch, and CP(n > 2)'s higher coefficients are large: ~15 at n = 3)
+    if fold is None or abs(float(np.asarray(fold)[0]) - float(end[0])) > 2.0 * abs(step):
         raise ValueError("the fold that ends the loaded branch is not among the analysis' folds")
     fold = np.asarray(fold, dtype=float)
     theta_fold = float(fold[0])
