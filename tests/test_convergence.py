@@ -190,6 +190,7 @@ def test_planner_at_n3():
     plan = plan_pick_and_place(model, **{k: (np.asarray(v) if k in ("pick", "place") else v)
                                          for k, v in task.items()})
     assert plan.x0.shape == (8,) and plan.q_fold.shape == (4,)
-    assert plan.pick_offset < 1e-6 and plan.place_offset < 1e-6  # the points lie on CP(3)'s curves
+    # the points are CP(2)'s tips rounded to 0.1 mm: within reach of CP(3)'s reachable curves
+    assert plan.pick_offset <= task["reach_tol"] and plan.place_offset <= task["reach_tol"]
     assert np.sign(plan.theta_rd1) == -np.sign(plan.theta_rd2)
     assert abs(abs(plan.theta_fold) - plan.critical_loaded) < 1e-6
