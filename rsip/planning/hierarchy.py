@@ -23,7 +23,7 @@ from rsip.params import PAPER, Params
 __all__ = ["plan_orders_on_chain", "PLAN_ORDER_KEYS"]
 
 PLAN_ORDER_KEYS = ("n", "theta_rd1", "theta_rd2", "critical_unloaded", "critical_loaded", "pick_offset",
-                   "place_offset", "predicted_place", "chain_final_tip", "place_error", "place_error_vs_cp2",
+                   "place_offset", "predicted_place", "chain_final_tip", "place_error", "prediction_error", "place_error_vs_cp2",
                    "snapped", "snap_time", "n_links", "t_final", "plan_wall_s", "run_wall_s", "failed")
 
 
@@ -51,6 +51,8 @@ def plan_orders_on_chain(
     Returns one dict per order with the keys :data:`PLAN_ORDER_KEYS`: the plan's hold angles and
     folds [rad], its offsets from the user's points and predicted place tip [m], the chain's final
     tip and ``place_error`` = its distance to the place point (the user's, else the plan's) [m],
+    ``prediction_error`` = its distance to the place tip the plan predicts (the model's own
+    error, without the plan's offset from an unreachable point) [m],
     ``place_error_vs_cp2`` (this order's error minus CP(2)'s; NaN without CP(2)), whether and when
     the chain snapped (:func:`rsip.planning.detect_snaps`), the wall times, and ``failed`` (None,
     or the reason: the plan or the run raised; the other keys are then NaN).
@@ -106,6 +108,7 @@ def plan_orders_on_chain(
             snaps = detect_snaps(tr)
             row.update(chain_final_tip=np.asarray(tr.tip[-1]).tolist(),
                        place_error=float(np.linalg.norm(np.asarray(tr.tip[-1]) - np.asarray(target))),
+                       prediction_error=float(np.linalg.norm(np.asarray(tr.tip[-1]) - np.asarray(plan.place_point))),
                        snapped=bool(snaps), snap_time=snaps[0].time if snaps else math.nan)
         except Exception as exc:  # noqa: BLE001 - the row says why; the other orders still run
             row["failed"] = f"{type(exc).__name__}: {exc}"[:300]
