@@ -194,3 +194,28 @@ def test_planner_at_n3():
     assert plan.pick_offset <= task["reach_tol"] and plan.place_offset <= task["reach_tol"]
     assert np.sign(plan.theta_rd1) == -np.sign(plan.theta_rd2)
     assert abs(abs(plan.theta_fold) - plan.critical_loaded) < 1e-6
+
+
+def test_report_section_lists_orders_and_the_pareto_front():
+    from rsip.report import convergence_section_html, convergence_section_md
+
+    assert convergence_section_md({}) == [] and convergence_section_html({}) == ""
+    summary = {"convergence_study": {
+        "orders": [{"quantity": "theta_star", "model": "chain", "case": "dm=0", "order": 2.11,
+                    "geometric_factor": None, "n_points": 5, "resolutions": [11, 21, 41, 81, 161]}],
+        "bluesky": [{"model": "CP", "resolution": 2, "dm": 0.0, "theta_star": 1.58385, "error": 0.0847,
+                     "wall_s": 0.6}],
+        "dynamics": [],
+        "pareto": [{"measure": "theta_star dm=0", "model": "chain", "resolution": 41, "error": 5.2e-4,
+                    "error_unit": "rad", "cost": 0.03, "cost_unit": "s", "pareto": True},
+                   {"measure": "theta_star dm=0", "model": "CP", "resolution": 2, "error": 0.0847,
+                    "error_unit": "rad", "cost": 0.6, "cost_unit": "s", "pareto": False}],
+        "sentences": ["for 0.001 rad in theta_rd*(0) use chain N = 41"],
+        "reference": {"step": {"model": "CP", "resolution": 3, "converged": False, "next": "CP(2)",
+                               "self_error": 0.25}}}}
+    md = "\n".join(convergence_section_md(summary))
+    assert "| theta_star | chain | dm=0 | 2.11 |" in md
+    assert "chain N = 41" in md and "NOT converged" in md
+    pareto = md.split("Pareto front")[1]
+    assert "CP(2)" not in pareto  # only the front's rows
+    assert "<table" in convergence_section_html(summary)
