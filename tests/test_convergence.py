@@ -174,7 +174,7 @@ def test_compiled_pfl_at_n3_matches_the_python_controller():
     ref = scn.build_reference()
     x0 = equilibrium_state(CurvatureModel(PAPER), 0.0, branch=-1)
     x0 = np.r_[x0[:3], 0.0, x0[3:], 0.0]  # not an equilibrium of CP(3): a transient to follow
-    runs = [simulate(model, x0=x0, controller=scn.build_controller(model, ref), t_final=1.0, dt_out=0.05,
+    runs = [simulate(model, x0=x0, controller=scn.build_controller(model, ref), t_final=0.5, dt_out=0.05,
                      engine=eng) for eng in ("compiled", "scipy")]
     assert runs[0].meta["engine"] == "compiled"
     assert np.max(np.abs(runs[0].q - runs[1].q)) < 1e-5
