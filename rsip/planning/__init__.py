@@ -12,7 +12,6 @@ from rsip.planning.pick_place import (
     stable_equilibria,
     track_branch,
 )
-from rsip.planning.hierarchy import plan_orders_on_chain
 from rsip.planning.snap import SnapEvent, branch_labels, detect_snaps
 
 __all__ = [
@@ -26,7 +25,6 @@ __all__ = [
     "calibrated_plan",
     "detect_snaps",
     "equilibrium_state",
-    "plan_orders_on_chain",
     "plan_pick_and_place",
     "plant_rest_state",
     "reachable_tips",

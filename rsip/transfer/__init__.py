@@ -7,10 +7,13 @@
 """
 
 from rsip.transfer.controllers import CONTROLLERS, ControllerDesign, Design, controller_names
+from rsip.transfer.orders import PLAN_ORDER_KEYS, plan_orders_on_chain
 from rsip.transfer.plants import PlantSpec, parse_plant, parse_plants
 from rsip.transfer.study import PLAN_NAMES, ROW_KEYS, TransferStudy, error_window_start, run_metrics, transfer_study
 
 __all__ = [
+    "PLAN_ORDER_KEYS",
+    "plan_orders_on_chain",
     "CONTROLLERS",
     "PLAN_NAMES",
     "ROW_KEYS",
