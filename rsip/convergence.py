@@ -16,11 +16,16 @@ elastica, and which one is the cheapest accurate enough (issue 15).
 * **dynamics**: the Fig. 5 step (scenario ``fig5_step``, collocated PFL; the chain with its exact
   PFL and the same gains) over ``t_step`` s and an open-loop fall (the base released at rest from
   the held ``theta_rd = 0`` equilibrium on the ``theta_0 < 0`` branch) over ``t_fall`` s: the tip
-  trajectory against a reference run (the finest CP(n), or the finest chain), the largest tip
-  distance before the reference's snap (less ``SNAP_GUARD`` s) and, separately, the snap time
-  (first zero crossing of ``theta_0``, :func:`rsip.planning.detect_snaps`) and its error;
-  whether the reference itself has converged is judged from its distance to the next-finest run
-  of its family (:attr:`ConvergenceStudy.reference`);
+  trajectory against a reference, the largest tip distance before the reference's snap (less
+  ``SNAP_GUARD`` s) and, separately, the snap time (first zero crossing of ``theta_0``,
+  :func:`rsip.planning.detect_snaps`) and its error. The reference is the finest chain (CP(n >=
+  5) cannot be simulated with the massless rod): its own convergence in N is measured from the
+  successive differences of the chains at one timestep (observed order, Richardson estimate of
+  its error), and its timestep error, first order for MuJoCo's implicitfast step and the same
+  for every N, is taken off with runs at half the timestep (``timestep_links``). Every chain
+  run, the finest included, is then measured against that reference at its own timestep
+  (:attr:`ConvergenceStudy.reference`; ``reference="cp"``: the finest CP(n) instead, judged by
+  its distance to the next-finest CP);
 * **cost**: wall time per simulated second of every run (and the wall time of every blue-sky and
   statics solve);
 * **observed orders**: the least-squares slope of ``log error`` against ``log n`` (or ``log N``),
@@ -192,10 +197,18 @@ class ConvergenceStudy:
         errors in rad / m / s; ``wall_s`` [s]; ``cost`` [s per simulated s]).
       elastica: ``{"rho=<r>": {"<dm>": theta_rd*}}`` of the exact rod(s) used as references.
       reference: the dynamics reference: ``{"<scenario>": {"model", "resolution", "self_error",
-        "converged", "next"}}``, ``self_error`` its tip distance to the next-finest run of its
-        family before the snap [m], ``converged`` whether that is below the tip tolerance.
+        "converged", "next", ...}}``, ``self_error`` the estimate of its tip error before the snap
+        [m], ``converged`` whether that is below the tip tolerance. A CP reference: its distance
+        to the next-finest CP. A chain reference (the finest chain, its timestep error taken
+        off): ``pairs`` (successive links, their tip distance and snap-time difference at one
+        timestep), ``order`` / ``snap_order`` (observed from the last two pairs),
+        ``space_error`` / ``snap_error`` (Richardson estimates of the finest chain's error in
+        N), ``timestep_correction`` (``used`` links, ``half_timestep``, ``size`` [m],
+        ``spread`` [m] between the two finest ``timestep_links``, ``snap_shift`` [s]), and
+        ``self_error = space_error + spread``.
       selection: the headline picks, ``{"tip_1mm": row or None, "theta_star_1e-3": row or None,
-        ...}`` (rows of :attr:`pareto`).
+        ...}`` (rows of :attr:`pareto`; a dynamics pick within the tolerance less the reference's
+        ``self_error``), and ``"notes"``: why a pick is None when the reference is the reason.
       meta: the options of the run, the parameters, the wall time, failures.
     """
 
@@ -268,7 +281,10 @@ class ConvergenceStudy:
             if key not in self.selection:
                 continue
             r = self.selection[key]
-            if r is None:
+            why = (self.selection.get("notes") or {}).get(key)
+            if r is None and why:
+                out.append(f"for {what}: no pick ({why})")
+            elif r is None:
                 out.append(f"for {what}: none of the models run reaches it")
             else:
                 out.append(f"for {what} use {_label(r['model'], r['resolution'])} (error {_fmt(r['error'])} "
@@ -327,7 +343,8 @@ def convergence_study(
     scenarios: Sequence[str] = ("step", "fall"),
     t_step: float = 30.0,
     t_fall: float = 5.0,
-    reference: str = "cp",
+    reference: str = "chain",
+    timestep_links: Sequence[int] = (21, 41),
     log: Callable[[str], None] | None = None,
 ) -> ConvergenceStudy:
     """Run the convergence study (see the module notes) and return its :class:`ConvergenceStudy`.
@@ -342,8 +359,13 @@ def convergence_study(
       dynamics_orders / dynamics_links: the CP orders and chain links simulated;
         scenarios: ``"step"`` (Fig. 5 step, ``t_step`` s) and / or ``"fall"`` (open loop,
         ``t_fall`` s).
-      reference: ``"cp"`` (the finest CP(n) of ``dynamics_orders`` that ran) or ``"chain"``
-        (the finest chain) as the dynamics reference.
+      reference: ``"chain"`` (the finest chain of ``dynamics_links``, its timestep error taken
+        off, see ``timestep_links``) or ``"cp"`` (the finest CP(n) of ``dynamics_orders`` that
+        ran) as the dynamics reference.
+      timestep_links: chain links (a subset of ``dynamics_links``) run a second time at half the
+        chain's timestep: the finest gives the reference's timestep correction, the two finest
+        its dependence on N (``()``: no correction; the reference then keeps its timestep error
+        and is not called converged).
       log: called with a progress line per item (None: quiet).
 
     A model that fails (no fold found, a simulation error) leaves a row with NaN and the reason
@@ -358,6 +380,10 @@ def convergence_study(
     static_links = chain_links if static_links is None else _check_orders("static_links", static_links, 3, 2001)
     dynamics_orders = _check_orders("dynamics_orders", dynamics_orders, 2, 12)
     dynamics_links = _check_orders("dynamics_links", dynamics_links, 3, 2001)
+    timestep_links = _check_orders("timestep_links", timestep_links, 3, 2001)
+    if set(timestep_links) - set(dynamics_links):
+        raise ValueError(f"timestep_links: every entry must be one of dynamics_links {list(dynamics_links)}, got "
+                         f"{sorted(set(timestep_links) - set(dynamics_links))}")
     dms = tuple(float(d) for d in dms)
     if not dms or any(not (math.isfinite(d) and d >= 0.0) for d in dms):
         raise ValueError(f"dms must be a non-empty list of finite payloads >= 0 kg, got {list(dms)}")
@@ -394,16 +420,17 @@ def convergence_study(
     elastica, bluesky = _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say, fail)
     statics = _statics(params, static_orders, static_links, static_angles, chain, say, fail)
     dynamics, ref_info = _dynamics(params, dynamics_orders, dynamics_links, scenarios, t_step, t_fall, reference,
-                                   chain, say, fail)
-    order_rows = _order_rows(bluesky, statics, dynamics)
+                                   timestep_links, chain, say, fail)
+    order_rows = _order_rows(bluesky, statics, dynamics, ref_info)
     tables = {"bluesky": bluesky, "statics": statics, "dynamics": dynamics}
     pareto = pareto_table(tables)
-    selection = _selection(pareto)
+    selection = _selection(pareto, ref_info)
     meta = {"params": {k: v for k, v in vars(params).items()}, "orders": list(orders), "sp_orders": list(sp_orders),
             "chain_links": list(chain_links), "dms": list(dms), "static_angles": list(static_angles),
             "static_orders": list(static_orders), "static_links": list(static_links),
             "dynamics_orders": list(dynamics_orders), "dynamics_links": list(dynamics_links),
             "scenarios": list(scenarios), "t_step": t_step, "t_fall": t_fall, "reference": reference,
+            "timestep_links": list(timestep_links),
             "rho_chain": rho_chain, "snap_guard_s": SNAP_GUARD, "tip_tolerance_m": TIP_TOLERANCE,
             "angle_tolerance_rad": ANGLE_TOLERANCE, "failures": failures,
             "wall_s": time.perf_counter() - t_start}
@@ -596,9 +623,43 @@ def _tip_distance(t, tip, t_ref, tip_ref, t_end: float) -> float:
     return float(np.max(np.hypot(tip[sel, 0] - rx, tip[sel, 1] - ry)))
 
 
-def _dynamics(params, orders, links, scenarios, t_step, t_fall, reference, chain, say, fail):
+def _successive(runs, links, t_end):
+    """The chain's own convergence at one timestep: for each pair of successive links
+    ``(N_k, N_k+1)`` the largest tip distance before ``t_end`` [m] and the snap-time difference
+    [s]; the observed order of the last two pairs (``d ~ h^p``, ``h = L / (N - 1)``) and the
+    Richardson estimate of the finest run's error, ``d_last / (r^p - 1)``,
+    ``r = (N_max - 1) / (N_prev - 1)``."""
+    pairs = []
+    for a, b in zip(links[:-1], links[1:]):
+        (ta, xa, sa, _), (tb, xb, sb, _) = runs[a], runs[b]
+        pairs.append({"links": [a, b], "distance": _tip_distance(ta, xa, tb, xb, t_end),
+                      "snap_diff": abs(sa - sb) if math.isfinite(sa) and math.isfinite(sb) else math.nan})
+    out = {"pairs": pairs, "order": math.nan, "snap_order": math.nan, "space_error": math.nan,
+           "snap_error": math.nan}
+    if len(pairs) >= 2:
+        cells = [links[-3] - 1, links[-2] - 1]  # the coarser run of each of the last two pairs
+        r = (links[-1] - 1) / (links[-2] - 1)
+        for key, order_key, err_key in (("distance", "order", "space_error"), ("snap_diff", "snap_order",
+                                                                                "snap_error")):
+            p, _, k = observed_order(cells, [pairs[-2][key], pairs[-1][key]])
+            if k == 2 and p > 0.0:
+                out[order_key] = p
+                out[err_key] = pairs[-1][key] / (r ** p - 1.0)
+    return out
+
+
+def _dynamics(params, orders, links, scenarios, t_step, t_fall, reference, timestep_links, chain, say, fail):
+    from rsip.mujoco import Chain
+
     rows: list[dict] = []
     info: dict[str, dict] = {}
+    half: dict[int, Chain] = {}
+
+    def half_chain(N):  # the chain at half the study's timestep (the timestep correction)
+        if N not in half:
+            half[N] = Chain(params, n_links=N, timestep=0.5 * chain(N).model.opt.timestep)
+        return half[N]
+
     for sc in scenarios:
         t_final = t_step if sc == "step" else t_fall
         runs = {}
@@ -622,15 +683,79 @@ def _dynamics(params, orders, links, scenarios, t_step, t_fall, reference, chain
             continue
         ref_key = (fam, fam_runs[-1])
         t_r, tip_r, snap_r, _ = ok[ref_key]
+        tc = None
+        if fam == "chain" and timestep_links:
+            tc = _timestep_correction(params, sc, t_final, [n for n in timestep_links if ("chain", n) in ok],
+                                      ok, t_r, half_chain, say, fail)
+        if tc is not None:  # the finest chain, its timestep error taken off (first-order Richardson)
+            tip_r = tip_r + tc.pop("delta")
+            if math.isfinite(snap_r):
+                snap_r = snap_r + tc["snap_shift"]
         t_end = (snap_r - SNAP_GUARD) if math.isfinite(snap_r) else t_final
         nxt = (fam, fam_runs[-2]) if len(fam_runs) > 1 else None
-        self_err = (_tip_distance(ok[nxt][0], ok[nxt][1], t_r, tip_r, t_end) if nxt else math.nan)
-        info[sc] = {"model": fam, "resolution": ref_key[1], "snap_time": snap_r, "window_end": t_end,
-                    "next": _label(*nxt) if nxt else None, "self_error": self_err,
-                    "converged": bool(math.isfinite(self_err) and self_err < TIP_TOLERANCE)}
+        entry = {"model": fam, "resolution": ref_key[1], "snap_time": snap_r, "window_end": t_end,
+                 "next": _label(*nxt) if nxt else None}
+        if fam == "chain":
+            entry["timestep"] = float(chain(ref_key[1]).model.opt.timestep)
+            suc = _successive({n: ok[("chain", n)] for n in fam_runs}, fam_runs, t_end)
+            entry.update(suc)
+            entry["timestep_correction"] = tc
+            spread = tc["spread"] if tc is not None else 0.0
+            entry["self_error"] = (suc["space_error"] + spread if math.isfinite(suc["space_error"])
+                                   else (suc["pairs"][-1]["distance"] if suc["pairs"] else math.nan))
+            entry["time_corrected"] = tc is not None
+        else:
+            entry["self_error"] = (_tip_distance(ok[nxt][0], ok[nxt][1], t_r, tip_r, t_end) if nxt else math.nan)
+        self_err = entry["self_error"]
+        entry["converged"] = bool(math.isfinite(self_err) and self_err < TIP_TOLERANCE
+                                  and (fam != "chain" or entry["time_corrected"]))
+        info[sc] = entry
+        # with the timestep correction the finest chain is a candidate too (its error: the timestep's)
+        ref_row = None if tc is not None else ref_key
         for (kind, res), v in runs.items():
-            rows.append(_dyn_row(kind, res, sc, t_final, (t_r, tip_r, snap_r, t_end, ref_key), v))
+            rows.append(_dyn_row(kind, res, sc, t_final, (t_r, tip_r, snap_r, t_end, ref_row), v))
     return rows, info
+
+
+def _timestep_correction(params, sc, t_final, tlinks, ok, t_ref, half_chain, say, fail):
+    """The chain's timestep error, measured at the links ``tlinks`` (run at the study's timestep
+    h, in ``ok``) by a second run at h / 2: MuJoCo's implicitfast step is first order, so the
+    run at h is off by ``2 (x(h/2) - x(h))`` (Richardson). That correction, taken from the
+    finest of ``tlinks`` on the reference's samples ``t_ref`` (``delta``, ``(nt, 2)`` [m]), and
+    its size; ``spread``: its largest change between the two finest ``tlinks`` (the error
+    of assuming it independent of N) [m]; ``snap_shift`` [s]. None if no run at h / 2 finished."""
+    done = {}
+    for N in tlinks:
+        say(f"  dynamics {sc} {_label('chain', N)} at half the timestep ({t_final:g} s)")
+        try:
+            done[N] = _run(params, "chain", N, sc, t_final, half_chain)
+        except Exception as exc:  # noqa: BLE001
+            fail(f"dynamics {sc} {_label('chain', N)} at half the timestep", exc)
+    if not done:
+        return None
+
+    def delta(N):
+        t1, x1, s1, _ = ok[("chain", N)]
+        t2, x2, s2, _ = done[N]
+        d = np.column_stack([2.0 * (np.interp(t_ref, t2, x2[:, i]) - np.interp(t_ref, t1, x1[:, i]))
+                             for i in range(2)])
+        return d, (2.0 * (s2 - s1) if math.isfinite(s1) and math.isfinite(s2) else 0.0)
+
+    ns = sorted(done)
+    d, shift = delta(ns[-1])
+    t_end = t_ref[-1]
+    snaps = [ok[("chain", ns[-1])][2] + shift]
+    if math.isfinite(snaps[0]):
+        t_end = snaps[0] - SNAP_GUARD
+    sel = t_ref <= t_end + 1e-12
+    size = float(np.max(np.hypot(d[sel, 0], d[sel, 1]))) if np.any(sel) else math.nan
+    spread = 0.0
+    if len(ns) > 1:
+        d2, _ = delta(ns[-2])
+        spread = float(np.max(np.hypot(*(d - d2)[sel].T))) if np.any(sel) else math.nan
+    return {"delta": d, "links": ns, "used": ns[-1], "half_timestep": float(half_chain(ns[-1]).model.opt.timestep),
+            "size": size, "spread": spread, "snap_shift": shift,
+            "wall_s": {str(N): done[N][3] for N in ns}}
 
 
 def _dyn_row(kind, res, sc, t_final, ref, v) -> dict:
@@ -658,7 +783,7 @@ def _dyn_row(kind, res, sc, t_final, ref, v) -> dict:
     return row
 
 
-def _order_rows(bluesky, statics, dynamics) -> list[dict]:
+def _order_rows(bluesky, statics, dynamics, reference=None) -> list[dict]:
     out = []
 
     def add(quantity, model, case, rows, err_key):
@@ -679,27 +804,56 @@ def _order_rows(bluesky, statics, dynamics) -> list[dict]:
             if rr:
                 add("statics tip", model, f"theta_rd={th:g}", rr, "tip_error")
         for sc in sorted({r["scenario"] for r in dynamics}):
+            ref = (reference or {}).get(sc) or {}
+            if model == "chain" and ref.get("model") == "chain":
+                # against a chain reference the coarse chains' errors level off at the timestep
+                # error; their order in N is that of their successive differences (one timestep)
+                pairs = ref.get("pairs") or []
+                for quantity, key, order_key in (("tip before the snap", "distance", "order"),
+                                                 ("snap time", "snap_diff", "snap_order")):
+                    if len(pairs) >= 2 and math.isfinite(_num(ref.get(order_key))):
+                        out.append({"quantity": f"{sc} {quantity}", "model": "chain",
+                                    "case": "successive differences, one timestep", "order": ref[order_key],
+                                    "geometric_factor": math.nan, "n_points": 2,
+                                    "resolutions": [p["links"][0] for p in pairs[-2:]] + [pairs[-1]["links"][1]]})
+                continue
             rr = [r for r in dynamics if r["model"] == model and r["scenario"] == sc and r["note"] != "reference"]
             if len(rr) >= 2:
                 add(f"{sc} tip before the snap", model, "vs reference", rr, "error_pre_snap")
     return out
 
 
-def _selection(pareto) -> dict:
+def _selection(pareto, reference=None) -> dict:
+    """The headline picks. A dynamics pick must be within the tolerance less the reference's
+    own estimated error (so that its error against the exact rod is within the tolerance too);
+    none is made against a reference that has not converged (the reason in ``notes``)."""
+    notes: dict[str, str] = {}
+
     def pick(measure, tol):
         rows = [r for r in pareto if r["measure"] == measure and r["model"] != "elastica"]
         return cheapest_within(rows, tol) if rows else None
 
-    sel = {}
+    def pick_dynamics(key, sc):
+        ref = (reference or {}).get(sc) or {}
+        err = _num(ref.get("self_error"))
+        if not ref.get("converged") or not math.isfinite(err):
+            notes[key] = (f"the {sc} reference ({_label(ref['model'], ref['resolution'])}) has not converged"
+                          if ref.get("model") else f"no {sc} reference")
+            return None
+        return pick(f"{sc} tip before the snap", TIP_TOLERANCE - err)
+
+    sel: dict[str, Any] = {}
     measures = {r["measure"] for r in pareto}
     if "step tip before the snap" in measures:
-        sel["tip_1mm"] = pick("step tip before the snap", TIP_TOLERANCE)
+        sel["tip_1mm"] = pick_dynamics("tip_1mm", "step")
     if "fall tip before the snap" in measures:
-        sel["fall_tip_1mm"] = pick("fall tip before the snap", TIP_TOLERANCE)
+        sel["fall_tip_1mm"] = pick_dynamics("fall_tip_1mm", "fall")
     if "statics tip" in measures:
         sel["statics_1mm"] = pick("statics tip", TIP_TOLERANCE)
     if "theta_star dm=0" in measures:
         sel["theta_star_1e-3"] = pick("theta_star dm=0", ANGLE_TOLERANCE)
+    if notes:
+        sel["notes"] = notes
     return sel
 
 

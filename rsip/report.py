@@ -488,10 +488,26 @@ def _convergence_notes(summary) -> list[str]:
     cs = _get(summary, "convergence_study", default={})
     notes = list(_get(cs, "sentences", default=[]))
     for sc, v in (_get(cs, "reference", default={}) or {}).items():
-        if _get(v, "model"):
-            notes.append(f"{sc} reference: {_res_label(_get(v, 'model'), _get(v, 'resolution'))}, "
-                         f"{'converged' if _get(v, 'converged') else 'NOT converged'} (distance to "
-                         f"{_get(v, 'next')} before the snap: {mm(_get(v, 'self_error'))} mm)")
+        if not _get(v, "model"):
+            continue
+        state = "converged" if _get(v, "converged") else "NOT converged"
+        label = _res_label(_get(v, "model"), _get(v, "resolution"))
+        tc = _get(v, "timestep_correction")
+        if _get(v, "model") == "chain" and _get(v, "pairs") is not None:
+            pairs = _get(v, "pairs", default=[]) or []
+            last = pairs[-1]["links"] if pairs else ["-", "-"]
+            if isinstance(tc, Mapping):
+                fix = (f"its timestep error taken off: 2 (x(h/2) - x(h)) at N = {_get(tc, 'used')}, "
+                       f"{mm(_get(tc, 'size'))} mm, N-dependence {mm(_get(tc, 'spread'))} mm")
+            else:
+                fix = "its timestep error NOT taken off"
+            notes.append(f"{sc} reference: {label} ({fix}), {state}: estimated tip error before the snap "
+                         f"{mm(_get(v, 'self_error'))} mm (Richardson from N = {last[0]} to {last[1]}, observed "
+                         f"order {fixed(_get(v, 'order'), 2)}; snap time {sig(_get(v, 'snap_error'), 2)} s, "
+                         f"order {fixed(_get(v, 'snap_order'), 2)})")
+        else:
+            notes.append(f"{sc} reference: {label}, {state} (distance to {_get(v, 'next')} before the snap: "
+                         f"{mm(_get(v, 'self_error'))} mm)")
     fails = _get(cs, "failures", default={}) or {}
     notes += [f"failed: {k}: {v}" for k, v in fails.items()]
     return notes
