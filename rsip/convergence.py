@@ -382,8 +382,8 @@ def convergence_study(
     dynamics_links = _check_orders("dynamics_links", dynamics_links, 3, 2001)
     timestep_links = _check_orders("timestep_links", timestep_links, 3, 2001)
     if set(timestep_links) - set(dynamics_links):
-        raise ValueError(f"timestep_links: every entry must be one of dynamics_links {list(dynamics_links)}, got "
-                         f"{sorted(set(timestep_links) - set(dynamics_links))}")
+        raise ValueError(f"timestep_links: every entry must be one of dynamics_links {list(dynamics_links)}, "
+                         f"got {sorted(set(timestep_links) - set(dynamics_links))}")
     dms = tuple(float(d) for d in dms)
     if not dms or any(not (math.isfinite(d) and d >= 0.0) for d in dms):
         raise ValueError(f"dms must be a non-empty list of finite payloads >= 0 kg, got {list(dms)}")
@@ -686,7 +686,7 @@ def _dynamics(params, orders, links, scenarios, t_step, t_fall, reference, times
         tc = None
         if fam == "chain" and timestep_links:
             tc = _timestep_correction(params, sc, t_final, [n for n in timestep_links if ("chain", n) in ok],
-                                      ok, t_r, half_chain, say, fail)
+                                      ok, t_r, snap_r, half_chain, say, fail)
         if tc is not None:  # the finest chain, its timestep error taken off (first-order Richardson)
             tip_r = tip_r + tc.pop("delta")
             if math.isfinite(snap_r):
@@ -700,12 +700,13 @@ def _dynamics(params, orders, links, scenarios, t_step, t_fall, reference, times
             suc = _successive({n: ok[("chain", n)] for n in fam_runs}, fam_runs, t_end)
             entry.update(suc)
             entry["timestep_correction"] = tc
-            spread = tc["spread"] if tc is not None else 0.0
+            spread = tc["spread"] if tc is not None and math.isfinite(tc["spread"]) else 0.0
             entry["self_error"] = (suc["space_error"] + spread if math.isfinite(suc["space_error"])
                                    else (suc["pairs"][-1]["distance"] if suc["pairs"] else math.nan))
             entry["time_corrected"] = tc is not None
         else:
-            entry["self_error"] = (_tip_distance(ok[nxt][0], ok[nxt][1], t_r, tip_r, t_end) if nxt else math.nan)
+            entry["self_error"] = (_tip_distance(ok[nxt][0], ok[nxt][1], t_r, tip_r, t_end) if nxt
+                                   else math.nan)
         self_err = entry["self_error"]
         entry["converged"] = bool(math.isfinite(self_err) and self_err < TIP_TOLERANCE
                                   and (fam != "chain" or entry["time_corrected"]))
@@ -717,13 +718,14 @@ def _dynamics(params, orders, links, scenarios, t_step, t_fall, reference, times
     return rows, info
 
 
-def _timestep_correction(params, sc, t_final, tlinks, ok, t_ref, half_chain, say, fail):
+def _timestep_correction(params, sc, t_final, tlinks, ok, t_ref, snap_ref, half_chain, say, fail):
     """The chain's timestep error, measured at the links ``tlinks`` (run at the study's timestep
     h, in ``ok``) by a second run at h / 2: MuJoCo's implicitfast step is first order, so the
     run at h is off by ``2 (x(h/2) - x(h))`` (Richardson). That correction, taken from the
     finest of ``tlinks`` on the reference's samples ``t_ref`` (``delta``, ``(nt, 2)`` [m]), and
-    its size; ``spread``: its largest change between the two finest ``tlinks`` (the error
-    of assuming it independent of N) [m]; ``snap_shift`` [s]. None if no run at h / 2 finished."""
+    its size before the reference's snap (``snap_ref`` [s], uncorrected; NaN: none); ``spread``:
+    its largest change there between the two finest ``tlinks`` (the error of assuming it
+    independent of N; NaN with one) [m]; ``snap_shift`` [s]. None if no run at h / 2 finished."""
     done = {}
     for N in tlinks:
         say(f"  dynamics {sc} {_label('chain', N)} at half the timestep ({t_final:g} s)")
@@ -743,18 +745,16 @@ def _timestep_correction(params, sc, t_final, tlinks, ok, t_ref, half_chain, say
 
     ns = sorted(done)
     d, shift = delta(ns[-1])
-    t_end = t_ref[-1]
-    snaps = [ok[("chain", ns[-1])][2] + shift]
-    if math.isfinite(snaps[0]):
-        t_end = snaps[0] - SNAP_GUARD
+    t_end = snap_ref + shift - SNAP_GUARD if math.isfinite(snap_ref) else t_ref[-1]
     sel = t_ref <= t_end + 1e-12
     size = float(np.max(np.hypot(d[sel, 0], d[sel, 1]))) if np.any(sel) else math.nan
-    spread = 0.0
+    spread = math.nan  # not measured with one run at h / 2
     if len(ns) > 1:
         d2, _ = delta(ns[-2])
         spread = float(np.max(np.hypot(*(d - d2)[sel].T))) if np.any(sel) else math.nan
-    return {"delta": d, "links": ns, "used": ns[-1], "half_timestep": float(half_chain(ns[-1]).model.opt.timestep),
-            "size": size, "spread": spread, "snap_shift": shift,
+    return {"delta": d, "links": ns, "used": ns[-1],
+            "half_timestep": float(half_chain(ns[-1]).model.opt.timestep), "size": size, "spread": spread,
+            "snap_shift": shift,
             "wall_s": {str(N): done[N][3] for N in ns}}
 
 
@@ -815,7 +815,8 @@ def _order_rows(bluesky, statics, dynamics, reference=None) -> list[dict]:
                         out.append({"quantity": f"{sc} {quantity}", "model": "chain",
                                     "case": "successive differences, one timestep", "order": ref[order_key],
                                     "geometric_factor": math.nan, "n_points": 2,
-                                    "resolutions": [p["links"][0] for p in pairs[-2:]] + [pairs[-1]["links"][1]]})
+                                    "resolutions": [*(p["links"][0] for p in pairs[-2:]),
+                                                    pairs[-1]["links"][1]]})
                 continue
             rr = [r for r in dynamics if r["model"] == model and r["scenario"] == sc and r["note"] != "reference"]
             if len(rr) >= 2:
@@ -954,6 +955,7 @@ def _plot_dynamics(study: ConvergenceStudy):
                     data[f"{model}_{sc}_{key}"] = np.column_stack([x, y])
     ref = study.reference
     title = "; ".join(f"{sc}: vs {_label(v['model'], v['resolution'])}"
+                      + (", h -> 0" if v.get("time_corrected") else "")
                       + ("" if v.get("converged") else " (not converged)")
                       for sc, v in ref.items() if v.get("model")) or "no reference"
     ax[0].set(xlabel="resolution (n or N)", ylabel="tip error before the snap [m]", title=title)

@@ -502,8 +502,9 @@ def _convergence_notes(summary) -> list[str]:
             else:
                 fix = "its timestep error NOT taken off"
             notes.append(f"{sc} reference: {label} ({fix}), {state}: estimated tip error before the snap "
-                         f"{mm(_get(v, 'self_error'))} mm (Richardson from N = {last[0]} to {last[1]}, observed "
-                         f"order {fixed(_get(v, 'order'), 2)}; snap time {sig(_get(v, 'snap_error'), 2)} s, "
+                         f"{mm(_get(v, 'self_error'))} mm (Richardson from N = {last[0]} to {last[1]}, "
+                         f"observed order {fixed(_get(v, 'order'), 2)}; snap time "
+                         f"{sig(_get(v, 'snap_error'), 2)} s, "
                          f"order {fixed(_get(v, 'snap_order'), 2)})")
         else:
             notes.append(f"{sc} reference: {label}, {state} (distance to {_get(v, 'next')} before the snap: "

@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from rsip import convergence as cv
 from rsip.convergence import (
     ConvergenceStudy,
     cheapest_within,
@@ -138,6 +139,7 @@ def test_study_save_load_and_csv(small_study, tmp_path):
     (dict(scenarios=("jump",)), "scenarios"),
     (dict(reference="exact"), "reference"),
     (dict(t_step=0.0), "t_step"),
+    (dict(dynamics_links=(11, 21), timestep_links=(41,)), "timestep_links"),
 ])
 def test_study_rejects_bad_options_by_name(bad, match):
     with pytest.raises(ValueError, match=match):
@@ -212,10 +214,101 @@ def test_report_section_lists_orders_and_the_pareto_front():
                     "error_unit": "rad", "cost": 0.6, "cost_unit": "s", "pareto": False}],
         "sentences": ["for 0.001 rad in theta_rd*(0) use chain N = 41"],
         "reference": {"step": {"model": "CP", "resolution": 3, "converged": False, "next": "CP(2)",
-                               "self_error": 0.25}}}}
+                               "self_error": 0.25},
+                      "fall": {"model": "chain", "resolution": 161, "converged": True, "next": "chain N = 81",
+                               "self_error": 3.0e-5, "order": 2.0007, "snap_order": None, "snap_error": None,
+                               "pairs": [{"links": [41, 81]}, {"links": [81, 161]}],
+                               "timestep_correction": {"used": 41, "size": 1.33e-3, "spread": 4e-6}}}}}
     md = "\n".join(convergence_section_md(summary))
+    assert ("fall reference: chain N = 161 (its timestep error taken off: 2 (x(h/2) - x(h)) at N = 41, "
+            "1.33 mm, N-dependence 0.00 mm), converged: estimated tip error before the snap 0.03 mm "
+            "(Richardson from N = 81 to 161, observed order 2.00") in md
     assert "| theta_star | chain | dm=0 | 2.11 |" in md
     assert "chain N = 41" in md and "NOT converged" in md
     pareto = md.split("Pareto front")[1]
     assert "CP(2)" not in pareto  # only the front's rows
     assert "<table" in convergence_section_html(summary)
+
+
+def test_successive_differences_recover_an_exact_second_order_law():
+    """Tips ``x(t) + c g(t) / (N - 1)^2``: the observed order is 2 and the Richardson estimate is
+    the finest run's exact error; the snap time the same with its own constant."""
+    t = np.linspace(0.0, 2.0, 201)
+    g = np.column_stack([np.sin(t), np.cos(3 * t)])
+    links = [11, 21, 41, 81]
+    runs = {N: (t, np.column_stack([t, t ** 2]) + 0.3 * g / (N - 1) ** 2, 1.5 + 0.7 / (N - 1) ** 2, 0.0)
+            for N in links}
+    out = cv._successive(runs, links, t_end=2.0)
+    assert [p["links"] for p in out["pairs"]] == [[11, 21], [21, 41], [41, 81]]
+    assert out["order"] == pytest.approx(2.0, abs=1e-9) and out["snap_order"] == pytest.approx(2.0, abs=1e-9)
+    exact = 0.3 * np.max(np.hypot(*g.T)) / 80 ** 2
+    assert out["space_error"] == pytest.approx(exact, rel=1e-9)
+    assert out["snap_error"] == pytest.approx(0.7 / 80 ** 2, rel=1e-9)
+
+
+def test_dynamics_picks_only_against_a_converged_reference_within_its_error():
+    rows = [{"measure": "step tip before the snap", "model": "chain", "resolution": N, "error": e,
+             "error_unit": "m", "cost": c, "cost_unit": "s/s", "pareto": True}
+            for N, e, c in ((41, 7e-4, 0.05), (81, 5e-4, 0.1))]
+    ref = {"step": {"model": "chain", "resolution": 161, "converged": True, "self_error": 4e-4}}
+    assert cv._selection(rows, ref)["tip_1mm"]["resolution"] == 81  # 7e-4 + 4e-4 > 1 mm
+    sel = cv._selection(rows, {"step": dict(ref["step"], converged=False)})
+    assert sel["tip_1mm"] is None and "has not converged" in sel["notes"]["tip_1mm"]
+    study = ConvergenceStudy(selection=sel)
+    assert "no pick (the step reference (chain N = 161) has not converged)" in study.sentences()[0]
+
+
+@pytest.fixture(scope="module")
+def fall_study():
+    """The open-loop fall only (1.5 s) on the chain at N = 11, 21, 41, timestep-corrected from
+    N = 11 and 21 at half the timestep; the blue-sky and statics parts at their cheapest."""
+    return convergence_study(orders=(2,), sp_orders=(), chain_links=(11,), dms=(0.0,), static_angles=(0.5,),
+                             static_orders=(), static_links=(11,), dynamics_orders=(2,),
+                             dynamics_links=(11, 21, 41), timestep_links=(11, 21), scenarios=("fall",),
+                             t_fall=1.5)
+
+
+def test_chain_reference_converges_at_second_order_and_takes_off_its_timestep_error(fall_study):
+    ref = fall_study.reference["fall"]
+    assert (ref["model"], ref["resolution"], ref["time_corrected"]) == ("chain", 41, True)
+    assert 1.8 < ref["order"] < 2.2  # the midpoint links
+    case = "successive differences, one timestep"
+    assert fall_study.order("fall tip before the snap", "chain", case) == ref["order"]
+    tc = ref["timestep_correction"]
+    assert tc["used"] == 21 and tc["half_timestep"] == pytest.approx(0.5e-3)
+    # the timestep error hardly depends on N (first-order implicitfast step, the same damping)
+    assert 0.0 < tc["spread"] < 0.1 * tc["size"]
+    assert ref["self_error"] == pytest.approx(ref["space_error"] + tc["spread"])
+    rows = {r["resolution"]: r for r in fall_study.dynamics if r["model"] == "chain"}
+    # the finest chain is a run like the others: its error against the reference is its timestep error
+    assert rows[41]["note"] == "" and rows[41]["error_pre_snap"] == pytest.approx(tc["size"], rel=1e-9)
+    assert rows[11]["error_pre_snap"] > rows[21]["error_pre_snap"] > rows[41]["error_pre_snap"]
+    cp = [r for r in fall_study.dynamics if r["model"] == "CP"]
+    assert len(cp) == 1 and cp[0]["error_pre_snap"] > rows[41]["error_pre_snap"]
+
+
+def test_timestep_correction_matches_a_run_at_a_quarter_of_the_timestep():
+    """x(h) + 2 (x(h/2) - x(h)), the corrected run at h, is the same extrapolation to h = 0 as
+    the one from h / 2 and h / 4, 2 x(h/4) - x(h/2), to far better than x(h)'s own timestep
+    error (the step is first order in h)."""
+    from rsip.mujoco import Chain
+
+    made = {}
+
+    def chain_at(h):
+        def get(N):
+            if (N, h) not in made:
+                made[(N, h)] = Chain(PAPER, n_links=N, timestep=h)
+            return made[(N, h)]
+        return get
+
+    t1, x1, _, _ = run1 = cv._run(PAPER, "chain", 11, "fall", 1.0, chain_at(1e-3))
+    t2, x2, _, _ = cv._run(PAPER, "chain", 11, "fall", 1.0, chain_at(5e-4))
+    t4, x4, _, _ = cv._run(PAPER, "chain", 11, "fall", 1.0, chain_at(2.5e-4))
+    assert np.array_equal(t1, t2) and np.array_equal(t1, t4)
+    tc = cv._timestep_correction(PAPER, "fall", 1.0, [11], {("chain", 11): run1}, t1, math.nan,
+                                 chain_at(5e-4), lambda m: None, lambda k, e: None)
+    assert math.isnan(tc["spread"])  # one run at h / 2: its N-dependence is not measured
+    raw = np.max(np.hypot(*(x1 - x4).T))
+    fixed = np.max(np.hypot(*(x1 + tc["delta"] - (2.0 * x4 - x2)).T))
+    assert raw > 1e-4 and fixed < 0.02 * raw
