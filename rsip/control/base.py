@@ -30,6 +30,7 @@ Adding a controller
    ``plant`` is the integrated model (``model.regularized``). Return the law and its data::
 
        {"law": "collocated_pfl",                 # a law rsip.fast.closed_loop implements
+                                                  # (rsip.fast.closed_loop.LAW_KINDS)
         "model": controller_model.compiled_kernel(),  # (kind, data) of the controller's model
         "K": (nq, nq), "D": (nq, nq),            # the controller model's stiffness, damping
         "gains": {"kp", "kd", "rcond_tol", "rcond_warn", "torque_limit" (inf: none)},
@@ -41,8 +42,15 @@ Adding a controller
    runs under scipy and ``"compiled"`` refuses). ``on_finish`` gets ``stats (6,)``
    ``[n_calls, n_near_singular, n_damped, min_rcond, t_min_rcond, n_saturated]``, ``times (3,
    log_capacity)`` (near-singular, damped, saturated evaluation times) and ``counts (3,)``
-   (how many of each row are filled). A subclass that changes ``__call__`` must not inherit a
-   compiled form of its parent (the compiled code would run the parent's law).
+   (how many of each row are filled); it may be None. A subclass that changes ``__call__`` must
+   not inherit a compiled form of its parent (the compiled code would run the parent's law).
+
+   A *sampled* law (``rsip.fast.closed_loop.SAMPLED_LAWS``: ``"robust_pfl"``, of
+   :class:`rsip.control.robust.RobustPFL`) keeps a discrete state between samples and runs only
+   under a zero-order hold. Its form adds the law's options (``"observer_gain"``, ``"inertia"``),
+   from which :func:`rsip.fast.closed_loop.law_state` makes the state, fresh for every run (what
+   the Python ``reset()`` does), and optionally ``"on_state": callable(state)``, handed a copy of
+   the state at the end of the run.
 
 Sampled controllers (a zero-order hold)
 ---------------------------------------
@@ -66,8 +74,11 @@ compiled integrator doing each segment (a 60 s run at 1 kHz costs 60 000 Python 
 Which plants. With the dynamics contract (CP, SP) the driver passes ``q, qd`` of the model;
 with :class:`rsip.mujoco.Chain` (``simulate(chain, controller=...)``) it passes the chain's
 reduced coordinates (the same meaning as CP's for ``nq = 3``) at the chain's fixed MuJoCo step,
-never batched and never compiled. A controller that reads no model attribute of the plant runs
-on every plant.
+never batched. A controller with a compiled form is evaluated there in compiled code too, once
+per sample from the MuJoCo loop (:mod:`rsip.fast.chain_loop`; ``Chain.simulate(backend=
+"reference")`` calls its Python law instead); ``compiled_form`` then gets a view with only
+``nq`` (the measured order). A controller that reads no model attribute of the plant runs on
+every plant.
 """
 
 from __future__ import annotations

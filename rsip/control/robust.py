@@ -32,7 +32,10 @@ transfers at 1 kHz; at 0.5 ms the ratio exceeds 2 and ``g = 1`` diverges (``g = 
 
 Sampled controller: ``control_period`` (read by :func:`rsip.simulate`, which holds the output
 and calls the controller once per sample in time order) and :meth:`RobustPFL.reset` (called
-by the driver at the start of each run). Per sample it costs two single-state evaluations of
+by the driver at the start of each run). :meth:`RobustPFL.compiled_form` gives the same law to
+the compiled code (:func:`rsip.fast.closed_loop.robust_control`): under a hold on the compiled
+backend of CP/SP and on the MuJoCo chain the whole sampled loop then runs compiled. In Python, per
+sample it costs two single-state evaluations of
 the model's compiled forward dynamics (``[M^-1 (e_0 tau - c - K q - D qd - G)]_0`` at
 ``tau = 0, 1`` gives ``J`` and ``b``, the route of :meth:`rsip.mujoco.Chain.pfl_torque`).
 """
@@ -45,6 +48,7 @@ from collections.abc import Callable
 import numpy as np
 
 from rsip.control.base import Controller
+from rsip.errors import UnsupportedModel
 from rsip.params import validate_range
 from rsip.references import ConstantReference
 
@@ -117,6 +121,7 @@ class RobustPFL(Controller):
         self.torque_limit = torque_limit
         self._hot = self._hot_path(model)
         self._table_t0, self._table = math.nan, None
+        self._scalar_only = False  # set once the reference is found not to take an array of times
         self.reset()
 
     @staticmethod
@@ -160,6 +165,52 @@ class RobustPFL(Controller):
         self._tau_prev = 0.0
         self._prev = None  # (thd_r, J, b) at the last sample
         self._J_initial = None
+
+    def compiled_form(self, plant) -> dict:
+        """The law for the compiled code (the protocol of :mod:`rsip.control.base`): ``"law":
+        "robust_pfl"`` (:func:`rsip.fast.closed_loop.robust_control`, the same formulas as
+        :meth:`__call__`), the model's kernel, ``K, D``, gains, the reference's compiled form,
+        plus ``observer_gain``, ``inertia`` and ``on_state`` (the law's state at the end of the
+        run, copied back here). It runs only under a zero-order hold (on the compiled backend of
+        CP/SP and on the chain, :mod:`rsip.fast.chain_loop`).
+
+        One difference from :meth:`__call__`: outside the range where the model's kernel is
+        validated the Python law falls back to ``model.forward_dynamics``; the compiled law keeps
+        the kernel (as the compiled plant does). UnsupportedModel: no kernel, a reference without
+        a compiled form, or a subclass that changes the law."""
+        cls = type(self)
+        if any(getattr(cls, a) is not getattr(RobustPFL, a) for a in ("__call__", "model_terms", "_reference")):
+            raise UnsupportedModel(f"controller {cls.__name__} changes the RobustPFL law: it runs in Python")
+        if int(plant.nq) != self.model.nq:
+            raise ValueError(f"controller model has nq = {self.model.nq}, the plant {plant.nq}")
+        if self._hot is None:
+            raise UnsupportedModel(f"model {getattr(self.model, 'name', type(self.model).__name__)} has no compiled "
+                                   "kernel: the robust PFL runs in Python")
+        ask = getattr(self.reference, "compiled_form", None)
+        if ask is None:
+            raise UnsupportedModel(f"reference {type(self.reference).__name__} has no compiled form "
+                                   "(use rsip.references)")
+        _, kind, data, (_, K, D), *_ = self._hot
+        return {"law": "robust_pfl", "model": (kind, data), "K": K, "D": D,
+                "gains": {"kp": self.kp, "kd": self.kd, "rcond_tol": 0.0, "rcond_warn": 0.0,
+                          "torque_limit": self.torque_limit},
+                "reference": ask(), "log_capacity": 1, "on_finish": None,
+                "observer_gain": self.observer_gain, "inertia": self.inertia, "on_state": self._take_state}
+
+    def _take_state(self, state) -> None:
+        """The compiled law's state at the end of a run (:data:`rsip.fast.closed_loop.STATE_SIZE`
+        slots ``ST_*``) as this object's own, so that ``disturbance`` and ``n_calls`` read as
+        after a Python run."""
+        from rsip.fast import closed_loop as cl
+
+        n = int(state[cl.ST_N])
+        self.n_calls = n
+        self.disturbance = float(state[cl.ST_DHAT])
+        if n:
+            self._t_prev, self._tau_prev = float(state[cl.ST_T_PREV]), float(state[cl.ST_TAU_PREV])
+            self._prev = (float(state[cl.ST_THD_PREV]), float(state[cl.ST_J_PREV]), float(state[cl.ST_B_PREV]))
+            if self.inertia == "initial":
+                self._J_initial = float(state[cl.ST_J_INITIAL])
 
     def model_terms(self, q, qd, dm=None) -> tuple[float, float]:
         """``(J, b)`` of the model at one state: the Schur complement [kg m^2] and the bias torque
@@ -230,14 +281,23 @@ class RobustPFL(Controller):
 
     def _reference(self, t: float) -> tuple[float, float, float]:
         """``reference(t)`` from a table on the sample grid ``t0 + k T`` (one vectorised call per
-        1024 samples instead of one call per sample); off the grid, the reference itself."""
+        1024 samples instead of one call per sample); off the grid, or for a reference that does
+        not return arrays of the times' shape for an array of times, the reference itself."""
         T = self.control_period
         k = round((t - self._table_t0) / T) if self._table is not None else -1
         if not 0 <= k < self._TABLE or abs(t - (self._table_t0 + k * T)) > 1e-9 * max(1.0, abs(t)):
             grid = t + T * np.arange(self._TABLE)
-            if any(t < b <= grid[-1] for b in self.breakpoints):
+            if self._scalar_only or any(t < b <= grid[-1] for b in self.breakpoints):
                 return tuple(float(x) for x in self.reference(t))  # a jump ahead: no table across it
-            self._table = np.stack([np.asarray(x, dtype=float) for x in self.reference(grid)], axis=1).tolist()
+            try:
+                with np.errstate(all="ignore"):
+                    cols = [np.asarray(x, dtype=float) for x in self.reference(grid)]
+            except Exception:  # noqa: BLE001 - a scalar-only callable: one call per sample from now on
+                cols = None
+            if cols is None or len(cols) != 3 or any(c.shape != grid.shape for c in cols):
+                self._scalar_only = True  # e.g. lambda t: (0.0, 0.0, 0.0): scalars whatever t is
+                return tuple(float(x) for x in self.reference(t))
+            self._table = np.stack(cols, axis=1).tolist()
             self._table_t0, k = t, 0
         return self._table[k]
 

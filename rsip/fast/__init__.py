@@ -15,11 +15,15 @@ packing code beside the model: :mod:`rsip.models.cp_kernel`, :mod:`rsip.models.s
 * ``model.compiled_form() -> (kind, data)``: ``kind`` the kernel group (0 CP, 1 SP) and ``data``
   the model's constants as one numba-typable tuple ``(F, I, A0, A1, A2, A3, A4, A5)``: ``F``
   float64 1-D, ``I`` int64 1-D, ``A0..A5`` float64 2-D C-contiguous (unused ones
-  ``np.zeros((1, 1))``). It packs exactly the model it is given (callers pass
+  ``np.zeros((1, 1))``). The hub (rotor) inertia ``params.J_r`` rides in a slot the kernel does
+  not read (CP ``F[7]``, SP ``data[5] = A3 = [[J_r]]``): the kernels' ``terms`` leave it out and
+  :func:`rsip.fast.closed_loop.model_terms` adds it to ``M[0, 0]``
+  (:func:`~rsip.fast.closed_loop.hub_inertia`), so every compiled caller of the model terms
+  sees it. It packs exactly the model it is given (callers pass
   ``model.regularized`` for forward dynamics) and raises :class:`UnsupportedModel` naming what
   the kernel does not cover. ``pack(model)`` in each kernel module asks the model for it.
-* ``terms(q, qd, dm, data, M, c, G)``: fills ``M (nq, nq)``, ``c = C(q, qd) qd (nq,)`` and
-  ``G (nq,)`` for one state (``q, qd`` float64 1-D; ``dm`` the payload [kg]).
+* ``terms(q, qd, dm, data, M, c, G)``: fills ``M (nq, nq)`` (without ``J_r``), ``c = C(q, qd) qd
+  (nq,)`` and ``G (nq,)`` for one state (``q, qd`` float64 1-D; ``dm`` the payload [kg]).
 * ``gravity_potential(q, dm, data) -> float``: ``U_g(q)`` [J].
 
 :mod:`rsip.fast.dispatch` runs the compiled forward dynamics for :mod:`rsip.models.base`;

@@ -5,9 +5,10 @@ each control sample it calls :func:`measured_control`, which fits the reduced co
 chain's joint state (the measurement of :class:`rsip.mujoco.Measurement`: the least-squares fit
 ``q = [qpos_0, fit @ qpos_1:] + noise``, the same for the velocities) and evaluates the
 controller's law with :func:`rsip.fast.closed_loop.control` -- the compiled law of the Radau
-backend, with the context built as :func:`rsip.fast.engine.compiled_plan` builds it. The
-controller's model is never the plant here (``ctrl_same = 0``): the chain has no compiled model,
-so the context's plant slot is an empty tuple.
+backend (the collocated PFL, or the sampled robust PFL with its state in the context), with the
+context built as :func:`rsip.fast.engine.compiled_plan` builds it. The controller's model is
+never the plant here (``ctrl_same = 0``): the chain has no compiled model, so the context's plant
+slot is an empty tuple.
 
 The cost of a call is mostly numba unboxing its array arguments (~0.1-0.2 us each): the law's
 scratch arrays are therefore made inside the call (:func:`scratch`, the layout of
@@ -28,7 +29,6 @@ from numba import njit
 
 from rsip.errors import UnsupportedModel
 from rsip.fast import closed_loop
-from rsip.fast.engine import _CONTROLLER_KINDS, _REFERENCE_KINDS
 
 __all__ = ["ChainPlan", "chain_plan", "measured_control", "scratch"]
 
@@ -72,18 +72,28 @@ class _ReducedView:
 
 @dataclass(frozen=True, eq=False)
 class ChainPlan:
-    """The compiled law of one run: ``ctx`` and the measurement buffers ``q, qd`` of
-    :func:`measured_control`, and the controller's ``on_finish`` (or None)."""
+    """The compiled law of one run: ``ctx`` (its ``state``, ``ctx[9]``, fresh for this run) and
+    the measurement buffers ``q, qd`` of :func:`measured_control`, and the controller's
+    ``on_finish`` and ``on_state`` (or None)."""
 
     ctx: tuple
     q: np.ndarray
     qd: np.ndarray
     on_finish: object
+    on_state: object = None
+
+    def scratch_ctx(self) -> tuple:
+        """``ctx`` with fresh copies of what a call writes (log and state): for a warm-up call
+        that must leave the run's own context untouched."""
+        return self.ctx[:6] + (self.ctx[6].copy(), np.zeros((3, 1)), np.zeros(3, dtype=np.int64),
+                               self.ctx[9].copy())
 
     def finish(self) -> None:
-        """Hand the controller what its compiled law met (its log)."""
+        """Hand the controller what its compiled law met (its log and, for a sampled law, its state)."""
         if self.on_finish is not None:
             self.on_finish(*self.ctx[6:9])
+        if self.on_state is not None:
+            self.on_state(self.ctx[9].copy())
 
 
 def chain_plan(controller, nq: int) -> ChainPlan:
@@ -97,21 +107,20 @@ def chain_plan(controller, nq: int) -> ChainPlan:
     if ask is None:
         raise UnsupportedModel(f"controller {type(controller).__name__} has no compiled form")
     form = ask(_ReducedView(int(nq)))
-    if form["law"] not in _CONTROLLER_KINDS:
-        raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel "
-                               f"(known: {', '.join(_CONTROLLER_KINDS)})")
+    laws, refs = closed_loop.LAW_KINDS, closed_loop.REFERENCE_KINDS
+    if form["law"] not in laws:
+        raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel (known: {', '.join(laws)})")
     c_mkind, c_data = form["model"]
     Kc, Dc = (np.asarray(form[k], dtype=float) for k in ("K", "D"))
     if Kc.shape != (nq, nq) or Dc.shape != (nq, nq):
         raise ValueError(f"controller model has nq = {Kc.shape[0]}, the measurement gives {nq}")
     r_name, ref_par = form["reference"]
-    if r_name not in _REFERENCE_KINDS:
-        raise UnsupportedModel(f"reference law {r_name!r} has no compiled kernel "
-                               f"(known: {', '.join(_REFERENCE_KINDS)})")
+    if r_name not in refs:
+        raise UnsupportedModel(f"reference law {r_name!r} has no compiled kernel (known: {', '.join(refs)})")
     g = form["gains"]
     cf = np.array([g["kp"], g["kd"], g["rcond_tol"], g["rcond_warn"], g["torque_limit"],
                    0.0, 0.0, 0.0, 0.0, 0.0], dtype=float)  # payload slots unused: dm is passed
-    kinds = np.array([c_mkind, _CONTROLLER_KINDS[form["law"]], c_mkind, 0, _REFERENCE_KINDS[r_name], nq],
+    kinds = np.array([c_mkind, laws[form["law"]], c_mkind, 0, refs[r_name], nq],
                      dtype=np.int64)
     mats = np.zeros((5, nq, nq))
     mats[2], mats[3] = Kc, Dc
@@ -119,5 +128,6 @@ def chain_plan(controller, nq: int) -> ChainPlan:
     cap = max(int(form["log_capacity"]), 1)
     log_stats = np.array([0.0, 0.0, 0.0, math.inf, math.nan, 0.0])
     ctx = (kinds, (), c_data, cf, np.asarray(ref_par, dtype=float), mats, log_stats, np.zeros((3, cap)),
-           np.zeros(3, dtype=np.int64))
-    return ChainPlan(ctx=ctx, q=np.zeros(nq), qd=np.zeros(nq), on_finish=form["on_finish"])
+           np.zeros(3, dtype=np.int64), closed_loop.law_state(form))
+    return ChainPlan(ctx=ctx, q=np.zeros(nq), qd=np.zeros(nq), on_finish=form["on_finish"],
+                     on_state=form.get("on_state"))

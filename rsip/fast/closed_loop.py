@@ -9,12 +9,14 @@ with ``tau`` from eq. (44)-(45) (Tikhonov-damped ``M22^-1`` as in the Python con
 
 ``ctx`` (a tuple, built by :mod:`rsip.fast.engine`)::
 
-    (kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts)
+    (kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state)
 
 * ``kinds`` int64: ``[plant_kind, ctrl_kind, ctrl_model_kind, ctrl_same, ref_kind, nq]`` with
-  model kinds 0 = CP (:mod:`rsip.fast.cp`), 1 = SP planar (:mod:`rsip.fast.sp`); ``ctrl_kind`` 0
-  = no input, 1 = collocated PFL; ``ctrl_same`` 1 when the controller's model is the plant;
-  ``ref_kind`` 0 constant, 1 arctan, 2 step, 3 sine, 4 ramp.
+  model kinds 0 = CP (:mod:`rsip.fast.cp`), 1 = SP planar (:mod:`rsip.fast.sp`); ``ctrl_kind``
+  (:data:`LAW_KINDS`) 0 = no input, 1 = collocated PFL, 2 = the sampled robust PFL of
+  :class:`rsip.control.robust.RobustPFL` (:func:`robust_control`); ``ctrl_same`` 1 when the
+  controller's model is the plant; ``ref_kind`` (:data:`REFERENCE_KINDS`) 0 constant, 1 arctan,
+  2 step, 3 sine, 4 ramp.
 * ``cf`` float64: ``[kp, kd, rcond_tol, rcond_warn, torque_limit (inf: none), payload_kind, dm,
   m_obj, a, t_act, tau_max, hold, tau_held]``: payload kind 0 is the constant ``dm``, 1 the
   pick-and-place sigmoid ``m_obj / (1 + exp(-a (t - t_act)))``
@@ -27,6 +29,9 @@ with ``tau`` from eq. (44)-(45) (Tikhonov-damped ``M22^-1`` as in the Python con
 * ``log_stats`` float64 ``[n_calls, n_near, n_damped, min_rcond, t_min_rcond, n_saturated]``,
   ``log_times (3, cap)`` and ``log_counts (3,)``: near-singular, damped, saturated times (the
   controller's :class:`~rsip.control.pfl.ControllerLog`).
+* ``state`` float64 ``(STATE_SIZE,)``: the discrete state of a sampled law (:func:`law_state`
+  makes it, fresh for each run; unused by the collocated PFL): the robust PFL's options and its
+  memory of the last sample (slots ``ST_*``).
 
 The kernels' data tuples carry the hub (rotor) inertia ``params.J_r`` where the kernel does not
 look (:func:`hub_inertia`: CP ``F[7]``, SP the unused slot ``data[5] = [[J_r]]``, packed by
@@ -48,12 +53,56 @@ from rsip.fast import cp as _cp
 from rsip.fast import sp as _sp
 from rsip._numerics import SINGULAR_RCOND
 
-__all__ = ["rhs", "control", "model_terms", "model_potential", "sample_input", "SINGULAR_RCOND", "CF_TAU_MAX",
-           "CF_HOLD", "CF_TAU_HELD", "CF_SIZE"]
+__all__ = ["rhs", "control", "robust_control", "model_terms", "model_potential", "sample_input", "law_state",
+           "SINGULAR_RCOND", "CF_TAU_MAX", "CF_HOLD", "CF_TAU_HELD", "CF_SIZE", "LAW_KINDS", "REFERENCE_KINDS",
+           "PAYLOAD_KINDS", "SAMPLED_LAWS", "STATE_SIZE"]
 
 CF_TAU_MAX, CF_HOLD, CF_TAU_HELD = 10, 11, 12
 """Slots of ``cf`` (see the module notes): the plant's torque limit, the hold flag, the held input."""
 CF_SIZE = 13
+
+LAW_KINDS = {"collocated_pfl": 1, "robust_pfl": 2}
+"""The control laws of :func:`control` (``kinds[1]``; 0 is no input), by the name a controller's
+``compiled_form`` gives (:mod:`rsip.control.base`)."""
+SAMPLED_LAWS = frozenset({"robust_pfl"})
+"""Laws with a discrete state: they run only under a zero-order hold, one call per sample."""
+REFERENCE_KINDS = {"constant": 0, "arctan": 1, "step": 2, "sine": 3, "ramp": 4}
+"""The reference laws of :func:`reference` (``kinds[4]``), by ``reference.compiled_form()[0]``."""
+PAYLOAD_KINDS = {"sigmoid": 1}
+"""The payload laws of :func:`payload` (``cf[5]``; 0 is a constant), by ``payload.compiled_form()[0]``."""
+
+(ST_GAIN, ST_INERTIA_MODE, ST_INERTIA, ST_N, ST_T_PREV, ST_THD_PREV, ST_J_PREV, ST_B_PREV, ST_TAU_PREV, ST_DHAT,
+ ST_J_INITIAL) = range(11)
+"""Slots of ``state`` for the robust PFL: observer gain ``g``; nominal-inertia mode (0 the Schur
+complement at the first sample, 1 at every sample, 2 the constant ``state[ST_INERTIA]``); samples
+taken; the last sample's time, base velocity, nominal inertia, bias torque and torque (after the
+controller's own limit); the disturbance estimate ``dhat``; the first sample's inertia."""
+STATE_SIZE = 11
+
+
+def law_state(form: dict | None) -> np.ndarray:
+    """The initial ``state`` of the law of a controller's compiled ``form`` (None: no controller),
+    what :meth:`rsip.control.robust.RobustPFL.reset` sets: ``(STATE_SIZE,)``."""
+    st = np.zeros(STATE_SIZE)
+    st[ST_T_PREV] = -math.inf
+    st[ST_J_INITIAL] = math.nan
+    if form is None or form["law"] != "robust_pfl":
+        return st
+    g = float(form["observer_gain"])
+    if not 0.0 <= g <= 1.0:
+        raise ValueError(f"observer_gain must be in [0, 1], got {g}")
+    inertia = form["inertia"]
+    if inertia == "initial":
+        st[ST_INERTIA_MODE] = 0.0
+    elif inertia is None:
+        st[ST_INERTIA_MODE] = 1.0
+    else:
+        J = float(inertia)
+        if not (J > 0.0 and math.isfinite(J)):
+            raise ValueError(f"inertia must be 'initial', None or a float > 0 [kg m^2], got {inertia!r}")
+        st[ST_INERTIA_MODE], st[ST_INERTIA] = 2.0, J
+    st[ST_GAIN] = g
+    return st
 
 
 @njit(cache=True, inline="always")
@@ -177,11 +226,13 @@ def _log_time(log_times, log_counts, j, t):
 @njit(cache=True, inline="always")
 def control(t, q, qd, dm, ctx, work, record):
     """Base torque of the collocated PFL (eq. 44-45) at one state; logs when ``record``."""
-    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
     nq = kinds[5]
     if kinds[1] == 0:
         return 0.0
+    if kinds[1] == 2:
+        return robust_control(t, q, qd, dm, ctx, work, record)
     if kinds[3] == 1:
         Mu, cu, Gu = Mp, cp, Gp  # the plant's terms, already evaluated by the caller
     else:
@@ -236,10 +287,99 @@ def control(t, q, qd, dm, ctx, work, record):
     return tau
 
 
+@njit(cache=True, inline="always")
+def _base_response(M, c, G, q, qd, K, D, tau, Ms, x, nq):
+    """``[M^-1 (e_0 tau - c - G - K q - D qd)]_0`` (``M`` kept, ``Ms`` and ``x (2 nq,)`` scratch):
+    the operations of :func:`forward_single` with the input matrix ``e_0``; NaN on failure."""
+    for i in range(nq):
+        f = -c[i] - G[i]
+        f += (1.0 if i == 0 else 0.0) * tau
+        for j in range(nq):
+            f -= K[i, j] * q[j] + D[i, j] * qd[j]
+        x[nq + i] = f
+        for j in range(nq):
+            Ms[i, j] = M[i, j]
+    if _chol_solve(Ms, x, nq) != 0:
+        return math.nan
+    for i in range(nq):
+        if not math.isfinite(x[nq + i]):
+            return math.nan
+    return x[nq]
+
+
+@njit(cache=True)
+def robust_control(t, q, qd, dm, ctx, work, record):
+    """One sample of :class:`rsip.control.robust.RobustPFL` (the same formulas, the same order):
+    the collocated PFL with a disturbance observer on the base, its memory in ``ctx``'s ``state``.
+
+    ``J, b`` of eq. (44) from two forward-dynamics solves of the controller's model
+    (``[M^-1]_00 = 1 / J``), the observer update ``dhat += g (tau_{k-1} - b_{k-1} - J_{k-1} a_k -
+    dhat)`` with ``a_k`` the base acceleration over the last interval, then ``tau = J_n v + b +
+    dhat`` clipped by the controller's limit ``cf[4]``. The same ``t`` again returns the held
+    torque; NaN where the Python law raises (a singular mass matrix, a non-finite torque, time
+    going back)."""
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, st = ctx
+    Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
+    nq = kinds[5]
+    if t == st[ST_T_PREV]:
+        return st[ST_TAU_PREV]
+    if not t > st[ST_T_PREV]:
+        return math.nan
+    if kinds[3] == 1:
+        Mu, cu, Gu, Ms = Mp, cp, Gp, Mc  # the plant's terms, already evaluated by the caller
+    else:
+        model_terms(kinds[2], q, qd, dm, ctrl_data, Mc, cc, Gc)
+        Mu, cu, Gu, Ms = Mc, cc, Gc, Mp
+    x = np.empty(2 * nq)
+    a0 = _base_response(Mu, cu, Gu, q, qd, mats[2], mats[3], 0.0, Ms, x, nq)
+    a1 = _base_response(Mu, cu, Gu, q, qd, mats[2], mats[3], 1.0, Ms, x, nq)
+    gain = a1 - a0
+    if not (gain > 0.0 and math.isfinite(gain)):
+        return math.nan
+    J = 1.0 / gain
+    b = -a0 / gain
+    thd_r = qd[0]
+    n = st[ST_N]
+    g = st[ST_GAIN]
+    if n > 0.0 and g > 0.0:
+        acc = (thd_r - st[ST_THD_PREV]) / (t - st[ST_T_PREV])
+        d_meas = st[ST_TAU_PREV] - st[ST_B_PREV] - st[ST_J_PREV] * acc
+        st[ST_DHAT] += g * (d_meas - st[ST_DHAT])
+    mode = st[ST_INERTIA_MODE]
+    if mode == 0.0:
+        if n == 0.0:
+            st[ST_J_INITIAL] = J
+        J_n = st[ST_J_INITIAL]
+    elif mode == 1.0:
+        J_n = J
+    else:
+        J_n = st[ST_INERTIA]
+    th, thd, thdd = reference(kinds[4], ref_par, t)
+    v = thdd + cf[1] * (thd - thd_r) + cf[0] * (th - q[0])
+    tau = J_n * v + b + st[ST_DHAT]
+    if not math.isfinite(tau):
+        return math.nan
+    lim = cf[4]
+    if abs(tau) > lim:
+        if record:
+            log_stats[5] += 1
+            _log_time(log_times, log_counts, 2, t)
+        tau = lim if tau > 0.0 else -lim
+    if record:
+        log_stats[0] += 1
+    st[ST_THD_PREV] = thd_r
+    st[ST_J_PREV] = J_n
+    st[ST_B_PREV] = b
+    st[ST_T_PREV] = t
+    st[ST_TAU_PREV] = tau
+    st[ST_N] = n + 1.0
+    return tau
+
+
 @njit(cache=True)
 def rhs(t, y, dy, ctx, work):
     """``dy = f(t, y)`` of the closed loop; returns a status code (0 ok)."""
-    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
     nq = kinds[5]
     for i in range(2 * nq + 2):
@@ -285,7 +425,7 @@ def rhs(t, y, dy, ctx, work):
 def sample_input(t, y, ctx, work):
     """Sample the compiled controller at ``t`` on the state ``y`` (logging it), saturate it by the
     plant's limit and hold it (``cf[CF_TAU_HELD]``); returns the held torque (NaN: not finite)."""
-    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
     nq = kinds[5]
     q = y[0:nq]
@@ -341,7 +481,7 @@ def _chol_solve(M, dy, nq):
 def post(t_out, Y, n, ctx, work, tau_out, kin, pot, tip):
     """Applied input (NaN under a hold), kinetic and potential energy (and, for CP, the tip
     ``(n, 2)``; NaN otherwise) at the first ``n`` samples (no controller logging)."""
-    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts = ctx
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
     nq = kinds[5]
     Kp = mats[0]

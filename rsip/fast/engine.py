@@ -7,7 +7,8 @@ asks each object for its compiled form; it never inspects types or private attri
 * plant: ``model.regularized.compiled_kernel()`` (:meth:`~rsip.models.base.DynamicsModel.compiled_form`:
   CP on the quadrature route, planar SP);
 * controller: none (zero input) or one with ``compiled_form(plant)`` (the protocol of
-  :mod:`rsip.control.base`; :class:`~rsip.control.CollocatedPFL` has one, its reference asks
+  :mod:`rsip.control.base`; :class:`~rsip.control.CollocatedPFL` has one, and so has the sampled
+  :class:`~rsip.control.robust.RobustPFL`, whose law runs only under a hold; their reference asks
   ``reference.compiled_form()``);
 * payload: ``None``, a constant, or one with ``compiled_form()``
   (:class:`~rsip.control.payload.SigmoidPayload`);
@@ -39,9 +40,10 @@ from rsip.trajectory import Trajectory
 
 __all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS", "SAMPLED_CHUNK"]
 
-_CONTROLLER_KINDS = {"collocated_pfl": 1}  # the control laws of rsip.fast.closed_loop.control
-_PAYLOAD_KINDS = {"sigmoid": 1}  # the payload laws of rsip.fast.closed_loop.payload
-_REFERENCE_KINDS = {"constant": 0, "arctan": 1, "step": 2, "sine": 3, "ramp": 4}  # closed_loop.reference
+# the laws' tables live with the laws (rsip.fast.closed_loop); the old private names stay as aliases
+_CONTROLLER_KINDS = closed_loop.LAW_KINDS
+_PAYLOAD_KINDS = closed_loop.PAYLOAD_KINDS
+_REFERENCE_KINDS = closed_loop.REFERENCE_KINDS
 
 
 def _kernel_of(model, what: str) -> tuple[int, tuple]:
@@ -118,6 +120,7 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
                 raise UnsupportedModel("a Python controller under a hold on the compiled backend drives the base "
                                        f"torque only; this model has {A.shape[1]} inputs")
             python_controller = controller
+    on_state = None
     if form is None:
         c_kind, c_mkind, c_data, same = 0, p_kind, p_data, 1
         cf = np.array([0.0, 0.0, 1e-9, 1e-4, math.inf])
@@ -128,6 +131,9 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
         if form["law"] not in _CONTROLLER_KINDS:
             raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel "
                                    f"(known: {', '.join(_CONTROLLER_KINDS)})")
+        if form["law"] in closed_loop.SAMPLED_LAWS and not hold:
+            raise UnsupportedModel(f"control law {form['law']!r} is sampled: it runs only under a zero-order hold "
+                                   "(give control_period)")
         c_kind = _CONTROLLER_KINDS[form["law"]]
         c_mkind, c_data = form["model"]
         Kc, Dc = (np.asarray(form[k], dtype=float) for k in ("K", "D"))
@@ -143,6 +149,8 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
         ref_kind = _REFERENCE_KINDS[r_name]
         log_cap = int(form["log_capacity"])
         on_finish = form["on_finish"]
+        on_state = form.get("on_state")
+    state = closed_loop.law_state(form)
     kinds = np.array([p_kind, c_kind, c_mkind, same, ref_kind, nq], dtype=np.int64)
     mats = np.zeros((5, nq, nq))
     mats[0], mats[1] = dyn.stiffness_matrix(), dyn.damping_matrix()
@@ -155,6 +163,7 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
             "cf": np.concatenate([cf, pay, tail]), "ref_par": np.asarray(ref_par, dtype=float),
             "mats": mats, "nq": nq, "nu": A.shape[1], "dyn": dyn, "payload": payload,
             "log_capacity": max(log_cap, 1), "on_finish": on_finish, "hold": bool(hold),
+            "state": state, "on_state": on_state,
             "python_controller": python_controller}
 
 
@@ -167,7 +176,7 @@ def _work(nq: int) -> tuple:
 def _ctx(plan: dict) -> tuple:
     log_stats = np.array([0.0, 0.0, 0.0, math.inf, math.nan, 0.0])
     return (plan["kinds"], plan["plant_data"], plan["ctrl_data"], plan["cf"].copy(), plan["ref_par"], plan["mats"],
-            log_stats, np.zeros((3, plan["log_capacity"])), np.zeros(3, dtype=np.int64))
+            log_stats, np.zeros((3, plan["log_capacity"])), np.zeros(3, dtype=np.int64), plan["state"].copy())
 
 
 PAUSE_STEPS = 2000
@@ -358,6 +367,8 @@ def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, 
         traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out])
     if plan["on_finish"] is not None:  # the controller takes what its compiled law met
         plan["on_finish"](*ctx[6:9])
+    if plan.get("on_state") is not None:  # a sampled law's memory at the end of the run
+        plan["on_state"](ctx[9].copy())
     meta = {**(meta_extra or {}), **traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau",
             "rtol": rtol, "atol": atol,
             "backend": "compiled", "engine": "compiled", "steps": int(stats[0]),

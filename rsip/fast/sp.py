@@ -56,7 +56,9 @@ Packed data (``pack``)
 ``row_start (2 ntarget + 1)`` (rows of output row ``2 t`` (real) / ``2 t + 1`` (imaginary) of
 target ``t``), ``monomial (Ne)``, ``hess_i (Ne)``, ``hess_l (Ne)`` (-1 where not a Hessian entry);
 ``A0 = Zw1^T (nq, S)`` (step angle Jacobian), ``A1 = A_steps^T (nq, S)`` (node angle Jacobian),
-``A2`` = coefficient rows ``(Ne, S)``, ``A3`` unused, ``A4 = Irot0``, ``A5 = Irot_tip``.
+``A2`` = coefficient rows ``(Ne, S)``, ``A3 = [[J_r]]`` (``data[5]``: the hub inertia, which this
+kernel does not read; :func:`rsip.fast.closed_loop.hub_inertia` / ``model_terms`` add it to
+``M[0, 0]``), ``A4 = Irot0``, ``A5 = Irot_tip``.
 
 Numba caches callers with the callee compiled in and does not track this module: after changing
 it, clear the caches of :mod:`rsip.fast.closed_loop` / :mod:`rsip.fast.radau` (``__pycache__``).

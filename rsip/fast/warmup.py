@@ -8,7 +8,7 @@ cost out of the first ``rsip simulate`` / ``rsip reproduce``. It exercises what 
   dynamics for one state and in batches (the per-state loop, the blocked batch kernel on one
   core and on all cores), and the compiled closed loop and Radau integrator for an open-loop run
   and a collocated-PFL run (arctan reference, sigmoid payload; continuous and under a zero-order
-  hold);
+  hold) and a run of the sampled robust PFL (:func:`rsip.control.robust_controller`);
 * ``SP``: the same for the planar SP kernel.
 
 Every closed-loop entry point links both kernels (the model kind is a run-time value), so the
@@ -65,6 +65,7 @@ def _integrate(group: str) -> None:
     import numpy as np
 
     from rsip.control.pfl import CollocatedPFL
+    from rsip.control.robust import robust_controller
     from rsip.control.payload import SigmoidPayload
     from rsip.references import arctan_reference
     from rsip.simulate import simulate
@@ -77,6 +78,9 @@ def _integrate(group: str) -> None:
     simulate(model, t_final=0.02, x0=x0, controller=ctrl, engine="compiled",
              payload=SigmoidPayload(m_obj=0.1, a=4.0, t_act=0.01))
     simulate(model, t_final=0.02, x0=x0, controller=ctrl, engine="compiled", control_period=0.005)  # sampled loop
+    robust = robust_controller(model, reference=arctan_reference(t_shift=0.0), kp=10.0, kd=4.0,
+                               control_period=0.005)
+    simulate(model, t_final=0.02, x0=x0, controller=robust, engine="compiled")  # the sampled robust law
 
 
 def _kernel(group: str) -> None:

@@ -828,7 +828,7 @@ def _warm_up(plan, qpos, qvel, fit, noise, dm: float) -> None:
     from rsip.fast import compile_notice
     from rsip.fast.chain_loop import measured_control
 
-    ctx = plan.ctx[:6] + (plan.ctx[6].copy(), np.zeros((3, 1)), np.zeros(3, dtype=np.int64))
+    ctx = plan.scratch_ctx()  # the run's log and a sampled law's state stay untouched
     with compile_notice(int(plan.ctx[0][2]), "chain"):
         measured_control(0.0, qpos, qvel, fit, noise, dm, ctx, plan.q.copy(), plan.qd.copy())
 
