@@ -60,6 +60,8 @@ def measured_control(t, qpos, qvel, fit, noise, dm, ctx, q, qd):
             sd += fit[i, j] * qvel[j + 1]
         q[i + 1] = s + noise[0, i + 1]
         qd[i + 1] = sd + noise[1, i + 1]
+    if ctx[0][1] == 2:  # the sampled robust law (closed_loop.LAW_KINDS), its state in ctx[9]
+        return closed_loop.robust_control(t, q, qd, dm, ctx, work, True)
     return closed_loop.control(t, q, qd, dm, ctx, work, True)
 
 

@@ -53,7 +53,8 @@ from rsip.fast import cp as _cp
 from rsip.fast import sp as _sp
 from rsip._numerics import SINGULAR_RCOND
 
-__all__ = ["rhs", "control", "robust_control", "model_terms", "model_potential", "sample_input", "law_state",
+__all__ = ["rhs", "control", "robust_control", "model_terms", "model_potential", "sample_input", "sample_robust",
+           "law_state",
            "SINGULAR_RCOND", "CF_TAU_MAX", "CF_HOLD", "CF_TAU_HELD", "CF_SIZE", "LAW_KINDS", "REFERENCE_KINDS",
            "PAYLOAD_KINDS", "SAMPLED_LAWS", "STATE_SIZE"]
 
@@ -225,14 +226,17 @@ def _log_time(log_times, log_counts, j, t):
 
 @njit(cache=True, inline="always")
 def control(t, q, qd, dm, ctx, work, record):
-    """Base torque of the collocated PFL (eq. 44-45) at one state; logs when ``record``."""
+    """Base torque of the collocated PFL (eq. 44-45) at one state; logs when ``record``.
+
+    The sampled robust law (``kinds[1] == 2``) is not evaluated here but once per sample by
+    :func:`sample_robust` / :func:`robust_control` (the plans accept it only under a hold, where
+    the right-hand side applies the held torque); keeping it out of this inlined law leaves the
+    machine code of the collocated PFL's paths as it was (their results bit for bit)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
     nq = kinds[5]
     if kinds[1] == 0:
         return 0.0
-    if kinds[1] == 2:
-        return robust_control(t, q, qd, dm, ctx, work, record)
     if kinds[3] == 1:
         Mu, cu, Gu = Mp, cp, Gp  # the plant's terms, already evaluated by the caller
     else:
@@ -325,11 +329,8 @@ def robust_control(t, q, qd, dm, ctx, work, record):
         return st[ST_TAU_PREV]
     if not t > st[ST_T_PREV]:
         return math.nan
-    if kinds[3] == 1:
-        Mu, cu, Gu, Ms = Mp, cp, Gp, Mc  # the plant's terms, already evaluated by the caller
-    else:
-        model_terms(kinds[2], q, qd, dm, ctrl_data, Mc, cc, Gc)
-        Mu, cu, Gu, Ms = Mc, cc, Gc, Mp
+    model_terms(kinds[2], q, qd, dm, ctrl_data, Mc, cc, Gc)  # ctrl_data is the plant's when ctrl_same
+    Mu, cu, Gu, Ms = Mc, cc, Gc, Mp
     x = np.empty(2 * nq)
     a0 = _base_response(Mu, cu, Gu, q, qd, mats[2], mats[3], 0.0, Ms, x, nq)
     a1 = _base_response(Mu, cu, Gu, q, qd, mats[2], mats[3], 1.0, Ms, x, nq)
@@ -434,6 +435,19 @@ def sample_input(t, y, ctx, work):
     if kinds[1] != 0 and kinds[3] == 1:
         model_terms(kinds[0], q, qd, dm, plant_data, Mp, cp, Gp)
     tau = saturate(control(t, q, qd, dm, ctx, work, True), cf[CF_TAU_MAX])
+    if not math.isfinite(tau):
+        tau = math.nan
+    cf[CF_TAU_HELD] = tau
+    return tau
+
+
+@njit(cache=True)
+def sample_robust(t, y, ctx, work):
+    """:func:`sample_input` for the sampled robust law (``kinds[1] == 2``): one sample of
+    :func:`robust_control` on the state ``y``, saturated by the plant's limit and held."""
+    kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
+    nq = kinds[5]
+    tau = saturate(robust_control(t, y[0:nq], y[nq:2 * nq], payload(cf, t), ctx, work, True), cf[CF_TAU_MAX])
     if not math.isfinite(tau):
         tau = math.nan
     cf[CF_TAU_HELD] = tau

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rsip.fast.closed_loop import rhs, sample_input
+from rsip.fast.closed_loop import rhs, sample_input, sample_robust
 
 __all__ = ["TABLEAU", "integrate_segment", "integrate_sampled", "STATUS_TEXT", "carry_size"]
 
@@ -516,7 +516,8 @@ def integrate_sampled(bounds, is_sample, i0, i1, y, h, rtol, atol, max_step, n_x
     """Zero-order-hold closed loop over the segments ``[bounds[i], bounds[i + 1]]``, ``i0 <= i < i1``.
 
     Where ``is_sample[i]`` the compiled controller is sampled on the state at ``bounds[i]``
-    (:func:`rsip.fast.closed_loop.sample_input`: once, logged, saturated) and the torque held,
+    (:func:`rsip.fast.closed_loop.sample_input`, or :func:`~rsip.fast.closed_loop.sample_robust`
+    for the sampled robust law: once, logged, saturated) and the torque held,
     stored in ``held[k]`` (``k`` counts the samples); every segment restarts the method (the
     input jumps at samples). Other arguments as :func:`integrate_segment` (``max_steps``: the
     accepted steps left to the whole run). Returns ``(status, i_out, h_next, i, k)``: ``i`` the
@@ -525,7 +526,10 @@ def integrate_sampled(bounds, is_sample, i0, i1, y, h, rtol, atol, max_step, n_x
     for i in range(i0, i1):
         ta = bounds[i]
         if is_sample[i]:
-            tau = sample_input(ta, y, ctx, work)
+            if ctx[0][1] == 2:  # the sampled robust law (rsip.fast.closed_loop.LAW_KINDS)
+                tau = sample_robust(ta, y, ctx, work)
+            else:
+                tau = sample_input(ta, y, ctx, work)
             held[k] = tau
             k += 1
             if not math.isfinite(tau):
