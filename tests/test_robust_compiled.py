@@ -106,6 +106,21 @@ def test_compiled_robust_law_matches_the_python_law_on_the_chain():
     assert abs(b.q[-1, 0] - 0.5) < 0.05  # it tracks the step
 
 
+def test_compiled_robust_law_of_an_sp_model_on_the_chain():
+    # SP has no one-dot-product range bound: its Python law takes model.forward_dynamics, the
+    # compiled one the SP kernel (the kernel agrees with numpy to ~1e-15)
+    from rsip.models.sp import StrainModel
+
+    chain = Chain(Params(J_r=0.01), 11)
+    runs = []
+    for backend in ("compiled", "reference"):
+        ctrl = robust_controller(StrainModel(Params()), reference=_ref(), kp=KP, kd=KD)
+        runs.append(chain.simulate(t_final=0.8, controller=ctrl, q0=Q_FIG5, backend=backend))
+    a, b = runs
+    assert a.meta["controller_backend"] == "compiled" and b.meta["controller_backend"] == "python"
+    assert np.max(np.abs(a.qpos - b.qpos)) < AGREE
+
+
 def test_compiled_state_is_fresh_in_every_run():
     # the law's memory lives in the run's context: a second run of the same controller repeats
     # the first exactly (as RobustPFL.reset() makes the Python law do)

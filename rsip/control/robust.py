@@ -175,22 +175,25 @@ class RobustPFL(Controller):
         CP/SP and on the chain, :mod:`rsip.fast.chain_loop`).
 
         One difference from :meth:`__call__`: outside the range where the model's kernel is
-        validated the Python law falls back to ``model.forward_dynamics``; the compiled law keeps
-        the kernel (as the compiled plant does). UnsupportedModel: no kernel, a reference without
+        validated (and for a model without the range bound, e.g. SP) the Python law evaluates
+        ``model.forward_dynamics``; the compiled law keeps the kernel (as the compiled plant does). UnsupportedModel: no kernel, a reference without
         a compiled form, or a subclass that changes the law."""
         cls = type(self)
         if any(getattr(cls, a) is not getattr(RobustPFL, a) for a in ("__call__", "model_terms", "_reference")):
             raise UnsupportedModel(f"controller {cls.__name__} changes the RobustPFL law: it runs in Python")
         if int(plant.nq) != self.model.nq:
             raise ValueError(f"controller model has nq = {self.model.nq}, the plant {plant.nq}")
-        if self._hot is None:
+        reg = self.model.regularized
+        kernel = getattr(reg, "compiled_kernel", None)
+        if kernel is None:
             raise UnsupportedModel(f"model {getattr(self.model, 'name', type(self.model).__name__)} has no compiled "
                                    "kernel: the robust PFL runs in Python")
         ask = getattr(self.reference, "compiled_form", None)
         if ask is None:
             raise UnsupportedModel(f"reference {type(self.reference).__name__} has no compiled form "
                                    "(use rsip.references)")
-        _, kind, data, (_, K, D), *_ = self._hot
+        kind, data = kernel()  # UnsupportedModel naming what the kernel does not cover
+        K, D = (np.ascontiguousarray(a, dtype=float) for a in (reg.stiffness_matrix(), reg.damping_matrix()))
         return {"law": "robust_pfl", "model": (kind, data), "K": K, "D": D,
                 "gains": {"kp": self.kp, "kd": self.kd, "rcond_tol": 0.0, "rcond_warn": 0.0,
                           "torque_limit": self.torque_limit},
