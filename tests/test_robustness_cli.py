@@ -276,7 +276,7 @@ def test_remove_stale_temp_files(tmp_path):
 
 
 # --- 5. --only -----------------------------------------------------------------------------------
-VALID = "fig2, fig3, fig4, fig5, pick_place, convergence, videos"
+VALID = "fig2, fig3, fig4, fig5, pick_place, convergence, transfer, videos"
 
 
 @pytest.mark.parametrize("only, needles", [("", ("empty stage name", VALID)),

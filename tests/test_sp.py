@@ -149,7 +149,8 @@ def test_forward_dynamics_batched_equals_single(rng):
     tau = rng.uniform(-1, 1, 4)
     batch = sp.forward_dynamics(q, qd, tau)
     for i in range(4):
-        np.testing.assert_allclose(batch[i], sp.forward_dynamics(q[i], qd[i], tau[i]), rtol=1e-12, atol=1e-12)
+        # the batch and the single state sum in another order: agreement to rounding, not bits
+        np.testing.assert_allclose(batch[i], sp.forward_dynamics(q[i], qd[i], tau[i]), rtol=1e-11, atol=1e-12)
 
 
 @pytest.mark.slow
