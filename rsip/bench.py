@@ -710,43 +710,19 @@ def _chain_cp_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, group:
     driving the chain, its step moved to ``t = 1 s`` so that the run takes it, from the chain's
     stable ``theta_0 < 0`` equilibrium at ``theta_rd = 0``: the compiled controller path
     (:mod:`rsip.fast.chain_loop`) against the Python law (``backend="reference"``, one run)."""
-    from rsip.models.cp import CurvatureModel
-    from rsip.mujoco.chain import Chain
-    from rsip.references import step_reference
-
-    r = dict(scn.reference)
-    ref = step_reference(float(r.get("amplitude", math.pi / 2)), 1.0)
-    ch = Chain(p, n)
-    eqs = [e for e in ch.static_equilibria(0.0) if e.stable and e.reduced[1] < 0.0]
-    if not eqs:
-        raise RuntimeError("no stable theta_0 < 0 chain equilibrium at theta_rd = 0")
-    qpos0 = eqs[0].qpos
-    cp = CurvatureModel(p)
-
-    def run(backend: str):
-        return ch.simulate(t_final=t_sim, controller=scn.build_controller(cp, ref), qpos0=qpos0,
-                           backend=backend)
-
-    ch.simulate(t_final=0.01, controller=scn.build_controller(cp, ref), qpos0=qpos0)  # load the kernels first
-    walls, peak, how, tr = _measure(lambda: run("compiled"), repeat)
-    rows = _sim_rows(f"{label}, compiled", walls, peak, how, t_sim, group,
-                     note=f"rsip.fast.chain_loop per 1 ms sample; theta_r end {tr.q[-1, 0]:.4f}")
-    w_py, _, _, tr_py = _measure(lambda: run("reference"), 1)
-    dq = float(np.max(np.abs(tr_py.qpos - tr.qpos)))
-    rtf_py = t_sim / w_py[0]
-    rows.append(BenchRow(f"{label}, Python law: real-time factor", rtf_py, rtf_py, rtf_py, "x",
-                         f"1 run; simulated s per wall s; joint angles differ from the compiled run by "
-                         f"{dq:.1e} rad", group))
-    r = w_py[0] / statistics.median(walls)
-    rows.append(BenchRow(f"ratio chain N={n} CP controller Python / compiled", r, w_py[0] / max(walls),
-                         w_py[0] / min(walls), "x", "speed-up of the compiled controller path", group))
-    return rows
+    return _chain_controller_rows(n, p, scn, t_sim, repeat, label, group, robust=False)
 
 
 def _chain_robust_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, group: str) -> list[BenchRow]:
     """:func:`rsip.control.robust_controller` designed on CP (the scenario's gains, 1 kHz) driving
     the chain as in :func:`_chain_cp_rows`: its compiled law (:mod:`rsip.fast.chain_loop`, the
     sampled robust PFL) against its Python law (``backend="reference"``, one run)."""
+    return _chain_controller_rows(n, p, scn, t_sim, repeat, label, group, robust=True)
+
+
+def _chain_controller_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, group: str, *,
+                           robust: bool) -> list[BenchRow]:
+    """The rows of :func:`_chain_cp_rows` (``robust=False``) and :func:`_chain_robust_rows`."""
     from rsip.control.robust import robust_controller
     from rsip.models.cp import CurvatureModel
     from rsip.mujoco.chain import Chain
@@ -760,18 +736,22 @@ def _chain_robust_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, gr
         raise RuntimeError("no stable theta_0 < 0 chain equilibrium at theta_rd = 0")
     qpos0 = eqs[0].qpos
     cp = CurvatureModel(p)
-    pfl = scn.build_controller(cp, ref)  # the scenario's gains (its LQR weights)
 
     def build():
-        return robust_controller(cp, reference=ref, kp=pfl.kp, kd=pfl.kd, control_period=float(ch.model.opt.timestep))
+        pfl = scn.build_controller(cp, ref)  # the scenario's gains (its LQR weights)
+        if not robust:
+            return pfl
+        return robust_controller(cp, reference=ref, kp=pfl.kp, kd=pfl.kd,
+                                 control_period=float(ch.model.opt.timestep))
 
     def run(backend: str):
         return ch.simulate(t_final=t_sim, controller=build(), qpos0=qpos0, backend=backend)
 
     ch.simulate(t_final=0.01, controller=build(), qpos0=qpos0)  # load the kernels first
     walls, peak, how, tr = _measure(lambda: run("compiled"), repeat)
+    law = "robust_pfl" if robust else "CollocatedPFL"
     rows = _sim_rows(f"{label}, compiled", walls, peak, how, t_sim, group,
-                     note=f"rsip.fast.chain_loop robust_pfl per 1 ms sample; theta_r end {tr.q[-1, 0]:.4f}")
+                     note=f"rsip.fast.chain_loop {law} per 1 ms sample; theta_r end {tr.q[-1, 0]:.4f}")
     w_py, _, _, tr_py = _measure(lambda: run("reference"), 1)
     dq = float(np.max(np.abs(tr_py.qpos - tr.qpos)))
     rtf_py = t_sim / w_py[0]
@@ -779,8 +759,9 @@ def _chain_robust_rows(n: int, p, scn, t_sim: float, repeat: int, label: str, gr
                          f"1 run; simulated s per wall s; joint angles differ from the compiled run by "
                          f"{dq:.1e} rad", group))
     r = w_py[0] / statistics.median(walls)
-    rows.append(BenchRow(f"ratio chain N={n} robust controller Python / compiled", r, w_py[0] / max(walls),
-                         w_py[0] / min(walls), "x", "speed-up of the compiled robust law", group))
+    what = "robust controller" if robust else "CP controller"
+    rows.append(BenchRow(f"ratio chain N={n} {what} Python / compiled", r, w_py[0] / max(walls),
+                         w_py[0] / min(walls), "x", f"speed-up of the compiled {law} path", group))
     return rows
 
 

@@ -218,9 +218,10 @@ def test_chain_blue_sky_angle_converges_to_the_elastica():
 
 
 # --- control ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("J_r", [0.0, 0.05])  # a hub inertia (armature) must keep it exact
 @pytest.mark.parametrize("integrator", ["implicitfast", "euler", "discrete"])
-def test_exact_pfl_realises_the_commanded_base_acceleration(integrator):
-    chain = Chain(PAPER, 15, integrator=integrator)
+def test_exact_pfl_realises_the_commanded_base_acceleration(integrator, J_r):
+    chain = Chain(PAPER.replace(J_r=J_r), 15, integrator=integrator)
     chain.reset(q=[0.3, 1.0, -0.5], qd=[0.2, 0.5, 0.1])
     m, d = chain.model, chain.data
     for v in (0.0, 1.3, -4.0):

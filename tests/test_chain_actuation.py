@@ -15,7 +15,6 @@ from rsip.mujoco import Chain, ExactPFL, Measurement
 from rsip.params import PAPER
 from rsip.references import step_reference
 
-PFL_EXACT = 1e-9  # relative: realised base acceleration against the commanded one (as test_chain)
 PATHS_AGREE = 1e-9  # compiled against Python controller path, joint angles [rad]
 
 
@@ -46,20 +45,6 @@ def test_J_r_is_the_base_armature_and_adds_exactly_to_the_effective_base_inertia
     s0, s1 = _schur(plain, qpos), _schur(hub, qpos)
     assert s0 < 1e-6  # the light rod: only the first link's inertia (issue 14)
     assert s1 - s0 == pytest.approx(0.01, rel=1e-12)
-
-
-def test_exact_pfl_stays_exact_with_J_r():
-    chain = Chain(PAPER.replace(J_r=0.05), 15)
-    chain.reset(q=[0.3, 1.0, -0.5], qd=[0.2, 0.5, 0.1])
-    m, d = chain.model, chain.data
-    for v in (0.0, 1.3, -4.0):
-        mujoco.mj_step1(m, d)
-        tau = chain.pfl_torque(v)
-        assert tau == pytest.approx(chain.pfl_torque_dense(v), rel=1e-9, abs=1e-12)
-        v0 = d.qvel[0]
-        d.ctrl[0] = tau
-        mujoco.mj_step2(m, d)
-        assert (d.qvel[0] - v0) / m.opt.timestep == pytest.approx(v, rel=PFL_EXACT, abs=PFL_EXACT)
 
 
 def test_kinetic_energy_includes_the_hub():

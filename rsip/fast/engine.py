@@ -227,10 +227,7 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
                               max_steps=max_steps, period=float(control_period))
     bps = sorted({float(b) for b in list(breakpoints) + list(getattr(controller, "breakpoints", ()))
                   if t0 < float(b) < t_final})
-    n_out = int(math.floor((t_final - t0) / dt_out + 1e-9)) + 1
-    t_out = t0 + dt_out * np.arange(n_out)
-    if t_out[-1] < t_final - 1e-12:
-        t_out = np.append(t_out, t_final)
+    t_out = _output_times(t0, t_final, dt_out)
     Y = np.zeros((len(t_out), ny))
     y = np.concatenate([np.asarray(x0, dtype=float), [0.0, 0.0]])
     Y[0] = y
