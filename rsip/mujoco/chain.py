@@ -425,10 +425,12 @@ class Chain:
 
         Compiled controllers. A controller with a compiled form (``compiled_form(plant)``, the
         protocol of :mod:`rsip.control.base`: :class:`rsip.control.CollocatedPFL` of a CP or SP
-        model) is evaluated in compiled code (:mod:`rsip.fast.chain_loop`, the law of
-        :func:`rsip.fast.closed_loop.control`) for ``backend="auto"`` (default) or
-        ``"compiled"`` (which refuses, naming why, a controller without one); ``"reference"``
-        calls its Python law. Its :class:`~rsip.control.pfl.ControllerLog` is filled either way.
+        model, and the sampled :class:`rsip.control.robust.RobustPFL` of
+        :func:`rsip.control.robust_controller`) is evaluated in compiled code
+        (:mod:`rsip.fast.chain_loop`, the laws of :mod:`rsip.fast.closed_loop`) for
+        ``backend="auto"`` (default) or ``"compiled"`` (which refuses, naming why, a controller
+        without one); ``"reference"`` calls its Python law. A ``CollocatedPFL``'s
+        :class:`~rsip.control.pfl.ControllerLog` is filled either way.
 
         Args:
           t_final: end time [s], a multiple of the timestep.
