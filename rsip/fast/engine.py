@@ -227,15 +227,9 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
                               max_steps=max_steps, period=float(control_period))
     bps = sorted({float(b) for b in list(breakpoints) + list(getattr(controller, "breakpoints", ()))
                   if t0 < float(b) < t_final})
-    t_out = _output_times(t0, t_final, dt_out)
-    Y = np.zeros((len(t_out), ny))
-    y = np.concatenate([np.asarray(x0, dtype=float), [0.0, 0.0]])
-    Y[0] = y
+    t_out, Y, y, stats, ms = _run_buffers(x0, t0, t_final, dt_out, ny, max_step)
     i_out = 1
-    stats = np.zeros(6)
-    stats[5] = t0
     wall0 = time.perf_counter()
-    ms = math.inf if max_step is None else float(max_step)
     stops = [t0] + bps + [t_final]
     chunk = (t_final - t0) / 10.0 if progress else math.inf
     status = 0
@@ -274,12 +268,21 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     return _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol)
 
 
-def _output_times(t0: float, t_final: float, dt_out: float) -> np.ndarray:
+def _run_buffers(x0, t0: float, t_final: float, dt_out: float, ny: int, max_step) -> tuple:
+    """The output grid ``t_out`` (every ``dt_out``, plus ``t_final``), the output array ``Y`` with the
+    initial state ``y = [x0, W_in = 0, W_diss = 0]`` in its first row, the integrator's ``stats``
+    and the step bound ``ms`` of one compiled run (continuous or held)."""
     n_out = int(math.floor((t_final - t0) / dt_out + 1e-9)) + 1
     t_out = t0 + dt_out * np.arange(n_out)
     if t_out[-1] < t_final - 1e-12:
         t_out = np.append(t_out, t_final)
-    return t_out
+    Y = np.zeros((len(t_out), ny))
+    y = np.concatenate([np.asarray(x0, dtype=float), [0.0, 0.0]])
+    Y[0] = y
+    stats = np.zeros(6)
+    stats[5] = t0
+    ms = math.inf if max_step is None else float(max_step)
+    return t_out, Y, y, stats, ms
 
 
 def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, atol, max_step, breakpoints,
@@ -289,15 +292,9 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
     bounds, is_sample, ts = hold_grid(t0, t_final, period, breakpoints)
     n_seg = len(is_sample)
     held = np.full(len(ts), np.nan)
-    t_out = _output_times(t0, t_final, dt_out)
-    Y = np.zeros((len(t_out), ny))
-    y = np.concatenate([np.asarray(x0, dtype=float), [0.0, 0.0]])
-    Y[0] = y
+    t_out, Y, y, stats, ms = _run_buffers(x0, t0, t_final, dt_out, ny, max_step)
     i_out = 1
-    stats = np.zeros(6)
-    stats[5] = t0
     wall0 = time.perf_counter()
-    ms = math.inf if max_step is None else float(max_step)
     carry = np.zeros(radau.carry_size(ny))
     cf = ctx[3]
     ctrl = plan["python_controller"]

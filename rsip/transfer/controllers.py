@@ -117,10 +117,15 @@ def resolve_controllers(controllers) -> list[tuple[str, Callable[[Any, Design], 
         else:
             raise ValueError(f"controller {label or c!r}: must be a name ({', '.join(controller_names())}) or a "
                              f"callable factory(plant) -> controller, got {type(c).__name__}")
+    return unique_labels(out, "controllers")
+
+
+def unique_labels(out: list[tuple[str, Any]], what: str) -> list[tuple[str, Any]]:
+    """``out`` (``(label, item)`` pairs) unchanged, or ValueError naming the labels given twice."""
     labels = [lab for lab, _ in out]
     dup = sorted({lab for lab in labels if labels.count(lab) > 1})
     if dup:
-        raise ValueError(f"controllers: label(s) {dup} given more than once (use a dict {{label: ...}})")
+        raise ValueError(f"{what}: label(s) {dup} given more than once (use a dict {{label: ...}})")
     return out
 
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from rsip.errors import NumericalError, SimulationError
 from rsip.params import validate_range
-from rsip.transfer.controllers import Design, resolve_controllers
+from rsip.transfer.controllers import Design, resolve_controllers, unique_labels
 from rsip.transfer.plants import PlantSpec, parse_plants
 
 __all__ = ["PLAN_NAMES", "ROW_KEYS", "TransferStudy", "error_window_start", "run_metrics", "transfer_study"]
@@ -491,11 +491,7 @@ def _resolve_plans(plan, scn, model) -> list[tuple[str, Callable[[Any], Any]]]:
         else:
             raise ValueError(f"plan {label or p!r}: must be a PickPlacePlan, a callable plan(plant) -> PickPlacePlan "
                              f"or one of {', '.join(PLAN_NAMES)}; got {type(p).__name__}")
-    labels = [lab for lab, _ in out]
-    dup = sorted({lab for lab in labels if labels.count(lab) > 1})
-    if dup:
-        raise ValueError(f"plans: label(s) {dup} given more than once (use a dict {{label: ...}})")
-    return out
+    return unique_labels(out, "plans")
 
 
 def _calibrated_plan():
