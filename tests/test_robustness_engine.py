@@ -98,7 +98,9 @@ def test_sigint_interrupts_a_long_compiled_run():
         simulate(m, t_final=0.01, x0=x0, engine="compiled")  # compiled / loaded before the signal
         print("running", flush=True)
         try:
-            simulate(m, t_final=1e5, x0=x0, engine="compiled", rtol=1e-12, atol=1e-14, dt_out=10.0)
+            # max_step bounds the run below: >= 1e8 steps, minutes of work (a free run of 1e5 s
+            # settles and ends in ~2 s, and the signal would then meet the interpreter's exit)
+            simulate(m, t_final=1e3, x0=x0, engine="compiled", max_step=1e-5, max_steps=10**9, dt_out=10.0)
         except KeyboardInterrupt:
             print("interrupted", flush=True)
             sys.exit(3)
@@ -119,7 +121,8 @@ def test_sigint_interrupts_a_long_compiled_run():
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert rc == 3 and "interrupted" in proc.stdout.read()
+    out, err = proc.stdout.read(), proc.stderr.read()
+    assert rc == 3 and "interrupted" in out, (rc, out, err[-2000:])
     assert waited < 5.0
 
 
