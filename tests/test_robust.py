@@ -133,10 +133,11 @@ class _Inertia:
         return np.array([tau / self.J, 0.0])
 
 
-def _run_sampled(ratio, g, n=400, J_plant=1.0):
+def _run_sampled(ratio, g, n=400, J_plant=1.0, bw=0.0):
     """RobustPFL on the model ``J = ratio J_plant`` driving the double integrator ``J_plant thdd =
     tau`` under the hold (integrated exactly per sample): ``|x_k|`` over the samples."""
-    ctrl = RobustPFL(_Inertia(ratio * J_plant), 0.0, kp=KP, kd=KD, control_period=T, observer_gain=g)
+    ctrl = RobustPFL(_Inertia(ratio * J_plant), 0.0, kp=KP, kd=KD, control_period=T, observer_gain=g,
+                     bandwidth=bw)
     th, thd, out = 0.1, 0.0, []
     for k in range(n):
         u = ctrl(k * T, np.array([th, 0.0]), np.array([thd, 0.0])) / J_plant
@@ -145,18 +146,70 @@ def _run_sampled(ratio, g, n=400, J_plant=1.0):
     return np.array(out)
 
 
-@pytest.mark.parametrize("g", [0.0, 1.0, 0.5])
-def test_stability_limit_against_the_simulated_sampled_loop(g):
-    lim = discrete_stability_limit(1.0, 1.0, KP, KD, T, observer_gain=g)
+def _run_double_integrator(ctrl, J, n, disturbance=lambda t: 0.0, th0=0.0):
+    """``J thdd = tau + d(t)`` under the hold, integrated exactly per sample for a ``d`` held
+    too (``d`` sampled at the start of each interval): the base angles at the samples."""
+    th, thd, out = th0, 0.0, []
+    for k in range(n):
+        t = k * T
+        out.append(th)
+        u = (ctrl(t, np.array([th, 0.0]), np.array([thd, 0.0])) + disturbance(t)) / J
+        th, thd = th + T * thd + 0.5 * T * T * u, thd + T * u
+    return np.array(out)
+
+
+def test_model_following_keeps_the_nominal_response_through_a_jump():
+    # a step of 0.5 rad at 0.2005 s (between samples) on the exact double integrator: with the
+    # model-following loop the error still follows the nominal edd + kd ed + kp e = 0 from the jump
+    from scipy.linalg import expm
+
+    from rsip.references import step_reference
+
+    J, n = 1.0, 3000
+    ref = step_reference(amplitude=0.5, t_step=0.2005)
+    errs = {}
+    for bw in (0.0, 100.0):
+        ctrl = RobustPFL(_Inertia(J), ref, kp=KP, kd=KD, control_period=T, bandwidth=bw)
+        th = _run_double_integrator(ctrl, J, n)
+        t = T * np.arange(n)
+        after = t > 0.2005
+        A = np.array([[0.0, 1.0], [-KP, -KD]])
+        # the first sample after the jump sees e = 0.5 at rest: the nominal error from there
+        k0 = int(np.argmax(after))
+        e_nom = np.array([(expm(A * (tk - t[k0])) @ [0.5, 0.0])[0] for tk in t[after]])
+        errs[bw] = np.max(np.abs((0.5 - th[after]) - e_nom))
+    assert errs[100.0] < 2e-3 * 0.5  # the hold's own deviation, not a fight with the jump
+    assert errs[100.0] <= 1.5 * errs[0.0] + 1e-6
+
+
+def test_model_following_rejects_a_ramp_disturbance_by_the_stiffer_loop():
+    # an unmodelled torque ramp d = c t: the observer alone leaves ~ c T / (J kp) (its one-sample
+    # lag through the PD of eq. 45); model following with w leaves ~ c T / (J (kp + w^2))
+    J, n, c, w = 1.0, 20000, 0.5, 30.0
+    tail = {}
+    for bw in (0.0, w):
+        ctrl = RobustPFL(_Inertia(J), 0.0, kp=KP, kd=KD, control_period=T, bandwidth=bw)
+        th = _run_double_integrator(ctrl, J, n, disturbance=lambda t: c * t)
+        tail[bw] = abs(th[-1])
+    assert tail[0.0] == pytest.approx(c * T / (J * KP), rel=1e-3)
+    assert tail[0.0] / tail[w] == pytest.approx((KP + w * w) / KP, rel=1e-3)
+
+
+@pytest.mark.parametrize("g, bw", [(0.0, 0.0), (1.0, 0.0), (0.5, 0.0), (0.0, 100.0), (1.0, 100.0), (1.0, 400.0)])
+def test_stability_limit_against_the_simulated_sampled_loop(g, bw):
+    lim = discrete_stability_limit(1.0, 1.0, KP, KD, T, observer_gain=g, bandwidth=bw)
     r_max = lim.max_stable_ratio
-    if g:
+    if g and not bw:
         assert r_max == pytest.approx(2.0 / g, rel=0.01)  # the observer's pole 1 - g r
+    if bw and not g:  # the reference model is autonomous: the loop is the PD of gains kp + w^2, kd + 2 w
+        stiff = discrete_stability_limit(1.0, 1.0, KP + bw * bw, KD + 2 * bw, T)
+        assert r_max == pytest.approx(stiff.max_stable_ratio, rel=1e-9)
     for factor, grows in ((0.9, False), (1.1, True)):
         r = factor * r_max
-        x = _run_sampled(r, g)
+        x = _run_sampled(r, g, bw=bw)
         assert (x[-1] > 10 * x[0]) == grows
         if grows:  # the growth per sample is the spectral radius
-            rho = np.max(np.abs(np.linalg.eigvals(sampled_loop_matrix(r, KP, KD, T, g))))
+            rho = np.max(np.abs(np.linalg.eigvals(sampled_loop_matrix(r, KP, KD, T, g, bw))))
             assert (x[-1] / x[-101]) ** (1 / 100) == pytest.approx(rho, rel=1e-3)
 
 
@@ -202,7 +255,7 @@ def test_robust_controller_bad_options(cp):
 @pytest.mark.parametrize("inertia", ["initial", None, 2e-3])
 def test_robust_controller_nominal_inertia(cp, inertia):
     # the observer off, two samples at two shapes: the applied J is the option's
-    ctrl = robust_controller(cp, reference=0.0, kp=KP, kd=KD, observer_gain=0.0, inertia=inertia)
+    ctrl = robust_controller(cp, reference=0.0, kp=KP, kd=KD, observer_gain=0.0, inertia=inertia, bandwidth=0.0)
     qd = np.zeros(3)
     (q0, q1) = (Q_FIG5, np.array([0.2, 4.0, -3.0]))
     J0, _ = ctrl.model_terms(q0, qd)
@@ -276,16 +329,17 @@ def test_stability_limit_predicts_the_observer_on_the_chain(cp):
     J_step = effective_base_inertia(chain, Q_FIG5, discrete_time=True)
     ref = step_reference(amplitude=0.5, t_step=0.2)
     for g in (1.0, 0.5):
-        lim = discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=g)
         ctrl = robust_controller(cp, reference=ref, kp=KP, kd=KD, control_period=h, observer_gain=g)
+        lim = discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=g, bandwidth=ctrl.bandwidth)
         if lim.stable:
             tr = chain.simulate(t_final=1.0, controller=ctrl, q0=Q_FIG5)
             assert np.all(np.isfinite(tr.q)) and abs(tr.q[-1, 0] - 0.5) < 0.2
         else:
             with pytest.raises(SimulationError):
                 chain.simulate(t_final=1.0, controller=ctrl, q0=Q_FIG5)
-    assert not discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=1.0).stable
-    assert discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=0.5).stable
+    for bw in (0.0, 0.1 / h):
+        assert not discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=1.0, bandwidth=bw).stable
+        assert discrete_stability_limit(J_model, J_step, KP, KD, h, observer_gain=0.5, bandwidth=bw).stable
 
 
 def test_robust_controller_removes_the_static_error_on_a_perturbed_cp():

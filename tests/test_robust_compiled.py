@@ -51,10 +51,10 @@ def _ref():
     return step_reference(amplitude=0.5, t_step=0.5)
 
 
-OPTIONS = [dict(), dict(inertia=None), dict(inertia=2e-3, observer_gain=0.5), dict(torque_limit=0.05)]
+OPTIONS = [dict(), dict(inertia=None), dict(inertia=2e-3, observer_gain=0.5), dict(torque_limit=0.05), dict(bandwidth=0.0)]
 
 
-@pytest.mark.parametrize("opts", OPTIONS, ids=["initial", "state", "constant-g0.5", "limited"])
+@pytest.mark.parametrize("opts", OPTIONS, ids=["initial", "state", "constant-g0.5", "limited", "no-model-following"])
 def test_compiled_robust_law_matches_the_python_law_on_cp_under_a_hold(opts):
     plant = CurvatureModel(Params(J_r=0.01))
     model = CurvatureModel(Params())  # another hub inertia: the observer has work to do
@@ -187,7 +187,7 @@ def test_python_law_takes_a_scalar_only_reference(ref):
     # a reference that returns scalars for an array of times (or fails on one) is called once per
     # sample: before the fix the reference table raised numpy's AxisError / TypeError
     model = CurvatureModel(Params())
-    ctrl = RobustPFL(model, ref, kp=KP, kd=KD, observer_gain=0.0, inertia=None)
+    ctrl = RobustPFL(model, ref, kp=KP, kd=KD, observer_gain=0.0, inertia=None, bandwidth=0.0)
     q, qd = Q_FIG5, np.zeros(3)
     for k in range(3):
         t = k * T

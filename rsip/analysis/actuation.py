@@ -168,7 +168,7 @@ class StabilityLimit:
     Attributes:
       J_model, J_plant: inertias [kg m^2]; ratio: ``J_model / J_plant``.
       kp, kd, period, observer_gain: the loop's gains [1/s^2, 1/s], sample period [s] and the
-        observer's gain (0: none).
+        observer's gain (0: none); bandwidth: the model-following ``omega_c`` [rad/s] (0: none).
       spectral_radius: largest ``|eigenvalue|`` of the loop's one-sample map; stable: ``< 1``.
       max_stable_ratio: the largest ``J_model / J_plant`` that is stable at these gains and period
         (the stable ratios are ``(r_min, max_stable_ratio)``; ``inf`` if no upper limit was found
@@ -194,32 +194,52 @@ class StabilityLimit:
     min_stable_ratio: float
     min_hub_inertia: float
     max_period: float
+    bandwidth: float = 0.0
 
 
-def sampled_loop_matrix(ratio: float, kp: float, kd: float, period: float, observer_gain: float = 0.0) -> np.ndarray:
+def sampled_loop_matrix(ratio: float, kp: float, kd: float, period: float, observer_gain: float = 0.0,
+                        bandwidth: float = 0.0) -> np.ndarray:
     """One-sample map of the sampled collocated base loop (reference 0, exact bias), acting on
     ``[th_k, thd_k]`` without observer, ``(2, 2)``, and on ``[th_k, thd_k, thd_{k-1}, u_{k-1},
-    dhat_{k-1}]`` with it, ``(5, 5)`` (``u = tau / J_plant``, ``dhat`` likewise scaled).
+    dhat_{k-1}]`` with it, ``(5, 5)`` (``u = tau / J_plant``, ``dhat`` likewise scaled); with the
+    model-following loop (``bandwidth`` ``w > 0``) the reference model's ``[e_m, ed_m]`` of the last
+    sample follow, ``(4, 4)`` or ``(7, 7)``.
 
     The plant is the double integrator ``thdd = u`` with ``u`` held over the period ``T``; the
     controller applies ``u_k = r v_k + dhat_k``, ``v_k = -kp th_k - kd thd_k``, ``r = ratio``, where
     the observer (:mod:`rsip.control.robust`) updates ``dhat_k = (1 - g) dhat_{k-1} + g (u_{k-1} -
-    r (thd_k - thd_{k-1}) / T)``."""
-    T, r, g = float(period), float(ratio), float(observer_gain)
+    r (thd_k - thd_{k-1}) / T)``. Model following adds ``w^2 (e_k - e_m,k) + 2 w (ed_k - ed_m,k)`` to
+    ``v_k`` (``e = -th``), with ``e_m,k = exp(A T) e_m,k-1`` the nominal error flowed over one
+    sample (:func:`rsip.fast.closed_loop.error_flow`). The reference model is autonomous, so the
+    spectrum is that of ``exp(A T)`` (inside the unit circle) and of the loop with the gains
+    ``kp + w^2, kd + 2 w``."""
+    T, r, g, w = float(period), float(ratio), float(observer_gain), float(bandwidth)
+    n = (2 if g == 0.0 else 5) + (2 if w > 0.0 else 0)
+    z = np.eye(n)  # z[i]: the linear form of state i in the state
+    th, thd = z[0], z[1]
+    v = -kp * th - kd * thd
+    if w > 0.0:
+        from rsip.fast.closed_loop import error_flow
+
+        p00, p01, p10, p11 = error_flow(kp, kd, T)
+        em_prev, emd_prev = z[n - 2], z[n - 1]
+        em, emd = p00 * em_prev + p01 * emd_prev, p10 * em_prev + p11 * emd_prev
+        v = v + w * w * (-th - em) + 2.0 * w * (-thd - emd)
     if g == 0.0:
-        Phi = np.array([[1.0, T], [0.0, 1.0]])
-        Gam = np.array([[0.5 * T * T], [T]])
-        return Phi - Gam @ (r * np.array([[kp, kd]]))
-    # rows as linear forms of z = [th, thd, thd_prev, u_prev, dhat_prev]
-    dhat = np.array([0.0, -g * r / T, g * r / T, g, 1.0 - g])
-    u = np.array([-r * kp, -r * kd, 0.0, 0.0, 0.0]) + dhat
-    th_next = np.array([1.0, T, 0.0, 0.0, 0.0]) + 0.5 * T * T * u
-    thd_next = np.array([0.0, 1.0, 0.0, 0.0, 0.0]) + T * u
-    return np.stack([th_next, thd_next, np.array([0.0, 1.0, 0.0, 0.0, 0.0]), u, dhat])
+        u = r * v
+        rows = [th + T * thd + 0.5 * T * T * u, thd + T * u]
+    else:
+        thd_prev, u_prev, dhat_prev = z[2], z[3], z[4]
+        dhat = (1.0 - g) * dhat_prev + g * (u_prev - r * (thd - thd_prev) / T)
+        u = r * v + dhat
+        rows = [th + T * thd + 0.5 * T * T * u, thd + T * u, thd, u, dhat]
+    if w > 0.0:
+        rows += [em, emd]
+    return np.stack(rows)
 
 
-def _rho(ratio, kp, kd, period, g) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(sampled_loop_matrix(ratio, kp, kd, period, g)))))
+def _rho(ratio, kp, kd, period, g, w=0.0) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(sampled_loop_matrix(ratio, kp, kd, period, g, w)))))
 
 
 def _edge(stable_at, lo: float, hi: float, *, log: bool = True, iters: int = 200) -> float:
@@ -236,7 +256,7 @@ def _edge(stable_at, lo: float, hi: float, *, log: bool = True, iters: int = 200
 
 
 def discrete_stability_limit(J_model: float, J_plant: float, kp: float, kd: float, period: float, *,
-                             observer_gain: float = 0.0) -> StabilityLimit:
+                             observer_gain: float = 0.0, bandwidth: float = 0.0) -> StabilityLimit:
     """Stability of the sampled collocated loop on the base channel.
 
     A PFL that assumes the base inertia ``J_model`` drives a plant whose effective base inertia is
@@ -253,6 +273,8 @@ def discrete_stability_limit(J_model: float, J_plant: float, kp: float, kd: floa
       kp, kd: PD gains [1/s^2], [1/s] (> 0, >= 0).
       period: sample period [s] (> 0).
       observer_gain: 0 (no observer, the paper's law) or the observer's ``g`` in ``(0, 1]``.
+      bandwidth: the robust controller's model-following ``omega_c`` [rad/s] (0: none, the
+        default, as the paper's law); it stiffens the loop to the gains ``kp + w^2, kd + 2 w``.
 
     Returns:
       :class:`StabilityLimit`.
@@ -263,10 +285,11 @@ def discrete_stability_limit(J_model: float, J_plant: float, kp: float, kd: floa
     kd = validate_range("kd", kd, lo=0.0, hi=1e9)
     period = validate_range("period", period, lo=0.0, lo_open=True, hi=1e3)
     g = validate_range("observer_gain", observer_gain, lo=0.0, hi=1.0)
+    w = validate_range("bandwidth", bandwidth, lo=0.0, hi=1e9)
     r = J_model / J_plant
 
     def stable_ratio(x: float) -> bool:
-        return _rho(x, kp, kd, period, g) < 1.0
+        return _rho(x, kp, kd, period, g, w) < 1.0
 
     # the stable ratios form one interval: find a stable point, then both edges
     grid = np.logspace(-8, 12, 201)
@@ -278,7 +301,7 @@ def discrete_stability_limit(J_model: float, J_plant: float, kp: float, kd: floa
         i1 = len(ok) - 1 - ok[::-1].index(True)
         r_lo = 0.0 if i0 == 0 else _edge(stable_ratio, grid[i0], grid[i0 - 1])
         r_hi = math.inf if i1 == len(ok) - 1 else _edge(stable_ratio, grid[i1], grid[i1 + 1])
-    rho = _rho(r, kp, kd, period, g)
+    rho = _rho(r, kp, kd, period, g, w)
     # hub inertia: (J_m + x) / (J_p + x) moves monotonically from r to 1 as x grows
     if rho < 1.0:
         j_min = 0.0
@@ -290,7 +313,7 @@ def discrete_stability_limit(J_model: float, J_plant: float, kp: float, kd: floa
         j_min = max(j_min, 0.0) * (1.0 + 1e-9)
 
     def stable_period(T: float) -> bool:
-        return _rho(r, kp, kd, T, g) < 1.0
+        return _rho(r, kp, kd, T, g, w) < 1.0
 
     periods = np.logspace(-12, 3, 151)
     okp = [stable_period(T) for T in periods]
@@ -301,4 +324,5 @@ def discrete_stability_limit(J_model: float, J_plant: float, kp: float, kd: floa
         t_max = math.inf if j == len(okp) - 1 else _edge(stable_period, periods[j], periods[j + 1])
     return StabilityLimit(J_model=J_model, J_plant=J_plant, ratio=r, kp=kp, kd=kd, period=period, observer_gain=g,
                           spectral_radius=rho, stable=rho < 1.0, max_stable_ratio=float(r_hi),
-                          min_stable_ratio=float(r_lo), min_hub_inertia=float(j_min), max_period=float(t_max))
+                          min_stable_ratio=float(r_lo), min_hub_inertia=float(j_min), max_period=float(t_max),
+                          bandwidth=w)

@@ -17,7 +17,18 @@ disturbance observer (DOB) on the base channel. At each sample ``t_k`` (period `
    ``d_k = tau_{k-1} - b_{k-1} - J a_k`` (exactly ``b_p - b + (J_p - J) a``; ``J`` the nominal
    base inertia, by default the model's Schur complement at the first sample);
 3. filters it, ``dhat_k = dhat_{k-1} + g (d_k - dhat_{k-1})`` (``g = observer_gain``);
-4. applies ``tau_k = J v_k + b_k + dhat_k`` with ``v`` of eq. (45), held until ``t_{k+1}``.
+4. applies ``tau_k = J v_k + b_k + dhat_k``, held until ``t_{k+1}``, with ``v`` of eq. (45) plus a
+   model-following term (step 5).
+5. Model following (``bandwidth`` ``omega_c``, default ``0.1 / T``): a reference model carries
+   the error ``e_m`` that the exact PFL would have, ``edd_m + kd ed_m + kp e_m = 0`` (flowed
+   exactly over each interval, :func:`rsip.fast.closed_loop.error_flow`; a jump of the reference
+   between samples moves ``e_m`` with it), started on the measured error at the first sample;
+   ``v = thdd_rd + kd ed + kp e + omega_c^2 (e - e_m) + 2 omega_c (ed - ed_m)``. The nominal
+   response to the reference is unchanged (the deviation ``e - e_m`` stays zero on the model),
+   while what the observer leaves (its one-sample lag, ``(J_p - J) a``) is rejected by a loop
+   of ``omega_c`` instead of ``sqrt(kp)``: on the MuJoCo chain with ``J_r = 0.01`` and the arctan
+   reference the base error during the snap falls from 6.9e-3 rad (observer alone) to 1.68e-4,
+   1.005x the exact PFL's (N = 21-81; README, "Transfer").
 
 With ``J`` the plant's inertia the base then follows ``thdd_r = v`` up to the change of ``b_p`` over
 one sample (one-sample delay), as the exact PFL does; a constant torque error is removed exactly
@@ -49,6 +60,7 @@ import numpy as np
 
 from rsip.control.base import Controller
 from rsip.errors import UnsupportedModel
+from rsip.fast.closed_loop import error_flow
 from rsip.params import validate_range
 from rsip.references import ConstantReference
 
@@ -79,6 +91,9 @@ class RobustPFL(Controller):
         float: at the straight upright rod the tip-mass CP's ``J`` vanishes.
       torque_limit: clip ``|tau|`` [N m]; default the model's ``params.tau_max`` (the plant
         saturates there too, so the observer sees the torque that was applied).
+      bandwidth: ``omega_c`` [rad/s] of the model-following loop (step 5 of the module notes),
+        critically damped; in ``[0, 0.5 / control_period]``, default ``0.1 / control_period``
+        (100 rad/s at 1 kHz); 0 switches it off (the observer alone, as before).
 
     Attributes:
       disturbance: the current estimate ``dhat`` [N m]; ``n_calls``: samples taken since reset.
@@ -88,7 +103,7 @@ class RobustPFL(Controller):
 
     def __init__(self, model, reference, *, kp: float, kd: float, control_period: float = 1e-3,
                  observer_gain: float = 1.0, inertia: float | str | None = "initial",
-                 torque_limit: float | None = None) -> None:
+                 torque_limit: float | None = None, bandwidth: float | None = None) -> None:
         if not hasattr(model, "forward_dynamics") or not hasattr(model, "nq"):
             raise ValueError(f"model must follow the dynamics contract, got {type(model).__name__}")
         if model.nq < 2:
@@ -107,6 +122,9 @@ class RobustPFL(Controller):
         self.kd = validate_range("kd", kd, lo=0.0, hi=1e8)
         self.control_period = validate_range("control_period", control_period, lo=0.0, lo_open=True, hi=10.0)
         self.observer_gain = validate_range("observer_gain", observer_gain, lo=0.0, hi=1.0)
+        if bandwidth is None:
+            bandwidth = 0.1 / self.control_period
+        self.bandwidth = validate_range("bandwidth", bandwidth, lo=0.0, hi=0.5 / self.control_period)
         if inertia is None or inertia == "initial":
             self.inertia = inertia
         elif isinstance(inertia, str):
@@ -151,7 +169,7 @@ class RobustPFL(Controller):
     def __repr__(self) -> str:
         return (f"RobustPFL(model={getattr(self.model, 'name', type(self.model).__name__)}, kp={self.kp:.6g}, "
                 f"kd={self.kd:.6g}, control_period={self.control_period:g}, observer_gain={self.observer_gain:g}, "
-                f"inertia={self.inertia})")
+                f"inertia={self.inertia}, bandwidth={self.bandwidth:g})")
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -165,6 +183,7 @@ class RobustPFL(Controller):
         self._tau_prev = 0.0
         self._prev = None  # (thd_r, J, b) at the last sample
         self._J_initial = None
+        self._em = None  # the reference model's (e_m, ed_m) and the reference at the last sample
 
     def compiled_form(self, plant) -> dict:
         """The law for the compiled code (the protocol of :mod:`rsip.control.base`): ``"law":
@@ -198,7 +217,8 @@ class RobustPFL(Controller):
                 "gains": {"kp": self.kp, "kd": self.kd, "rcond_tol": 0.0, "rcond_warn": 0.0,
                           "torque_limit": self.torque_limit},
                 "reference": ask(), "log_capacity": 1, "on_finish": None,
-                "observer_gain": self.observer_gain, "inertia": self.inertia, "on_state": self._take_state}
+                "observer_gain": self.observer_gain, "inertia": self.inertia, "bandwidth": self.bandwidth,
+                "on_state": self._take_state}
 
     def _take_state(self, state) -> None:
         """The compiled law's state at the end of a run (:data:`rsip.fast.closed_loop.STATE_SIZE`
@@ -214,6 +234,8 @@ class RobustPFL(Controller):
             self._prev = (float(state[cl.ST_THD_PREV]), float(state[cl.ST_J_PREV]), float(state[cl.ST_B_PREV]))
             if self.inertia == "initial":
                 self._J_initial = float(state[cl.ST_J_INITIAL])
+            if self.bandwidth > 0.0:
+                self._em = tuple(float(state[i]) for i in (cl.ST_EM, cl.ST_EMD, cl.ST_REF, cl.ST_REFD, cl.ST_REFDD))
 
     def model_terms(self, q, qd, dm=None) -> tuple[float, float]:
         """``(J, b)`` of the model at one state: the Schur complement [kg m^2] and the bias torque
@@ -268,7 +290,20 @@ class RobustPFL(Controller):
         else:
             J_n = J if self.inertia is None else self.inertia
         th, thd, thdd = self._reference(t)
-        v = thdd + self.kd * (thd - thd_r) + self.kp * (th - float(q[0]))
+        e0, e1 = th - float(q[0]), thd - thd_r
+        v = thdd + self.kd * e1 + self.kp * e0
+        w = self.bandwidth
+        if w > 0.0:
+            if self._em is None:
+                em, emd = e0, e1
+            else:  # the reference model's error, flowed over the interval, plus the reference's jump
+                em0, emd0, r, rd, rdd = self._em
+                hs = t - self._t_prev
+                p00, p01, p10, p11 = error_flow(self.kp, self.kd, hs)
+                em = p00 * em0 + p01 * emd0 + (th - (r + rd * hs + 0.5 * rdd * hs * hs))
+                emd = p10 * em0 + p11 * emd0 + (thd - (rd + rdd * hs))
+            v += w * w * (e0 - em) + 2.0 * w * (e1 - emd)
+            self._em = (em, emd, th, thd, thdd)
         tau = J_n * v + b + self.disturbance
         if not math.isfinite(tau):
             raise FloatingPointError(f"RobustPFL: non-finite torque at t = {t} (q = {q})")
@@ -311,8 +346,9 @@ def robust_controller(model, *, reference, kp: float, kd: float, **options) -> R
 
     ``options``: ``control_period`` (default 1e-3 s), ``observer_gain`` (default 1),
     ``inertia`` (default: the model's Schur complement), ``torque_limit`` (default
-    ``model.params.tau_max``); any other name is a ValueError."""
-    allowed = {"control_period", "observer_gain", "inertia", "torque_limit"}
+    ``model.params.tau_max``), ``bandwidth`` (the model-following loop's ``omega_c``, default
+    ``0.1 / control_period``; 0 switches it off); any other name is a ValueError."""
+    allowed = {"control_period", "observer_gain", "inertia", "torque_limit", "bandwidth"}
     bad = sorted(set(options) - allowed)
     if bad:
         raise ValueError(f"robust_controller: unknown option(s) {bad}; valid: {sorted(allowed)}")

@@ -74,12 +74,15 @@ PAYLOAD_KINDS = {"sigmoid": 1}
 """The payload laws of :func:`payload` (``cf[5]``; 0 is a constant), by ``payload.compiled_form()[0]``."""
 
 (ST_GAIN, ST_INERTIA_MODE, ST_INERTIA, ST_N, ST_T_PREV, ST_THD_PREV, ST_J_PREV, ST_B_PREV, ST_TAU_PREV, ST_DHAT,
- ST_J_INITIAL) = range(11)
+ ST_J_INITIAL, ST_BANDWIDTH, ST_EM, ST_EMD, ST_REF, ST_REFD, ST_REFDD) = range(17)
 """Slots of ``state`` for the robust PFL: observer gain ``g``; nominal-inertia mode (0 the Schur
 complement at the first sample, 1 at every sample, 2 the constant ``state[ST_INERTIA]``); samples
 taken; the last sample's time, base velocity, nominal inertia, bias torque and torque (after the
-controller's own limit); the disturbance estimate ``dhat``; the first sample's inertia."""
-STATE_SIZE = 11
+controller's own limit); the disturbance estimate ``dhat``; the first sample's inertia.
+``ST_BANDWIDTH`` the model-following loop's ``omega_c`` [rad/s] (0: off), ``ST_EM, ST_EMD`` the
+reference model's error ``(e_m, ed_m)`` at the last sample, ``ST_REF, ST_REFD, ST_REFDD`` the
+reference there (see :func:`error_flow` and :class:`rsip.control.robust.RobustPFL`)."""
+STATE_SIZE = 17
 
 
 def law_state(form: dict | None) -> np.ndarray:
@@ -104,7 +107,46 @@ def law_state(form: dict | None) -> np.ndarray:
             raise ValueError(f"inertia must be 'initial', None or a float > 0 [kg m^2], got {inertia!r}")
         st[ST_INERTIA_MODE], st[ST_INERTIA] = 2.0, J
     st[ST_GAIN] = g
+    w = float(form.get("bandwidth", 0.0))
+    if not (w >= 0.0 and math.isfinite(w)):
+        raise ValueError(f"bandwidth must be a finite number >= 0 [rad/s], got {w}")
+    st[ST_BANDWIDTH] = w
     return st
+
+
+def error_flow(kp, kd, h):
+    """``exp(A h)`` of the nominal error dynamics ``ed = A e``, ``A = [[0, 1], [-kp, -kd]]``
+    (eq. 45's closed loop ``edd + kd ed + kp e = 0``), as ``(p00, p01, p10, p11)``: a 16-term
+    Taylor series of ``exp(A h / 2^s)`` with ``|A h| / 2^s <= 1/2``, squared ``s`` times (error
+    ~1e-19 relative). Plain Python, compiled as :data:`error_flow_jit` for the compiled law: the
+    Python and the compiled robust PFL share one formula."""
+    nrm = h * max(1.0 + kp, 1.0 + kd)
+    s = 0
+    while nrm > 0.5:
+        nrm *= 0.5
+        s += 1
+    x = h / (2.0 ** s)
+    a01, a10, a11 = x, -kp * x, -kd * x
+    # sum_k (A x)^k / k!, term by term: T_{k+1} = T_k (A x) / (k + 1)
+    p00, p01, p10, p11 = 1.0, 0.0, 0.0, 1.0
+    t00, t01, t10, t11 = 1.0, 0.0, 0.0, 1.0
+    for k in range(1, 17):
+        n00 = t01 * a10
+        n01 = t00 * a01 + t01 * a11
+        n10 = t11 * a10
+        n11 = t10 * a01 + t11 * a11
+        t00, t01, t10, t11 = n00 / k, n01 / k, n10 / k, n11 / k
+        p00 += t00
+        p01 += t01
+        p10 += t10
+        p11 += t11
+    for _ in range(s):
+        p00, p01, p10, p11 = (p00 * p00 + p01 * p10, p00 * p01 + p01 * p11,
+                              p10 * p00 + p11 * p10, p10 * p01 + p11 * p11)
+    return p00, p01, p10, p11
+
+
+error_flow_jit = njit(cache=True, inline="always")(error_flow)
 
 
 @njit(cache=True, inline="always")
@@ -354,7 +396,26 @@ def robust_control(t, q, qd, dm, ctx, work, record):
     else:
         J_n = st[ST_INERTIA]
     th, thd, thdd = reference(kinds[4], ref_par, t)
-    v = thdd + cf[1] * (thd - thd_r) + cf[0] * (th - q[0])
+    e0 = th - q[0]
+    e1 = thd - thd_r
+    v = thdd + cf[1] * e1 + cf[0] * e0
+    w = st[ST_BANDWIDTH]
+    if w > 0.0:
+        if n == 0.0:
+            em, emd = e0, e1
+        else:
+            hs = t - st[ST_T_PREV]
+            p00, p01, p10, p11 = error_flow_jit(cf[0], cf[1], hs)
+            em0, emd0 = st[ST_EM], st[ST_EMD]
+            r, rd, rdd = st[ST_REF], st[ST_REFD], st[ST_REFDD]
+            em = p00 * em0 + p01 * emd0 + (th - (r + rd * hs + 0.5 * rdd * hs * hs))
+            emd = p10 * em0 + p11 * emd0 + (thd - (rd + rdd * hs))
+        v += w * w * (e0 - em) + 2.0 * w * (e1 - emd)
+        st[ST_EM] = em
+        st[ST_EMD] = emd
+        st[ST_REF] = th
+        st[ST_REFD] = thd
+        st[ST_REFDD] = thdd
     tau = J_n * v + b + st[ST_DHAT]
     if not math.isfinite(tau):
         return math.nan
