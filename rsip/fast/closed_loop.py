@@ -359,7 +359,9 @@ def robust_control(t, q, qd, dm, ctx, work, record):
     ``J, b`` of eq. (44) from two forward-dynamics solves of the controller's model
     (``[M^-1]_00 = 1 / J``), the observer update ``dhat += g (tau_{k-1} - b_{k-1} - J_{k-1} a_k -
     dhat)`` with ``a_k`` the base acceleration over the last interval, then ``tau = J_n v + b +
-    dhat`` clipped by the controller's limit ``cf[4]``. The same ``t`` again returns the held
+    dhat`` clipped by the controller's limit ``cf[4]``, where ``v`` of eq. (45) carries the
+    model-following term ``w^2 (e - e_m) + 2 w (ed - ed_m)`` (``w = state[ST_BANDWIDTH]``, the
+    reference model's error ``e_m`` flowed by :func:`error_flow`). The same ``t`` again returns the held
     torque; NaN where the Python law raises (a singular mass matrix, a non-finite torque, time
     going back)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, st = ctx
