@@ -153,6 +153,9 @@ def simulate(
       ValueError: bad arguments, or a controller returning an input of the wrong shape (the
         message names the controller, the time and the shapes).
     """
+    from rsip.control.base import check_coordinate_basis
+
+    check_coordinate_basis(model, controller)
     native = getattr(model, "simulate_native", None)
     if native is not None:  # a plant with its own driver (rsip.mujoco.Chain: fixed-step MuJoCo)
         if events:

@@ -90,7 +90,29 @@ import numpy as np
 
 from rsip.errors import UnsupportedModel
 
-__all__ = ["Controller", "hold_grid", "held_at"]
+__all__ = ["Controller", "hold_grid", "held_at", "check_coordinate_basis"]
+
+
+def check_coordinate_basis(plant, controller) -> None:
+    """Refuse a controller whose model reads the plant's state in another curvature basis.
+
+    A controller designed on a model (its ``model`` attribute: :class:`~rsip.control.CollocatedPFL`,
+    :class:`~rsip.control.robust.RobustPFL`) reads the plant's ``q, qd`` as that model's
+    coordinates. CP and SP (and the MuJoCo chain's reduced view, which reports monomial CP
+    coordinates) share them only in the same basis (``basis`` attribute, ``"monomial"`` when
+    absent): a ``CurvatureModel(..., basis="legendre")`` controller on a monomial plant would act
+    on the wrong curvature, silently. ValueError naming both."""
+    model = getattr(controller, "model", None)
+    if model is None or not hasattr(model, "nq"):
+        return
+    mine = getattr(model, "basis", "monomial")
+    theirs = getattr(plant, "basis", "monomial")
+    if mine != theirs:
+        name = getattr(model, "name", type(model).__name__)
+        pname = getattr(plant, "name", type(plant).__name__)
+        raise ValueError(f"the controller's model {name} has basis={mine!r} coordinates, the plant {pname} "
+                         f"basis={theirs!r}: build both in one basis (the chain's reduced view is monomial; "
+                         "CurvatureModel.monomial_coordinates / from_monomial convert states)")
 
 
 def hold_grid(t0: float, t_final: float, period: float, breakpoints=()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

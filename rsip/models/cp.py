@@ -70,11 +70,14 @@ from rsip.models.base import (
 from rsip.params import PAPER, Params, validate_range
 from rsip.quadrature import NodeSet, node_set, panel_phase_limit
 
-__all__ = ["CurvatureModel", "DEFAULT_REGULARIZATION"]
+__all__ = ["CurvatureModel", "DEFAULT_REGULARIZATION", "BASES", "shape_functions", "legendre_to_monomial"]
 
 DEFAULT_REGULARIZATION = 1e-3  # kg/m added to a tip-mass-only rod for forward dynamics
 
 ROUTES = ("quadrature", "closed_form")
+BASES = ("monomial", "legendre")
+"""Curvature bases of :class:`CurvatureModel`: ``kappa(s) = sum q_{k+1} s^k`` (the paper's) or
+``sum q_{k+1} P_k(2 s - 1)`` (shifted Legendre; the same family, well-conditioned coordinates)."""
 MAX_REFINE = 4096  # most sub-panels per panel for strongly curved states (tip and lumped masses)
 MAX_REFINE_ROD = 8  # the same with a distributed rod (rho > 0: dense cumulative matrices)
 
@@ -86,12 +89,50 @@ def _phi_exponents(n: int) -> tuple[np.ndarray, np.ndarray]:
     return e, c
 
 
+def shape_functions(basis: str, n: int, s) -> np.ndarray:
+    """``Phi(s) = [1, int_0^s b_0, ..., int_0^s b_{n-1}]`` (the orientation ``alpha = Phi . q``,
+    eq. 2) of the curvature basis ``b_k``, ``(len(s), n + 1)``: ``b_k = s^k`` (monomial: ``s^{k+1}
+    / (k + 1)``) or ``P_k(2 s - 1)`` (legendre: ``s`` for ``k = 0``, else ``(P_{k+1} - P_{k-1})(2 s -
+    1) / (2 (2 k + 1))``, by ``(2k + 1) P_k = (P_{k+1} - P_{k-1})'``)."""
+    s = np.asarray(s, dtype=float).reshape(-1)
+    if basis == "monomial":
+        e, c = _phi_exponents(n)
+        return s[:, None] ** e / c
+    x = 2.0 * s - 1.0
+    V = np.polynomial.legendre.legvander(x, n)  # P_0..P_n at x, (len(s), n + 1)
+    out = np.empty((s.size, n + 1))
+    out[:, 0] = 1.0
+    if n >= 1:
+        out[:, 1] = s
+    for k in range(1, n):
+        out[:, k + 1] = (V[:, k + 1] - V[:, k - 1]) / (2.0 * (2 * k + 1))
+    return out
+
+
+def legendre_to_monomial(n: int) -> np.ndarray:
+    """``T`` ``(n + 1, n + 1)`` with ``q_monomial = T q_legendre`` (the same curvature, ``theta_r``
+    unchanged): column ``k + 1`` holds the coefficients of ``P_k(2 s - 1)`` in powers of ``s``."""
+    T = np.zeros((n + 1, n + 1))
+    T[0, 0] = 1.0
+    for k in range(n):
+        poly = np.polynomial.Legendre.basis(k, domain=[0.0, 1.0]).convert(kind=np.polynomial.Polynomial)
+        c = poly.coef
+        T[1:1 + c.size, k + 1] = c
+    return T
+
+
 class CurvatureModel(DynamicsModel):
     """CP model of the R-SIP (paper Section III-A), any number ``n = params.n`` of coefficients.
 
     Args:
       params: physical parameters.
       route: ``"quadrature"`` (default, robust) or ``"closed_form"`` (paper, n = 2 only).
+      basis: the curvature basis of the coordinates (:data:`BASES`): ``"monomial"`` (default,
+        the paper's ``kappa = sum theta_k s^k``) or ``"legendre"`` (``kappa = sum q_{k+1}
+        P_k(2 s - 1)``): the same model family, coordinates related by
+        :meth:`monomial_coordinates` / :meth:`from_monomial`. ``K`` and ``D`` are then diagonal
+        (``k / (2 k + 1)``) and ``M`` is far better conditioned (cond 3e9 against 1e15 at n = 6),
+        so CP(n >= 5) simulates; quadrature route only.
       actuators: normalised abscissae ``s_a`` of embedded soft actuators (pure torques, eq. 14).
       regularization: rod line density [kg/m] used by :meth:`forward_dynamics` when
         ``params.rho == 0`` (tip-mass model, singular ``M``); 0 disables it.
@@ -106,6 +147,7 @@ class CurvatureModel(DynamicsModel):
         params: Params = PAPER,
         *,
         route: str = "quadrature",
+        basis: str = "monomial",
         actuators: Sequence[float] = (),
         regularization: float = DEFAULT_REGULARIZATION,
         panels: int | None = None,
@@ -118,8 +160,14 @@ class CurvatureModel(DynamicsModel):
             raise ValueError(f"route must be one of {ROUTES}, got {route!r}")
         if route == "closed_form" and params.n != 2:
             raise ValueError(f"route='closed_form' needs affine curvature (n = 2), got n = {params.n}")
+        if basis not in BASES:
+            raise ValueError(f"basis must be one of {BASES}, got {basis!r}")
+        if basis != "monomial" and route != "quadrature":
+            raise ValueError(f"route={route!r} is written for the monomial basis; basis={basis!r} needs "
+                             "route='quadrature'")
         self.params = params
         self.route = route
+        self.basis = basis
         self.actuators = tuple(
             validate_range(f"actuators[{j}]", s, lo=0.0, hi=1.0) for j, s in enumerate(actuators)
         )
@@ -130,11 +178,14 @@ class CurvatureModel(DynamicsModel):
         e, c = _phi_exponents(params.n)
         self._e, self._c = e, c
         s = self.nodes.s
-        self._Phi = s[:, None] ** e / c  # (K, nq)
+        self._Phi = shape_functions(basis, params.n, s)  # (K, nq)
         self._PhiPhi = self._Phi[:, :, None] * self._Phi[:, None, :]  # (K, nq, nq)
-        self._a_tip = 1.0 / c  # Phi(1)
+        self._a_tip = shape_functions(basis, params.n, [1.0])[0]  # Phi(1)
         self._rod_weight = (1.0 - s)  # int_0^1 int_0^s f = int_0^1 (1 - v) f
-        H = 1.0 / (np.arange(params.n)[:, None] + np.arange(params.n)[None, :] + 1.0)
+        if basis == "monomial":  # Gram matrix int_0^1 b_i b_j of the curvature basis
+            H = 1.0 / (np.arange(params.n)[:, None] + np.arange(params.n)[None, :] + 1.0)
+        else:
+            H = np.diag(1.0 / (2.0 * np.arange(params.n) + 1.0))
         self._K = np.zeros((self.nq, self.nq))
         self._K[0, 0] = params.k_r
         self._K[1:, 1:] = params.k * H
@@ -142,13 +193,13 @@ class CurvatureModel(DynamicsModel):
         self._D[0, 0] = params.beta_r
         self._D[1:, 1:] = params.beta * H
         A = [np.eye(self.nq)[0]]
-        A += [s_a ** e / c for s_a in self.actuators]
+        A += [shape_functions(basis, params.n, [s_a])[0] for s_a in self.actuators]
         self._A = np.stack(A, axis=-1)
         for a in (self._Phi, self._PhiPhi, self._K, self._D, self._A):
             a.setflags(write=False)
         self._reg_model: CurvatureModel | None = None
         self._reg_density = 0.0  # > 0 only in the regularized clone
-        self._Phi_ends = (np.arange(1, panels + 1) / panels)[:, None] ** e / c  # (P, nq)
+        self._Phi_ends = shape_functions(basis, params.n, np.arange(1, panels + 1) / panels)  # (P, nq)
         N = self.nodes.per_panel
         self._mass_panels = panels  # lumped masses sit at the ends of these panels
         self._Phi_panels = self._Phi.reshape(panels, N, self.nq)
@@ -156,11 +207,15 @@ class CurvatureModel(DynamicsModel):
         # Validated range of these nodes (see check_state_range): the phase change of
         # alpha(s) over panel p is at most |q| . phase_weights[p] (alpha is monotone in each
         # monomial), and |alpha(s)| <= |q| . angle_weights.
-        ends = np.arange(panels + 1)[:, None] / panels
-        self.phase_weights = np.diff(ends ** e / c, axis=0)
+        ends = np.arange(panels + 1) / panels
+        if basis == "monomial":
+            self.phase_weights = np.diff(shape_functions(basis, params.n, ends), axis=0)
+            self.angle_weights = 1.0 / c
+        else:  # |P_k| <= 1: a panel turns by at most its width per unit |q_k|; |Phi_{k+1}| <= 1 / (2k + 1)
+            self.phase_weights = np.tile(np.diff(ends)[:, None], (1, self.nq))
+            self.angle_weights = np.concatenate([[1.0, 1.0], 1.0 / (2.0 * np.arange(1, params.n) + 1.0)])
         self.phase_weights[:, 0] = 0.0
         self.phase_limit = panel_phase_limit(self.nodes.per_panel)
-        self.angle_weights = 1.0 / c
         self.angle_limit = ANGLE_LIMIT
         self._range_W = np.concatenate([self.phase_weights, self.angle_weights[None]], axis=0).T
         self._range_Ws = np.ascontiguousarray(self._range_W / np.concatenate(
@@ -215,7 +270,8 @@ class CurvatureModel(DynamicsModel):
                         for a in (F, self._Phi.T, w, W1))
 
     def __repr__(self) -> str:
-        return f"CurvatureModel(route={self.route!r}, params={self.params})"
+        b = "" if self.basis == "monomial" else f", basis={self.basis!r}"
+        return f"CurvatureModel(route={self.route!r}{b}, params={self.params})"
 
     @property
     def nq(self) -> int:
@@ -237,6 +293,7 @@ class CurvatureModel(DynamicsModel):
             reg = CurvatureModel(
                 self.params,
                 route="quadrature",
+                basis=self.basis,
                 actuators=self.actuators,
                 regularization=self.regularization,
                 panels=self.nodes.panels,
@@ -298,7 +355,7 @@ class CurvatureModel(DynamicsModel):
         m = self._refined_models.get(r)
         if m is None:
             P, N = self.nodes.panels, self.nodes.per_panel
-            m = CurvatureModel(self.params, route="quadrature", actuators=self.actuators,
+            m = CurvatureModel(self.params, route="quadrature", basis=self.basis, actuators=self.actuators,
                                regularization=self.regularization, panels=P * r, per_panel=N,
                                clamp=self.clamp)
             m._reg_density = self._reg_density
@@ -601,6 +658,27 @@ class CurvatureModel(DynamicsModel):
         q, qd = check_pair(q, qd, self.nq)
         return self._resolved_terms(q, qd, dm, ("M", "c", "G"), "dynamics_terms")
 
+    def monomial_coordinates(self, q) -> np.ndarray:
+        """The paper's coordinates ``[theta_r, theta_0, .., theta_{n-1}]`` (``kappa = sum theta_k
+        s^k``) of the states ``q (..., nq)`` of this model's basis (a copy for the monomial
+        basis); velocities map the same way. :meth:`from_monomial` is the inverse."""
+        q = check_state("q", q, self.nq)
+        if self.basis == "monomial":
+            return np.array(q, dtype=float)
+        return q @ legendre_to_monomial(self.params.n).T
+
+    def from_monomial(self, theta) -> np.ndarray:
+        """This model's coordinates of the paper's monomial ones ``theta (..., nq)`` (the inverse
+        of :meth:`monomial_coordinates`; a triangular solve)."""
+        theta = check_state("theta", theta, self.nq)
+        if self.basis == "monomial":
+            return np.array(theta, dtype=float)
+        from scipy.linalg import solve_triangular
+
+        T = legendre_to_monomial(self.params.n)
+        flat = theta.reshape(-1, self.nq)
+        return solve_triangular(T, flat.T, lower=False).T.reshape(theta.shape)
+
     def stiffness_matrix(self) -> np.ndarray:
         """``K = diag(k_r, k H)`` (eq. 13), ``(nq, nq)``."""
         return self._K
@@ -617,7 +695,7 @@ class CurvatureModel(DynamicsModel):
         """Inertial angle ``alpha(s)`` of the section at ``s``, ``(..., len(s))`` [rad]."""
         q = check_state("q", q, self.nq)
         s = np.asarray(s, dtype=float).reshape(-1)
-        return q @ (s[:, None] ** self._e / self._c).T
+        return q @ shape_functions(self.basis, self.params.n, s).T
 
     def backbone(self, q, s) -> np.ndarray:
         """Backbone points ``p(s)`` (eq. 3 in the inertial frame), ``(..., len(s), 2)`` [m]."""
@@ -643,7 +721,8 @@ class CurvatureModel(DynamicsModel):
         # p(s) = L s int_0^1 [-sin, cos](alpha(s u)) du
         u, w = self.nodes.s, self.nodes.w
         su = s[:, None] * u[None, :]  # (ns, K)
-        al = np.einsum("...i,nki->...nk", q, su[..., None] ** self._e / self._c)
+        Ph = shape_functions(self.basis, self.params.n, su.reshape(-1)).reshape(su.shape + (self.nq,))
+        al = np.einsum("...i,nki->...nk", q, Ph)
         x = -L * s * (np.sin(al) @ w)
         y = L * s * (np.cos(al) @ w)
         return np.stack([x, y], axis=-1)

@@ -469,6 +469,9 @@ class Chain:
             )
         if reference is not None and controller is not None:
             raise ValueError("give either reference (exact PFL) or controller, not both")
+        from rsip.control.base import check_coordinate_basis
+
+        check_coordinate_basis(self, controller)
         sampled = controller
         if control_period is None and controller is not None:
             own = getattr(controller, "control_period", None)
