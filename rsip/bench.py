@@ -600,7 +600,8 @@ HIGHER_ORDERS = (3, 4, 6)  # CP(n) of the Fig. 5 step rows beyond the paper's n 
 
 
 def _higher_order_step_rows(scn, p, *, t_sim: float, quick: bool, log, guarded, group: str) -> list[BenchRow]:
-    """The Fig. 5 step on CP(n), n in :data:`HIGHER_ORDERS` (``--quick``: n = 3 only), one run each
+    """The Fig. 5 step on CP(n), n in :data:`HIGHER_ORDERS` (``--quick``: n = 3 only), in the
+    monomial and the Legendre curvature basis, one run each
     (the kernels loaded by a 1 s run first), from CP(n)'s own rest on the ``theta_0 < 0`` branch;
     the real-time factor in the note. A model that cannot be simulated gets a 'failed' row."""
     from dataclasses import replace
@@ -608,15 +609,15 @@ def _higher_order_step_rows(scn, p, *, t_sim: float, quick: bool, log, guarded, 
     from rsip.models.cp import CurvatureModel
 
     rows: list[BenchRow] = []
-    for n in (HIGHER_ORDERS[:1] if quick else HIGHER_ORDERS):
-        label = f"Fig. 5 step {t_sim:g} s, CP({n})"
+    for n, basis in [(n, b) for n in (HIGHER_ORDERS[:1] if quick else HIGHER_ORDERS) for b in ("monomial", "legendre")]:
+        label = f"Fig. 5 step {t_sim:g} s, CP({n})" + ("" if basis == "monomial" else " Legendre basis")
         if scn is None:
             rows.append(_na(label, "not available: the PFL or the scenarios", group))
             continue
         log(f"{label} (1 run)")
 
-        def run(n=n, label=label):
-            model = CurvatureModel(replace(p, n=n))
+        def run(n=n, label=label, basis=basis):
+            model = CurvatureModel(replace(p, n=n), basis=basis)
             x0 = scn.initial_state(model, scn.build_reference())
             _step_run(scn, model, x0, min(t_sim, 1.0))
             wall, snaps, meta = _step_run(scn, model, x0, t_sim)

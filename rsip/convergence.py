@@ -18,8 +18,9 @@ elastica, and which one is the cheapest accurate enough (issue 15).
   the held ``theta_rd = 0`` equilibrium on the ``theta_0 < 0`` branch) over ``t_fall`` s: the tip
   trajectory against a reference, the largest tip distance before the reference's snap (less
   ``SNAP_GUARD`` s) and, separately, the snap time (first zero crossing of ``theta_0``,
-  :func:`rsip.planning.detect_snaps`) and its error. The reference is the finest chain (CP(n >=
-  5) cannot be simulated with the massless rod): its own convergence in N is measured from the
+  :func:`rsip.planning.detect_snaps`) and its error. The reference is the finest chain (the CP(n)
+  carry the massless rod, and the monomial CP(n >= 5) cannot be simulated; CP(n >= 3) runs in the
+  Legendre basis, :data:`DYNAMICS_BASIS_FROM`): its own convergence in N is measured from the
   successive differences of the chains at one timestep (observed order, Richardson estimate of
   its error), and its timestep error, first order for MuJoCo's implicitfast step and the same
   for every N, is taken off with runs at half the timestep (``timestep_links``). Every chain
@@ -442,17 +443,24 @@ def convergence_study(
 _CP_CACHE: dict = {}
 
 
-def _cp(params, n):
-    """CP(n) of ``params``, one object per ``(params, n)`` so that the analysis' per-model caches
-    (traced branches) serve every part of the study."""
+def _cp(params, n, basis="monomial"):
+    """CP(n) of ``params`` in ``basis``, one object per ``(params, n, basis)`` so that the
+    analysis' per-model caches (traced branches) serve every part of the study."""
     from rsip.models.cp import CurvatureModel
 
-    key = (params, n)
+    key = (params, n, basis)
     if key not in _CP_CACHE:
         if len(_CP_CACHE) > 32:
             _CP_CACHE.clear()
-        _CP_CACHE[key] = CurvatureModel(replace(params, n=n))
+        _CP_CACHE[key] = CurvatureModel(replace(params, n=n), basis=basis)
     return _CP_CACHE[key]
+
+
+DYNAMICS_BASIS_FROM = 3
+"""CP(n) is simulated in the Legendre curvature basis from this n on (the same model, another
+set of coordinates: ``CurvatureModel(basis="legendre")``): the monomial mass matrix's condition
+(1e9 at n = 3, 1.3e15 at n = 6) makes its runs 20x slower at n = 3 and impossible from n = 5.
+Tip trajectories do not depend on the coordinates; n = 2 stays in the paper's."""
 
 
 def _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say, fail):
@@ -591,7 +599,7 @@ def _run(params, kind, res, scenario, t_final, chain):
     ref = scn.build_reference()
     cp2 = _cp(params, 2)
     if kind == "CP":
-        model = _cp(params, res)
+        model = _cp(params, res, "legendre" if res >= DYNAMICS_BASIS_FROM else "monomial")
         x0 = equilibrium_state(model, float(ref(0.0)[0]) if scenario == "step" else 0.0, branch=-1)
         ctrl = scn.build_controller(model, ref) if scenario == "step" else None
         sim = dict(scn.simulation, t_final=t_final) if scenario == "step" else {"t_final": t_final,

@@ -387,7 +387,7 @@ def stage_convergence(ctx: _Ctx) -> None:
 
 # the model-hierarchy study of the convergence stage (rsip.convergence): CP(n), SP(n), the chain(N)
 CONVERGENCE_FULL = dict(orders=(2, 3, 4, 5, 6, 7, 8), chain_links=(11, 21, 41, 81, 161), dms=(0.0, 0.3, 1.0),
-                        static_angles=(0.5, 1.0, 2.0), dynamics_orders=(2, 3),
+                        static_angles=(0.5, 1.0, 2.0), dynamics_orders=(2, 3, 4, 5, 6),
                         dynamics_links=(11, 21, 41, 81, 161),  # the reference: N = 161, timestep-corrected
                         t_step=20.0, t_fall=3.0)
 CONVERGENCE_QUICK = dict(orders=(2,), chain_links=(11, 21, 41, 81, 161), dms=(0.0, 0.3), static_angles=(0.5, 2.0),
