@@ -214,10 +214,10 @@ def simulate(
             if backend == "compiled":
                 raise ValueError(f"backend='compiled' (engine='compiled') cannot run this: {exc}") from None
         else:
-            return simulate_compiled(model, t_final=t_final, x0=x0, controller=controller, payload=payload,
-                                     t0=t0, dt_out=dt_out, rtol=rtol, atol=atol, max_step=max_step,
-                                     breakpoints=breakpoints, progress=progress, plan=plan,
-                                     max_steps=max_steps, control_period=period)
+            return _tag_basis(simulate_compiled(model, t_final=t_final, x0=x0, controller=controller,
+                                                payload=payload, t0=t0, dt_out=dt_out, rtol=rtol, atol=atol,
+                                                max_step=max_step, breakpoints=breakpoints, progress=progress,
+                                                plan=plan, max_steps=max_steps, control_period=period), model)
     # "reference": the NumPy terms throughout (the oracle the compiled backend is tested against);
     # "auto" falling back here (a Python controller, events, another method): the plant's own
     # default forward dynamics, its compiled kernel where it has one
@@ -484,8 +484,19 @@ def _assemble(model, samples, inputs, dm_of_t, found, ev_names) -> Trajectory:
     params = getattr(model, "params", None)
     if params is not None and hasattr(params, "to_dict"):
         meta["params"] = params.to_dict()
+    if getattr(model, "basis", "monomial") != "monomial":
+        meta["basis"] = model.basis
     return Trajectory(
         t=t, q=q, qd=qd, tau=tau, tip=tip, dm=dm, kinetic=kin, potential=pot,
         work_in=Y[:, 2 * nq], dissipated=Y[:, 2 * nq + 1],
         events={k: np.array(v) for k, v in found.items()}, meta=meta,
     )
+
+
+def _tag_basis(traj, model):
+    """``traj`` with ``meta["basis"]`` set for a model whose coordinates are not the paper's
+    monomial ones (``CurvatureModel(basis="legendre")``): the snap detector reads it to form the
+    base curvature ``theta_0``."""
+    if getattr(model, "basis", "monomial") != "monomial":
+        traj.meta["basis"] = model.basis
+    return traj

@@ -150,3 +150,27 @@ def test_chain_refuses_a_legendre_controller():
     _, leg = _pair(2)
     with pytest.raises(ValueError, match="chain's reduced view is monomial"):
         Chain(Params(), n_links=6).simulate(t_final=0.01, controller=CollocatedPFL(leg, 0.0, kp=1.0, kd=1.0))
+
+
+def test_branches_and_snaps_read_the_base_curvature():
+    # the branch label is the sign of theta_0 = kappa(0); in the Legendre basis that is
+    # sum_k (-1)^k q_{k+1}, not q[1] (the mean curvature): the same rest state and the same snap
+    from rsip.planning import detect_snaps
+    from rsip.planning.pick_place import equilibrium_state
+    from rsip.scenario import load_scenario
+
+    mono, leg = _pair(3)
+    q = np.array([0.3, 1.0, -4.0, 2.0])
+    assert leg.base_curvature(q) == pytest.approx(leg.monomial_coordinates(q)[1], abs=1e-14)
+    assert mono.base_curvature(q) == q[1]
+    sc = load_scenario("fig5_step")
+    snaps = {}
+    for m in (mono, leg):
+        x0 = equilibrium_state(m, 0.0, branch=-1)
+        np.testing.assert_allclose(m.tip_position(x0[:4]), mono.tip_position(equilibrium_state(mono, 0.0, branch=-1)[:4]),
+                                   atol=1e-9)
+        tr = simulate(m, x0=x0, controller=sc.build_controller(m), t_final=20.0, dt_out=0.01,
+                      engine="compiled")
+        snaps[m.basis] = [e.time for e in detect_snaps(tr)]
+    assert len(snaps["legendre"]) == len(snaps["monomial"]) == 1
+    assert snaps["legendre"][0] == pytest.approx(snaps["monomial"][0], abs=2e-3)

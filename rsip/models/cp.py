@@ -679,6 +679,15 @@ class CurvatureModel(DynamicsModel):
         flat = theta.reshape(-1, self.nq)
         return solve_triangular(T, flat.T, lower=False).T.reshape(theta.shape)
 
+    def base_curvature(self, q) -> np.ndarray:
+        """``theta_0 = kappa(0)`` of the states ``q (..., nq)`` [rad]: ``q[..., 1]`` in the
+        monomial basis, ``sum_k (-1)^k q[..., k + 1]`` in the Legendre one (``P_k(-1) = (-1)^k``);
+        its sign is the branch label of the snap detector (:mod:`rsip.planning.snap`)."""
+        q = check_state("q", q, self.nq)
+        if self.basis == "monomial":
+            return np.array(q[..., 1], dtype=float)
+        return q[..., 1:] @ (-1.0) ** np.arange(self.params.n)
+
     def stiffness_matrix(self) -> np.ndarray:
         """``K = diag(k_r, k H)`` (eq. 13), ``(nq, nq)``."""
         return self._K
