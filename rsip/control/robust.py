@@ -60,7 +60,6 @@ import numpy as np
 
 from rsip.control.base import Controller
 from rsip.errors import UnsupportedModel
-from rsip.fast.closed_loop import error_flow
 from rsip.params import validate_range
 from rsip.references import ConstantReference
 
@@ -297,6 +296,8 @@ class RobustPFL(Controller):
             if self._em is None:
                 em, emd = e0, e1
             else:  # the reference model's error, flowed over the interval, plus the reference's jump
+                from rsip.fast.closed_loop import error_flow  # here: `import rsip` stays free of numba
+
                 em0, emd0, r, rd, rdd = self._em
                 hs = t - self._t_prev
                 p00, p01, p10, p11 = error_flow(self.kp, self.kd, hs)
