@@ -506,18 +506,14 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
         table += guarded(label, g_step, lambda n=n, label=label: _chain_step_rows(n, p, scn, t_sim, repeat,
                                                                                      label, g_step))
     t_cp = min(t_sim, 10.0)
-    label = f"Fig. 5 step {t_cp:g} s, chain N=21, CP CollocatedPFL"
-    if pfl_err is not None:
-        table.append(_na(label, pfl_err, g_step))
-    else:
+    for label, rows_of in ((f"Fig. 5 step {t_cp:g} s, chain N=21, CP CollocatedPFL", _chain_cp_rows),
+                           (f"Fig. 5 step {t_cp:g} s, chain N=21, CP robust_controller", _chain_robust_rows)):
+        if pfl_err is not None:
+            table.append(_na(label, pfl_err, g_step))
+            continue
         log(f"{label} ({repeat} runs compiled, 1 Python)")
-        table += guarded(label, g_step, lambda: _chain_cp_rows(21, p, scn, t_cp, repeat, label, g_step))
-    label = f"Fig. 5 step {t_cp:g} s, chain N=21, CP robust_controller"
-    if pfl_err is not None:
-        table.append(_na(label, pfl_err, g_step))
-    else:
-        log(f"{label} ({repeat} runs compiled, 1 Python)")
-        table += guarded(label, g_step, lambda: _chain_robust_rows(21, p, scn, t_cp, repeat, label, g_step))
+        table += guarded(label, g_step, lambda label=label, rows_of=rows_of: rows_of(21, p, scn, t_cp, repeat, label,
+                                                                                    g_step))
 
     table += _higher_order_step_rows(scn if pfl_err is None else None, p, t_sim=t_sim, quick=quick, log=log,
                                      guarded=guarded, group=g_step)

@@ -153,9 +153,6 @@ def simulate(
       ValueError: bad arguments, or a controller returning an input of the wrong shape (the
         message names the controller, the time and the shapes).
     """
-    from rsip.control.base import check_coordinate_basis
-
-    check_coordinate_basis(model, controller)
     native = getattr(model, "simulate_native", None)
     if native is not None:  # a plant with its own driver (rsip.mujoco.Chain: fixed-step MuJoCo)
         if events:
@@ -172,6 +169,9 @@ def simulate(
             extra["measurement"] = measurement
         return native(t_final=t_final, x0=x0, controller=controller, payload=payload, dt_out=dt_out,
                       progress=progress, **extra)
+    from rsip.control.base import check_coordinate_basis
+
+    check_coordinate_basis(model, controller)  # the chain's own driver checks it too
     if measurement is not None:
         raise ValueError(f"measurement= applies to a rsip.mujoco.Chain plant (what its controller sees); "
                          f"{getattr(model, 'name', type(model).__name__)} controllers see the model's own state: "
@@ -214,7 +214,7 @@ def simulate(
             if backend == "compiled":
                 raise ValueError(f"backend='compiled' (engine='compiled') cannot run this: {exc}") from None
         else:
-            return _tag_basis(simulate_compiled(model, t_final=t_final, x0=x0, controller=controller,
+            return _tag_branch(simulate_compiled(model, t_final=t_final, x0=x0, controller=controller,
                                                 payload=payload, t0=t0, dt_out=dt_out, rtol=rtol, atol=atol,
                                                 max_step=max_step, breakpoints=breakpoints, progress=progress,
                                                 plan=plan, max_steps=max_steps, control_period=period), model)
@@ -484,19 +484,23 @@ def _assemble(model, samples, inputs, dm_of_t, found, ev_names) -> Trajectory:
     params = getattr(model, "params", None)
     if params is not None and hasattr(params, "to_dict"):
         meta["params"] = params.to_dict()
-    if getattr(model, "basis", "monomial") != "monomial":
-        meta["basis"] = model.basis
-    return Trajectory(
+    return _tag_branch(Trajectory(
         t=t, q=q, qd=qd, tau=tau, tip=tip, dm=dm, kinetic=kin, potential=pot,
         work_in=Y[:, 2 * nq], dissipated=Y[:, 2 * nq + 1],
         events={k: np.array(v) for k, v in found.items()}, meta=meta,
-    )
+    ), model)
 
 
-def _tag_basis(traj, model):
-    """``traj`` with ``meta["basis"]`` set for a model whose coordinates are not the paper's
-    monomial ones (``CurvatureModel(basis="legendre")``): the snap detector reads it to form the
-    base curvature ``theta_0``."""
-    if getattr(model, "basis", "monomial") != "monomial":
-        traj.meta["basis"] = model.basis
+def _tag_branch(traj, model):
+    """``traj`` with ``meta["basis"]`` and ``meta["branch_weights"]`` (``w`` with ``theta_0 = q . w``,
+    :meth:`~rsip.models.base.DynamicsModel.base_curvature`) where the base curvature is not
+    ``q[1]`` (a Legendre-basis CP or SP): what the snap detector reads as its branch coordinate."""
+    basis = getattr(model, "basis", "monomial")
+    if basis != "monomial":
+        traj.meta["basis"] = basis
+        base_curvature = getattr(model, "base_curvature", None)
+        if base_curvature is not None:
+            w = np.asarray(base_curvature(np.eye(model.nq)), dtype=float)
+            if not np.array_equal(w, np.eye(model.nq)[1]):
+                traj.meta["branch_weights"] = w.tolist()
     return traj

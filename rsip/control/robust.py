@@ -138,6 +138,7 @@ class RobustPFL(Controller):
         self.torque_limit = torque_limit
         self._hot = self._hot_path(model)
         self._table_t0, self._table = math.nan, None
+        self._flow = None  # (h, exp(A h)) of the model-following loop, see _error_flow
         self._scalar_only = False  # set once the reference is found not to take an array of times
         self.reset()
 
@@ -296,11 +297,9 @@ class RobustPFL(Controller):
             if self._em is None:
                 em, emd = e0, e1
             else:  # the reference model's error, flowed over the interval, plus the reference's jump
-                from rsip.fast.closed_loop import error_flow  # here: `import rsip` stays free of numba
-
                 em0, emd0, r, rd, rdd = self._em
                 hs = t - self._t_prev
-                p00, p01, p10, p11 = error_flow(self.kp, self.kd, hs)
+                p00, p01, p10, p11 = self._error_flow(hs)
                 em = p00 * em0 + p01 * emd0 + (th - (r + rd * hs + 0.5 * rdd * hs * hs))
                 emd = p10 * em0 + p11 * emd0 + (thd - (rd + rdd * hs))
             v += w * w * (e0 - em) + 2.0 * w * (e1 - emd)
@@ -315,6 +314,15 @@ class RobustPFL(Controller):
         self.n_calls += 1
         return tau
 
+
+    def _error_flow(self, h: float) -> tuple[float, float, float, float]:
+        """``exp(A h)`` of the nominal error dynamics (:func:`rsip.fast.closed_loop.error_flow`),
+        kept for the last ``h`` (the sample intervals are all the period but at breakpoints)."""
+        if self._flow is None or self._flow[0] != h:
+            from rsip.fast.closed_loop import error_flow  # here: `import rsip` stays free of numba
+
+            self._flow = (h, error_flow(self.kp, self.kd, h))
+        return self._flow[1]
 
     _TABLE = 1024  # samples of the reference evaluated per vectorised call
 

@@ -265,6 +265,18 @@ def _log_time(log_times, log_counts, j, t):
 
 
 @njit(cache=True, inline="always")
+def _clip_logged(tau, lim, t, record, log_stats, log_times, log_counts):
+    """``tau`` clipped to the controller's limit ``lim``; a clip is counted and its time logged
+    (the saturated slot of the controller log) when ``record``."""
+    if abs(tau) > lim:
+        if record:
+            log_stats[5] += 1
+            _log_time(log_times, log_counts, 2, t)
+        tau = lim if tau > 0.0 else -lim
+    return tau
+
+
+@njit(cache=True, inline="always")
 def control(t, q, qd, dm, ctx, work, record):
     """Base torque of the collocated PFL (eq. 44-45) at one state; logs when ``record``.
 
@@ -322,12 +334,7 @@ def control(t, q, qd, dm, ctx, work, record):
             if rc < cf[2]:
                 log_stats[2] += 1
                 _log_time(log_times, log_counts, 1, t)
-    lim = cf[4]
-    if abs(tau) > lim:
-        if record:
-            log_stats[5] += 1
-            _log_time(log_times, log_counts, 2, t)
-        tau = lim if tau > 0.0 else -lim
+    tau = _clip_logged(tau, cf[4], t, record, log_stats, log_times, log_counts)
     return tau
 
 
@@ -421,12 +428,7 @@ def robust_control(t, q, qd, dm, ctx, work, record):
     tau = J_n * v + b + st[ST_DHAT]
     if not math.isfinite(tau):
         return math.nan
-    lim = cf[4]
-    if abs(tau) > lim:
-        if record:
-            log_stats[5] += 1
-            _log_time(log_times, log_counts, 2, t)
-        tau = lim if tau > 0.0 else -lim
+    tau = _clip_logged(tau, cf[4], t, record, log_stats, log_times, log_counts)
     if record:
         log_stats[0] += 1
     st[ST_THD_PREV] = thd_r

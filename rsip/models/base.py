@@ -439,6 +439,14 @@ class DynamicsModel(abc.ABC):
         M = self.mass_matrix(q, dm=dm)
         return 0.5 * np.einsum("...i,...ij,...j->...", qd, M, qd)
 
+    def base_curvature(self, q) -> np.ndarray:
+        """The bending strain at the base ``theta_0 = kappa(0)`` of the states ``q (..., nq)``,
+        ``(...,)``: its sign is the branch label of the snap detector (:mod:`rsip.planning.snap`)
+        and of :func:`rsip.planning.pick_place.equilibrium_state`. Here ``q[..., 1]`` (the paper's
+        monomial coordinates); models in another basis override it."""
+        q = check_state("q", q, self.nq)
+        return np.array(q[..., 1], dtype=float)
+
     def elastic_potential(self, q) -> np.ndarray:
         """``q^T K q / 2`` [J], ``(...,)``."""
         q = check_state("q", q, self.nq)

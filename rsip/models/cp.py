@@ -168,6 +168,7 @@ class CurvatureModel(DynamicsModel):
         self.params = params
         self.route = route
         self.basis = basis
+        self._to_monomial = legendre_to_monomial(params.n) if basis == "legendre" else None
         self.actuators = tuple(
             validate_range(f"actuators[{j}]", s, lo=0.0, hi=1.0) for j, s in enumerate(actuators)
         )
@@ -665,7 +666,7 @@ class CurvatureModel(DynamicsModel):
         q = check_state("q", q, self.nq)
         if self.basis == "monomial":
             return np.array(q, dtype=float)
-        return q @ legendre_to_monomial(self.params.n).T
+        return q @ self._to_monomial.T
 
     def from_monomial(self, theta) -> np.ndarray:
         """This model's coordinates of the paper's monomial ones ``theta (..., nq)`` (the inverse
@@ -675,7 +676,7 @@ class CurvatureModel(DynamicsModel):
             return np.array(theta, dtype=float)
         from scipy.linalg import solve_triangular
 
-        T = legendre_to_monomial(self.params.n)
+        T = self._to_monomial
         flat = theta.reshape(-1, self.nq)
         return solve_triangular(T, flat.T, lower=False).T.reshape(theta.shape)
 
@@ -683,9 +684,9 @@ class CurvatureModel(DynamicsModel):
         """``theta_0 = kappa(0)`` of the states ``q (..., nq)`` [rad]: ``q[..., 1]`` in the
         monomial basis, ``sum_k (-1)^k q[..., k + 1]`` in the Legendre one (``P_k(-1) = (-1)^k``);
         its sign is the branch label of the snap detector (:mod:`rsip.planning.snap`)."""
-        q = check_state("q", q, self.nq)
         if self.basis == "monomial":
-            return np.array(q[..., 1], dtype=float)
+            return super().base_curvature(q)
+        q = check_state("q", q, self.nq)
         return q[..., 1:] @ (-1.0) ** np.arange(self.params.n)
 
     def stiffness_matrix(self) -> np.ndarray:

@@ -526,6 +526,14 @@ class StrainModel(DynamicsModel):
             col += order + 1
         return B
 
+    def base_curvature(self, q) -> np.ndarray:
+        """``xi_kz(0) = B_kz(0) . q`` [1/m] (the base's bending strain, in any basis and with any
+        other modes), ``(...,)``; ``q[..., 1]`` without a ``kz`` mode."""
+        if "kz" not in self.modes:
+            return super().base_curvature(q)
+        q = check_state("q", q, self.nq)
+        return q @ self._basis([0.0])[0, MODES.index("kz")]
+
     @property
     def coordinate_names(self) -> tuple[str, ...]:
         """Names of the generalized coordinates, ``("theta_r", "kz_0", "kz_1", ...)``."""

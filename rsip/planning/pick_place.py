@@ -141,7 +141,7 @@ def equilibrium_state(model, theta_rd: float, *, dm: float = 0.0, branch: int | 
     if branch is not None:
         if branch not in (-1, 1):
             raise ValueError(f"branch must be +1, -1 or None, got {branch!r}")
-        theta0 = getattr(model, "base_curvature", None)  # CP in another basis: kappa(0), not q[1]
+        theta0 = getattr(model, "base_curvature", None)  # kappa(0): q[1] in the monomial basis
         eqs = [q for q in eqs if np.sign(float(theta0(q)) if theta0 is not None else q[1]) == branch]
     if len(eqs) != 1:
         found = [np.round(q, 4).tolist() for q in stable_equilibria(model, theta_rd, dm=dm)]

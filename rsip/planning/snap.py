@@ -94,9 +94,9 @@ def detect_snaps(
       speed_threshold: passive speed ``|qd[:, 1:]|`` that makes a branch change fast [rad/s].
       merge: label changes closer than this are one event [s].
       post: window after the last crossing for the peaks and the released energy [s].
-      coordinate: index in ``q`` of the branch coordinate (1: ``theta_0``; for a trajectory of
-        a Legendre-basis CP, ``traj.meta["basis"] == "legendre"``, the base curvature formed from
-        all its coordinates).
+      coordinate: index in ``q`` of the branch coordinate (1: ``theta_0``; for a trajectory whose
+        ``meta["branch_weights"]`` holds ``w``, e.g. of a Legendre-basis model, ``q . w``, its base
+        curvature).
     """
     band = validate_range("band", band, lo=0.0, lo_open=True, hi=100.0)
     speed_threshold = validate_range("speed_threshold", speed_threshold, lo=0.0, lo_open=True)
@@ -112,9 +112,9 @@ def detect_snaps(
     if len(t) < 3:
         return []
     x = q[:, coordinate]
-    if coordinate == 1 and getattr(traj, "meta", {}).get("basis") == "legendre":
-        # CurvatureModel(basis="legendre"): theta_0 = kappa(0) = sum_k (-1)^k q_{k+1}
-        x = q[:, 1:] @ (-1.0) ** np.arange(q.shape[1] - 1)
+    weights = getattr(traj, "meta", {}).get("branch_weights")
+    if coordinate == 1 and weights is not None:  # theta_0 = kappa(0) = q . w (a Legendre-basis model)
+        x = q @ np.asarray(weights, dtype=float)
     lab = branch_labels(x, band)
     speed = np.linalg.norm(np.asarray(traj.qd)[:, 1:], axis=1)
     tip_speed = np.linalg.norm(np.gradient(np.asarray(traj.tip), t, axis=0), axis=1)
