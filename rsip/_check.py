@@ -18,13 +18,25 @@ import numpy as np
 from rsip.params import validate_payload
 
 __all__ = [
+    "MAX_LOAD",
     "REQUIRED_METHODS",
     "check_angle",
     "check_int",
+    "check_load_ratio",
     "check_model",
     "check_payload",
     "check_real",
+    "load_ratio",
 ]
+
+# Largest load ratio (m + dm + rho L) g L / k for which the equilibrium searches are validated: CP and
+# SP give the same folds to 1e-10 rad at the paper's rod for dm = 0, 1, 3, 10 kg (load 9.8 ... 108;
+# tests/test_robustness_models.py re-checks dm = 10). Heavier loads coil the rod into equilibria
+# with curvatures that the seed grid does not resolve (at dm = 1e3 kg no equilibrium is found at
+# all, though a minimum always exists), so they are refused instead of answered wrongly. The
+# elastica's and the chain's shooting searches use the same bound (beyond it their tip-angle grids
+# under-resolve the coiled shapes, and their fold searches return angles of many turns).
+MAX_LOAD = 110.0
 
 #: What the analysis uses of a model (the dynamics contract, :mod:`rsip.models.base`).
 REQUIRED_METHODS = (
@@ -80,6 +92,36 @@ def check_payload(model, dm) -> float:
     if dm is None:
         dm = model.params.dm
     return validate_payload(dm)
+
+
+def load_ratio(params, dm: float, *, rho: float | None = None) -> float:
+    """``(m + dm + rho L) g L / k``: gravity's torque over the bending stiffness (dimensionless;
+    ``inf`` for ``k = 0``). ``rho`` [kg/m]: the line density of the rod solved (default
+    ``params.rho``)."""
+    rho = params.rho if rho is None else rho
+    w = (params.m + dm + rho * params.L) * params.g * params.L
+    return w / params.k if params.k > 0.0 else (0.0 if w == 0.0 else math.inf)
+
+
+def check_load_ratio(params, dm, *, rho: float | None = None) -> float:
+    """The one load-range check of every equilibrium and fold search (CP, SP, the chain, the
+    elastica): ``dm`` [kg] through :func:`rsip.params.validate_payload` (``None``:
+    ``params.dm``), then ``ValueError`` if :func:`load_ratio` exceeds :data:`MAX_LOAD`, naming the
+    largest payload that is accepted. Returns ``dm`` as a float."""
+    dm = validate_payload(params.dm if dm is None else dm)
+    lam = load_ratio(params, dm, rho=rho)
+    if not lam <= MAX_LOAD:
+        rho_v = params.rho if rho is None else rho
+        p = params
+        dm_max = MAX_LOAD * p.k / (p.g * p.L) - p.m - rho_v * p.L if p.g * p.L > 0.0 else math.inf
+        raise ValueError(
+            f"dm = {dm} kg gives the load ratio (m + dm + rho L) g L / k = {lam:.4g} > {MAX_LOAD:g}, "
+            "beyond which the equilibrium analysis is not validated (the rod coils into equilibria "
+            "the search does not resolve); "
+            + (f"for these parameters use dm <= {dm_max:.4g} kg" if dm_max >= 0.0 else
+               "these parameters are too soft even without payload (raise k)")
+        )
+    return dm
 
 
 def check_angle(name: str, value, *, lo: float = -math.pi, hi: float = math.pi) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["RsipError", "NumericalError", "SimulationError", "UnsupportedModel"]
+__all__ = ["RsipError", "NoFoldError", "NumericalError", "SimulationError", "UnsupportedModel"]
 
 
 class RsipError(RuntimeError):
@@ -21,6 +21,21 @@ class NumericalError(RsipError):
         super().__init__(f"{where}: {message}" if where else message)
         self.where = where
         self.state = state
+
+
+class NoFoldError(NumericalError):
+    """The plant has no blue-sky fold at this payload: the equilibria with the base held do not fold
+    (the rod is too stiff to buckle, e.g. a tip load ratio ``L sqrt(W / EJ) <= pi / 2``), so there
+    is no blue-sky angle ``theta_rd*``. Raised by :func:`rsip.blue_sky_angle` and
+    :func:`rsip.analysis.critical_angle`; a :class:`NumericalError`, so a handler of that catches it.
+
+    Attributes:
+      dm: the payload [kg] of the search (None if not known).
+    """
+
+    def __init__(self, message: str, *, where: str = "", dm: float | None = None):
+        super().__init__(message, where=where)
+        self.dm = dm
 
 
 class SimulationError(RsipError):
