@@ -34,6 +34,15 @@ of ``f`` on ``phi < 0``.
 
 The tip-load, ``rho = 0``, ``theta_rd = 0`` case has a closed form ``lambda = K(sin^2(phi / 2))``
 (complete elliptic integral), used by the tests as an independent check.
+
+**The plant.** :class:`Elastica` wraps these functions as a plant object beside CP, SP and the
+MuJoCo chain, with the chain's statics methods (``static_equilibria``, ``blue_sky_angle``), so that
+:func:`rsip.equilibria` and :func:`rsip.blue_sky_angle` answer for it as for the others.
+
+**Payload and load range.** Every ``dm`` is ``None`` by default: ``params.dm``; a number is the
+whole payload at the tip [kg] and replaces it. The equilibrium and fold searches refuse a load
+ratio ``(m + dm + rho L) g L / k`` beyond :data:`rsip._check.MAX_LOAD` with the ``ValueError`` of
+CP's analysis (:func:`rsip._check.check_load_ratio`, the one check of every plant).
 """
 
 from __future__ import annotations
@@ -44,9 +53,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import integrate, optimize
 
-from rsip.params import Params, validate_range
+from rsip._check import check_load_ratio
+from rsip.params import Params, validate_payload, validate_range
 
 __all__ = [
+    "Elastica",
     "ElasticaSolution",
     "blue_sky_angle",
     "bracket_roots",
@@ -70,10 +81,14 @@ class ElasticaSolution:
       stable: the second variation is positive definite (Jacobi field without zeros).
       jacobi_min: ``min eta / max |eta|`` over ``[0, L]`` (> 0 iff stable; a margin, not a yes/no).
       dtheta_dphi: ``f'(phi) = eta(0)``; 0 at a fold.
-      base_moment: bending moment ``EJ alpha'(0)`` at the clamp [N m] (the holding torque is its
-        negative plus the base-joint spring).
+      base_moment: bending moment ``EJ alpha'(0)`` at the clamp [N m].
+      base_torque: the motor torque that holds the base there [N m], ``k_r theta_rd - EJ alpha'(0)``
+        (the sign of CP's holding torque ``(G + K q)_0``, eq. 31).
       X: sample abscissae ``(K,)`` [m]; alpha: section angles there ``(K,)`` [rad];
       points: backbone points ``(K, 2)`` [m].
+
+    ``q`` (the sampled configuration ``alpha``) and ``backbone`` (``points``) are the names every
+    plant's equilibrium uses (:class:`rsip.statics.StaticEquilibrium`).
     """
 
     theta_rd: float
@@ -85,9 +100,20 @@ class ElasticaSolution:
     jacobi_min: float
     dtheta_dphi: float
     base_moment: float
+    base_torque: float
     X: np.ndarray
     alpha: np.ndarray
     points: np.ndarray
+
+    @property
+    def q(self) -> np.ndarray:
+        """The section angles ``alpha`` ``(K,)`` [rad] at :attr:`X`: the rod's configuration."""
+        return self.alpha
+
+    @property
+    def backbone(self) -> np.ndarray:
+        """Backbone points ``(K, 2)`` [m] from the base to the tip (:attr:`points`)."""
+        return self.points
 
     def curvature_coefficients(self, n: int) -> np.ndarray:
         """Least-squares fit of ``alpha(s) - theta_rd`` by the CP basis ``s^(i+1)/(i+1)``,
@@ -98,10 +124,19 @@ class ElasticaSolution:
         return np.linalg.lstsq(B * w[:, None], (self.alpha - self.theta_rd) * w, rcond=None)[0]
 
 
-def _loads(params: Params, dm: float, rho: float | None) -> tuple[float, float, float]:
+def _payload(params: Params, dm: float | None) -> float:
+    """``dm`` [kg] checked (:func:`rsip.params.validate_payload`); ``None``: ``params.dm``."""
+    return validate_payload(params.dm if dm is None else dm)
+
+
+def _rho(params: Params, rho: float | None) -> float:
+    return params.rho if rho is None else validate_range("rho", rho, lo=0.0, hi=1e6)
+
+
+def _loads(params: Params, dm: float | None, rho: float | None) -> tuple[float, float, float]:
     """``(EJ, W, q)``: bending stiffness [N m^2], tip weight [N], rod weight per length [N/m]."""
-    dm = validate_range("dm", dm, lo=0.0, hi=1e6)
-    rho = params.rho if rho is None else validate_range("rho", rho, lo=0.0, hi=1e6)
+    dm = _payload(params, dm)
+    rho = _rho(params, rho)
     ej = params.k * params.L
     if ej <= 0.0:
         raise ValueError(f"Params.k must be > 0 for an elastic rod, got {params.k}")
@@ -112,8 +147,9 @@ def _loads(params: Params, dm: float, rho: float | None) -> tuple[float, float, 
     return ej, w_tip, q
 
 
-def critical_load_ratio(params: Params, *, dm: float = 0.0) -> float:
-    """``lambda = L sqrt(W / EJ)`` of the tip load; the straight rod buckles for ``lambda > pi/2``."""
+def critical_load_ratio(params: Params, *, dm: float | None = None) -> float:
+    """``lambda = L sqrt(W / EJ)`` of the tip load (``dm`` [kg]: the payload; ``None``:
+    ``params.dm``); the straight rod buckles for ``lambda > pi/2``."""
     ej, w_tip, _ = _loads(params, dm, 0.0)
     return params.L * math.sqrt(w_tip / ej)
 
@@ -136,11 +172,13 @@ def _rhs(ej: float, w_tip: float, q: float, L: float, with_xy: bool):
     return f
 
 
-def shooting_function(params: Params, phi, *, dm: float = 0.0, rho: float | None = None):
+def shooting_function(params: Params, phi, *, dm: float | None = None, rho: float | None = None):
     """Base angle ``f(phi) = alpha(0)`` and its derivative ``f'(phi)`` for tip angles ``phi``.
 
     Args:
       phi: tip angles [rad], any shape.
+      dm: payload at the tip [kg] (``None``: ``params.dm``); rho: line density (``None``:
+        ``params.rho``).
     Returns:
       ``(f, df)`` of the shape of ``phi``.
     """
@@ -189,7 +227,7 @@ def elastica_equilibria(
     params: Params,
     theta_rd: float,
     *,
-    dm: float = 0.0,
+    dm: float | None = None,
     rho: float | None = None,
     n_grid: int = 2001,
     n_samples: int = 201,
@@ -200,16 +238,20 @@ def elastica_equilibria(
     Args:
       params: rod parameters (``L``, ``k``, ``m``, ``g``; ``rho`` unless given).
       theta_rd: base angle [rad] (any real; reduced to ``[-pi, pi]`` and shifted back).
-      dm: payload at the tip [kg] (>= 0).
+      dm: payload at the tip [kg] (>= 0); ``None`` (default): ``params.dm``.
       rho: line density [kg/m]; default ``params.rho``.
       n_grid: grid points of the tip angle for bracketing.
       n_samples: backbone samples stored in each solution.
       window: tip angles searched, ``|phi - theta_c| <= window`` (default ``pi`` for ``rho = 0``,
         complete there, ``2 pi`` otherwise).
+
+    Raises ``ValueError`` for a load ratio beyond :data:`rsip._check.MAX_LOAD` (the check of CP's
+    analysis, :func:`rsip._check.check_load_ratio`).
     """
     theta_rd = validate_range("theta_rd", theta_rd, lo=-1e3, hi=1e3)
-    ej, w_tip, q = _loads(params, dm, rho)
-    rho_v = params.rho if rho is None else float(rho)
+    rho_v = _rho(params, rho)
+    ej, w_tip, q = _loads(params, dm, rho_v)
+    dm = check_load_ratio(params, dm, rho=rho_v)
     if n_grid < 11 or n_samples < 2:
         raise ValueError(f"n_grid must be >= 11 and n_samples >= 2, got {n_grid}, {n_samples}")
     # gravity inclined by phi (eq. 12): in the frame rotated by phi it is the phi = 0 problem for
@@ -290,6 +332,7 @@ def _solution(params, phi, th, shift, dm, rho, ej, w_tip, q, n_samples) -> Elast
         c, s_ = math.cos(params.phi), math.sin(params.phi)
         pts = pts @ np.array([[c, -s_], [s_, c]])
     scale = float(np.max(np.abs(eta_all)))
+    k_r = params.k_r
     return ElasticaSolution(
         theta_rd=th + shift,
         dm=float(dm),
@@ -300,22 +343,28 @@ def _solution(params, phi, th, shift, dm, rho, ej, w_tip, q, n_samples) -> Elast
         jacobi_min=float(np.min(eta_all) / scale),
         dtheta_dphi=float(Y[2, 0]),
         base_moment=float(Y[1, 0]),
+        base_torque=float(k_r * (th + shift) - Y[1, 0]),
         X=X,
         alpha=Y[0] + shift,
         points=pts,
     )
 
 
-def blue_sky_angle(params: Params, *, dm: float = 0.0, rho: float | None = None, n_grid: int = 2001) -> float:
+def blue_sky_angle(params: Params, *, dm: float | None = None, rho: float | None = None,
+                   n_grid: int = 2001) -> float:
     """The blue-sky angle ``theta_rd*(dm)`` [rad]: beyond it only one equilibrium is left.
 
     The local maximum of the shooting function ``f(phi)`` on ``phi in (-pi, 0)`` (the fold of the
     branch that bends against the base angle); ``nan`` if the straight rod does not buckle
-    (``lambda <= pi/2``, a single equilibrium for every ``theta_rd``). With gravity inclined by
+    (``lambda <= pi/2``, a single equilibrium for every ``theta_rd``; :func:`rsip.blue_sky_angle`
+    raises :class:`~rsip.errors.NoFoldError` there instead). With gravity inclined by
     ``params.phi`` the map is no longer symmetric; this is the fold on the positive side minus phi.
+    ``dm`` [kg]: the payload (``None``, the default: ``params.dm``). Raises ``ValueError`` for a
+    load ratio beyond :data:`rsip._check.MAX_LOAD` (:func:`rsip._check.check_load_ratio`).
     """
-    ej, w_tip, q = _loads(params, dm, rho)
-    rho_v = params.rho if rho is None else float(rho)
+    rho_v = _rho(params, rho)
+    ej, w_tip, q = _loads(params, dm, rho_v)
+    dm = check_load_ratio(params, dm, rho=rho_v)
     phis = _grid(n_grid, math.pi)
     _, df = shooting_function(params, phis, dm=dm, rho=rho_v)
     neg = (phis < 0.0) & (phis > -math.pi)
@@ -329,3 +378,48 @@ def blue_sky_angle(params: Params, *, dm: float = 0.0, rho: float | None = None,
 
     p_star = optimize.brentq(slope, phis[i], phis[i + 1], xtol=1e-14)
     return _base_angle(p_star, ej, w_tip, q, params.L) - params.phi
+
+
+class Elastica:
+    """The exact rod as a plant: the clamped Euler-Bernoulli rod of ``params`` (see the module notes).
+
+    A statics plant only (it has no dynamics): it answers the questions the MuJoCo chain answers
+    about its equilibria with the same method names, so that :func:`rsip.equilibria` and
+    :func:`rsip.blue_sky_angle` take it as they take CP, SP and the chain.
+
+    Args:
+      params: the rod (``L``, ``k``, ``k_r``, ``m``, ``g``, ``phi``, ``dm``).
+      rho: line density [kg/m] (default ``params.rho``; the chain's own light rod is ``Chain.rho``).
+    """
+
+    name = "elastica"
+
+    def __init__(self, params: Params, *, rho: float | None = None) -> None:
+        if not isinstance(params, Params):
+            raise ValueError(f"params must be an rsip.params.Params, got {type(params).__name__}")  # noqa: TRY004
+        self.params = params
+        self.rho = _rho(params, rho)
+        _loads(params, None, self.rho)  # an elastic rod that carries weight
+
+    def __repr__(self) -> str:
+        p = self.params
+        return f"Elastica(L={p.L:g} m, k={p.k:g} N m/rad, m={p.m:g} kg, dm={p.dm:g} kg, rho={self.rho:g} kg/m)"
+
+    def static_equilibria(self, theta_rd: float, dm: float | None = None, *, n_grid: int = 2001,
+                          n_samples: int = 201, window: float | None = None) -> tuple[ElasticaSolution, ...]:
+        """:func:`elastica_equilibria` of this rod: every equilibrium with the base held at
+        ``theta_rd`` [rad], sorted by tip angle; ``dm`` [kg] (``None``: ``params.dm``)."""
+        return elastica_equilibria(self.params, theta_rd, dm=dm, rho=self.rho, n_grid=n_grid,
+                                   n_samples=n_samples, window=window)
+
+    def blue_sky_angle(self, dm: float | None = None, *, n_grid: int = 2001) -> float:
+        """:func:`blue_sky_angle` of this rod [rad]; ``nan`` without a fold."""
+        return blue_sky_angle(self.params, dm=dm, rho=self.rho, n_grid=n_grid)
+
+    def shooting_function(self, phi, *, dm: float | None = None):
+        """:func:`shooting_function` of this rod: ``(f, df)`` for tip angles ``phi``."""
+        return shooting_function(self.params, phi, dm=dm, rho=self.rho)
+
+    def critical_load_ratio(self, *, dm: float | None = None) -> float:
+        """:func:`critical_load_ratio` of the tip load (the rod's own weight not included)."""
+        return critical_load_ratio(self.params, dm=dm)

@@ -9,7 +9,9 @@
 * :mod:`~rsip.analysis.controllability`: linearisation (eq. 35) and PBH controllability margins.
 * :mod:`~rsip.analysis.conditioning`: ``cond(M)`` maps (Fig. 3a) and evaluation cost (Fig. 3b).
 
-Every function works on any model with the dynamics contract (``theta_r`` first).
+Every function works on any model with the dynamics contract (``theta_r`` first). Every payload
+argument is ``dm=None``: the model's own ``params.dm``; a number is the whole payload at the tip [kg]
+and replaces it (as in the models' ``mass_matrix(q, dm=...)``).
 """
 
 from rsip.analysis.conditioning import (

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from rsip.params import validate_range
+from rsip.params import validate_payload, validate_range
 
 __all__ = ["StabilityLimit", "StaticTorqueError", "discrete_stability_limit", "effective_base_inertia",
            "sampled_loop_matrix", "static_torque_error"]
@@ -130,14 +130,15 @@ class StaticTorqueError:
     pfl_error: float
 
 
-def static_torque_error(model, chain, theta_rd: float, dm: float = 0.0) -> tuple[StaticTorqueError, ...]:
+def static_torque_error(model, chain, theta_rd: float, dm: float | None = None) -> tuple[StaticTorqueError, ...]:
     """The model's static base torque minus the chain's, at each of the chain's equilibria with
     the base held at ``theta_rd`` and payload ``dm`` (sorted by tip angle, as
     :meth:`rsip.mujoco.Chain.static_equilibria`).
 
-    ``model``: CP or SP with the chain's ``nq`` coordinates (the chain's fit, ``params.n``)."""
+    ``model``: CP or SP with the chain's ``nq`` coordinates (the chain's fit, ``params.n``).
+    ``dm`` [kg]: the payload of both (``None``, the default: the chain's ``params.dm``)."""
     theta_rd = validate_range("theta_rd", theta_rd, lo=-1e3, hi=1e3)
-    dm = validate_range("dm", dm, lo=0.0, hi=1e6)
+    dm = validate_payload(chain.params.dm if dm is None else dm)
     if not hasattr(model, "gravity") or not hasattr(model, "stiffness_matrix"):
         raise ValueError(f"model must follow the dynamics contract, got {type(model).__name__}")
     K = np.asarray(model.stiffness_matrix(), dtype=float)

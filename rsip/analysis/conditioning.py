@@ -54,9 +54,9 @@ __all__ = [
 ]
 
 
-def mass_null_vector(model, q, *, dm: float | None = 0.0) -> tuple[float, np.ndarray]:
+def mass_null_vector(model, q, *, dm: float | None = None) -> tuple[float, np.ndarray]:
     """``(sigma_min / sigma_max, v)`` of ``M(q)``: the relative smallest singular value and its unit
-    right singular vector (sign: largest entry positive). At ``q = 0`` with the tip-mass model
+    right singular vector (sign: largest entry positive); ``dm`` [kg]: the payload (``None`` (default): ``model.params.dm``). At ``q = 0`` with the tip-mass model
     ``v = [1, -4, 6] / sqrt(53)`` and the ratio is at rounding level (``M`` is singular)."""
     check_model(model)
     dm = check_payload(model, dm)
@@ -152,7 +152,7 @@ def _default_coordinates(theta):
     return theta
 
 
-def condition_grid(models: Mapping[str, Any], *, theta0, theta1, theta_r: float = 0.0, dm: float | None = 0.0,
+def condition_grid(models: Mapping[str, Any], *, theta0, theta1, theta_r: float = 0.0, dm: float | None = None,
                    coordinates: Mapping[str, Callable] | None = None,
                    references: Mapping[str, str] | None = None) -> ConditionGrid:
     """``cond(M)`` of each model over the grid ``theta0 x theta1`` (CP coordinates).
@@ -160,6 +160,7 @@ def condition_grid(models: Mapping[str, Any], *, theta0, theta1, theta_r: float 
     Args:
       models: ``{label: model}``.
       theta0, theta1: 1-D grids [rad].
+      dm: payload [kg]; ``None`` (default): each model's own ``params.dm``.
       coordinates: ``{label: f}`` with ``f(theta_cp (..., nq)) -> q_model``; default identity. SP
         needs ``rsip.models.sp.sp_from_cp`` (``theta_i = L^(i+1) q_i``; identity for ``L = 1``).
       references: ``{label: reference_label}``: also compute the relative difference of the two

@@ -100,10 +100,11 @@ class Linearization:
     residual: float
 
 
-def linearize(model, q_eq, *, tau=0.0, dm: float | None = 0.0, mass: str = "auto") -> Linearization:
+def linearize(model, q_eq, *, tau=0.0, dm: float | None = None, mass: str = "auto") -> Linearization:
     """Linearisation (eq. 35) at ``q_eq`` ``(nq,)`` with constant input ``tau`` (scalar or ``(nu,)``).
 
     Args:
+      dm: payload at the tip [kg]; ``None`` (default): ``model.params.dm``.
       mass: ``'auto'`` (the model's ``M`` unless ``cond(M) > 1e8``, then ``model.regularized``'s),
         ``'model'`` or ``'regularized'``.
 
@@ -281,7 +282,7 @@ def _kalman(As, Bs, nrm):
     return rank, float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
 
 
-def controllability(model, q_eq, *, tau=0.0, dm: float | None = 0.0, tol: float = TOL, mass: str = "auto",
+def controllability(model, q_eq, *, tau=0.0, dm: float | None = None, tol: float = TOL, mass: str = "auto",
                     distance: bool = True) -> Controllability:
     """Controllability of the linearisation (eq. 35) at the equilibrium ``q_eq`` ``(nq,)``.
 
@@ -289,7 +290,7 @@ def controllability(model, q_eq, *, tau=0.0, dm: float | None = 0.0, tol: float 
       tau: the constant input holding the equilibrium (scalar base torque or ``(nu,)``); it
         enters only through ``d A(q) tau / dq`` (zero for a constant input matrix) and
         :attr:`Controllability.residual`.
-      dm: payload [kg]; tol: margin below which controllability counts as lost.
+      dm: payload [kg] (``None`` (default): ``model.params.dm``); tol: margin below which controllability counts as lost.
       mass: the mass matrix of the first-order test, see :func:`linearize`.
       distance: also estimate the first-order distance to uncontrollability (slower).
     """

@@ -82,7 +82,7 @@ from rsip.analysis.results import (
     fold_record,
 )
 from rsip.analysis.stability import kinds_of
-from rsip.errors import NumericalError
+from rsip.errors import NoFoldError, NumericalError
 
 __all__ = [
     "MAX_LOAD",
@@ -136,13 +136,13 @@ def _cached(model, key, build):
     return store[key]
 
 
-def trace_zero_dynamics(model, *, dm: float | None = 0.0, n_slices: int = 8, n_seed: int = 8,
+def trace_zero_dynamics(model, *, dm: float | None = None, n_slices: int = 8, n_seed: int = 8,
                         h_max: float = H_MAX, cache: bool = True) -> EquilibriumMap:
     """All branches of zero-dynamics equilibria (eq. 46 at rest) for ``theta_rd`` in ``[-pi, pi]``.
 
     Args:
       model: any model with the dynamics contract (``theta_r`` first).
-      dm: payload [kg] (overrides ``params.dm``; ``None`` uses it).
+      dm: payload at the tip [kg]; ``None`` (default): ``model.params.dm``; a number replaces it.
       n_slices: slices ``theta_rd = -pi + 2 pi (j + 1/2) / n_slices`` where seeds are solved.
       n_seed: Newton starts per passive coordinate on each slice.
       h_max: largest continuation step.
@@ -184,7 +184,7 @@ def trace_zero_dynamics(model, *, dm: float | None = 0.0, n_slices: int = 8, n_s
                           branches=tuple(branches), folds=tuple(folds), meta=meta, _problem=prob)
 
 
-def trace_torque_equilibria(model, *, tau_range: tuple[float, float] = (-5.0, 5.0), dm: float | None = 0.0,
+def trace_torque_equilibria(model, *, tau_range: tuple[float, float] = (-5.0, 5.0), dm: float | None = None,
                             h_max: float = H_MAX, cache: bool = True) -> EquilibriumMap:
     """All branches of equilibria under constant torque (eq. 31) for ``tau`` in ``tau_range`` [N m].
 
@@ -252,18 +252,20 @@ def _torque_map(model, dm, window) -> EquilibriumMap:
     return trace_torque_equilibria(model, tau_range=window, dm=dm)
 
 
-def zero_dynamics_equilibria(model, theta_rd, *, dm: float | None = 0.0) -> list[Equilibrium]:
+def zero_dynamics_equilibria(model, theta_rd, *, dm: float | None = None) -> list[Equilibrium]:
     """All zero-dynamics equilibria (eq. 46 at rest) at ``theta_rd`` [rad] in ``[-pi, pi]``.
 
     Each :class:`Equilibrium` has ``q = [theta_rd, q_sip]``, the eigenvalues of the passive block of
     eq. (32), ``stable`` and ``kind``. The branches are traced once per ``(model, dm)`` and cached.
+    ``dm`` [kg]: the payload (``None``, the default: ``model.params.dm``). :func:`rsip.equilibria`
+    gives the same equilibria with tips and backbones, in the result type every plant shares.
     """
     check_model(model)
     th = float(check_angle("theta_rd", check_real("theta_rd", theta_rd)))
     return _zd_map(model, dm).equilibria(th)
 
 
-def zero_dynamics_sweep(model, *, dm: float | None = 0.0, n_angles: int = 721) -> EquilibriumTable:
+def zero_dynamics_sweep(model, *, dm: float | None = None, n_angles: int = 721) -> EquilibriumTable:
     """The full zero-dynamics map: all equilibria at ``n_angles`` angles evenly in ``[-pi, pi]``
     (tracing, fold location and sampling all included in ``meta['wall_s']``; not cached)."""
     t0 = time.perf_counter()
@@ -276,21 +278,23 @@ def zero_dynamics_sweep(model, *, dm: float | None = 0.0, n_angles: int = 721) -
     return EquilibriumTable(**{**table.__dict__, "meta": meta})
 
 
-def critical_angle(model, *, dm: float | None = 0.0) -> float:
+def critical_angle(model, *, dm: float | None = None) -> float:
     """``theta_rd*(dm) > 0`` [rad]: the smallest positive zero-dynamics fold angle (blue-sky
     catastrophe; Section IV), located by Newton on ``F = 0, det dF/dq_sip = 0`` to ~1e-12 rad.
 
     The paper states ``theta_rd*(0) = pi/2``; at its parameters this gives 1.5838501152368 rad
     (``pi/2 + 0.01305``; CP and SP agree to 1e-12), and 2.0247953504 rad for ``dm = 0.3`` kg.
-    Raises :class:`~rsip.errors.NumericalError` if the branches have no positive fold (no snap),
-    ``ValueError`` for a payload outside the validated load range (see :func:`trace_zero_dynamics`).
+    ``dm`` [kg]: the payload (``None``, the default: ``model.params.dm``). Raises
+    :class:`~rsip.errors.NoFoldError` (a :class:`~rsip.errors.NumericalError`) if the branches have
+    no positive fold (no snap), ``ValueError`` for a payload outside the validated load range (see
+    :func:`trace_zero_dynamics`). :func:`rsip.blue_sky_angle` is the same angle for every plant.
     """
     check_model(model)
     emap = _zd_map(model, dm)
     pos = [f.value for f in emap.folds if f.value > 0.0]
     if not pos:
-        raise NumericalError(f"no positive saddle-node angle for dm = {emap.dm} kg (no snap)",
-                             where="critical_angle")
+        raise NoFoldError(f"no positive saddle-node angle for dm = {emap.dm} kg (no snap: the rod "
+                          "does not buckle under this load)", where="critical_angle", dm=emap.dm)
     return float(min(pos))
 
 
@@ -364,7 +368,7 @@ def _follow_folds(model, dm, prev):
     return tuple(out)
 
 
-def solve_fold(model, q_guess, *, problem: str = "zero_dynamics", dm: float | None = 0.0,
+def solve_fold(model, q_guess, *, problem: str = "zero_dynamics", dm: float | None = None,
                value_guess: float | None = None) -> Fold:
     """Direct solve of the extended system ``F = 0, det dF/dx = 0`` by Newton from a guess.
 
@@ -389,7 +393,7 @@ def solve_fold(model, q_guess, *, problem: str = "zero_dynamics", dm: float | No
                        index_after=-1)
 
 
-def torque_equilibria(model, tau_bar, *, dm: float | None = 0.0) -> list[Equilibrium]:
+def torque_equilibria(model, tau_bar, *, dm: float | None = None) -> list[Equilibrium]:
     """All equilibria of eq. (31) at the constant torque ``tau_bar`` [N m], ``theta_r`` in ``(-pi, pi]``.
 
     Read off the torque branches (traced once per model and payload over a window holding every
@@ -409,7 +413,7 @@ def torque_equilibria(model, tau_bar, *, dm: float | None = 0.0) -> list[Equilib
     return _torque_map(model, prob.dm, window).equilibria(tau_bar)
 
 
-def multistart_equilibria(model, value, *, problem: str = "zero_dynamics", dm: float | None = 0.0,
+def multistart_equilibria(model, value, *, problem: str = "zero_dynamics", dm: float | None = None,
                           n_per_axis: int = 41, theta_r_points: int = 24) -> list[Equilibrium]:
     """Oracle: equilibria at one parameter value by damped Newton from a dense grid covering the
     box that holds every equilibrium (``q_sip`` in ``|K_22^-1| g_max``; ``theta_r`` in ``[-pi, pi)``

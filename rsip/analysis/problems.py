@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from rsip import fast
-from rsip._check import check_model, check_payload
+from rsip._check import MAX_LOAD, check_load_ratio, check_model, check_payload
+from rsip._check import load_ratio as _load_ratio
 from rsip.analysis.continuation import DEDUP_TOL, NEWTON_TOL, dedupe, newton_damped, wrap_first
 from rsip.errors import UnsupportedModel
 
@@ -57,38 +58,19 @@ __all__ = [
 
 TWO_PI = 2.0 * math.pi
 
-# Largest load ratio (m + dm + rho L) g L / k for which the equilibrium search is validated: CP and
-# SP give the same folds to 1e-10 rad at the paper's rod for dm = 0, 1, 3, 10 kg (load 9.8 ... 108;
-# tests/test_robustness_models.py re-checks dm = 10). Heavier loads coil the rod into equilibria
-# with curvatures that the seed grid does not resolve (at dm = 1e3 kg no equilibrium is found at
-# all, though a minimum always exists), so they are refused instead of answered wrongly.
-MAX_LOAD = 110.0
 
 
 def load_ratio(model, dm: float) -> float:
-    """``(m + dm + rho L) g L / k``: gravity's torque over the bending stiffness (dimensionless;
-    ``inf`` for ``k = 0``)."""
-    p = model.params
-    w = (p.m + dm + p.rho * p.L) * p.g * p.L
-    return w / p.k if p.k > 0.0 else (0.0 if w == 0.0 else math.inf)
+    """``(m + dm + rho L) g L / k`` of ``model.params``: gravity's torque over the bending stiffness
+    (dimensionless; ``inf`` for ``k = 0``); :func:`rsip._check.load_ratio`."""
+    return _load_ratio(model.params, dm)
 
 
 def check_load(model, dm) -> float:
     """:func:`rsip._check.check_payload`, then ``ValueError`` if the load ratio exceeds
-    :data:`MAX_LOAD`, the range where the equilibrium search is validated."""
-    dm = check_payload(model, dm)
-    lam = load_ratio(model, dm)
-    if not lam <= MAX_LOAD:
-        p = model.params
-        dm_max = MAX_LOAD * p.k / (p.g * p.L) - p.m - p.rho * p.L if p.g * p.L > 0.0 else math.inf
-        raise ValueError(
-            f"dm = {dm} kg gives the load ratio (m + dm + rho L) g L / k = {lam:.4g} > {MAX_LOAD:g}, "
-            "beyond which the equilibrium analysis is not validated (the rod coils into equilibria "
-            "the search does not resolve); "
-            + (f"for these parameters use dm <= {dm_max:.4g} kg" if dm_max >= 0.0 else
-               "these parameters are too soft even without payload (raise k)")
-        )
-    return dm
+    :data:`MAX_LOAD`, the range where the equilibrium search is validated (the one check,
+    :func:`rsip._check.check_load_ratio`, that the chain and the elastica use too)."""
+    return check_load_ratio(model.params, check_payload(model, dm))
 
 
 _KERNELS: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()
@@ -186,9 +168,9 @@ def _hessian(model, q: np.ndarray, dm: float, K: np.ndarray, *, compiled: bool =
     return _symmetric(statics(model, q, dm, hessian=True, compiled=compiled)[1] + K)
 
 
-def potential_hessian(model, q, *, dm: float | None = 0.0, compiled: bool = True) -> np.ndarray:
+def potential_hessian(model, q, *, dm: float | None = None, compiled: bool = True) -> np.ndarray:
     """``dG/dq + K`` at ``q`` (eq. 32), ``(..., nq, nq)``; symmetrised. ``dm`` [kg]: the payload
-    (``None``: ``model.params.dm``). ``compiled``: as in :func:`statics` (False: numpy only)."""
+    (``None``, the default: ``model.params.dm``). ``compiled``: as in :func:`statics` (False: numpy only)."""
     dm = check_payload(model, dm)
     return _hessian(model, np.asarray(q, dtype=float), dm, np.asarray(model.stiffness_matrix()),
                     compiled=compiled)

@@ -86,10 +86,11 @@ class Stability:
     stable: bool
 
 
-def stability(model, q, *, dm: float | None = 0.0, block: str = "full") -> Stability:
+def stability(model, q, *, dm: float | None = None, block: str = "full") -> Stability:
     """Stability of the equilibrium ``q`` ``(nq,)`` (eq. 32).
 
     Args:
+      dm: payload at the tip [kg]; ``None`` (default): ``model.params.dm``.
       block: ``"full"`` (equilibria under constant torque, eq. 31) or ``"passive"`` (the
         zero dynamics of eq. 46: ``theta_r`` is held, only ``q_sip`` moves).
     """

@@ -323,19 +323,20 @@ class Chain:
         """:func:`rsip.mujoco.statics.potential_hessian` of this chain, ``(N - 1, N - 1)``."""
         return statics.potential_hessian(self, qpos, step=step)
 
-    def shooting_function(self, tip_angle, *, dm: float = 0.0):
+    def shooting_function(self, tip_angle, *, dm: float | None = None):
         """:func:`rsip.mujoco.statics.shooting_function` of this chain: ``(f, df, alphas)``."""
         return statics.shooting_function(self, tip_angle, dm=dm)
 
     def static_equilibria(
-        self, theta_rd: float, dm: float = 0.0, *, n_grid: int = 4001, window: float = 2 * math.pi
+        self, theta_rd: float, dm: float | None = None, *, n_grid: int = 4001, window: float = 2 * math.pi
     ) -> tuple[ChainEquilibrium, ...]:
         """:func:`rsip.mujoco.statics.static_equilibria` of this chain: all equilibria with the
-        base held at ``theta_rd`` and payload ``dm``, sorted by tip angle."""
+        base held at ``theta_rd`` and payload ``dm`` (``None``: ``params.dm``), sorted by tip angle."""
         return statics.static_equilibria(self, theta_rd, dm, n_grid=n_grid, window=window)
 
-    def blue_sky_angle(self, dm: float = 0.0, *, n_grid: int = 4001) -> float:
-        """:func:`rsip.mujoco.statics.blue_sky_angle` of this chain [rad]; ``nan`` without a fold."""
+    def blue_sky_angle(self, dm: float | None = None, *, n_grid: int = 4001) -> float:
+        """:func:`rsip.mujoco.statics.blue_sky_angle` of this chain [rad] at payload ``dm``
+        (``None``: ``params.dm``); ``nan`` without a fold."""
         return statics.blue_sky_angle(self, dm, n_grid=n_grid)
 
     # --- control ------------------------------------------------------------------------------

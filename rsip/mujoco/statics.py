@@ -9,6 +9,12 @@ them as methods (``chain.static_equilibria(theta_rd)``). This module does not im
 Every equilibrium with the base at ``theta_rd`` is a root of a 1-D shooting function of the last
 link's angle (:func:`shooting_function`), an exact recurrence from the free end; the roots are
 then verified on MuJoCo's full equations ``qfrc_passive - qfrc_bias = 0``.
+
+Every ``dm`` is ``None`` by default: the chain's ``params.dm`` (not the payload :meth:`Chain.simulate`
+last wrote into the model); a number is the whole payload at the tip [kg] and replaces it. The
+equilibrium and fold searches refuse a load ratio ``(m + dm + rho L) g L / k`` (with the chain's
+``rho``) beyond :data:`rsip._check.MAX_LOAD`, the check of CP's analysis
+(:func:`rsip._check.check_load_ratio`).
 """
 
 from __future__ import annotations
@@ -20,9 +26,10 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
+from rsip._check import check_load_ratio
 from rsip.elastica import bracket_roots
 from rsip.errors import NumericalError
-from rsip.params import validate_range
+from rsip.params import validate_payload, validate_range
 
 if TYPE_CHECKING:
     from rsip.mujoco.chain import Chain
@@ -50,6 +57,10 @@ class ChainEquilibrium:
       residual: largest generalized force on a free joint at ``qpos`` from MuJoCo [N m].
       base_torque: motor torque that holds the base there [N m].
       reduced: fitted CP coordinates ``[theta_r, theta_0, ..]`` ``(1 + n,)``.
+      backbone: the hinge points and the tip ``(n_links + 1, 2)`` [m] (:meth:`Chain.backbone`).
+
+    ``q`` (``qpos``) is the name every plant's equilibrium uses
+    (:class:`rsip.statics.StaticEquilibrium`).
     """
 
     theta_rd: float
@@ -62,6 +73,12 @@ class ChainEquilibrium:
     residual: float
     base_torque: float
     reduced: np.ndarray
+    backbone: np.ndarray
+
+    @property
+    def q(self) -> np.ndarray:
+        """The joint angles :attr:`qpos` ``(n_links,)`` [rad]: the chain's coordinates."""
+        return self.qpos
 
 
 def potential_hessian(chain: Chain, qpos, *, step: float = 1e-6) -> np.ndarray:
@@ -96,11 +113,22 @@ def _statics_arrays(chain: Chain, dm: float):
     return m.jnt_stiffness[1:].copy(), Q
 
 
-def shooting_function(chain: Chain, tip_angle, *, dm: float = 0.0):
+def _payload(chain: Chain, dm: float | None) -> float:
+    return validate_payload(chain.params.dm if dm is None else dm)
+
+
+def _load_checked(chain: Chain, dm: float | None) -> float:
+    """``dm`` resolved (``None``: ``params.dm``) and refused beyond the validated load range."""
+    return check_load_ratio(chain.params, _payload(chain, dm), rho=chain.rho)
+
+
+def shooting_function(chain: Chain, tip_angle, *, dm: float | None = None):
     """Base angle and its derivative, ``(f, df)``, of the chain equilibrium whose last link has
     absolute angle ``tip_angle`` (any shape), by the exact recurrence from the free end:
     ``mu_j = mu_{j+1} + Q_j sin(alpha_j + phi)``, ``alpha_{j-1} = alpha_j - mu_j / k_j``.
-    Also returns the link angles ``(..., n_links)``."""
+    Also returns the link angles ``(..., n_links)``. ``dm`` [kg]: the payload (``None``:
+    ``params.dm``)."""
+    dm = _payload(chain, dm)
     phi_g = chain.params.phi
     k, Q = _statics_arrays(chain, dm)
     a = np.asarray(tip_angle, dtype=float)
@@ -119,18 +147,20 @@ def shooting_function(chain: Chain, tip_angle, *, dm: float = 0.0):
 
 
 def static_equilibria(
-    chain: Chain, theta_rd: float, dm: float = 0.0, *, n_grid: int = 4001, window: float = 2 * math.pi
+    chain: Chain, theta_rd: float, dm: float | None = None, *, n_grid: int = 4001, window: float = 2 * math.pi
 ) -> tuple[ChainEquilibrium, ...]:
-    """All equilibria with the base held at ``theta_rd`` and payload ``dm``, by tip angle.
+    """All equilibria with the base held at ``theta_rd`` and payload ``dm`` [kg] (``None``:
+    ``params.dm``), by tip angle.
 
     Every equilibrium is a root of the 1-D shooting function (:func:`shooting_function`);
     the roots are bracketed on ``n_grid`` tip angles within ``window`` of ``theta_rd`` (mod
     2 pi), refined by ``brentq``, then verified (and Newton-polished if needed) on MuJoCo's
     full equations ``qfrc_passive - qfrc_bias = 0``; stability from the finite-difference
-    Hessian. Raises :class:`NumericalError` if MuJoCo disagrees with the recurrence.
+    Hessian. Raises :class:`NumericalError` if MuJoCo disagrees with the recurrence, ``ValueError``
+    beyond the validated load range (:func:`rsip._check.check_load_ratio`).
     """
     theta_rd = validate_range("theta_rd", theta_rd, lo=-1e3, hi=1e3)
-    dm = validate_range("dm", dm, lo=0.0, hi=1e6)
+    dm = _load_checked(chain, dm)
     shift = 2.0 * math.pi * round(theta_rd / (2.0 * math.pi))
     th = theta_rd - shift
     grid = np.linspace(-window, window, int(n_grid) | 1)
@@ -198,16 +228,22 @@ def _equilibrium(chain: Chain, tip_angle: float, th: float, shift: float, dm: fl
         residual=res,
         base_torque=float(-fr[0]),
         reduced=chain.reduced_coordinates(qpos),
+        backbone=chain.backbone(qpos),
     )
 
 
-def blue_sky_angle(chain: Chain, dm: float = 0.0, *, n_grid: int = 4001) -> float:
+def blue_sky_angle(chain: Chain, dm: float | None = None, *, n_grid: int = 4001) -> float:
     """The chain's blue-sky angle ``theta_rd*(dm)`` [rad]: the local maximum of the shooting
     function on tip angles ``(-pi, 0)``, where the two upper branches meet and vanish (the
-    elastica's counterpart is :func:`rsip.elastica.blue_sky_angle`); ``nan`` without a fold."""
+    elastica's counterpart is :func:`rsip.elastica.blue_sky_angle`); ``nan`` without a fold
+    (:func:`rsip.blue_sky_angle` raises :class:`~rsip.errors.NoFoldError` there instead).
+
+    ``dm`` [kg]: the payload (``None``, the default: ``params.dm``). Raises ``ValueError`` beyond the
+    validated load range (:func:`rsip._check.check_load_ratio`, CP's check).
+    """
     from scipy import optimize
 
-    dm = validate_range("dm", dm, lo=0.0, hi=1e6)
+    dm = _load_checked(chain, dm)
     grid = np.linspace(-math.pi, 0.0, int(n_grid))
     _, df, _ = shooting_function(chain, grid, dm=dm)
     idx = np.nonzero((df[:-1] > 0.0) & (df[1:] <= 0.0))[0]
