@@ -1,10 +1,15 @@
-"""Argument checks shared by :mod:`rsip.analysis` and :mod:`rsip.planning`.
+"""Argument checks shared by :mod:`rsip.analysis`, :mod:`rsip.planning` and the simulators.
 
 Every function that takes a model, a payload, an angle or a count rejects a bad one the same way:
 a ``ValueError`` that names the argument and the valid range (STYLE rule 4). The value checks of
 the parameters themselves are :func:`rsip.params.validate_range` and
 :func:`rsip.params.validate_payload` (the one payload check); the helpers here add what needs a
 model (``dm=None`` means ``model.params.dm``) or is specific to arrays of angles.
+
+The size of a run is bounded here too, before anything is allocated: the caps
+:data:`MAX_OUTPUTS`, :data:`MAX_VALUES`, :data:`MAX_SAMPLES` and :data:`MAX_CHAIN_STEPS`
+(:func:`check_outputs`, :func:`check_samples`, :func:`check_count`), and the validated torque
+range of a plant (:func:`torque_bound`), which both simulators refuse to leave.
 
 This module sits at the bottom of the import graph: it imports numpy and :mod:`rsip.params` only.
 """
@@ -18,15 +23,28 @@ import numpy as np
 from rsip.params import validate_payload
 
 __all__ = [
+    "MAX_CHAIN_STEPS",
     "MAX_LOAD",
+    "MAX_OUTPUTS",
+    "MAX_SAMPLES",
+    "MAX_VALUES",
+    "PACE_FACTOR",
     "REQUIRED_METHODS",
+    "TORQUE_RANGE",
     "check_angle",
+    "check_count",
+    "check_outputs",
+    "check_samples",
     "check_int",
     "check_load_ratio",
     "check_model",
     "check_payload",
     "check_real",
     "load_ratio",
+    "pace_exceeded",
+    "stall_message",
+    "torque_bound",
+    "torque_scale",
 ]
 
 # Largest load ratio (m + dm + rho L) g L / k for which the equilibrium searches are validated: CP and
@@ -37,6 +55,24 @@ __all__ = [
 # elastica's and the chain's shooting searches use the same bound (beyond it their tip-angle grids
 # under-resolve the coiled shapes, and their fold searches return angles of many turns).
 MAX_LOAD = 110.0
+
+MAX_OUTPUTS = 1_000_000
+"""Most output samples of one run, ``(t_final - t0) / dt_out + 1`` (every plant): the recorded
+trajectory then stays below ~0.2 GB for CP/SP (10 s at ``dt_out = 1e-5`` s)."""
+MAX_VALUES = 50_000_000
+"""Most values of one array a run records or draws in advance (400 MB of float64): output samples
+times the state size (``2 n_links`` on the MuJoCo chain), and the chain's sensor noise
+(control samples times ``2 (1 + n)``)."""
+MAX_SAMPLES = 10_000_000
+"""Most controller samples of one zero-order-hold run, ``(t_final - t0) / control_period``. On CP
+and SP each sample restarts the integrator, so a run also needs at least as many steps as samples:
+more samples than ``max_steps`` are refused as well."""
+MAX_CHAIN_STEPS = 10_000_000
+"""Most MuJoCo timesteps of one :meth:`rsip.mujoco.Chain.simulate` run, ``t_final / timestep``
+(~10^4 s at the default 1 ms step; minutes of wall time)."""
+TORQUE_RANGE = 1e6
+"""The validated torque range of a plant is ``|tau| <= TORQUE_RANGE * torque_scale(params)``
+(:func:`torque_bound`): an applied base torque beyond it is refused by every simulator."""
 
 #: What the analysis uses of a model (the dynamics contract, :mod:`rsip.models.base`).
 REQUIRED_METHODS = (
@@ -154,3 +190,110 @@ def check_int(name: str, value, lo: int, hi: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
         raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
     return int(value)
+
+
+def check_count(name: str, count: float, cap: int, *, what: str, hint: str) -> int:
+    """``count`` (a float, possibly huge or inf) as an int; ``ValueError`` naming ``name`` when it
+    exceeds ``cap`` (``what``: what is counted; ``hint``: how to fix it). Nothing is allocated."""
+    if not count <= cap:  # also catches nan
+        raise ValueError(f"{name}: the run would need {count:.4g} {what}, more than the cap of {cap:,}; {hint}")
+    return int(count)
+
+
+def check_outputs(t0: float, t_final: float, dt_out: float, *, state_size: int = 0,
+                  names: tuple[str, str] = ("t_final", "dt_out")) -> int:
+    """The number of output samples of a run on ``[t0, t_final]`` every ``dt_out`` [s] (the grid
+    of :func:`rsip.simulate`, ``t_final`` included), checked against :data:`MAX_OUTPUTS` and,
+    with ``state_size`` (values recorded per sample), against :data:`MAX_VALUES`. ``ValueError``
+    naming ``names = (horizon, interval)``: the arguments as the caller spells them."""
+    span = float(t_final) - float(t0)
+    ratio = span / float(dt_out)
+    n = math.floor(ratio + 1e-9) + 1 if math.isfinite(ratio) else math.inf
+    t_name, dt_name = names
+    hint = f"raise {dt_name} (now {dt_out:g} s) or shorten {t_name} (the span is {span:g} s)"
+    check_count(dt_name, n, MAX_OUTPUTS, what="output samples", hint=hint)
+    if state_size:
+        check_count(dt_name, n * state_size, MAX_VALUES,
+                    what=f"recorded values ({n:.4g} samples x {state_size} per sample)", hint=hint)
+    return int(n)
+
+
+def check_samples(t0: float, t_final: float, period: float, *, name: str = "control_period",
+                  max_steps: int | None = None) -> int:
+    """The number of zero-order-hold samples ``ceil((t_final - t0) / period)`` (the grid of
+    :func:`rsip.control.base.hold_grid`), checked against :data:`MAX_SAMPLES` and, with
+    ``max_steps`` (an integrator that restarts at every sample takes at least one step per
+    sample), against ``max_steps``. ``ValueError`` naming ``name``."""
+    span = float(t_final) - float(t0)
+    ratio = span / float(period)
+    n = math.ceil(ratio - 1e-9) if math.isfinite(ratio) else math.inf
+    hint = f"raise {name} (now {period:g} s) or shorten the run (t_final - t0 = {span:g} s)"
+    check_count(name, n, MAX_SAMPLES, what="controller samples", hint=hint)
+    if max_steps is not None and n > max_steps:
+        raise ValueError(f"{name} = {period:g} s gives {n:,} controller samples over {span:g} s, and every "
+                         f"sample restarts the integrator: more than max_steps = {max_steps:,} steps can never "
+                         f"fit; {hint}, or raise max_steps")
+    return max(1, int(n))
+
+
+def torque_scale(params, dm: float | None = None) -> float:
+    """A plant's torque scale [N m]: ``max(1 N m, k, k_r, g' (J_r / L + (m + dm + rho L) L))``
+    with ``g' = max(g, 1 m/s^2)``, the larger of its elastic torque per radian and the torque that
+    gives its inertia about the base (hub included) an acceleration of ``g' / L``. ``dm``: the
+    payload [kg], default ``params.dm``."""
+    dm = params.dm if dm is None else float(dm)
+    g = max(float(params.g), 1.0)
+    L = float(params.L)
+    inertial = g * (float(params.J_r) / L + (float(params.m) + dm + float(params.rho) * L) * L)
+    return max(1.0, float(params.k), float(params.k_r), inertial)
+
+
+def torque_bound(params, dm: float | None = None) -> float:
+    """The largest applied base torque [N m] a simulator accepts: ``TORQUE_RANGE *
+    torque_scale(params, dm)`` (~1e7 N m for the paper's rod). A torque beyond it accelerates the
+    rod's inertia a million times past gravity's scale: the integrator's steps collapse to
+    rounding (a run that never ends) or MuJoCo discards it; either way it is no physics the
+    models were validated for, so the run stops with a :class:`rsip.errors.SimulationError`."""
+    return TORQUE_RANGE * torque_scale(params, dm)
+
+
+PACE_FACTOR = 1000.0
+"""A run stops early when, at the pace of its last steps, the rest of the horizon would take more
+than ``PACE_FACTOR`` times the steps left to it (:func:`pace_exceeded`): the step size has
+collapsed (a diverging loop, a torque beyond reason), and waiting for ``max_steps`` only costs
+time. A stiff but sound phase (a snap) slows a run by far less than this factor."""
+
+
+def pace_exceeded(t: float, t_final: float, steps: float, elapsed: float, steps_left: float) -> float | None:
+    """The steps the rest of the run ``[t, t_final]`` would take at the pace of the last ``steps``
+    accepted steps over ``elapsed`` seconds, when that is more than :data:`PACE_FACTOR` times
+    ``steps_left``; else None (also when too few steps were taken to judge)."""
+    if steps < 100 or t >= t_final:
+        return None
+    projected = (t_final - t) * steps / elapsed if elapsed > 0.0 else math.inf
+    return projected if projected > PACE_FACTOR * max(steps_left, 1.0) else None
+
+
+def stall_message(*, t: float, t_final: float, steps: float, elapsed: float, projected: float | None,
+                  steps_left: float, qd_from: float, qd_to: float, tau_from: float = 0.0,
+                  tau_to: float = 0.0) -> str:
+    """Why a run cannot finish, for a :class:`rsip.errors.SimulationError`: the collapsed step
+    (mean of the last ``steps`` steps over ``elapsed`` s) and, when the largest velocity
+    (``qd_from`` at the start, ``qd_to`` now [rad/s]) or torque (``tau_from``, ``tau_to`` [N m])
+    grew by more than 100 times, that the closed loop diverges (the tolerances are not the cause)."""
+    h = elapsed / steps if steps > 0 else 0.0
+    need = "" if projected is None else f", the remaining {t_final - t:.4g} s would take ~{projected:.3g} steps"
+    text = (f"the step size collapsed to {h:.3g} s (mean of the last {int(steps):,} steps){need}, "
+            f"more than the {int(steps_left):,} left of max_steps")
+    grew_qd = qd_to > 100.0 * max(qd_from, 1.0)
+    grew_tau = tau_to > 100.0 * max(tau_from, 1.0)
+    if grew_qd or grew_tau:
+        what = []
+        if grew_qd:
+            what.append(f"max |qd| grew from {qd_from:.3g} to {qd_to:.3g}")
+        if grew_tau:
+            what.append(f"|tau| from {tau_from:.3g} to {tau_to:.3g} N m")
+        return (f"{text}: the closed loop diverges ({', '.join(what)}); tighter or looser tolerances do not "
+                "help: check the controller against this plant (design model, gains, control period)")
+    return (f"{text}; the state does not grow, so the dynamics are stiff or discontinuous here: raise "
+            "max_steps, or look for a discontinuity of the input")
