@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from rsip.errors import RsipError
 from rsip.io import sigterm_as_interrupt
 from rsip.registry import ALIASES, describe_models
-from rsip.sweep.run import run_sweep
+from rsip.sweep.run import DEFAULT_CONNECT_TIMEOUT, MAX_CONNECT_TIMEOUT, MAX_RETRIES, MAX_WORKERS, run_sweep
 from rsip.sweep.spec import OPTIONS, PARAM_FIELDS, RECORDERS, load_spec
 
 __all__ = ["build_sweep_parser", "describe", "sweep_command", "sweep_main", "sweep_status"]
@@ -28,10 +28,15 @@ def build_sweep_parser(parser: argparse.ArgumentParser | None = None) -> argpars
                     "resumes")
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="Dask scheduler address (tcp://host:port): run on that cluster")
+    ap.add_argument("--connect-timeout", type=float, default=DEFAULT_CONNECT_TIMEOUT, metavar="SECONDS",
+                    help=f"how long to wait for the --scheduler (default {DEFAULT_CONNECT_TIMEOUT:g} s, at most "
+                    f"{MAX_CONNECT_TIMEOUT:g}); if it does not answer, nothing is written")
     ap.add_argument("--executor", choices=("processes", "dask"), default="processes",
                     help="local processes (default) or Dask (a LocalCluster unless --scheduler)")
-    ap.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    ap.add_argument("--retries", type=int, default=2, help="retries of a run whose worker died (default 2)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help=f"worker processes, at most {MAX_WORKERS} (default: all cores)")
+    ap.add_argument("--retries", type=int, default=2,
+                    help=f"retries of a run whose worker died (default 2, at most {MAX_RETRIES})")
     ap.add_argument("--retry-errors", action="store_true", help="run again the runs that recorded an error")
     ap.add_argument("--check", action="store_true", help="validate the file and print the number of runs")
     ap.add_argument("--no-plots", action="store_true", help="skip the per-axis plots")
@@ -53,7 +58,7 @@ def sweep_command(args: argparse.Namespace) -> int:
         return 0
     res = run_sweep(spec, out=args.out, executor=args.executor, scheduler=args.scheduler, workers=args.workers,
                     progress=not args.quiet, retries=args.retries, retry_errors=args.retry_errors,
-                    plots=not args.no_plots)
+                    plots=not args.no_plots, connect_timeout=args.connect_timeout)
     print(f"wrote {res.csv_path} ({len(res.rows)} rows, {res.n_error} with errors"
           + (f", {res.n_missing} missing" if res.n_missing else "") + ")"
           + (f" and {len(res.plots)} plots in {res.out / 'plots'}" if res.plots else ""))

@@ -9,6 +9,11 @@ restarted and the runs in flight submitted again (at most ``retries`` times each
 ``workers`` single-threaded processes. Tasks have ``retries=retries``; the scheduler reschedules
 the tasks of a lost worker; a task that kills its workers repeatedly (``KilledWorker``) becomes an
 error row. Rows are identical (up to order and ``wall_s``) whichever executor runs them.
+
+Nothing outlives the sweep: the pool's workers, its forkserver and the resource tracker end when
+the sweep's process ends, even by SIGKILL (:mod:`rsip.sweep.lifeline`). The executor is set up
+(the scheduler reached, within ``connect_timeout`` seconds) before the output folder is made, so a
+scheduler that cannot be reached leaves nothing behind.
 """
 
 from __future__ import annotations
@@ -30,12 +35,24 @@ import numpy as np
 from rsip.errors import RsipError
 from rsip.io import atomic_write_json
 from rsip.sweep import recorders as _recorders
+from rsip.sweep.lifeline import worker_init
 from rsip.sweep.plots import _plot_axes
 from rsip.sweep.recorders import RunContext
 from rsip.sweep.spec import RECORDERS, Run, SweepSpec, load_spec, parse_spec
 from rsip.sweep.store import SweepResult, _flat, _read_rows, _write_csv, _write_row
 
-__all__ = ["execute_run", "run_sweep"]
+__all__ = ["DEFAULT_CONNECT_TIMEOUT", "MAX_CONNECT_TIMEOUT", "MAX_RETRIES", "MAX_WORKERS", "execute_run",
+           "run_sweep"]
+
+DEFAULT_CONNECT_TIMEOUT = 30.0
+"""Seconds :func:`run_sweep` waits for a Dask scheduler by default (``--connect-timeout``)."""
+MAX_CONNECT_TIMEOUT = 3600.0
+"""Longest accepted wait for a Dask scheduler [s]."""
+MAX_WORKERS = 256
+"""Most worker processes of one sweep (each holds rsip, about 200 MB; more than the cores only costs
+memory)."""
+MAX_RETRIES = 100
+"""Most retries of one run (Dask task retries, or process-pool restarts after a worker died)."""
 
 
 # =============================================================================================
@@ -177,10 +194,11 @@ def _default_workers() -> int:
 
 def _mp_context():
     """forkserver where there is one (a clean single-threaded parent for the workers, which are
-    forked from it with rsip already imported), else spawn."""
+    forked from it with rsip already imported), else spawn. The forkserver imports
+    :mod:`rsip.sweep.lifeline` first, which ends it when the sweep's process ends."""
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["rsip.sweep"])
+        ctx.set_forkserver_preload(["rsip.sweep.lifeline", "rsip.sweep"])
         return ctx
     return multiprocessing.get_context("spawn")
 
@@ -213,7 +231,20 @@ def _run_processes(tasks: list[dict], workers: int, retries: int, sink: Callable
 def _pool_pass(pending: dict[str, dict], nproc: int, sink: Callable[[dict], None]) -> set[str]:
     """Run ``pending`` in one pool; finished runs are sunk and removed; returns the ids whose
     futures failed with a broken pool (still in ``pending``)."""
-    pool = cf.ProcessPoolExecutor(max_workers=nproc, mp_context=_mp_context())
+    ctx = _mp_context()
+    # the lifeline: this process holds the only write end; the workers exit when it closes, i.e.
+    # when this process dies, even by SIGKILL (rsip.sweep.lifeline)
+    life_r, life_w = ctx.Pipe(duplex=False)
+    try:
+        pool = cf.ProcessPoolExecutor(max_workers=nproc, mp_context=ctx, initializer=worker_init,
+                                      initargs=(life_r,))
+        return _pool_run(pool, pending, sink)
+    finally:
+        life_w.close()
+        life_r.close()
+
+
+def _pool_run(pool: cf.ProcessPoolExecutor, pending: dict[str, dict], sink: Callable[[dict], None]) -> set[str]:
     broken: set[str] = set()
     try:
         futs = {pool.submit(execute_run, t): rid for rid, t in pending.items()}
@@ -248,45 +279,57 @@ def _terminate(pool: cf.ProcessPoolExecutor) -> None:
             p.join(timeout=5)
 
 
-def _run_dask(tasks: list[dict], *, scheduler: str | None, workers: int, retries: int,
-              sink: Callable[[dict], None]) -> None:
+def _dask_client(stack: contextlib.ExitStack, *, scheduler: str | None, workers: int,
+                 connect_timeout: float):
+    """A ``distributed.Client`` entered on ``stack``: connected to ``scheduler`` within
+    ``connect_timeout`` seconds, or to a new ``LocalCluster`` of ``workers`` processes. Raises
+    ``ValueError`` (naming the address) when it cannot connect; called before the sweep writes
+    anything, so that a cluster it cannot reach leaves no output behind."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover - optional dependency
         raise ValueError(f"executor 'dask' needs dask[distributed] installed ({exc})") from None
     import logging
 
-    with contextlib.ExitStack() as stack:
-        if scheduler is None:
-            cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                                       dashboard_address=":0", silence_logs=logging.ERROR))
-            client = stack.enter_context(Client(cluster))
-        else:
+    if scheduler is None:
+        cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                   dashboard_address=":0", silence_logs=logging.ERROR))
+        return stack.enter_context(Client(cluster))
+    try:
+        client = Client(scheduler, timeout=connect_timeout)
+    except (OSError, ValueError, TypeError) as exc:
+        # OSError: nothing answered in time; ValueError, TypeError: an address or TLS set-up that
+        # distributed cannot use
+        raise ValueError(f"cannot connect to the Dask scheduler at {scheduler} within {connect_timeout:g} s "
+                         f"(connect_timeout): {type(exc).__name__}: {_one_line(str(exc))}") from None
+    return stack.enter_context(client)
+
+
+def _run_dask(client, tasks: list[dict], *, retries: int, sink: Callable[[dict], None]) -> None:
+    """Submit every run to ``client``'s cluster and sink the rows as they come back."""
+    from distributed import as_completed
+
+    token = uuid.uuid4().hex[:8]
+    futs = {}
+    for t in tasks:
+        f = client.submit(execute_run, t, key=f"rsip-run-{t['run_id']}-{token}", pure=False, retries=retries)
+        futs[f] = t
+    try:
+        for fut in as_completed(list(futs)):
+            t = futs.pop(fut)
             try:
-                client = stack.enter_context(Client(scheduler, timeout=30))
-            except OSError as exc:
-                raise ValueError(f"cannot connect to the Dask scheduler at {scheduler}: {exc}") from None
-        token = uuid.uuid4().hex[:8]
-        futs = {}
-        for t in tasks:
-            f = client.submit(execute_run, t, key=f"rsip-run-{t['run_id']}-{token}", pure=False, retries=retries)
-            futs[f] = t
-        try:
-            for fut in as_completed(list(futs)):
-                t = futs.pop(fut)
-                try:
-                    row = fut.result()
-                except (cf.CancelledError, OSError) as exc:
-                    # the cluster went away (not the run's fault): no row, a re-run resumes
-                    raise RsipError(f"the Dask cluster lost run {t['run_id']} ({type(exc).__name__}: {exc}); "
-                                    "the rows so far are kept, re-run to resume") from exc
-                except Exception as exc:  # noqa: BLE001 - KilledWorker (it killed its workers): the run's error
-                    row = _lost_row(t, f"{type(exc).__name__}: {exc}")
-                fut.release()
-                sink(row)
-        finally:
-            if futs:
-                client.cancel(list(futs))
+                row = fut.result()
+            except (cf.CancelledError, OSError) as exc:
+                # the cluster went away (not the run's fault): no row, a re-run resumes
+                raise RsipError(f"the Dask cluster lost run {t['run_id']} ({type(exc).__name__}: {exc}); "
+                                "the rows so far are kept, re-run to resume") from exc
+            except Exception as exc:  # noqa: BLE001 - KilledWorker (it killed its workers): the run's error
+                row = _lost_row(t, f"{type(exc).__name__}: {exc}")
+            fut.release()
+            sink(row)
+    finally:
+        if futs:
+            client.cancel(list(futs))
 
 
 # =============================================================================================
@@ -303,20 +346,25 @@ def run_sweep(
     retries: int = 2,
     retry_errors: bool = False,
     plots: bool = True,
+    connect_timeout: float = DEFAULT_CONNECT_TIMEOUT,
 ) -> SweepResult:
     """Run a sweep; resume from the rows already in ``out``.
 
     Args:
       spec: a :class:`SweepSpec`, a path to a sweep file, or the parsed mapping.
-      out: output folder (default ``out/sweep_<name>``); created if needed.
+      out: output folder (default ``out/sweep_<name>``); created if needed, once the executor is
+        up: a scheduler that cannot be reached leaves no folder (nor any file in an existing one).
       executor: ``"processes"`` (ProcessPoolExecutor, default) or ``"dask"``; a ``scheduler``
         address implies ``"dask"``.
       scheduler: Dask scheduler address (``tcp://host:port``); None with ``"dask"``: a LocalCluster.
-      workers: worker processes (default: all cores; ignored with a scheduler address).
+      workers: worker processes, 1 to :data:`MAX_WORKERS` (default: all cores; ignored with a
+        scheduler address).
       progress: done/total, rate and ETA on stderr.
-      retries: Dask task retries / process-pool restarts per run.
+      retries: Dask task retries / process-pool restarts per run, 0 to :data:`MAX_RETRIES`.
       retry_errors: run again the runs whose rows have status 'error'.
       plots: write the per-axis summary plots.
+      connect_timeout: seconds to wait for the scheduler at ``scheduler`` (default 30, at most
+        :data:`MAX_CONNECT_TIMEOUT`); then ``ValueError``.
     """
     t0 = time.perf_counter()
     if not isinstance(spec, SweepSpec):
@@ -328,20 +376,23 @@ def run_sweep(
             raise ValueError(f"scheduler must be an address string, got {scheduler!r}")
         executor = "dask"
     if workers is None:
-        workers = _default_workers()
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
-        raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
+        workers = min(_default_workers(), MAX_WORKERS)
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_WORKERS:
+        raise ValueError(f"workers must be an integer in [1, {MAX_WORKERS}], got {workers!r}")
+    if isinstance(retries, bool) or not isinstance(retries, int) or not 0 <= retries <= MAX_RETRIES:
+        raise ValueError(f"retries must be an integer in [0, {MAX_RETRIES}], got {retries!r}")
+    if (isinstance(connect_timeout, bool) or not isinstance(connect_timeout, (int, float))
+            or not 0.0 < connect_timeout <= MAX_CONNECT_TIMEOUT):
+        raise ValueError(f"connect_timeout must be a number of seconds in (0, {MAX_CONNECT_TIMEOUT:g}], "
+                         f"got {connect_timeout!r}")
     out = Path(out) if out is not None else Path("out") / f"sweep_{spec.name}"
     runs_dir = out / "runs"
-    try:
-        runs_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"cannot create output folder {out}: {exc}") from None
-    if not os.access(runs_dir, os.W_OK):
+    # checks that write nothing come first; the folder is made once the executor is up
+    for p in (out, runs_dir):
+        if p.exists() and not p.is_dir():
+            raise ValueError(f"cannot use output folder {out}: {p} is not a folder")
+    if runs_dir.is_dir() and not os.access(runs_dir, os.W_OK):
         raise ValueError(f"output folder {runs_dir} is not writable")
-    atomic_write_json(out / "sweep.json", spec.to_dict(), indent=1, default=None)
 
     existing, bad = _read_rows(runs_dir, spec.record)
     by_id = {r.run_id: r for r in spec.runs}
@@ -356,6 +407,26 @@ def run_sweep(
         print(f"sweep: {len(bad)} row file(s) in {runs_dir} are not valid rows, those runs are done again: "
               + "; ".join(bad[:10]) + more, file=sys.stderr)
     todo = [_task(r, spec.record) for r in spec.runs if r.run_id not in have]
+    with contextlib.ExitStack() as stack:
+        client = None
+        if todo and executor == "dask":
+            client = _dask_client(stack, scheduler=scheduler, workers=workers, connect_timeout=connect_timeout)
+        try:
+            runs_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"cannot create output folder {out}: {exc}") from None
+        if not os.access(runs_dir, os.W_OK):
+            raise ValueError(f"output folder {runs_dir} is not writable")
+        atomic_write_json(out / "sweep.json", spec.to_dict(), indent=1, default=None)
+        return _run_todo(spec, todo, out=out, client=client, executor=executor, scheduler=scheduler,
+                         workers=workers, retries=retries, progress=progress, plots=plots, t0=t0)
+
+
+def _run_todo(spec: SweepSpec, todo: list[dict], *, out: Path, client, executor: str, scheduler: str | None,
+              workers: int, retries: int, progress: bool, plots: bool, t0: float) -> SweepResult:
+    """The second half of :func:`run_sweep`: run ``todo`` (the output folder exists), write the
+    table and the plots."""
+    runs_dir = out / "runs"
     prog = _Progress(len(spec.runs), len(spec.runs) - len(todo), enabled=progress)
     prog.start(executor if scheduler is None else f"dask at {scheduler}")
     done_now = 0
@@ -363,7 +434,6 @@ def run_sweep(
     def sink(row: dict) -> None:
         nonlocal done_now
         _write_row(runs_dir, row)
-        have[row["run_id"]] = row
         done_now += 1
         prog.update(row)
 
@@ -372,7 +442,7 @@ def run_sweep(
             if executor == "processes":
                 _run_processes(todo, workers, retries, sink)
             else:
-                _run_dask(todo, scheduler=scheduler, workers=workers, retries=retries, sink=sink)
+                _run_dask(client, todo, retries=retries, sink=sink)
     finally:
         prog.close()
         rows_all, _ = _read_rows(runs_dir, spec.record)

@@ -14,6 +14,7 @@ raises ``ValueError`` naming it)::
                                            # (StrainModel), "chain" (MuJoCo); "cp", "sp": aliases
     [base.params]                          # any rsip.Params field
     k = 1.0
+    tau_max = inf                          # inf (or "inf"): no torque limit, the Params default
     [base.options]                         # any option of OPTIONS (defaults otherwise)
     theta_rd = 1.0
 
@@ -64,6 +65,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rsip._check import MAX_VALUES
 from rsip.params import Params
 from rsip.registry import model_class, model_kind, model_names
 
@@ -100,6 +102,9 @@ MAX_RUNS = 10_000_000
 # Options and parameter fields
 # =============================================================================================
 _FLOAT, _INT, _VEC2, _OPT_FLOAT = "a number", "an integer", "a point [x, y] (two numbers)", "a number"
+# a number that may be +inf: a Params field whose own default is inf ("no limit", e.g. tau_max)
+_INF_FLOAT = "a number or inf"
+_INF_WORDS = ("inf", "+inf", "infinity", "+infinity")
 
 
 @dataclass(frozen=True)
@@ -179,7 +184,19 @@ def _options() -> dict[str, Option]:
 
 
 OPTIONS: dict[str, Option] = _options()
-PARAM_FIELDS: dict[str, str] = {f.name: (_INT if f.name == "n" else _FLOAT) for f in dataclasses.fields(Params)}
+
+
+def _param_type(f: dataclasses.Field) -> str:
+    """The sweep type of a Params field: ``n`` an integer; a field whose default is +inf (its "no
+    limit") accepts inf too; the others finite numbers."""
+    if f.name == "n":
+        return _INT
+    if isinstance(f.default, float) and math.isinf(f.default) and f.default > 0:
+        return _INF_FLOAT
+    return _FLOAT
+
+
+PARAM_FIELDS: dict[str, str] = {f.name: _param_type(f) for f in dataclasses.fields(Params)}
 assert not set(OPTIONS) & set(PARAM_FIELDS)
 
 
@@ -193,7 +210,16 @@ def _is_int(v) -> bool:
 
 def _check_value(where: str, v, typ: str, *, lo=None, hi=None):
     """Type (and range) check of one value; returns it normalised (float, int or tuple)."""
-    if typ == _FLOAT:
+    if typ == _INF_FLOAT:
+        # TOML writes inf natively (tau_max = inf); the string "inf" is accepted too
+        if isinstance(v, str) and v.strip().lower() in _INF_WORDS:
+            v = math.inf
+        if not _is_num(v):
+            raise ValueError(f"{where} must be {typ}, got {v!r} ({type(v).__name__})")
+        v = float(v)
+        if math.isnan(v) or v == -math.inf:
+            raise ValueError(f"{where} must be a finite number or inf, got {v}")
+    elif typ == _FLOAT:
         if not _is_num(v):
             raise ValueError(f"{where} must be {typ}, got {v!r} ({type(v).__name__})")
         v = float(v)
@@ -659,6 +685,7 @@ def _expand(spec: SweepSpec) -> list[Run]:
             if rec.planner and params.dm != 0.0:
                 raise ValueError(f"{w}: record: '{r}' (the planner) needs dm = 0, got dm = {params.dm} "
                                  f"(run {index}); the planner's payload is the option 'm_obj'")
+        _check_run_size(f"{w}: run {index} ({what})", model, opts, spec.record)
         if model not in importable:
             try:
                 model_class(model)  # imports it: a missing module is reported before anything runs
@@ -674,6 +701,19 @@ def _expand(spec: SweepSpec) -> list[Run]:
         seen[key] = index
         runs.append(Run(index=index, run_id=key, values=_jsonable(values), scenario=scenario))
     return runs
+
+
+def _check_run_size(where: str, model: str, opts: Mapping[str, Any], record: Sequence[str]) -> None:
+    """Refuse a run whose arrays would exceed :data:`rsip._check.MAX_VALUES` before anything runs:
+    the chain batch of ``chain_drift`` records ``rollout_batch * rollout_steps`` states of at
+    least ``2 n_links + 1`` values each (time, joint angles and velocities)."""
+    if model == "chain" and "chain_drift" in record:
+        size = opts["rollout_batch"] * opts["rollout_steps"] * (2 * opts["n_links"] + 1)
+        if size > MAX_VALUES:
+            raise ValueError(f"{where}: the chain_drift batch records rollout_batch * rollout_steps * "
+                             f"(2 n_links + 1) = {opts['rollout_batch']} * {opts['rollout_steps']} * "
+                             f"{2 * opts['n_links'] + 1} = {size:.3g} values, more than {MAX_VALUES:.3g}; "
+                             "lower rollout_batch or rollout_steps")
 
 
 def _jsonable(values: Mapping[str, Any]) -> dict:
