@@ -8,6 +8,7 @@ plant), the saturated torque the plant applies, and the defaults unchanged.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -302,18 +303,63 @@ def test_saturated_command_equals_the_limit_applied(backend, period):
 
 
 # --- (e) defaults unchanged --------------------------------------------------------------------
+def _ideal_actuator_run(model, ctrl, x0, t_final, t_out):
+    """The closed loop integrated here with scipy, from the plant's terms: ``M qdd = e_0 u(t, q, qd)
+    - C qd - G - K q - D qd`` with the controller's own output ``u`` applied as it is, at every
+    integrator evaluation (no clip, no hold, no hub term added), piecewise between the
+    controller's breakpoints; states at ``t_out``, ``(len(t_out), 2 nq)``."""
+    from scipy.integrate import solve_ivp
+
+    dyn = model.regularized
+    nq = dyn.nq
+    K, D = dyn.stiffness_matrix(), dyn.damping_matrix()
+    e0 = np.eye(nq)[0]
+
+    def f(t, x):
+        q, qd = x[:nq], x[nq:]
+        rhs = e0 * float(ctrl(t, q, qd)) - dyn.coriolis_matrix(q, qd) @ qd - dyn.gravity(q) - K @ q - D @ qd
+        return np.concatenate([qd, np.linalg.solve(dyn.mass_matrix(q), rhs)])
+
+    stops = [0.0] + sorted(b for b in ctrl.breakpoints if 0.0 < b < t_final) + [t_final]
+    out = np.empty((len(t_out), 2 * nq))
+    x = np.asarray(x0, dtype=float)
+    for a, b in itertools.pairwise(stops):
+        sel = (t_out >= a) & ((t_out <= b) if b == t_final else (t_out < b))
+        sol = solve_ivp(f, (a, b), x, method="LSODA", dense_output=True, rtol=1e-9, atol=1e-11)
+        assert sol.success, sol.message
+        out[sel] = sol.sol(t_out[sel]).T
+        x = sol.y[:, -1]
+    return out
+
+
+def test_default_params_have_no_hub_inertia_and_no_motor_limit():
+    """The base entry of the default tip-mass ``M`` at the straight rod is the tip section's own
+    inertia about the base, ``m_t (L^2 + D^2 / 12)`` (eqs. 7-10 at ``q = 0``), nothing more."""
+    p = Params()
+    M00 = CurvatureModel(p).mass_matrix(np.zeros(3))[0, 0]
+    assert M00 == pytest.approx((p.m + p.dm) * (p.L**2 + p.D**2 / 12.0), rel=1e-13, abs=0.0)
+    assert p.J_r == 0.0 and p.tau_max == math.inf
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_defaults_are_the_ideal_continuous_actuator(backend):
+    """``Params()`` with no ``control_period`` is the plant driven by the controller's own torque in
+    continuous time: the run equals an integration of the terms that applies that torque directly
+    (the torques here reach 1.6 N m and vary fast, so a default motor limit below that or a hold
+    would show)."""
     x0 = np.array([0.0, 0.4, -0.2, 0.0, 0.0, 0.0])
-    runs = []
-    for params, kw in ((Params(), {}), (Params(J_r=0.0, tau_max=math.inf), {"control_period": None})):
-        model = CurvatureModel(params)
-        ctrl = CollocatedPFL(model, reference=step_reference(t_step=0.05), kp=10.0, kd=math.sqrt(21.0))
-        runs.append(simulate(model, t_final=0.3, x0=x0, controller=ctrl, backend=backend, **kw))
-    a, b = runs
-    for f in ("t", "q", "qd", "tau", "kinetic", "potential", "work_in", "dissipated"):
-        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    model = CurvatureModel(Params())
+    ctrl = CollocatedPFL(model, reference=step_reference(t_step=0.05), kp=10.0, kd=math.sqrt(21.0))
+    a = simulate(model, t_final=0.3, x0=x0, controller=ctrl, backend=backend, dt_out=0.01)
     assert "control_period" not in a.meta
+    assert np.max(np.abs(a.tau)) > 1.5
+    fresh = CollocatedPFL(model, reference=ctrl.reference, kp=10.0, kd=math.sqrt(21.0))
+    ref = _ideal_actuator_run(model, fresh, x0, 0.3, a.t)
+    np.testing.assert_allclose(a.q, ref[:, :3], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(a.qd, ref[:, 3:], rtol=0, atol=1e-5)
+    # the recorded torque is the controller's output at the recorded states, unclipped
+    u = np.array([float(fresh(t, q, qd)) for t, q, qd in zip(a.t, a.q, a.qd)])
+    np.testing.assert_allclose(a.tau[:, 0], u, rtol=1e-6, atol=1e-9)
 
 
 # --- bad input ---------------------------------------------------------------------------------

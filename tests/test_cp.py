@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.optimize import brentq
 from tolerances import ENERGY_REL, FD_REL, MODEL_ABS, MODEL_REL, REG_REFINE_TIP
 
 from rsip import CurvatureModel, NumericalError, Params, simulate
@@ -156,9 +157,23 @@ def test_mass_matrix_singular_on_curve_through_origin():
     v = V[:, 0] / V[0, 0]
     np.testing.assert_allclose(v, [1, -4, 6], atol=1e-9)
     assert w[0] < 1e-14 * w[-1]
-    # det M changes sign across theta_1 ~ -2.5 theta_0 near the origin
-    d = [np.linalg.det(CP.mass_matrix(np.array([0.0, 0.01, t1]))) for t1 in (-0.02, -0.03)]
-    assert d[0] * d[1] < 0 or min(abs(x) for x in d) < 1e-12
+    # det M = m_t^2 I_t det(B)^2 >= 0 (I_t = m_t D^2 / 12): it is det B (tip_singularity) that
+    # changes sign across the singular curve theta_1 ~ -2.5 theta_0 near the origin, and det M
+    # that vanishes there, against its size off the curve
+    def q_of(t1):
+        return np.array([0.0, 0.01, t1])
+
+    s = [float(CP.tip_singularity(q_of(t1))) for t1 in (-0.02, -0.03)]
+    assert s[0] * s[1] < 0
+    t1_star = brentq(lambda t1: float(CP.tip_singularity(q_of(t1))), -0.03, -0.02, xtol=1e-15)
+    assert t1_star == pytest.approx(-2.5 * 0.01, abs=1e-6)
+    off = np.linalg.det(CP.mass_matrix(q_of(0.03)))
+    assert off > 1e-12
+    assert abs(np.linalg.det(CP.mass_matrix(q_of(t1_star)))) < 1e-8 * off
+    c = (P.m + P.dm) ** 3 * P.D**2 / 12.0
+    for t1 in (-0.02, -0.03, 0.03, 0.5):
+        d = np.linalg.det(CP.mass_matrix(q_of(t1)))
+        assert d > 0.0 and d == pytest.approx(c * float(CP.tip_singularity(q_of(t1))) ** 2, rel=1e-6)
     # the physical rod density makes it positive definite
     rod = CurvatureModel(Params(rho=0.1))
     assert np.linalg.eigvalsh(rod.mass_matrix(np.zeros(3))).min() > 1e-6

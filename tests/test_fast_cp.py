@@ -144,12 +144,12 @@ def test_compiled_error_decreases_with_tolerance():
 
 def test_compiled_energy_balance_and_dense_output():
     model = CurvatureModel(Params(rho=0.05))
-    ctrl = CollocatedPFL(model, sine_reference(amplitude=0.5, frequency=0.5))
+    ctrl = CollocatedPFL(model, reference=sine_reference(amplitude=0.5, frequency=0.5))
     tr = simulate(model, t_final=4.0, x0=X0, controller=ctrl, dt_out=0.01, rtol=1e-9, atol=1e-11,
                   engine="compiled")
     bal = (tr.energy - tr.energy[0]) - (tr.work_in - tr.dissipated)
     assert np.abs(bal).max() < 1e-6 * max(1.0, np.abs(tr.work_in).max())
-    coarse = simulate(model, t_final=4.0, x0=X0, controller=CollocatedPFL(model, ctrl.reference),
+    coarse = simulate(model, t_final=4.0, x0=X0, controller=CollocatedPFL(model, reference=ctrl.reference),
                       dt_out=0.25, rtol=1e-9, atol=1e-11, engine="compiled")
     np.testing.assert_allclose(coarse.q, tr.q[::25], atol=1e-7)  # dense output at other steps
 
@@ -161,24 +161,59 @@ def test_compiled_energy_balance_and_dense_output():
 def test_compiled_pfl_matches_scipy(ref):
     model = CurvatureModel(PAPER) if ref.__class__.__name__ == "StepReference" else CurvatureModel(Params(rho=0.1))
     kw = dict(t_final=1.5, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11)
-    ca = CollocatedPFL(model, ref, kp=10.0, kd=4.0, torque_limit=5.0)
-    cb = CollocatedPFL(model, ref, kp=10.0, kd=4.0, torque_limit=5.0)
+    ca = CollocatedPFL(model, reference=ref, kp=10.0, kd=4.0, torque_limit=5.0)
+    cb = CollocatedPFL(model, reference=ref, kp=10.0, kd=4.0, torque_limit=5.0)
     a = simulate(model, controller=ca, engine="compiled", **kw)
+    # exact linearisation (eq. 45): until the torque limit first acts, theta_r - theta_rd follows
+    # e'' + kd e' + kp e = 0 from x0, with the reference's jumps carried across its breakpoints
+    assert ca.log.n_saturated > 0 and ca.log.n_damped == 0
+    t_sat = min(ca.log.saturated_times)
+    free = a.t < t_sat - 1e-9
+    assert a.t[free][-1] > 0.5  # a long unsaturated stretch, across at least one breakpoint or bend
+    e_pred = _pd_error_solution(ref, a.t[free], X0[0], X0[3], kp=10.0, kd=4.0)
+    e_run = a.q[free, 0] - ref(a.t[free])[0]
+    assert np.ptp(e_run) > 0.1  # the error moves: the check is not a constant against a constant
+    np.testing.assert_allclose(e_run, e_pred, rtol=0, atol=1e-6)
+    # once the motor saturates the error equation no longer holds (the check can see a violation)
+    sat = a.t > t_sat + 0.1
+    e_sat = _pd_error_solution(ref, a.t[sat], X0[0], X0[3], kp=10.0, kd=4.0)
+    assert np.max(np.abs(a.q[sat, 0] - ref(a.t[sat])[0] - e_sat)) > 1e-2
     b = simulate(model, controller=cb, engine="scipy", **kw)
     np.testing.assert_allclose(a.q, b.q, atol=2e-6)
     np.testing.assert_allclose(a.tau, b.tau, atol=1e-4 * max(1.0, np.abs(b.tau).max()))
     assert ca.log.n_calls > 100 and (ca.log.n_saturated > 0) == (cb.log.n_saturated > 0)
-    # exact linearisation: theta_r follows e'' + kd e' + kp e = 0 from the reference
-    th = ref(a.t)[0]
-    assert np.all(np.isfinite(th))
+
+
+def _pd_error_solution(ref, t, th0, thd0, *, kp, kd):
+    """``e(t) = theta_r(t) - theta_rd(t)`` of ``e'' + kd e' + kp e = 0`` (an independent route:
+    ``scipy.linalg.expm`` of the closed loop), from ``theta_r(0) = th0``, ``theta_r'(0) = thd0``,
+    piecewise between the reference's breakpoints: at each one ``theta_r, theta_r'`` are
+    continuous, so ``e, e'`` jump by minus the reference's jumps. ``t`` sorted, ``(nt,)``."""
+    from scipy.linalg import expm
+
+    A = np.array([[0.0, 1.0], [-kp, -kd]])
+    r0 = ref(0.0)
+    x = np.array([th0 - float(r0[0]), thd0 - float(r0[1])])
+    t_prev = 0.0
+    out = np.empty(len(t))
+    stops = sorted(b for b in getattr(ref, "breakpoints", ()) if 0.0 < b)
+    for i, ti in enumerate(t):
+        while stops and stops[0] <= ti:
+            tb = stops.pop(0)
+            x = expm(A * (tb - t_prev)) @ x
+            left, right = ref(np.nextafter(tb, -np.inf)), ref(np.nextafter(tb, np.inf))
+            x = x - np.array([float(right[0] - left[0]), float(right[1] - left[1])])
+            t_prev = tb
+        out[i] = (expm(A * (ti - t_prev)) @ x)[0]
+    return out
 
 
 def test_compiled_payload_sigmoid_matches_scipy():
     model = CurvatureModel(PAPER)
     pay = SigmoidPayload(m_obj=0.3, a=4.0, t_act=0.7)
     kw = dict(t_final=1.5, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11, payload=pay)
-    a = simulate(model, controller=CollocatedPFL(model, 0.3), engine="compiled", **kw)
-    b = simulate(model, controller=CollocatedPFL(model, 0.3), engine="scipy", **kw)
+    a = simulate(model, controller=CollocatedPFL(model, reference=0.3), engine="compiled", **kw)
+    b = simulate(model, controller=CollocatedPFL(model, reference=0.3), engine="scipy", **kw)
     np.testing.assert_allclose(a.dm, b.dm, atol=1e-15)
     np.testing.assert_allclose(a.q, b.q, atol=1e-6)
 
@@ -187,8 +222,8 @@ def test_cp_controller_on_other_plant_is_not_the_same_kernel():
     plant = CurvatureModel(Params(rho=0.1))
     ctrl_model = CurvatureModel(Params(rho=0.12))
     kw = dict(t_final=1.0, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11)
-    a = simulate(plant, controller=CollocatedPFL(ctrl_model, 0.5), engine="compiled", **kw)
-    b = simulate(plant, controller=CollocatedPFL(ctrl_model, 0.5), engine="scipy", **kw)
+    a = simulate(plant, controller=CollocatedPFL(ctrl_model, reference=0.5), engine="compiled", **kw)
+    b = simulate(plant, controller=CollocatedPFL(ctrl_model, reference=0.5), engine="scipy", **kw)
     np.testing.assert_allclose(a.q, b.q, atol=1e-6)
 
 
