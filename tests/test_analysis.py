@@ -452,7 +452,73 @@ def test_evaluation_cost_table(cp):
     table = evaluation_cost({"CP": cp, "CP closed form": CurvatureModel(PAPER, route="closed_form")},
                             n_configs=5, repeat=2)
     assert table.seconds.shape == (2, 3) and np.all(table.seconds > 0)
-    np.testing.assert_allclose(table.ratio[0], 1.0)
+    np.testing.assert_allclose(table.ratio, table.seconds / table.seconds[0])
+
+
+class _FakeClock:
+    """``perf_counter`` that moves only when a priced model call charges it [s]."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+
+class _PricedModel:
+    """A model whose ``M``, ``G``, ``C`` calls cost a known time on a fake clock: round ``r`` of
+    ``evaluation_cost`` charges ``prices[term][r]`` per call (``M`` has one untimed warm-up call
+    per round); every state it is called with is recorded."""
+
+    def __init__(self, model, clock, prices, n_configs):
+        self._model, self._clock, self._prices, self._n = model, clock, prices, n_configs
+        self.calls = {"M": [], "G": [], "C": []}
+
+    def __getattr__(self, name):
+        return getattr(self._model, name)
+
+    def _charge(self, term, q):
+        k = len(self.calls[term])
+        self.calls[term].append(np.array(q))
+        self._clock.now += self._prices[term][k // (self._n + (term == "M"))]
+
+    def mass_matrix(self, q, *, dm=None):
+        self._charge("M", q)
+        return self._model.mass_matrix(q, dm=dm)
+
+    def gravity(self, q, *, dm=None):
+        self._charge("G", q)
+        return self._model.gravity(q, dm=dm)
+
+    def coriolis_matrix(self, q, qd, *, dm=None):
+        self._charge("C", q)
+        return self._model.coriolis_matrix(q, qd, dm=dm)
+
+
+def test_evaluation_cost_is_the_median_time_per_call_on_the_same_states(cp, monkeypatch):
+    """On a fake clock with known per-call prices: seconds = the median round's price, spread =
+    (max - min) / median, ratio against the first model, each model on the same states."""
+    import types
+
+    from rsip.analysis import conditioning
+
+    clock = _FakeClock()
+    monkeypatch.setattr(conditioning, "time", types.SimpleNamespace(perf_counter=clock.perf_counter))
+    us = 1e-6
+    a = _PricedModel(cp, clock, {"M": [1 * us, 5 * us, 2 * us], "G": [4 * us] * 3, "C": [1 * us, 2 * us, 3 * us]}, 4)
+    b = _PricedModel(cp, clock, {"M": [3 * us, 3 * us, 9 * us], "G": [2 * us, 8 * us, 6 * us],
+                                 "C": [10 * us, 1 * us, 4 * us]}, 4)
+    table = evaluation_cost({"A": a, "B": b}, n_configs=4, repeat=3)
+    np.testing.assert_allclose(table.seconds, [[2 * us, 4 * us, 2 * us], [3 * us, 6 * us, 4 * us]], rtol=1e-9)
+    np.testing.assert_allclose(table.ratio, [[1.0, 1.0, 1.0], [1.5, 1.5, 2.0]], rtol=1e-9)
+    np.testing.assert_allclose(table.increase_percent()[1], [50.0, 50.0, 100.0], rtol=1e-9)
+    np.testing.assert_allclose(table.spread, [[2.0, 0.0, 1.0], [2.0, 1.0, 2.25]], rtol=1e-9, atol=1e-12)
+    for term, per_round in (("M", 5), ("G", 4), ("C", 4)):
+        assert len(a.calls[term]) == len(b.calls[term]) == 3 * per_round
+        np.testing.assert_array_equal(np.array(a.calls[term]), np.array(b.calls[term]))
+    first = np.array(a.calls["G"][:4])
+    assert len({tuple(x) for x in first}) == 4  # four distinct configurations, the same every round
+    np.testing.assert_array_equal(np.array(a.calls["G"]), np.tile(first, (3, 1)))
 
 
 # --- results: files and plots ------------------------------------------------------------------

@@ -64,15 +64,36 @@ def test_sp_compiled_statics_match_numpy(n):
     assert np.allclose(dG, np.swapaxes(dG, -1, -2), rtol=0.0, atol=1e-12 * np.max(np.abs(dG)))
 
 
-def test_cp_refined_kernel_matches_numpy():
+def test_cp_refined_kernel_matches_numpy(monkeypatch):
     """A strongly curved state beyond the default nodes goes to the kernel on refined nodes, which
-    agrees with the numpy route (that refines the same way)."""
+    agrees with the numpy route (that refines the same way). The numpy route is disabled while
+    ``statics`` runs, so a fall-back to it fails instead of comparing numpy with numpy."""
+    from rsip.analysis import problems
+
     model = CurvatureModel(_params(3))
     q = np.array([[0.3, 150.0, -60.0, 10.0]])
     assert not model.state_range_mask(q, compiled=True)[0] and model.state_range_mask(q)[0]
-    G, dG = statics(model, q, 0.0, hessian=True)
-    assert np.allclose(G, model.gravity(q, dm=0.0), rtol=1e-12, atol=1e-12)
-    assert np.allclose(dG, model.gravity_jacobian(q, dm=0.0), rtol=1e-12, atol=1e-12)
+    level = int(model.statics_refinement(q)[0])
+    assert level > 1
+    G_ref, dG_ref = model.gravity(q, dm=0.0), model.gravity_jacobian(q, dm=0.0)
+    built = []
+    refined = problems._refined_kernel
+
+    def spy(m, r):
+        built.append(r)
+        return refined(m, r)
+
+    def numpy_route(*args, **kwargs):
+        raise AssertionError("statics fell back to the numpy route")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(problems, "_refined_kernel", spy)
+        mp.setattr(model, "gravity", numpy_route)
+        mp.setattr(model, "gravity_jacobian", numpy_route)
+        G, dG = statics(model, q, 0.0, hessian=True)
+    assert built == [level]
+    assert np.allclose(G, G_ref, rtol=1e-12, atol=1e-12)
+    assert np.allclose(dG, dG_ref, rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("n", [3, 8])
