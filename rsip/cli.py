@@ -240,22 +240,40 @@ def _cmd_pick_place(args) -> int:
 
 
 def _cmd_render(args) -> int:
-    from rsip.render import render_trajectory
-    from rsip.simulate import Trajectory
+    from rsip.registry import model_kind
+    from rsip.render import load_trajectory, model_from_trajectory, render_trajectories, trajectory_label
 
-    try:
-        traj = Trajectory.load(args.trajectory)
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        # a missing, truncated or foreign file (np.load raises several kinds)
-        raise ValueError(f"cannot read trajectory {args.trajectory}: {_one_line(exc)}") from None
-    args.model = _model_name(args.model)
-    model = _model(args.model, **{k: v for k, v in traj.meta.get("params", {}).items()})
+    trajs = []
+    for path in args.trajectory:
+        try:
+            trajs.append(load_trajectory(path))
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            # a missing, truncated or foreign file (np.load raises several kinds)
+            raise ValueError(f"cannot read trajectory {path}: {_one_line(exc)}") from None
+    expect = [None] * len(trajs)
+    if args.model is not None:
+        names = [m.strip() for m in args.model.split(",")]
+        if len(names) not in (1, len(trajs)):
+            raise ValueError(f"--model must name one model or one per trajectory ({len(trajs)}), "
+                             f"got {len(names)}: {args.model!r}")
+        expect = [model_kind(m, what="--model") for m in names] * (len(trajs) // len(names))
+    models = []
+    for path, traj, kind in zip(args.trajectory, trajs, expect, strict=True):
+        try:
+            models.append(model_from_trajectory(traj, expect=kind))
+        except ValueError as exc:
+            raise ValueError(f"{path}: {_one_line(exc)}" + (f" (--model {kind})" if kind else "")) from None
+    labels = [trajectory_label(t) for t in trajs]
+    if len(set(labels)) < len(labels):  # the same kind of run twice: tell them apart by file
+        labels = [f"{lb}: {Path(p).stem}" for lb, p in zip(labels, args.trajectory, strict=True)]
     out = Path(args.video)
     _out_dir(str(out.parent))
-    opts = {k: v for k, v in (("fps", args.fps), ("speed", args.speed)) if v is not None}
-    res = render_trajectory(model, traj, path=out, label=args.model, **opts)
-    msg = {"path": str(res.path), "frames": res.n_frames, "width": res.width, "height": res.height}
-    print(json.dumps(msg) if args.json else f"wrote {res.path} ({res.n_frames} frames)")
+    opts = {k: v for k, v in (("fps", args.fps), ("speed", args.speed), ("width", args.width),
+                              ("height", args.height)) if v is not None}
+    res = render_trajectories(trajs, path=out, models=models, labels=labels, title=args.title, **opts)
+    msg = {"path": str(res.path), "frames": res.n_frames, "width": res.width, "height": res.height,
+           "labels": labels}
+    print(json.dumps(msg) if args.json else f"wrote {res.path} ({res.n_frames} frames: {', '.join(labels)})")
     return 0
 
 
@@ -343,13 +361,24 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     pp.set_defaults(func=_cmd_pick_place)
 
-    rn = sub.add_parser("render", help="render a stored trajectory (.npz) to mp4 off-screen (EGL)")
-    rn.add_argument("trajectory", help="trajectory .npz written by rsip")
-    rn.add_argument("--model", default="CP", help=f"model that produced it: {models}; default CP")
+    rn = sub.add_parser("render", help="render stored trajectories (.npz) side by side to mp4 (EGL)",
+                        description="Draw each trajectory as what was simulated: CP and SP from their "
+                        "coordinates in the model's own order and basis, the MuJoCo chain from its joint "
+                        "angles; model, n, basis and parameters are read from each file.")
+    rn.add_argument("trajectory", nargs="+", help="trajectory .npz file(s) written by rsip (CP, SP or chain "
+                    "runs); several are drawn side by side, left to right")
+    all_models = " or ".join(model_names())
+    rn.add_argument("--model", default=None,
+                    help=f"check that the trajectories are runs of this model ({all_models}): one name for "
+                    "all or one per file, comma-separated; default: the model each file records")
     rn.add_argument("--video", default="out/video.mp4", help="output mp4 path")
-    # None: rsip.render.render_trajectory's defaults (rsip.render imports MuJoCo: not at start-up)
-    rn.add_argument("--fps", type=float, default=None, help="frames per second (default: render_trajectory's)")
-    rn.add_argument("--speed", type=float, default=None, help="playback speed (default: render_trajectory's)")
+    # None: rsip.render.render_trajectories' defaults (rsip.render imports MuJoCo: not at start-up)
+    lib = "default: rsip.render.render_trajectories'"
+    rn.add_argument("--fps", type=float, default=None, help=f"frames per second ({lib})")
+    rn.add_argument("--speed", type=float, default=None, help=f"playback speed ({lib})")
+    rn.add_argument("--width", type=int, default=None, help=f"frame width [px], even ({lib})")
+    rn.add_argument("--height", type=int, default=None, help=f"frame height [px], even ({lib})")
+    rn.add_argument("--title", default=None, help="text in the top-left corner of every frame")
     rn.add_argument("--json", action="store_true")
     rn.set_defaults(func=_cmd_render)
 

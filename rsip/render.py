@@ -3,20 +3,36 @@
 Rendering reads stored data and never re-simulates (STYLE rule 8). What it draws is a list of
 :class:`Track` objects, one per robot shown side by side: a label, sample times ``t (nt,)``,
 backbone points ``(nt, ns, 2)`` in the paper's frame (x to the right, y up, gravity along -y,
-base at the origin) and the tip ``(nt, 2)``. Any model gives a track: the analytic models
-through :func:`track_from_model` (``model.backbone(q, s)``), the MuJoCo chain through its
-joint positions. Frames at other times are linear interpolations of the stored samples.
+base at the origin) and the tip ``(nt, 2)``. Every plant gives a track of what was simulated:
+
+- the analytic models (CP, SP) through :func:`track_from_model` (``model.backbone(q, s)``, in the
+  model's own basis);
+- the MuJoCo chain through :func:`track_from_chain`: the forward kinematics of its own joint
+  angles ``qpos`` (:meth:`rsip.mujoco.Chain.backbone`), never the reduced CP fit ``q``;
+- any stored trajectory through :func:`track_from_trajectory`, which rebuilds the model that
+  produced it from ``traj.meta`` (kind, ``n``, basis, parameters; :func:`model_from_trajectory`).
+
+A model that does not match the trajectory (another kind, order, basis or rod length) is refused
+with a ``ValueError`` naming both. Frames at other times are linear interpolations of the stored
+samples. :func:`render_trajectories` draws several stored trajectories side by side (``rsip
+render A.npz B.npz``); :func:`load_trajectory` reads a file of either kind.
 
 The scene is a visual-only MJCF built with ``mujoco.MjSpec``: per robot one mocap body per
 backbone segment (a capsule whose position, orientation and length are set from the backbone
 each frame), a motor at the base, a tip-mass sphere, and optionally the object of the pick and
 place task (:class:`PickPlace`); a floor, a back wall with a 0.25 m grid, lights, one fixed
-camera looking at the x-y plane. The tip trace is drawn as user geoms in ``renderer.scene``;
-labels, title and time stamp are burnt into the pixels with PIL (shipped with matplotlib).
+camera looking at the x-y plane. The grid is a ruler in the robots' plane: the wall lies behind
+it, so its texture is scaled by the perspective ratio, and the robots' bases sit on grid
+points, so a line passes through every base (paper x = 0 and y = 0) and then every 0.25 m. The
+tip trace is drawn as user geoms in ``renderer.scene``; labels, title and time stamp are burnt
+into the pixels with PIL (shipped with matplotlib).
 
 :func:`render_tracks` renders the frames in several processes (``workers``, default one per usable
 CPU for long videos), each with its own scene and EGL context; the video is the same, frame for
-frame, as one process renders it.
+frame, as one process renders it. By default it reports progress on stderr when stderr is a
+terminal and the render has run for more than two seconds. :func:`iter_frames` decodes a video
+one frame at a time (a long clip does not fit in memory as one array: 12 s at 960 x 480 and 30
+fps is 0.5 GB); :func:`read_video` stacks them.
 
 Off-screen rendering needs ``MUJOCO_GL=egl``, read by MuJoCo when it is first imported:
 importing this module before anything imports ``mujoco`` sets it; otherwise set it in the
@@ -64,11 +80,18 @@ __all__ = [
     "check_egl",
     "frame_times",
     "frames",
+    "iter_frames",
+    "load_trajectory",
+    "model_from_trajectory",
     "read_video",
     "render_tracks",
+    "render_trajectories",
     "render_trajectory",
     "save_frames",
+    "track_from_chain",
     "track_from_model",
+    "track_from_trajectory",
+    "trajectory_label",
 ]
 
 EGL_PACKAGES = ("libegl1", "libegl-mesa0", "libgl1-mesa-dri")
@@ -91,7 +114,8 @@ QUALITY = {
 }
 _TRACE_GEOM = mujoco.mjtGeom.mjGEOM_LINE
 _TRACE_WIDTH = 3.0  # px for lines, m for capsules
-_GRID_CELL = 0.25  # m, back-wall grid
+_GRID_CELL = 0.25  # m, back-wall grid cell as seen in the robots' plane (the module docstring)
+_WALL_Y = 0.6  # m, depth of the back wall behind the robots' plane (the camera looks along +y)
 _BLEND_S = 0.25  # s, object motion from its rest point to the tip (and back) at grasp/release
 
 
@@ -239,43 +263,298 @@ def _as_track(obj, i: int) -> Track:
                      f"got {type(obj).__name__}")
 
 
-def track_from_model(model, traj, *, label: str | None = None, n_points: int = 40, times=None,
-                     radius: float | None = None, color=None) -> Track:
-    """A :class:`Track` of a stored trajectory of an analytic model (CP, SP, ...).
+def _meta(traj) -> dict:
+    meta = getattr(traj, "meta", None)
+    return meta if isinstance(meta, dict) else {}
+
+
+def _has_qpos(traj) -> bool:
+    """Whether ``traj`` carries the chain's joint angles ``qpos (nt, n_links)``."""
+    qpos = getattr(traj, "qpos", None)
+    return (qpos is not None and np.ndim(qpos) == 2 and np.shape(qpos)[0] == len(traj.t)
+            and np.shape(qpos)[1] >= 2)
+
+
+def _trajectory_kind(traj) -> str | None:
+    """The registry name of the model that produced ``traj`` (from its joint angles or its
+    ``meta``), or None when the trajectory does not say."""
+    from rsip.registry import model_kind
+
+    meta = _meta(traj)
+    name = meta.get("model")
+    if _has_qpos(traj) or "n_links" in meta or (isinstance(name, str) and name.startswith("MuJoCo chain")):
+        return "chain"
+    try:
+        return model_kind(name)
+    except ValueError:
+        return None
+
+
+def _model_kind(model) -> str | None:
+    """The registry name of ``model``'s kind, or None for a model outside the registry."""
+    from rsip.mujoco.chain import Chain
+    from rsip.registry import model_kind
+
+    if isinstance(model, Chain):
+        return "chain"
+    try:
+        return model_kind(getattr(model, "name", None))
+    except ValueError:
+        return None
+
+
+def _label(kind: str | None, n, basis: str | None, name=None) -> str:
+    if kind == "chain":
+        return f"MuJoCo chain ({n} links)"
+    if kind is None:
+        return str(name) if name else "unknown model"
+    return f"{kind}({n})" + ("" if basis in (None, "monomial") else f" {basis.capitalize()}")
+
+
+def trajectory_label(traj) -> str:
+    """What ``traj`` is a run of, from its data and ``meta``: ``"CP(2)"``, ``"CP(4) Legendre"``,
+    ``"SP(3)"``, ``"MuJoCo chain (21 links)"`` (the default label of :func:`track_from_trajectory`)."""
+    kind = _trajectory_kind(traj)
+    meta = _meta(traj)
+    if kind == "chain":
+        n = np.shape(traj.qpos)[1] if _has_qpos(traj) else meta.get("n_links", "?")
+        return _label(kind, n, None)
+    return _label(kind, np.shape(traj.q)[1] - 1, meta.get("basis", "monomial"), meta.get("model"))
+
+
+def _model_label(model) -> str:
+    kind = _model_kind(model)
+    if kind == "chain":
+        return _label(kind, model.n_links, None)
+    nq = getattr(model, "nq", None)
+    return _label(kind, "?" if nq is None else nq - 1, getattr(model, "basis", "monomial"),
+                  getattr(model, "name", type(model).__name__))
+
+
+def _check_match(model, traj) -> None:
+    """``ValueError`` naming both when ``model`` cannot have produced ``traj``: another kind, order
+    ``n`` (or number of links), curvature basis or rod length ``L`` than ``traj`` records."""
+    meta = _meta(traj)
+    tk, mk = _trajectory_kind(traj), _model_kind(model)
+    why = []
+    if tk is not None and mk is not None and tk != mk:
+        why.append(f"it is a {tk} run, not a {mk} one")
+    elif mk == "chain":
+        if not _has_qpos(traj):
+            why.append("it has no joint angles qpos (nt, n_links): a chain trajectory read with "
+                       "Trajectory.load loses them; read it with rsip.render.load_trajectory")
+        elif np.shape(traj.qpos)[1] != model.n_links:
+            why.append(f"it has {np.shape(traj.qpos)[1]} joint angles, the chain {model.n_links} links")
+    else:
+        nq = np.shape(traj.q)[1]
+        if getattr(model, "nq", nq) != nq:
+            why.append(f"its q has {nq} coordinates, the model {model.nq}")
+        tb, mb = meta.get("basis", "monomial"), getattr(model, "basis", "monomial")
+        if tb != mb:
+            why.append(f"its coordinates are in the {tb} basis, the model's in the {mb} basis")
+    params, mparams = meta.get("params"), getattr(model, "params", None)
+    if (isinstance(params, dict) and "L" in params and hasattr(mparams, "L")
+            and not math.isclose(float(params["L"]), float(mparams.L), rel_tol=1e-12)):
+        why.append(f"its rod length is L = {params['L']:g} m, the model's {mparams.L:g} m")
+    if why:
+        raise ValueError(f"the trajectory ({trajectory_label(traj)}) does not match the model "
+                         f"({_model_label(model)}): {'; '.join(why)}. Draw it with the model that produced "
+                         "it: rsip.render.track_from_trajectory(traj) rebuilds it from traj.meta")
+
+
+def model_from_trajectory(traj, *, expect: str | None = None):
+    """The model that produced ``traj``, rebuilt from its ``meta``: its kind (``meta["model"]``),
+    parameters (``meta["params"]``; the paper's when absent), order ``n`` (the width of ``q``),
+    basis (``meta["basis"]``, monomial when absent) and, for the chain, ``n_links`` (the width of
+    ``qpos``) and timestep.
 
     Args:
-      model: a model with ``backbone(q, s) -> (..., ns, 2)`` (the one that produced ``traj``).
+      traj: a :class:`rsip.simulate.Trajectory` or :class:`rsip.mujoco.ChainTrajectory`.
+      expect: a registry name (``"CP"``, ``"SP"``, ``"chain"`` or an alias): ``ValueError``
+        naming both unless ``traj`` is a run of that kind (the command line's ``--model``).
+
+    Raises:
+      ValueError: the kind cannot be told from ``traj``, differs from ``expect``, or its
+        ``meta`` does not describe a valid model.
+    """
+    from rsip.params import Params
+    from rsip.registry import build_model, model_class, model_kind, model_names
+
+    kind = _trajectory_kind(traj)
+    meta = _meta(traj)
+    if expect is not None:
+        want = model_kind(expect, what="the expected model")
+        if kind is not None and kind != want:
+            raise ValueError(f"the trajectory is a run of {trajectory_label(traj)}, not of {want}")
+        kind = kind or want
+    if kind is None:
+        raise ValueError(f"cannot tell which model produced the trajectory (meta['model'] = "
+                         f"{meta.get('model')!r}, not one of {', '.join(model_names())}): give the model "
+                         "(model= in Python, --model on the command line)")
+    fields = meta.get("params")
+    if fields is None:
+        fields = {}
+    if not isinstance(fields, dict):
+        raise ValueError("the trajectory's meta['params'] must be a dict of Params fields, "  # noqa: TRY004
+                         f"got {type(fields).__name__}")
+    if kind == "chain":
+        if not _has_qpos(traj):
+            raise ValueError("the chain trajectory has no joint angles qpos (nt, n_links) to draw: a chain "
+                             "trajectory read with Trajectory.load loses them; read it with "
+                             "rsip.render.load_trajectory (or ChainTrajectory.load)")
+        n_links = np.shape(traj.qpos)[1]
+        if meta.get("n_links", n_links) != n_links:
+            raise ValueError(f"the chain trajectory records n_links = {meta['n_links']} but its qpos has "
+                             f"{n_links} joint angles")
+    else:
+        nq = np.shape(traj.q)[1]
+        if "n" in fields and fields["n"] + 1 != nq:
+            raise ValueError(f"the trajectory records n = {fields['n']} but its q has {nq} coordinates")
+        fields = {**fields, "n": nq - 1}
+    try:
+        params = Params(**fields)
+    except TypeError as exc:
+        raise ValueError(f"the trajectory's meta['params'] are not Params fields: {exc}") from None
+    if kind == "chain":
+        timestep = meta.get("timestep")
+        return build_model("chain", params, n_links=n_links,
+                           timestep=None if timestep is None else float(timestep))
+    basis = meta.get("basis", "monomial")
+    cls = model_class(kind)
+    return cls(params) if basis == "monomial" else cls(params, basis=basis)
+
+
+def _frame_times_arg(times) -> np.ndarray | None:
+    if times is None:
+        return None
+    times = np.asarray(times, dtype=float).reshape(-1)
+    if times.size == 0 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+        raise ValueError("times must be a non-empty, finite, strictly increasing array")
+    return times
+
+
+def track_from_chain(traj, *, chain=None, label: str | None = None, times=None, radius: float | None = None,
+                     color=None) -> Track:
+    """A :class:`Track` of a stored MuJoCo chain trajectory, drawn from its own joint angles.
+
+    The backbone is the chain's forward kinematics (:meth:`rsip.mujoco.Chain.backbone`) of
+    ``traj.qpos``: the base, the ``N - 1`` hinges and the tip, ``ns = N + 1`` points; the reduced
+    CP coordinates ``traj.q`` (a least-squares fit) are not used.
+
+    Args:
+      traj: a :class:`rsip.mujoco.ChainTrajectory` (``t``, ``qpos (nt, N)``, ``dm``).
+      chain: the :class:`rsip.mujoco.Chain` that produced it; default rebuilt from ``traj.meta``
+        (:func:`model_from_trajectory`). A chain of another number of links or rod length is refused.
+      label: default :func:`trajectory_label` (``"MuJoCo chain (N links)"``).
+      times: if given, ``qpos`` (and the payload) are interpolated at these times ``(nf,)`` before
+        the forward kinematics, so the links keep their lengths in every frame.
+      radius: rod radius [m]; default ``chain.params.D / 2``.
+    """
+    if not _has_qpos(traj):
+        raise ValueError("track_from_chain needs a ChainTrajectory with the joint angles qpos (nt, n_links), "
+                         f"got a {type(traj).__name__} without them (a chain trajectory read with "
+                         "Trajectory.load loses them; read it with rsip.render.load_trajectory)")
+    if chain is None:
+        chain = model_from_trajectory(traj, expect="chain")
+    elif _model_kind(chain) != "chain":
+        raise ValueError(f"chain must be a rsip.mujoco.Chain, got {type(chain).__name__}")
+    _check_match(chain, traj)
+    t = np.asarray(traj.t, dtype=float)
+    if len(t) == 0:
+        raise ValueError("the trajectory is empty")
+    qpos = np.asarray(traj.qpos, dtype=float)
+    dm = np.asarray(traj.dm, dtype=float)
+    times = _frame_times_arg(times)
+    if times is not None:
+        qpos, dm, t = _interp(t, qpos, times), _interp(t, dm, times), times
+    points = np.asarray(chain.backbone(qpos), dtype=float)
+    return Track(label=trajectory_label(traj) if label is None else label, t=t, points=points,
+                 tip=points[:, -1], dm=dm, radius=chain.params.D / 2 if radius is None else radius,
+                 color=color)
+
+
+def track_from_model(model, traj, *, label: str | None = None, n_points: int = 40, times=None,
+                     radius: float | None = None, color=None) -> Track:
+    """A :class:`Track` of a stored trajectory of the model that produced it.
+
+    Args:
+      model: an analytic model with ``backbone(q, s) -> (..., ns, 2)`` (CP, SP), or a
+        :class:`rsip.mujoco.Chain` (then :func:`track_from_chain`). It must match ``traj``: the
+        same kind, order ``n`` (number of links), basis and rod length as ``traj`` records, else
+        ``ValueError`` naming both.
       traj: a :class:`rsip.simulate.Trajectory` (``t``, ``q``, ``tip``, ``dm``).
       label: shown under the robot; default the trajectory's ``meta["model"]`` or the model's name.
-      n_points: backbone samples ``ns`` (uniform in ``s``), >= 2.
+      n_points: backbone samples ``ns`` (uniform in ``s``), >= 2 (the chain draws its own links).
       times: if given, ``q`` (and tip, payload) are interpolated at these times ``(nf,)`` before
         the backbone is evaluated: exact shapes at the frame times, and less work for long runs.
       radius: rod radius [m]; default ``model.params.D / 2``.
     """
     if isinstance(n_points, bool) or int(n_points) != n_points or n_points < 2:
         raise ValueError(f"n_points must be an integer >= 2, got {n_points!r}")
+    _check_match(model, traj)
+    if _model_kind(model) == "chain":
+        if label is None:
+            label = _meta(traj).get("model") or trajectory_label(traj)
+        return track_from_chain(traj, chain=model, label=label, times=times, radius=radius, color=color)
     t = np.asarray(traj.t, dtype=float)
     q = np.asarray(traj.q, dtype=float)
     tip = np.asarray(traj.tip, dtype=float)
     dm = np.asarray(traj.dm, dtype=float)
     if len(t) == 0:
         raise ValueError("the trajectory is empty")
+    times = _frame_times_arg(times)
     if times is not None:
-        times = np.asarray(times, dtype=float).reshape(-1)
-        if times.size == 0 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
-            raise ValueError("times must be a non-empty, finite, strictly increasing array")
         q, tip, dm, t = _interp(t, q, times), _interp(t, tip, times), _interp(t, dm, times), times
     s = np.linspace(0.0, 1.0, int(n_points))
     chunk = 256
     points = np.concatenate([np.asarray(model.backbone(q[i:i + chunk], s), dtype=float)
                              for i in range(0, len(q), chunk)], axis=0)
     if label is None:
-        label = traj.meta.get("model") if getattr(traj, "meta", None) else None
-        label = label or getattr(model, "name", type(model).__name__)
+        label = _meta(traj).get("model") or getattr(model, "name", type(model).__name__)
     if radius is None:
         params = getattr(model, "params", None)
         radius = params.D / 2 if params is not None and hasattr(params, "D") else 0.05
     return Track(label=label, t=t, points=points, tip=tip, dm=dm, radius=radius, color=color)
+
+
+def track_from_trajectory(traj, *, model=None, label: str | None = None, n_points: int = 40, times=None,
+                          radius: float | None = None, color=None) -> Track:
+    """A :class:`Track` of any stored trajectory, drawn as what was simulated.
+
+    Args:
+      traj: a :class:`rsip.simulate.Trajectory` of CP or SP, or a :class:`rsip.mujoco.ChainTrajectory`.
+      model: None (default): rebuilt from ``traj.meta`` (:func:`model_from_trajectory`); a registry
+        name (``"CP"``, ``"SP"``, ``"chain"``): the same, refused unless ``traj`` is a run of that
+        kind; or a model object, refused unless it matches ``traj`` (:func:`track_from_model`).
+      label: default :func:`trajectory_label`, e.g. ``"CP(4) Legendre"`` or ``"MuJoCo chain (21 links)"``.
+      n_points, times, radius, color: as in :func:`track_from_model` and :func:`track_from_chain`.
+    """
+    if model is None or isinstance(model, str):
+        model = model_from_trajectory(traj, expect=model)
+    return track_from_model(model, traj, label=trajectory_label(traj) if label is None else label,
+                            n_points=n_points, times=times, radius=radius, color=color)
+
+
+def load_trajectory(path):
+    """Read a trajectory file written by rsip: a :class:`rsip.mujoco.ChainTrajectory` when it holds
+    the chain's joint angles ``qpos``, else a :class:`rsip.simulate.Trajectory`.
+
+    Raises ``FileNotFoundError`` or ``ValueError`` as :meth:`rsip.simulate.Trajectory.load` does.
+    """
+    from rsip.trajectory import Trajectory
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            chain = "qpos" in z.files
+    except FileNotFoundError:
+        raise
+    except Exception:  # noqa: BLE001 - not an archive: Trajectory.load names the problem
+        chain = False
+    if chain:
+        from rsip.mujoco.chain import ChainTrajectory
+
+        return ChainTrajectory.load(path)
+    return Trajectory.load(path)
 
 
 @dataclass(frozen=True)
@@ -490,12 +769,14 @@ class Scene:
         panel = float(np.max(hi[:, 0] - lo[:, 0])) + gap
         n = len(self.tracks)
         centres = (np.arange(n) - (n - 1) / 2) * panel
-        # Centre each robot's horizontal extent in its panel.
-        self.base_x = centres - (lo[:, 0] + hi[:, 0]) / 2
-        self.panel_centres = centres
+        # Centre each robot's horizontal extent in its panel, the base on a grid point (the grid
+        # then reads as a ruler from every base); the shift is at most half a cell.
+        self.base_x = _GRID_CELL * np.round((centres - (lo[:, 0] + hi[:, 0]) / 2) / _GRID_CELL)
+        self.panel_centres = self.base_x + (lo[:, 0] + hi[:, 0]) / 2  # the robots' centres
         self.floor_z = float(lo[:, 1].min()) - 0.1
         z0, z1 = self.floor_z - 0.05, float(hi[:, 1].max()) + 0.05
-        x0, x1 = centres[0] - panel / 2, centres[-1] + panel / 2
+        x0 = float(np.min(self.base_x + lo[:, 0])) - gap / 2
+        x1 = float(np.max(self.base_x + hi[:, 0])) + gap / 2
         W, H = self.width, self.height
         top = 0.09 * H if (self.time_stamp or self.title) else 0.03 * H
         bottom = 0.10 * H
@@ -537,14 +818,19 @@ class Scene:
         floor_tex = spec.add_texture(name="floor_checker", type=mujoco.mjtTexture.mjTEXTURE_2D,
                                      builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
                                      width=256, height=256, rgb1=[0.84, 0.85, 0.87], rgb2=[0.77, 0.78, 0.81])
-        wall_mat = spec.add_material(name="wall", texuniform=True, texrepeat=[1 / _GRID_CELL, 1 / _GRID_CELL])
+        # The wall at depth wall_y behind the robots' plane: a cell of c in that plane covers
+        # c (cam_dist + wall_y) / cam_dist on the wall. MuJoCo's edge-marked checker on a plane with
+        # texuniform draws a line every 2 / texrepeat metres, starting at the plane's edge.
+        wall_y = _WALL_Y
+        ratio = (self.cam_dist + wall_y) / self.cam_dist
+        cell_w = _GRID_CELL * ratio
+        wall_mat = spec.add_material(name="wall", texuniform=True, texrepeat=[2 / cell_w, 2 / cell_w])
         wall_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = wall_tex.name
         floor_mat = spec.add_material(name="floor", texuniform=True, texrepeat=[2.0, 2.0])
         floor_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = floor_tex.name
 
         wb = spec.worldbody
         # Floor and back wall just large enough to fill the view.
-        wall_y = 0.6
         tan_h = math.tan(math.radians(self.fovy) / 2)
         half_h = (self.cam_dist + wall_y) * tan_h + 0.5
         half_w = half_h * self.width / self.height + 0.5
@@ -552,13 +838,16 @@ class Scene:
         wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE,
                     size=[half_w, (self.cam_dist + wall_y) / 2, 0.1],
                     pos=[cx, (wall_y - self.cam_dist) / 2, self.floor_z], material="floor")
-        # The back wall: a plane facing the camera (its normal, local z, along -y).
+        # The back wall: a plane facing the camera (its normal, local z, along -y), centred behind
+        # the robots' origin (x = z = 0 seen from the camera) with half sizes whole numbers of
+        # cells, so that grid lines pass behind every base (the bases lie on grid points). Below
+        # the floor it is hidden by the floor.
         s2 = math.sqrt(0.5)
-        wall_lo = self.floor_z
-        wall_hi = cz + half_h
-        wb.add_geom(name="wall", type=mujoco.mjtGeom.mjGEOM_PLANE,
-                    size=[half_w, (wall_hi - wall_lo) / 2, 0.1],
-                    pos=[cx, wall_y, (wall_hi + wall_lo) / 2], quat=[s2, s2, 0.0, 0.0], material="wall")
+        wall_x, wall_z = cx * (1 - ratio), cz * (1 - ratio)
+        wall_hw = cell_w * math.ceil((abs(cx - wall_x) + half_w) / cell_w)
+        wall_hh = cell_w * math.ceil((abs(cz - wall_z) + half_h) / cell_w)
+        wb.add_geom(name="wall", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[wall_hw, wall_hh, 0.1],
+                    pos=[wall_x, wall_y, wall_z], quat=[s2, s2, 0.0, 0.0], material="wall")
         light = wb.add_light(name="key", pos=[self.cam_pos[0] + 1.0, -3.0, self.cam_pos[2] + 4.0],
                              dir=[-0.2, 0.6, -1.0], diffuse=[0.55, 0.55, 0.55],
                              specular=[0.2, 0.2, 0.2], castshadow=shadows)
@@ -851,21 +1140,46 @@ def _ffmpeg() -> None:
     mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
 
 
-def read_video(path) -> np.ndarray:
-    """Decode an mp4 into frames ``(n_frames, height, width, 3)`` uint8.
+def iter_frames(path) -> Iterator[np.ndarray]:
+    """The frames of an mp4, decoded one at a time: ``(height, width, 3)`` uint8 each.
 
-    Through ``imageio_ffmpeg.read_frames``: mediapy 1.2.7's reader passes ``-vsync``, an option
+    Memory stays at one frame whatever the video's length (:func:`read_video` stacks them all).
+    The decoder (an ffmpeg process) stops when the iterator is exhausted or closed. Decodes
+    through ``imageio_ffmpeg.read_frames``: mediapy 1.2.7's reader passes ``-vsync``, an option
     that the ffmpeg 9 shipped by imageio-ffmpeg no longer has, so ``mediapy.read_video`` fails.
     """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no video file at {path}")
+    return _decode(path)
+
+
+def _decode(path: Path) -> Iterator[np.ndarray]:
+    import imageio_ffmpeg
+
+    gen = imageio_ffmpeg.read_frames(str(path), pix_fmt="rgb24")
+    try:
+        w, h = next(gen)["size"]
+        for buf in gen:
+            yield np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3)
+    finally:
+        gen.close()
+
+
+def read_video(path) -> np.ndarray:
+    """Decode an mp4 into frames ``(n_frames, height, width, 3)`` uint8 (all in memory: for a
+    long video iterate with :func:`iter_frames` instead)."""
     import imageio_ffmpeg
 
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"no video file at {path}")
     gen = imageio_ffmpeg.read_frames(str(path), pix_fmt="rgb24")
-    meta = next(gen)
-    w, h = meta["size"]
-    images = [np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3) for buf in gen]
+    try:
+        w, h = next(gen)["size"]
+        images = [np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3) for buf in gen]
+    finally:
+        gen.close()
     return np.stack(images) if images else np.zeros((0, h, w, 3), dtype=np.uint8)
 
 
@@ -1074,11 +1388,33 @@ def _render_ordered(scene: Scene, times: np.ndarray, workers: int) -> Iterator[n
         tmp.cleanup()
 
 
+_PROGRESS_AFTER_S = 2.0  # s: the automatic progress lines start once a render has run this long
+
+
+def _stderr_is_terminal() -> bool:
+    try:
+        return bool(sys.stderr.isatty())
+    except (AttributeError, ValueError):  # replaced by an object without isatty, or closed
+        return False
+
+
+def _progress_mode(progress) -> bool | Callable[[int, int], None]:
+    """``progress`` as the render loop uses it: a callable, or whether to print lines."""
+    if callable(progress):
+        return progress
+    if progress is None:
+        return _stderr_is_terminal()
+    if not isinstance(progress, bool):
+        raise ValueError("progress must be None (automatic), a bool or a callable (done, total), "  # noqa: TRY004
+                         f"got {progress!r}")
+    return progress
+
+
 def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1.0, width: int = 640,
                   height: int = 480, t=None, object_=None, trace: bool | float = True,
                   time_stamp: bool = True, title: str | None = None, quality: str = "normal",
                   crf: float = 20.0,
-                  progress: bool | Callable[[int, int], None] = False,
+                  progress: bool | None | Callable[[int, int], None] = None,
                   workers: int | None = None) -> RenderResult:
     """Render tracks side by side into an mp4 at ``path``, written atomically.
 
@@ -1090,7 +1426,9 @@ def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1
       t: explicit frame times [s] instead of the uniform resampling by ``fps`` and ``speed``.
       object_, trace, time_stamp, title, quality: see :class:`Scene`.
       crf: h264 constant rate factor (lower is better quality, larger files).
-      progress: True prints a line every ~10 % of the frames; a callable gets ``(done, total)``.
+      progress: None (default): a line on stderr every ~10 % of the frames when stderr is a
+        terminal, once the render has run for 2 s (short renders stay silent); True: those lines
+        always, from the first frame; False: none; a callable gets ``(done, total)`` per frame.
       workers: processes that render (each with its own EGL context); None: one per usable CPU,
         fewer for short videos. The video is the same whatever the number.
     """
@@ -1099,6 +1437,7 @@ def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1
     path = Path(path)
     if path.suffix.lower() != ".mp4":
         raise ValueError(f"path must end in .mp4, got {path}")
+    report = _progress_mode(progress)
     times = _times(tracks, t, fps, speed)
     n = len(times)
     workers = _workers(workers, n)
@@ -1111,28 +1450,77 @@ def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1
                               ffmpeg_args=["-movflags", "+faststart"]) as writer):
         for k, img in enumerate(_render_ordered(scene, times, workers)):
             writer.add_image(img)
-            if callable(progress):
-                progress(k + 1, n)
-            elif progress and (k + 1 == n or (k + 1) % max(1, n // 10) == 0):
-                print(f"  render {path.name}: frame {k + 1} / {n}   wall "
-                      f"{time.perf_counter() - wall0:6.1f} s", file=sys.stderr, flush=True)
+            if callable(report):
+                report(k + 1, n)
+            elif report and (k + 1 == n or (k + 1) % max(1, n // 10) == 0):
+                wall = time.perf_counter() - wall0
+                if progress is True or wall >= _PROGRESS_AFTER_S:
+                    print(f"  render {path.name}: frame {k + 1} / {n}   wall {wall:6.1f} s",
+                          file=sys.stderr, flush=True)
     return RenderResult(path=path, n_frames=n, width=scene.width, height=scene.height, fps=float(fps),
                         t=times, wall_s=time.perf_counter() - wall0)
+
+
+def render_trajectories(trajectories: Sequence, *, path, models: Sequence | None = None,
+                        labels: Sequence[str | None] | None = None, n_points: int = 40, fps: float = 30.0,
+                        speed: float = 1.0, width: int = 640, height: int = 480,
+                        object_: PickPlace | Sequence[PickPlace | None] | None = None,
+                        trace: bool | float = True, time_stamp: bool = True, title: str | None = None,
+                        quality: str = "normal", progress: bool | None | Callable[[int, int], None] = None,
+                        workers: int | None = None) -> RenderResult:
+    """Stored trajectories side by side (left to right) to an mp4, each drawn as what was simulated.
+
+    Args:
+      trajectories: :class:`rsip.simulate.Trajectory` (CP, SP) or :class:`rsip.mujoco.ChainTrajectory`
+        objects (e.g. from :func:`load_trajectory`).
+      models: one entry per trajectory, each None (rebuilt from the trajectory's ``meta``), a
+        registry name that the trajectory must be a run of, or a model object that must match it
+        (see :func:`track_from_trajectory`); default all None.
+      labels: one per trajectory (None: :func:`trajectory_label`).
+      n_points: backbone samples of the analytic models.
+      Others as in :func:`render_tracks`. The frames cover the union of the trajectories' spans
+      at ``fps`` and ``speed``; a shorter run holds its last state. Each backbone is evaluated at
+      the frame times (exact shapes, not interpolated points).
+    """
+    trajs = list(trajectories)
+    if not trajs:
+        raise ValueError("trajectories is empty: give at least one trajectory")
+    n = len(trajs)
+    models = [None] * n if models is None else list(models)
+    labels = [None] * n if labels is None else list(labels)
+    for name, v in (("models", models), ("labels", labels)):
+        if len(v) != n:
+            raise ValueError(f"{name} must have one entry per trajectory ({n}), got {len(v)}")
+    probes = []
+    for i, tr in enumerate(trajs):
+        t = np.asarray(tr.t, dtype=float).reshape(-1)
+        if t.size == 0:
+            raise ValueError(f"trajectories[{i}] is empty")
+        probes.append(Track(f"probe {i}", t, np.zeros((t.size, 2, 2))))
+    times = frame_times(probes, fps=fps, speed=speed)
+    tracks = [track_from_trajectory(tr, model=m, label=lb, n_points=n_points, times=times)
+              for tr, m, lb in zip(trajs, models, labels, strict=True)]
+    return render_tracks(tracks, path=path, fps=fps, width=width, height=height, t=times, object_=object_,
+                         trace=trace, time_stamp=time_stamp, title=title, quality=quality, progress=progress,
+                         workers=workers)
 
 
 def render_trajectory(model, traj, *, path, label: str | None = None, n_points: int = 40,
                       fps: float = 30.0, speed: float = 1.0, width: int = 640, height: int = 480,
                       object_: PickPlace | None = None, trace: bool | float = True,
-                      time_stamp: bool = True, title: str | None = None,
-                      progress: bool | Callable[[int, int], None] = False,
+                      time_stamp: bool = True, title: str | None = None, quality: str = "normal",
+                      progress: bool | None | Callable[[int, int], None] = None,
                       workers: int | None = None) -> RenderResult:
-    """One analytic-model trajectory to an mp4 (the backbone evaluated at the frame times)."""
-    probe = Track("probe", np.asarray(traj.t, dtype=float), np.zeros((len(traj.t), 2, 2)))
-    times = frame_times([probe], fps=fps, speed=speed)
-    track = track_from_model(model, traj, label=label, n_points=n_points, times=times)
-    return render_tracks([track], path=path, fps=fps, width=width, height=height, t=times,
-                         object_=object_, trace=trace, time_stamp=time_stamp, title=title, progress=progress,
-                         workers=workers)
+    """One stored trajectory to an mp4, its backbone evaluated at the frame times.
+
+    ``model``: the model that produced ``traj`` (CP, SP or a :class:`rsip.mujoco.Chain`; refused
+    unless it matches ``traj``), a registry name it must be a run of, or None (rebuilt from
+    ``traj.meta``). Others as in :func:`render_trajectories`.
+    """
+    return render_trajectories([traj], path=path, models=[model], labels=[label], n_points=n_points, fps=fps,
+                               speed=speed, width=width, height=height, object_=object_, trace=trace,
+                               time_stamp=time_stamp, title=title, quality=quality, progress=progress,
+                               workers=workers)
 
 
 def save_frames(tracks: Sequence, times: Sequence[float], paths: Sequence, *, width: int = 640,
