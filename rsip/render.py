@@ -31,8 +31,8 @@ into the pixels with PIL (shipped with matplotlib).
 CPU for long videos), each with its own scene and EGL context; the video is the same, frame for
 frame, as one process renders it. By default it reports progress on stderr when stderr is a
 terminal and the render has run for more than two seconds. :func:`iter_frames` decodes a video
-one frame at a time (a long clip does not fit in memory as one array: 12 s at 960 x 480 and 30
-fps is 0.5 GB); :func:`read_video` stacks them.
+one frame at a time, so checking a long clip holds one frame in memory (12 s at 960 x 480 and 30
+fps is 0.5 GB as one array); :func:`read_video` stacks them all.
 
 Off-screen rendering needs ``MUJOCO_GL=egl``, read by MuJoCo when it is first imported:
 importing this module before anything imports ``mujoco`` sets it; otherwise set it in the
@@ -1141,7 +1141,8 @@ def _ffmpeg() -> None:
 
 
 def iter_frames(path) -> Iterator[np.ndarray]:
-    """The frames of an mp4, decoded one at a time: ``(height, width, 3)`` uint8 each.
+    """The frames of an mp4 file, decoded one at a time: ``(height, width, 3)`` uint8 each
+    (:func:`frames` renders tracks; this reads a video back).
 
     Memory stays at one frame whatever the video's length (:func:`read_video` stacks them all).
     The decoder (an ffmpeg process) stops when the iterator is exhausted or closed. Decodes
