@@ -114,6 +114,7 @@ def test_sigkilled_sweep_leaves_no_process(tmp_path):
             p.unlink(missing_ok=True)
 
 
+@pytest.mark.skipif(os.name != "posix", reason="passes a pipe's file descriptor to a child")
 def test_a_worker_exits_when_its_lifeline_closes():
     """The portable tie (any platform, any start method): a process watching the read end of a
     pipe exits as soon as the last write end closes, while its main thread sleeps."""
@@ -133,7 +134,7 @@ def test_a_worker_exits_when_its_lifeline_closes():
         w = None
         rc = proc.wait(timeout=30)
         assert time.monotonic() - t0 < 20
-        assert rc == 128 + signal.SIGKILL  # rsip.sweep.lifeline.ORPHAN_EXIT_STATUS
+        assert rc == 128 + signal.SIGKILL  # as if killed: rsip.sweep.lifeline.ORPHAN_EXIT_STATUS
     finally:
         if w is not None:
             os.close(w)
@@ -176,15 +177,24 @@ def test_unreachable_scheduler_leaves_an_existing_folder_as_it_was(tmp_path, dea
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
+def test_unusable_scheduler_address_creates_no_output_folder(tmp_path):
+    out = tmp_path / "D"
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="not a usable scheduler address") as info:
+        run_sweep(CP_ONE, out=out, scheduler="127.0.0.1", progress=False)  # no port
+    assert time.monotonic() - t0 < 20 and "'127.0.0.1'" in str(info.value)
+    assert not out.exists()
+
+
 def test_unreachable_scheduler_on_the_command_line(tmp_path, dead_address, capsys):
     spec = tmp_path / "s.toml"
     spec.write_text('name = "s"\nrecord = ["theta_star"]\n[[axes]]\nname = "dm"\nvalues = [0.0]\n')
     out = tmp_path / "D"
     rc = sweep_main([str(spec), "--scheduler", dead_address, "--out", str(out), "--connect-timeout", "1",
                      "--quiet"])
-    assert rc == 2
     err = capsys.readouterr().err
-    assert dead_address in err and "within 1 s" in err
+    assert rc == 2, err
+    assert dead_address in err and "within 1 s" in err, err
     assert not out.exists()
 
 

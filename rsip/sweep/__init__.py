@@ -11,6 +11,8 @@ The parts, each in a module of its own:
   built-in recorders.
 * :mod:`rsip.sweep.run`: :func:`execute_run` (one run, in a worker), the executors (local
   processes, Dask) and :func:`run_sweep`.
+* :mod:`rsip.sweep.lifeline`: the ties that end the pool's workers, its forkserver and the
+  resource tracker with the sweep's process (even when it is killed by SIGKILL).
 * :mod:`rsip.sweep.store`: the per-run records, ``results.csv``, resumption, :class:`SweepResult`.
 * :mod:`rsip.sweep.plots`: the per-axis summary plots.
 * :mod:`rsip.sweep.cli`: ``rsip sweep`` (:func:`sweep_main`, :func:`sweep_command`,

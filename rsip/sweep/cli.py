@@ -10,7 +10,7 @@ from rsip.errors import RsipError
 from rsip.io import sigterm_as_interrupt
 from rsip.registry import ALIASES, describe_models
 from rsip.sweep.run import DEFAULT_CONNECT_TIMEOUT, MAX_CONNECT_TIMEOUT, MAX_RETRIES, MAX_WORKERS, run_sweep
-from rsip.sweep.spec import OPTIONS, PARAM_FIELDS, RECORDERS, load_spec
+from rsip.sweep.spec import _FLOAT, OPTIONS, PARAM_FIELDS, RECORDERS, load_spec
 
 __all__ = ["build_sweep_parser", "describe", "sweep_command", "sweep_main", "sweep_status"]
 
@@ -74,7 +74,8 @@ def describe() -> str:
     lines.append("options ([base.options] or axes):")
     for o in OPTIONS.values():
         lines.append(f"  {o.name} = {o.default!r} ({o.type}): {o.doc}")
-    lines.append("Params fields ([base.params] or axes): " + ", ".join(PARAM_FIELDS))
+    lines.append("Params fields ([base.params] or axes; numbers unless said): " + ", ".join(
+        name if typ == _FLOAT else f"{name} ({typ})" for name, typ in PARAM_FIELDS.items()))
     lines.append("models (base.model or a 'model' axis; rsip.registry; aliases: "
                  + ", ".join(f"{a} = {n}" for a, n in ALIASES.items()) + "):")
     lines.extend(f"  {line}" for line in describe_models().splitlines())

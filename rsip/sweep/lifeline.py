@@ -36,14 +36,15 @@ import sys
 import threading
 from multiprocessing.connection import Connection
 
-__all__ = ["PR_SET_PDEATHSIG", "set_parent_death_signal", "watch_parent_pipe", "worker_init"]
+__all__ = ["ORPHAN_EXIT_STATUS", "PR_SET_PDEATHSIG", "set_parent_death_signal", "watch_parent_pipe",
+           "worker_init"]
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-# the status of a worker or forkserver that ends because the sweep is gone (128 + SIGKILL, as if
-# the signal had reached it too)
-ORPHAN_EXIT_STATUS = 128 + signal.SIGKILL
+ORPHAN_EXIT_STATUS = 137
+"""The exit status of a worker or forkserver that ends because the sweep is gone (128 + SIGKILL,
+as if the signal had reached it too)."""
 _FORKSERVER_COMMAND = "from multiprocessing.forkserver import main"
-_FORKSERVER_SIGNAL = signal.SIGUSR1
+_FORKSERVER_SIGNAL = getattr(signal, "SIGUSR1", None)  # POSIX only, as the forkserver is
 
 
 def set_parent_death_signal(sig: int) -> bool:
@@ -81,23 +82,27 @@ def worker_init(conn: Connection) -> None:
     """The process pool's initializer: tie this worker's life to the sweep (ties 1 and 2 of the
     module documentation). ``conn``: the read end of the sweep's lifeline pipe."""
     # a worker forked from the forkserver inherits its handler of tie 3: give the signal back
-    with contextlib.suppress(ValueError, OSError):
-        signal.signal(_FORKSERVER_SIGNAL, signal.SIG_DFL)
-    set_parent_death_signal(signal.SIGKILL)
+    if _FORKSERVER_SIGNAL is not None:
+        with contextlib.suppress(ValueError, OSError):
+            signal.signal(_FORKSERVER_SIGNAL, signal.SIG_DFL)
+    set_parent_death_signal(getattr(signal, "SIGKILL", 9))
     # if the sweep died before this point the pipe is already closed: the thread exits at once
     watch_parent_pipe(conn)
 
 
 def _in_forkserver() -> bool:
     """Whether this process is CPython's forkserver (its command line is the ``-c`` program that
-    ``multiprocessing.forkserver`` starts it with)."""
+    ``multiprocessing.forkserver`` starts it with). A worker forked from a forkserver started
+    without this module shares that command line; :func:`worker_init` then replaces what tie 3
+    set there."""
     argv = getattr(sys, "orig_argv", None) or []
     return bool(argv) and argv[-1].startswith(_FORKSERVER_COMMAND) and "-c" in argv
 
 
 def _tie_forkserver() -> None:
     """Tie 3: in the forkserver only, end it when its parent process ends."""
-    if not _in_forkserver() or threading.current_thread() is not threading.main_thread():
+    if (_FORKSERVER_SIGNAL is None or not _in_forkserver()
+            or threading.current_thread() is not threading.main_thread()):
         return
     parent = os.getppid()
 

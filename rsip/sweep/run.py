@@ -297,11 +297,12 @@ def _dask_client(stack: contextlib.ExitStack, *, scheduler: str | None, workers:
         return stack.enter_context(Client(cluster))
     try:
         client = Client(scheduler, timeout=connect_timeout)
-    except (OSError, ValueError, TypeError) as exc:
-        # OSError: nothing answered in time; ValueError, TypeError: an address or TLS set-up that
-        # distributed cannot use
+    except OSError as exc:  # nothing answered in time
         raise ValueError(f"cannot connect to the Dask scheduler at {scheduler} within {connect_timeout:g} s "
                          f"(connect_timeout): {type(exc).__name__}: {_one_line(str(exc))}") from None
+    except (ValueError, TypeError) as exc:  # an address (or TLS set-up) that distributed cannot use
+        raise ValueError(f"cannot connect to the Dask scheduler at {scheduler}: not a usable scheduler address "
+                         f"(tcp://host:port): {type(exc).__name__}: {_one_line(str(exc))}") from None
     return stack.enter_context(client)
 
 
