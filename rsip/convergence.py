@@ -11,8 +11,9 @@ elastica, and which one is the cheapest accurate enough (issue 15).
   (:func:`rsip.elastica.blue_sky_angle`) of the same rod (the chain's against the elastica with the
   chain's light rod ``Chain.rho``, the affine models' against the paper's massless rod);
 * **statics**: the tip of every equilibrium with the base held at ``theta_rd`` (each of
-  ``static_angles``) against the elastica's, the largest distance [m] (NaN where the number of
-  equilibria differs, counted in ``n_eq`` / ``n_ref``);
+  ``static_angles``) and the robot's own payload ``params.dm`` (the ``dm`` column) against the
+  elastica's, the largest distance [m] (NaN where the number of equilibria differs, counted in
+  ``n_eq`` / ``n_ref``);
 * **dynamics**: the Fig. 5 step (scenario ``fig5_step``, collocated PFL; the chain with its exact
   PFL and the same gains) over ``t_step`` s and an open-loop fall (the base released at rest from
   the held ``theta_rd = 0`` equilibrium on the ``theta_0 < 0`` branch) over ``t_fall`` s: the tip
@@ -81,7 +82,7 @@ ANGLE_TOLERANCE = 1e-3  # [rad] the theta_rd* accuracy of the headline selection
 
 _COLUMNS: dict[str, tuple[str, ...]] = {
     "bluesky": ("model", "resolution", "dm", "theta_star", "reference", "error", "wall_s", "note"),
-    "statics": ("model", "resolution", "theta_rd", "tip_error", "n_eq", "n_ref", "wall_s", "note"),
+    "statics": ("model", "resolution", "theta_rd", "dm", "tip_error", "n_eq", "n_ref", "wall_s", "note"),
     "dynamics": ("model", "resolution", "scenario", "t_sim", "error_pre_snap", "error_max", "snap_time",
                  "snap_time_error", "wall_s", "cost", "note"),
     "orders": ("quantity", "model", "case", "order", "geometric_factor", "n_points", "resolutions"),
@@ -323,6 +324,18 @@ def _check_orders(name: str, values, lo: int, hi: int) -> tuple[int, ...]:
     return tuple(sorted(int(v) for v in vals))
 
 
+def _check_loads(params: Params, dms: Sequence[float], rho: float) -> None:
+    """Refuse, before any work, a payload of ``dms`` or ``params.dm`` beyond the validated load
+    range (``ValueError`` naming the payload and the largest accepted one)."""
+    from rsip._check import check_load_ratio
+
+    for d in (*dms, params.dm):
+        try:
+            check_load_ratio(params, d, rho=rho)
+        except ValueError as exc:
+            raise ValueError(f"convergence_study: {exc}") from None
+
+
 def _timed(fn):
     t0 = time.perf_counter()
     out = fn()
@@ -335,7 +348,7 @@ def convergence_study(
     orders: Sequence[int] = DEFAULT_ORDERS,
     sp_orders: Sequence[int] | None = None,
     chain_links: Sequence[int] = DEFAULT_CHAIN_LINKS,
-    dms: Sequence[float] = DEFAULT_DMS,
+    dms: Sequence[float] | None = None,
     static_angles: Sequence[float] = DEFAULT_STATIC_ANGLES,
     static_orders: Sequence[int] | None = None,
     static_links: Sequence[int] | None = None,
@@ -354,7 +367,10 @@ def convergence_study(
       params: the robot (``params.n`` is ignored: the orders are given here).
       orders: CP orders n of the blue-sky angle; sp_orders: SP's (default: ``orders``; ``()``
         for none); chain_links: the chain's N for the blue-sky angle.
-      dms: payloads [kg] of the blue-sky angle.
+      dms: payloads [kg] of the blue-sky angle (each the whole payload at the tip, replacing
+        ``params.dm``); ``None`` (default): :data:`DEFAULT_DMS` for an unloaded robot
+        (``params.dm = 0``), else ``(params.dm,)``. The statics and the dynamics are those of the
+        robot's own payload ``params.dm``.
       static_angles: base angles [rad] of the statics; static_orders / static_links: the CP
         orders and chain links of the statics (default: ``orders`` / ``chain_links``).
       dynamics_orders / dynamics_links: the CP orders and chain links simulated;
@@ -370,7 +386,9 @@ def convergence_study(
       log: called with a progress line per item (None: quiet).
 
     A model that fails (no fold found, a simulation error) leaves a row with NaN and the reason
-    in its ``note`` and in ``meta["failures"]``; the study goes on.
+    in its ``note`` and in ``meta["failures"]``; the study goes on. A payload (in ``dms`` or
+    ``params.dm``) beyond the validated load range of the equilibrium searches raises
+    ``ValueError`` before any work (:func:`rsip._check.check_load_ratio`, the check of every plant).
     """
     if not isinstance(params, Params):
         raise ValueError(f"params must be an rsip.params.Params, got {type(params).__name__}")
@@ -385,9 +403,12 @@ def convergence_study(
     if set(timestep_links) - set(dynamics_links):
         raise ValueError(f"timestep_links: every entry must be one of dynamics_links {list(dynamics_links)}, "
                          f"got {sorted(set(timestep_links) - set(dynamics_links))}")
+    if dms is None:
+        dms = DEFAULT_DMS if params.dm == 0.0 else (params.dm,)
     dms = tuple(float(d) for d in dms)
     if not dms or any(not (math.isfinite(d) and d >= 0.0) for d in dms):
         raise ValueError(f"dms must be a non-empty list of finite payloads >= 0 kg, got {list(dms)}")
+    _check_loads(params, dms, params.rho)
     static_angles = tuple(float(a) for a in static_angles)
     if any(not (math.isfinite(a) and abs(a) <= math.pi) for a in static_angles):
         raise ValueError(f"static_angles must be finite angles in [-pi, pi] rad, got {list(static_angles)}")
@@ -418,6 +439,7 @@ def convergence_study(
         return chains[N]
 
     rho_chain = chain(min(chain_links + static_links + dynamics_links)).rho
+    _check_loads(params, dms, rho_chain)  # the chain's own light rod too, before any solve
     elastica, bluesky = _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say, fail)
     statics = _statics(params, static_orders, static_links, static_angles, chain, say, fail)
     dynamics, ref_info = _dynamics(params, dynamics_orders, dynamics_links, scenarios, t_step, t_fall, reference,
@@ -555,7 +577,8 @@ def _statics(params, orders, links, angles, chain, say, fail):
                 n_eq = len(eqs)
             except Exception as exc:  # noqa: BLE001
                 err, wall, n_eq, note = math.nan, math.nan, -1, fail(f"statics CP({n}) theta={th:g}", exc)
-            rows.append({"model": "CP", "resolution": n, "theta_rd": th, "tip_error": err, "n_eq": n_eq,
+            rows.append({"model": "CP", "resolution": n, "theta_rd": th, "dm": params.dm, "tip_error": err,
+                         "n_eq": n_eq,
                          "n_ref": len(refs[(th, params.rho)]), "wall_s": wall, "note": note})
     for N in links:
         ch = chain(N)
@@ -571,7 +594,8 @@ def _statics(params, orders, links, angles, chain, say, fail):
                 n_eq = len(eqs)
             except Exception as exc:  # noqa: BLE001
                 err, wall, n_eq, note = math.nan, math.nan, -1, fail(f"statics chain N={N} theta={th:g}", exc)
-            rows.append({"model": "chain", "resolution": N, "theta_rd": th, "tip_error": err, "n_eq": n_eq,
+            rows.append({"model": "chain", "resolution": N, "theta_rd": th, "dm": params.dm, "tip_error": err,
+                         "n_eq": n_eq,
                          "n_ref": len(refs[key]), "wall_s": wall, "note": note})
     return rows
 

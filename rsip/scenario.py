@@ -13,7 +13,8 @@ with these tables; every key is optional unless marked, defaults are the paper's
 * ``[controller]``: ``Q`` (2 diagonal entries or a 2x2 array), ``R``, or ``kp`` and ``kd``;
   ``torque_limit``, ``use_regularized``, ``rcond_warn``, ``rcond_tol`` (:class:`rsip.control.CollocatedPFL`).
 * ``[initial]`` (kind ``reference``): ``kind = "equilibrium"`` with ``branch`` (+1/-1, the sign
-  of ``theta_0``), optional ``theta_r`` (default ``theta_rd(t0)``) and ``dm``; or
+  of ``theta_0``), optional ``theta_r`` (default ``theta_rd(t0)``) and ``dm`` [kg] (default: the
+  model's ``params.dm``, i.e. ``[params] dm``); or
   ``kind = "state"`` with ``x0 = [q..., qd...]``.
 * ``[simulation]``: ``t_final``, ``t0``, ``dt_out``, ``rtol``, ``atol``, ``method``.
 * ``[task]`` (kind ``pick_place``): the arguments of
@@ -190,7 +191,7 @@ class Scenario:
             raise ValueError(f"{self.source}: 'initial.x0' needs initial.kind = 'state'")
         ref = self.build_reference() if reference is None else reference
         theta = ini.get("theta_r", ref(self.simulation.get("t0", _simulate_default("t0")))[0])
-        return equilibrium_state(model, theta, dm=ini.get("dm", 0.0), branch=ini.get("branch"))
+        return equilibrium_state(model, theta, dm=ini.get("dm"), branch=ini.get("branch"))
 
     def plan(self, model=None):
         """The pick-and-place plan of a ``kind = "pick_place"`` scenario."""

@@ -57,11 +57,14 @@ def _as_payload(payload) -> Callable[[float], float]:
         return None
     if callable(payload):
         return payload
+    # the one payload check (Params.dm, the analysis, the chain's simulate): [0, DM_MAX] kg
+    from rsip.params import validate_payload
+
     try:
-        value = float(payload)
+        float(payload)
     except (TypeError, ValueError):
         raise ValueError(f"payload must be a number or a callable dm(t), got {payload!r}") from None
-    return constant_payload(value)
+    return constant_payload(validate_payload(payload, name="payload"))
 
 
 def simulate(
@@ -99,6 +102,8 @@ def simulate(
         with attribute ``wants_payload = True`` is called as ``u(t, q, qd, dm=dm(t))``. Its
         ``breakpoints`` attribute (times of discontinuity), if any, is added to ``breakpoints``.
       payload: tip payload ``dm`` [kg], a constant or a callable ``dm(t)``; default ``params.dm``.
+        It is the whole payload and replaces ``params.dm`` (as every ``dm`` argument does); a
+        constant must be in ``[0, DM_MAX]`` (:func:`rsip.params.validate_payload`, the chain's check).
       dt_out: output sampling interval [s].
       method: scipy integrator; ``"Radau"`` (default) and ``"BDF"`` are stiff-capable.
       rtol, atol: relative and absolute error tolerances, scalars: ``rtol`` in

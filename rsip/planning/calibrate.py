@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from scipy import optimize
 
-from rsip.params import validate_range
+from rsip.params import validate_payload, validate_range
 from rsip.planning.pick_place import PickPlacePlan, equilibrium_state
 from rsip.planning.snap import detect_snaps
 from rsip.references import RampReference
@@ -45,13 +45,15 @@ def _is_chain(plant) -> bool:
     return hasattr(plant, "static_equilibria") and hasattr(plant, "pfl_torque")
 
 
-def plant_rest_state(plant, theta_rd: float, dm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """The plant's unique stable rest state with the base held at ``theta_rd`` and payload ``dm``:
-    ``(q, tip)``, ``q`` in CP coordinates ``(nq,)`` (the chain's fitted ones), ``tip (2,)`` [m].
+def plant_rest_state(plant, theta_rd: float, dm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's unique stable rest state with the base held at ``theta_rd`` and payload ``dm``
+    [kg] (``None``: the plant's ``params.dm``): ``(q, tip)``, ``q`` in CP coordinates ``(nq,)`` (the
+    chain's fitted ones), ``tip (2,)`` [m].
 
     ``plant``: a :class:`rsip.mujoco.Chain` (its statics) or a model (its zero-dynamics
     equilibria). ValueError if ``theta_rd`` is not in the plant's single-equilibrium region."""
     theta_rd = validate_range("theta_rd", theta_rd, lo=-math.pi, hi=math.pi)
+    dm = validate_payload(plant.params.dm if dm is None else dm)
     if _is_chain(plant):
         stable = [e for e in plant.static_equilibria(theta_rd, dm) if e.stable]
         if len(stable) != 1:
@@ -88,11 +90,12 @@ class FoldCalibration:
         return abs(self.theta_fold)
 
 
-def calibrate_fold(plant, *, theta_from: float, theta_to: float, dm: float = 0.0, rate: float = 0.02,
+def calibrate_fold(plant, *, theta_from: float, theta_to: float, dm: float | None = None, rate: float = 0.02,
                    t_settle: float = 5.0, kp: float = 1.0, kd: float = math.sqrt(3.0),
                    dt_out: float = 0.01) -> FoldCalibration:
     """Measure the plant's fold: ramp the base from ``theta_from`` to ``theta_to`` at ``rate``
-    with the payload ``dm`` held, and find the snap in the measured motion.
+    with the payload ``dm`` [kg] held (``None``: the plant's ``params.dm``), and find the snap in
+    the measured motion.
 
     The run starts at rest in the plant's unique equilibrium at ``theta_from``, holds it for
     ``t_settle`` [s], ramps, and holds ``theta_to`` for 5 s. The base follows the ramp under the
@@ -107,7 +110,7 @@ def calibrate_fold(plant, *, theta_from: float, theta_to: float, dm: float = 0.0
     theta_to = validate_range("theta_to", theta_to, lo=-math.pi, hi=math.pi)
     if theta_from == theta_to:
         raise ValueError("theta_from and theta_to must differ (the ramp must move)")
-    dm = validate_range("dm", dm, lo=0.0, hi=1e3)
+    dm = validate_range("dm", plant.params.dm if dm is None else dm, lo=0.0, hi=1e3)
     rate = validate_range("rate", rate, lo=0.0, lo_open=True, hi=10.0)
     t_settle = validate_range("t_settle", t_settle, lo=0.0, hi=1e4)
     ref = RampReference(start=theta_from, end=theta_to, t_start=t_settle, rate=rate)

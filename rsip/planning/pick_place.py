@@ -113,8 +113,9 @@ def _eq_q(eq, nq: int) -> np.ndarray:
     return q if q.size == nq else None
 
 
-def stable_equilibria(model, theta_rd: float, *, dm: float = 0.0) -> list[np.ndarray]:
-    """Stable zero-dynamics equilibria at ``theta_rd`` (``rsip.analysis``), full ``q`` each."""
+def stable_equilibria(model, theta_rd: float, *, dm: float | None = None) -> list[np.ndarray]:
+    """Stable zero-dynamics equilibria at ``theta_rd`` (``rsip.analysis``), full ``q`` each; ``dm``
+    [kg]: the payload (``None``: ``model.params.dm``)."""
     dm = check_payload(model, dm)
     from rsip.analysis import zero_dynamics_equilibria
 
@@ -129,8 +130,10 @@ def stable_equilibria(model, theta_rd: float, *, dm: float = 0.0) -> list[np.nda
     return out
 
 
-def equilibrium_state(model, theta_rd: float, *, dm: float = 0.0, branch: int | None = None) -> np.ndarray:
-    """Rest state ``x = [q, 0]`` ``(2 nq,)`` at a stable zero-dynamics equilibrium for ``theta_rd``.
+def equilibrium_state(model, theta_rd: float, *, dm: float | None = None,
+                      branch: int | None = None) -> np.ndarray:
+    """Rest state ``x = [q, 0]`` ``(2 nq,)`` at a stable zero-dynamics equilibrium for ``theta_rd``
+    with the payload ``dm`` [kg] (``None``: ``model.params.dm``).
 
     ``branch``: ``+1`` / ``-1`` picks the equilibrium with ``sign(theta_0)`` (the snap detector's
     branch label, :mod:`rsip.planning.snap`); None requires the stable equilibrium to be unique.
@@ -145,13 +148,19 @@ def equilibrium_state(model, theta_rd: float, *, dm: float = 0.0, branch: int | 
         eqs = [q for q in eqs if np.sign(float(theta0(q)) if theta0 is not None else q[1]) == branch]
     if len(eqs) != 1:
         found = [np.round(q, 4).tolist() for q in stable_equilibria(model, theta_rd, dm=dm)]
+        if not eqs:
+            hint = (f"no stable equilibrium on branch {branch} at this angle and payload" if branch is not None
+                    else "no stable equilibrium")
+        else:
+            hint = "give branch=+1 or -1" if branch is None else "the branch label does not pick one"
         raise ValueError(f"theta_rd = {theta_rd}, dm = {dm}: {len(eqs)} stable equilibria match "
-                         f"branch={branch} (stable ones: {found}); give branch=+1 or -1")
+                         f"branch={branch} (stable ones: {found}); {hint}")
     return np.r_[eqs[0], np.zeros(model.nq)]
 
 
-def track_branch(model, q_start, thetas, *, dm: float = 0.0):
-    """Follow a stable branch from the equilibrium ``q_start`` through the angles ``thetas``.
+def track_branch(model, q_start, thetas, *, dm: float | None = None):
+    """Follow a stable branch from the equilibrium ``q_start`` through the angles ``thetas`` with
+    the payload ``dm`` [kg] (``None``: ``model.params.dm``).
 
     Returns ``(thetas_done (k,), qs (k, nq), folded)``: the angles reached before the branch lost
     stability, Newton failed or the solution jumped by more than 2 rad (``folded = True``), with
