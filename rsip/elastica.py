@@ -403,7 +403,8 @@ class Elastica:
 
     def __repr__(self) -> str:
         p = self.params
-        return f"Elastica(L={p.L:g} m, k={p.k:g} N m/rad, m={p.m:g} kg, dm={p.dm:g} kg, rho={self.rho:g} kg/m)"
+        return (f"Elastica(L={p.L:g} m, k={p.k:g} N m/rad, m={p.m:g} kg, dm={p.dm:g} kg, "
+                f"rho={self.rho:g} kg/m)")
 
     def static_equilibria(self, theta_rd: float, dm: float | None = None, *, n_grid: int = 2001,
                           n_samples: int = 201, window: float | None = None) -> tuple[ElasticaSolution, ...]:

@@ -84,7 +84,7 @@ def _name(plant) -> str:
 
 def _is_shooting_plant(plant) -> bool:
     """A plant that answers statics through its own methods (the chain, the elastica)."""
-    return callable(getattr(plant, "static_equilibria", None)) and callable(getattr(plant, "blue_sky_angle", None))
+    return all(callable(getattr(plant, name, None)) for name in ("static_equilibria", "blue_sky_angle"))
 
 
 def _check_plant(plant) -> None:
@@ -97,8 +97,8 @@ def _check_plant(plant) -> None:
     try:
         check_model(plant)
     except ValueError as exc:
-        raise ValueError(f"plant must be CP, SP (a model with the dynamics contract), an rsip.mujoco.Chain or an "
-                         f"rsip.elastica.Elastica; {exc}") from None
+        raise ValueError(f"plant must be CP, SP (a model with the dynamics contract), an rsip.mujoco.Chain "
+                         f"or an rsip.elastica.Elastica; {exc}") from None
 
 
 def _tip_order(backbone: np.ndarray) -> float:
@@ -143,7 +143,8 @@ def equilibria(plant, theta_rd: float, *, dm: float | None = None) -> tuple[Stat
         backbone = np.asarray(plant.backbone(q, s), dtype=float)
         tip = np.asarray(plant.tip_position(q), dtype=float)
         out.append(StaticEquilibrium(plant=name, theta_rd=float(e.value), dm=float(e.dm), q=q, tip=tip,
-                                     backbone=backbone, stable=bool(e.stable), base_torque=float(e.tau), native=e))
+                                     backbone=backbone, stable=bool(e.stable), base_torque=float(e.tau),
+                                     native=e))
     return tuple(sorted(out, key=lambda e: _tip_order(e.backbone)))
 
 
@@ -173,6 +174,7 @@ def blue_sky_angle(plant, *, dm: float | None = None) -> float:
     dm_v = float(plant.params.dm if dm is None else dm)
     value = float(plant.blue_sky_angle(dm))
     if math.isnan(value):
-        raise NoFoldError(f"{_name(plant)} has no blue-sky fold at dm = {dm_v:g} kg (the rod does not buckle "
-                          "under this load: one equilibrium for every theta_rd)", where="blue_sky_angle", dm=dm_v)
+        raise NoFoldError(f"{_name(plant)} has no blue-sky fold at dm = {dm_v:g} kg (the rod does not "
+                          "buckle under this load: one equilibrium for every theta_rd)",
+                          where="blue_sky_angle", dm=dm_v)
     return value

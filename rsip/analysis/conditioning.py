@@ -56,7 +56,8 @@ __all__ = [
 
 def mass_null_vector(model, q, *, dm: float | None = None) -> tuple[float, np.ndarray]:
     """``(sigma_min / sigma_max, v)`` of ``M(q)``: the relative smallest singular value and its unit
-    right singular vector (sign: largest entry positive); ``dm`` [kg]: the payload (``None`` (default): ``model.params.dm``). At ``q = 0`` with the tip-mass model
+    right singular vector (sign: largest entry positive); ``dm`` [kg]: the payload (``None``, the
+    default: ``model.params.dm``). At ``q = 0`` with the tip-mass model
     ``v = [1, -4, 6] / sqrt(53)`` and the ratio is at rounding level (``M`` is singular)."""
     check_model(model)
     dm = check_payload(model, dm)
@@ -152,8 +153,8 @@ def _default_coordinates(theta):
     return theta
 
 
-def condition_grid(models: Mapping[str, Any], *, theta0, theta1, theta_r: float = 0.0, dm: float | None = None,
-                   coordinates: Mapping[str, Callable] | None = None,
+def condition_grid(models: Mapping[str, Any], *, theta0, theta1, theta_r: float = 0.0,
+                   dm: float | None = None, coordinates: Mapping[str, Callable] | None = None,
                    references: Mapping[str, str] | None = None) -> ConditionGrid:
     """``cond(M)`` of each model over the grid ``theta0 x theta1`` (CP coordinates).
 

@@ -290,7 +290,8 @@ def controllability(model, q_eq, *, tau=0.0, dm: float | None = None, tol: float
       tau: the constant input holding the equilibrium (scalar base torque or ``(nu,)``); it
         enters only through ``d A(q) tau / dq`` (zero for a constant input matrix) and
         :attr:`Controllability.residual`.
-      dm: payload [kg] (``None`` (default): ``model.params.dm``); tol: margin below which controllability counts as lost.
+      dm: payload [kg] (``None``, the default: ``model.params.dm``).
+      tol: margin below which controllability counts as lost.
       mass: the mass matrix of the first-order test, see :func:`linearize`.
       distance: also estimate the first-order distance to uncontrollability (slower).
     """
