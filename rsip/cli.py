@@ -298,24 +298,49 @@ DEFAULT_TRANSFER_PLANTS = "CP,chain:21"
 
 
 def _cmd_transfer(args) -> int:
-    from rsip.transfer import controller_names, parse_plants, transfer_study
+    """Run the study, then write its files together (:func:`rsip.transfer.staged_outputs`): a run
+    that fails or is interrupted leaves ``--out`` as it was. A figure that fails does not cost the
+    data: the data files are written, the figure's error is reported and the status is 1."""
+    from rsip.transfer import controller_names, parse_plants, staged_outputs, transfer_study
     from rsip.transfer.controllers import resolve_controllers
+    from rsip.transfer.study import DATA_FILES, FIGURE_FILES
 
     plants = parse_plants(args.plants)  # bad specs and names fail here, before anything runs
-    names = [c.strip() for c in (args.controller or ",".join(controller_names())).split(",")]
+    if args.controller is None:
+        names = list(controller_names())
+    else:
+        names = [c.strip() for c in args.controller.split(",")]
+        if not all(names):
+            raise ValueError(f"--controller: empty name in {args.controller!r}; give one or more of "
+                             f"{', '.join(controller_names())}, comma-separated (or leave --controller out for all)")
     resolve_controllers(names)
-    out = _out_dir(args.out)
+    # the files are staged and committed together at the end, so nothing of ours is removed on failure
+    out = _out_dir(args.out, keep_on_failure=True)
     plans = None if args.plan is None else [p.strip() for p in args.plan.split(",")]
     study = transfer_study(plants, controllers=names, scenario=args.scenario, plan=plans, t_final=args.t_final,
-                           control_period=args.control_period, progress=not args.json)
-    paths = study.save(out)
-    study.plot(out / "transfer")
+                           control_period=args.control_period, tracking_tol=args.tracking_tol,
+                           progress=not args.json)
+    figure_error = None
+    with staged_outputs(out, DATA_FILES + FIGURE_FILES) as stage:
+        paths = [out / p.name for p in study.save(stage)]
+        try:
+            study.plot(stage / "transfer")
+        except Exception as exc:  # noqa: BLE001 - a figure never costs the data: reported below
+            figure_error = exc
+            for name in FIGURE_FILES:  # no figure rather than half of one
+                (stage / name).unlink(missing_ok=True)
+        else:
+            paths += [out / name for name in FIGURE_FILES]
     if args.json:
-        print(json.dumps({"rows": study.rows, "files": [str(p) for p in paths]
-                          + [str(out / "transfer.png"), str(out / "transfer.pdf")]}))
+        print(json.dumps({"rows": study.rows, "files": [str(p) for p in paths], "known": study.meta["known"],
+                          "tracking_tol": study.meta["tracking_tol"]}, allow_nan=False))
     else:
         print(study.table())
-        print(f"wrote {', '.join(str(p) for p in paths)} and {out / 'transfer.png'}")
+        print(f"wrote {', '.join(str(p) for p in paths)}")
+    if figure_error is not None:
+        print(f"rsip transfer: the figure failed ({type(figure_error).__name__}: {_one_line(figure_error)}); "
+              f"the data are in {out / 'transfer.json'}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -412,7 +437,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "default) and/or calibrated (re-made on each plant)")
     tp.add_argument("--t-final", type=float, default=None, help="end time [s] (default the scenario's)")
     tp.add_argument("--control-period", type=float, default=None,
-                    help="zero-order hold of the controller output [s] (default none: the plant's own)")
+                    help="zero-order hold of the controller output [s], a multiple of a chain's timestep; the "
+                         "robust controller is built for it (default none: the plant's own)")
+    from rsip.transfer.study import DEFAULT_TRACKING_TOL as tol
+
+    tp.add_argument("--tracking-tol", type=float, default=tol,
+                    help=f"[rad] a run is 'tracked' if it did not fail and its final base error is at most this "
+                         f"(default {tol:g})")
     tp.add_argument("--out", default="out", help="output folder (default out/)")
     tp.add_argument("--json", action="store_true", help="print the rows as JSON (no progress lines)")
     tp.set_defaults(func=_cmd_transfer)

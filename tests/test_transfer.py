@@ -186,7 +186,7 @@ def test_plot(small_study, tmp_path):
     import matplotlib.pyplot as plt
 
     fig = small_study.plot(tmp_path / "fig")
-    assert len(fig.axes) == 2
+    assert len(fig.axes) == 1  # one chain N and one J_r: the panels come from what varies (per plant here)
     assert (tmp_path / "fig.png").stat().st_size > 0 and (tmp_path / "fig.pdf").exists()
     fig2, ax = plt.subplots()
     assert small_study.plot(ax=ax, x="J_r") is fig2

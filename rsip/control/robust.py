@@ -132,6 +132,9 @@ class RobustPFL(Controller):
             self.inertia = validate_range("inertia", inertia, lo=0.0, lo_open=True, hi=1e6)
         if torque_limit is None:
             torque_limit = float(getattr(getattr(model, "params", None), "tau_max", math.inf))
+        if isinstance(torque_limit, (bool, np.bool_)) or not isinstance(torque_limit, (int, float, np.integer,
+                                                                                         np.floating)):
+            raise ValueError(f"torque_limit must be a number > 0 [N m] (inf: none), got {torque_limit!r}")
         torque_limit = float(torque_limit)
         if not torque_limit > 0.0:  # inf allowed (no limit); nan fails here too
             raise ValueError(f"torque_limit must be > 0 [N m] (inf: none), got {torque_limit}")

@@ -9,13 +9,22 @@
 from rsip.transfer.controllers import CONTROLLERS, ControllerDesign, Design, controller_names
 from rsip.transfer.orders import PLAN_ORDER_KEYS, plan_orders_on_chain
 from rsip.transfer.plants import PlantSpec, parse_plant, parse_plants
-from rsip.transfer.study import PLAN_NAMES, ROW_KEYS, TransferStudy, error_window_start, run_metrics, transfer_study
+from rsip.transfer.study import (
+    DEFAULT_TRACKING_TOL,
+    PLAN_NAMES,
+    ROW_KEYS,
+    TransferStudy,
+    error_window_start,
+    run_metrics,
+    staged_outputs,
+    transfer_study,
+)
 
 __all__ = [
-    "PLAN_ORDER_KEYS",
-    "plan_orders_on_chain",
     "CONTROLLERS",
+    "DEFAULT_TRACKING_TOL",
     "PLAN_NAMES",
+    "PLAN_ORDER_KEYS",
     "ROW_KEYS",
     "ControllerDesign",
     "Design",
@@ -25,6 +34,8 @@ __all__ = [
     "error_window_start",
     "parse_plant",
     "parse_plants",
+    "plan_orders_on_chain",
     "run_metrics",
+    "staged_outputs",
     "transfer_study",
 ]

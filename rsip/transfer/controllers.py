@@ -8,7 +8,8 @@ the gains) into a controller for that plant. The registry :data:`CONTROLLERS`:
   on a chain. It uses the plant's dynamics, so it is the reference row, not a transferable design.
 * ``"paper"``: :class:`rsip.control.CollocatedPFL` of the design model (the paper's controller,
   designed on CP, run on every plant).
-* ``"robust"``: :func:`rsip.control.robust_controller` of the design model.
+* ``"robust"``: :func:`rsip.control.robust_controller` of the design model, built for the study's
+  ``control_period`` (:attr:`Design.control_period`; its own default, 1 ms, without one).
 
 Adding a design: write ``f(plant, design) -> controller`` and add a :class:`ControllerDesign` to
 :data:`CONTROLLERS`. A study also takes a plain callable ``factory(plant) -> controller`` (built
@@ -26,12 +27,16 @@ __all__ = ["CONTROLLERS", "ControllerDesign", "Design", "controller_names", "res
 @dataclass(frozen=True)
 class Design:
     """What was designed, for one plant: ``model`` (the design model, dynamics contract),
-    ``reference`` (``ref(t) -> (th, thd, thdd)``), ``kp``, ``kd`` (outer-loop gains [1/s^2], [1/s])."""
+    ``reference`` (``ref(t) -> (th, thd, thdd)``), ``kp``, ``kd`` (outer-loop gains [1/s^2], [1/s]),
+    ``control_period`` (the study's zero-order hold [s]; None: the plant's default). A sampled
+    design is built for ``control_period``: a controller sampled at another period than the one it
+    runs under would break its design bounds (e.g. ``bandwidth <= 0.5 / control_period``)."""
 
     model: Any
     reference: Any
     kp: float
     kd: float
+    control_period: float | None = None
 
 
 @dataclass(frozen=True)
@@ -50,13 +55,13 @@ def _exact(plant, design: Design):
         return ExactPFL(plant, reference=design.reference, kp=design.kp, kd=design.kd)
     from rsip.control import CollocatedPFL
 
-    return CollocatedPFL(plant, design.reference, kp=design.kp, kd=design.kd)
+    return CollocatedPFL(plant, reference=design.reference, kp=design.kp, kd=design.kd)
 
 
 def _paper(plant, design: Design):
     from rsip.control import CollocatedPFL
 
-    return CollocatedPFL(design.model, design.reference, kp=design.kp, kd=design.kd)
+    return CollocatedPFL(design.model, reference=design.reference, kp=design.kp, kd=design.kd)
 
 
 def _robust_factory():
@@ -71,14 +76,17 @@ def _robust(plant, design: Design):
     if make is None:
         raise ValueError("controller 'robust' needs rsip.control.robust_controller, which this version "
                          "of rsip does not have")
-    return make(design.model, reference=design.reference, kp=design.kp, kd=design.kd)
+    # built for the study's hold: its observer, reference model and bandwidth bound depend on it
+    extra = {} if design.control_period is None else {"control_period": design.control_period}
+    return make(design.model, reference=design.reference, kp=design.kp, kd=design.kd, **extra)
 
 
 CONTROLLERS: dict[str, ControllerDesign] = {c.name: c for c in (
     ControllerDesign("exact", "the plant's own exact collocated PFL (CP/SP: CollocatedPFL of the plant's "
                      "model; chain: rsip.mujoco.ExactPFL)", _exact),
     ControllerDesign("paper", "CollocatedPFL of the design model (the paper's controller)", _paper),
-    ControllerDesign("robust", "rsip.control.robust_controller of the design model", _robust),
+    ControllerDesign("robust", "rsip.control.robust_controller of the design model, sampled at the study's "
+                     "control period (default 1 ms)", _robust),
 )}
 
 

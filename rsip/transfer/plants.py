@@ -134,6 +134,11 @@ def parse_plants(texts) -> list[PlantSpec]:
     no repeats."""
     if isinstance(texts, (str, PlantSpec)):
         texts = [t for t in texts.split(",")] if isinstance(texts, str) else [texts]
+    try:
+        texts = list(texts)
+    except TypeError:
+        raise ValueError(f"plants must be a list of plant specs or one comma-separated string (e.g. "
+                         f"'CP,chain:21'), got {texts!r}") from None
     specs = [parse_plant(t) for t in texts]
     if not specs:
         raise ValueError("plants: give at least one plant (e.g. 'CP,chain:21')")
