@@ -222,13 +222,13 @@ def test_missing_egl_gives_clear_error(track, monkeypatch):
     def no_egl(*args, **kwargs):  # what mujoco.Renderer raises when libEGL cannot be loaded
         raise ImportError("Failed to import OpenGL backend (MUJOCO_GL='egl'): libEGL.so.1: cannot open")
 
-    monkeypatch.setattr(render.mujoco, "Renderer", no_egl)
+    monkeypatch.setattr(render.scene.mujoco, "Renderer", no_egl)
     with pytest.raises(render.RenderError, match="libegl1 libegl-mesa0 libgl1-mesa-dri"):
         render.Scene([track], width=W, height=H)
 
 
 def test_wrong_backend_gives_clear_error(track, monkeypatch):
-    monkeypatch.setattr(render, "_gl_backend", lambda: "glfw")
+    monkeypatch.setattr(render.scene, "_gl_backend", lambda: "glfw")
     with pytest.raises(render.RenderError, match="MUJOCO_GL=egl"):
         render.Scene([track], width=W, height=H)
 
@@ -303,18 +303,18 @@ def test_trace_grid_matches_per_frame_samples(track):
 
 @pytest.mark.parametrize("workers", [2, 3])
 def test_frames_from_several_processes_equal_serial_frames(track, workers, monkeypatch):
-    monkeypatch.setattr(render, "_CHUNK_FRAMES", 3)  # several chunks per process
+    monkeypatch.setattr(render.pool, "_CHUNK_FRAMES", 3)  # several chunks per process
     times = np.linspace(-0.05, 1.05, 23)
     with render.Scene([track, _static_track()], width=W, height=H, title="order") as sc:
         serial = [sc.render(t) for t in times]
-        parallel = list(render._render_ordered(sc, times, workers))
+        parallel = list(render.pool._render_ordered(sc, times, workers))
     assert len(parallel) == len(serial)
     for k, (a, b) in enumerate(zip(serial, parallel)):
         assert np.array_equal(a, b), f"frame {k} differs"
 
 
 def test_video_from_several_processes_equals_serial_video(track, tmp_path, monkeypatch):
-    monkeypatch.setattr(render, "_CHUNK_FRAMES", 4)
+    monkeypatch.setattr(render.pool, "_CHUNK_FRAMES", 4)
     one = render.render_tracks([track], path=tmp_path / "one.mp4", fps=25, width=W, height=H, workers=1)
     two = render.render_tracks([track], path=tmp_path / "two.mp4", fps=25, width=W, height=H, workers=2)
     assert one.n_frames == two.n_frames == 26
@@ -325,7 +325,7 @@ def test_video_from_several_processes_equals_serial_video(track, tmp_path, monke
 
 def test_worker_failure_is_reported_and_leaves_no_file(track, tmp_path, monkeypatch):
     path = tmp_path / "v.mp4"
-    monkeypatch.setattr(render, "_worker_command", lambda job: [
+    monkeypatch.setattr(render.pool, "_worker_command", lambda job: [
         sys.executable, "-c", "import sys; sys.stderr.write('no GPU for you'); sys.exit(3)"])
     with pytest.raises(render.RenderError, match=r"render worker 1 .*exit code 3 before it was ready.*no GPU for you"):
         render.render_tracks([track], path=path, fps=25, width=W, height=H, workers=2)
@@ -333,9 +333,9 @@ def test_worker_failure_is_reported_and_leaves_no_file(track, tmp_path, monkeypa
 
 
 def test_workers_argument():
-    assert render._workers(None, 10) == 1  # short videos stay in one process
-    assert render._workers(None, 10_000) == render._usable_cpus()
-    assert render._workers(4, 10) == 2  # no more processes than chunks of frames
+    assert render.pool._workers(None, 10) == 1  # short videos stay in one process
+    assert render.pool._workers(None, 10_000) == render.pool._usable_cpus()
+    assert render.pool._workers(4, 10) == 2  # no more processes than chunks of frames
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="workers"):
-            render._workers(bad, 100)
+            render.pool._workers(bad, 100)

@@ -56,7 +56,8 @@ def _save(traj, path):
 
 
 class _Spy:
-    """Wraps render.render_tracks: records the tracks each call drew, then renders them."""
+    """Wraps render_tracks where render_trajectories calls it: records the tracks each call drew, then
+    renders them."""
 
     def __init__(self, monkeypatch):
         self.calls = []
@@ -66,7 +67,7 @@ class _Spy:
             self.calls.append((list(tracks), kw))
             return orig(tracks, **kw)
 
-        monkeypatch.setattr(render, "render_tracks", spy)
+        monkeypatch.setattr(render.video, "render_tracks", spy)
 
 
 def _mujoco_points(chain, qpos):
@@ -267,7 +268,7 @@ class _Stderr(io.StringIO):
 def test_progress_by_default_on_a_terminal_for_long_renders(cp_run, tmp_path, monkeypatch, tty, after_s,
                                                             shown):
     # how long a render must have run before the automatic lines start
-    monkeypatch.setattr(render, "_PROGRESS_AFTER_S", after_s, raising=False)
+    monkeypatch.setattr(render.video, "_PROGRESS_AFTER_S", after_s)
     err = _Stderr(tty)
     monkeypatch.setattr("sys.stderr", err)
     tr = render.track_from_trajectory(cp_run)
@@ -302,7 +303,7 @@ def test_iter_frames_decodes_one_frame_at_a_time(cp_run, tmp_path):
         render.iter_frames(tmp_path / "missing.mp4")
 
 
-# ---- the back-wall grid is the one the module documents -----------------------------------------
+# ---- the back-wall grid is the one the package documents -----------------------------------------
 
 def _line_positions(profile, min_depth=12.0):
     """Centres of the runs of ``profile`` darker than its median by ``min_depth`` (grid lines)."""
