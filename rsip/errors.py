@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["RsipError", "NoFoldError", "NumericalError", "SimulationError", "UnsupportedModel"]
+import copy
+
+__all__ = ["DesignWarning", "NoFoldError", "NumericalError", "RsipError", "SimulationError", "UnsupportedModel"]
 
 
 class RsipError(RuntimeError):
@@ -21,6 +23,15 @@ class NumericalError(RsipError):
         super().__init__(f"{where}: {message}" if where else message)
         self.where = where
         self.state = state
+        self.message = message
+
+    def with_hint(self, hint: str) -> NumericalError:
+        """A copy of this error (same class and attributes) with ``hint``, how to avoid it,
+        appended to its message."""
+        new = copy.copy(self)
+        new.message = f"{self.message}{hint}"
+        new.args = (f"{self.where}: {new.message}" if self.where else new.message,)
+        return new
 
 
 class NoFoldError(NumericalError):
@@ -57,3 +68,11 @@ class SimulationError(RsipError):
 class UnsupportedModel(ValueError):
     """An object has no compiled form, or the compiled backend does not cover a run (the message
     says which object and why). Also importable as ``rsip.fast.UnsupportedModel``."""
+
+
+class DesignWarning(UserWarning):
+    """A design that the analysis predicts to fail on the plant it is run on, found before the
+    run: e.g. a sampled controller whose base loop is unstable at the ratio of the model's base
+    inertia to the plant's (:func:`rsip.control.stability.discrete_stability_limit`). The message
+    names the quantity, its value and the bounds it should lie within. Turn it into an error
+    with ``warnings.simplefilter("error", DesignWarning)``."""

@@ -173,7 +173,7 @@ class Scenario:
         from rsip.control import CollocatedPFL
 
         ref = self.build_reference() if reference is None else reference
-        return CollocatedPFL(model, ref, **self.controller_options())
+        return CollocatedPFL(model, reference=ref, **self.controller_options())
 
     def initial_state(self, model, reference=None) -> np.ndarray:
         """``x0`` ``(2 nq,)`` from the ``[initial]`` table."""

@@ -23,7 +23,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import integrate, optimize
 
-from rsip.control.base import held_at, hold_grid
+from rsip.control.base import for_plant, held_at, hold_grid
 from rsip.errors import NumericalError, SimulationError, UnsupportedModel
 from rsip.models.base import backend_name
 from rsip.params import validate_range
@@ -158,6 +158,7 @@ def simulate(
       ValueError: bad arguments, or a controller returning an input of the wrong shape (the
         message names the controller, the time and the shapes).
     """
+    controller = for_plant(model, controller, x0=x0, payload=payload, control_period=control_period)
     native = getattr(model, "simulate_native", None)
     if native is not None:  # a plant with its own driver (rsip.mujoco.Chain: fixed-step MuJoCo)
         if events:

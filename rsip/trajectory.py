@@ -9,8 +9,9 @@ from __future__ import annotations
 import json
 import zipfile
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from rsip.io import atomic_path
 __all__ = ["Trajectory"]
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class Trajectory:
     """A sampled simulation result. ``nt`` samples, ``nq`` coordinates.
 
@@ -60,6 +61,54 @@ class Trajectory:
     def __len__(self) -> int:
         return len(self.t)
 
+    def __repr__(self) -> str:
+        """One line: the model, the number of samples, the time span and the backend (never the
+        arrays; :meth:`summary` has the key numbers)."""
+        nt = len(self.t)
+        span = f"t = {self.t[0]:g} .. {self.t[-1]:g} s" if nt else "no samples"
+        parts = [repr(str(self.meta.get("model", "?"))), f"{nt} samples", span, f"nq = {self.q.shape[-1]}"]
+        if self.meta.get("basis") not in (None, "monomial"):
+            parts.append(f"basis = {self.meta['basis']!r}")
+        if "backend" in self.meta:
+            parts.append(f"backend = {self.meta['backend']!r}")
+        if self.events:
+            parts.append("events: " + ", ".join(f"{k} ({len(v)})" for k, v in self.events.items()))
+        return f"{type(self).__name__}({', '.join(parts)})"
+
+    def summary(self) -> dict[str, Any]:
+        """The key numbers as a JSON-ready dict: ``model``, ``basis``, ``backend``,
+        ``n_samples``, ``t0``, ``t_final`` [s], ``q_final``, ``qd_final`` (the plant's
+        coordinates), ``tip_final`` [m], ``tau_max_abs`` [N m], ``dm_range`` [kg],
+        ``energy_balance_error`` [J] (``max |E - E_0 - (W_in - W_diss)|``, the integrator's and the
+        model's accuracy), ``events`` (``{name: times}``) and ``wall_s`` where recorded. Empty
+        arrays give None for what they would set."""
+        nt = len(self.t)
+
+        def last(a):
+            return np.asarray(a[-1], dtype=float).tolist() if nt else None
+
+        balance = None
+        if nt:
+            balance = float(np.max(np.abs(self.energy - self.energy[0] - (self.work_in - self.dissipated))))
+        out = {
+            "model": self.meta.get("model"),
+            "basis": self.meta.get("basis", "monomial"),
+            "backend": self.meta.get("backend"),
+            "n_samples": nt,
+            "t0": float(self.t[0]) if nt else None,
+            "t_final": float(self.t[-1]) if nt else None,
+            "q_final": last(self.q),
+            "qd_final": last(self.qd),
+            "tip_final": last(self.tip),
+            "tau_max_abs": float(np.max(np.abs(self.tau))) if self.tau.size else None,
+            "dm_range": [float(np.min(self.dm)), float(np.max(self.dm))] if nt else None,
+            "energy_balance_error": balance,
+            "events": {k: np.asarray(v, dtype=float).tolist() for k, v in self.events.items()},
+        }
+        if "wall_s" in self.meta:
+            out["wall_s"] = float(self.meta["wall_s"])
+        return out
+
     def save(self, path) -> None:
         """Write to ``.npz`` atomically."""
         arrays = {k: getattr(self, k) for k in self._ARRAYS}
@@ -70,7 +119,7 @@ class Trajectory:
             np.savez_compressed(tmp, **arrays)
 
     @classmethod
-    def load(cls, path) -> "Trajectory":
+    def load(cls, path) -> Trajectory:
         """Read a file written by :meth:`save`.
 
         Raises ``FileNotFoundError`` if there is no such file and ``ValueError`` naming the file
@@ -101,7 +150,8 @@ class Trajectory:
         except json.JSONDecodeError as exc:
             raise ValueError(f"trajectory file {path}: meta_json is not valid JSON ({exc})") from None
         if not isinstance(meta, dict):
-            raise ValueError(f"trajectory file {path}: meta_json must hold a JSON object, got {type(meta).__name__}")
+            raise ValueError(  # noqa: TRY004 (a bad file is bad input: ValueError)
+                f"trajectory file {path}: meta_json must hold a JSON object, got {type(meta).__name__}")
         kw = _checked_arrays(path, kw, cls._ARRAYS)
         for name, times in events.items():
             if times.ndim != 1 or not np.issubdtype(times.dtype, np.number) or not np.all(np.isfinite(times)):

@@ -295,7 +295,7 @@ def dynamics(ns: Sequence[int], t_final: float = 30.0, mismatch_n: int = 20) -> 
     out = {"runs": [], "mismatch": []}
     cp = CurvatureModel(PAPER)
     for name, ref in (("step pi/2 at 15 s", step_reference()), ("arctan(t - 15)", arctan_reference())):
-        ctrl = CollocatedPFL(cp, ref)
+        ctrl = CollocatedPFL(cp, reference=ref)
         kp, kd = ctrl.gains
         w0 = time.perf_counter()
         cp_traj = simulate(cp, t_final=t_final, x0=np.zeros(2 * cp.nq), controller=ctrl, dt_out=0.01)
@@ -334,7 +334,7 @@ def dynamics(ns: Sequence[int], t_final: float = 30.0, mismatch_n: int = 20) -> 
     # the arctan reference tends to pi/2, above the exact rod's blue-sky angle (about 1.50 rad) but
     # below CP's (1.58): run it on past Fig. 5's 30 s to see whether and when the chain snaps
     chain = Chain(PAPER, 20)
-    ctrl = CollocatedPFL(cp, arctan_reference())
+    ctrl = CollocatedPFL(cp, reference=arctan_reference())
     tr = chain.simulate(
         t_final=2 * t_final, reference=arctan_reference(), kp=ctrl.kp, kd=ctrl.kd, dt_out=0.01
     )
@@ -352,7 +352,7 @@ def dynamics(ns: Sequence[int], t_final: float = 30.0, mismatch_n: int = 20) -> 
         params = PAPER.replace(rho=rho)
         cp_r = CurvatureModel(params)
         kw = {} if gains is None else {"kp": gains[0], "kd": gains[1]}
-        ctrl = CollocatedPFL(cp_r, step_reference(), **kw)
+        ctrl = CollocatedPFL(cp_r, reference=step_reference(), **kw)
         chain = Chain(params, mismatch_n)
         row = {"rho": rho, "n_links": mismatch_n, "kp": ctrl.kp, "kd": ctrl.kd}
         try:

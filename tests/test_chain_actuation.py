@@ -29,7 +29,8 @@ def _schur(chain: Chain, qpos) -> float:
 
 
 def _fig5_step_controller(t_step: float = 1.0) -> CollocatedPFL:
-    return CollocatedPFL(CurvatureModel(PAPER), step_reference(t_step=t_step), kp=10.0, kd=math.sqrt(21.0))
+    return CollocatedPFL(CurvatureModel(PAPER), reference=step_reference(t_step=t_step), kp=10.0,
+                         kd=math.sqrt(21.0))
 
 
 def _initial_qpos(chain: Chain) -> np.ndarray:
@@ -99,7 +100,7 @@ def test_saturation_is_respected_and_the_balance_uses_the_applied_torque(kind):
         if kind == "exact":
             ctrl = ExactPFL(chain, reference=ref, kp=10.0, kd=math.sqrt(21.0))
         else:
-            ctrl = CollocatedPFL(CurvatureModel(p), ref, kp=10.0, kd=math.sqrt(21.0))
+            ctrl = CollocatedPFL(CurvatureModel(p), reference=ref, kp=10.0, kd=math.sqrt(21.0))
         traj = chain.simulate(t_final=1.5, controller=ctrl, dt_out=5e-4)
         assert np.max(np.abs(traj.tau)) <= 0.3
         assert np.count_nonzero(np.abs(traj.tau) == 0.3) > 10 and traj.meta["n_saturated"] > 100
@@ -262,7 +263,7 @@ def test_compiled_controller_path_matches_the_python_path():
 
 def test_compiled_path_is_the_default_and_logs_saturation():
     chain = Chain(PAPER, 11)
-    ctrl = CollocatedPFL(CurvatureModel(PAPER), step_reference(t_step=0.1), kp=10.0, kd=4.0,
+    ctrl = CollocatedPFL(CurvatureModel(PAPER), reference=step_reference(t_step=0.1), kp=10.0, kd=4.0,
                          torque_limit=0.05)
     traj = chain.simulate(t_final=0.5, controller=ctrl)
     assert traj.meta["controller_backend"] == "compiled"
@@ -284,7 +285,8 @@ def test_compiled_sp_controller_on_the_chain_matches_its_python_law():
     qpos0 = _initial_qpos(chain)
     runs = []
     for backend in ("compiled", "reference"):
-        ctrl = CollocatedPFL(StrainModel(PAPER), step_reference(t_step=0.2), kp=10.0, kd=math.sqrt(21.0))
+        ctrl = CollocatedPFL(StrainModel(PAPER), reference=step_reference(t_step=0.2), kp=10.0,
+                             kd=math.sqrt(21.0))
         runs.append((chain.simulate(t_final=0.5, controller=ctrl, qpos0=qpos0, backend=backend), ctrl.log))
     (a, log_a), (b, log_b) = runs
     assert a.meta["controller_backend"] == "compiled"

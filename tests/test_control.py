@@ -71,7 +71,7 @@ def test_gain_options(cp):
     assert c.gains == pytest.approx((1.0, math.sqrt(3.0)), rel=1e-12)
     assert c.breakpoints == (15.0,)
     assert CollocatedPFL(cp, reference=step_reference(), kp=10.0, kd=4.58).gains == (10.0, 4.58)
-    assert CollocatedPFL(cp, 0.5).reference(3.0) == (0.5, 0.0, 0.0)  # a number is a constant
+    assert CollocatedPFL(cp, reference=0.5).reference(3.0) == (0.5, 0.0, 0.0)  # a number is a constant
     assert c.batched and c.wants_payload
 
 
@@ -88,9 +88,9 @@ def test_gain_options(cp):
 ])
 def test_bad_arguments(cp, kw, match):
     with pytest.raises(ValueError, match=match):
-        CollocatedPFL(cp, step_reference(), **kw)
+        CollocatedPFL(cp, reference=step_reference(), **kw)
     with pytest.raises(ValueError, match="reference"):
-        CollocatedPFL(cp, "step")
+        CollocatedPFL(cp, reference="step")
 
 
 # --- the law -----------------------------------------------------------------------------------
@@ -98,7 +98,7 @@ def test_bad_arguments(cp, kw, match):
 def test_linearisation_is_exact_at_random_states(cp, dm):
     """With plant == controller model, forward dynamics under eq. (44) give thdd_r = v (eq. 45)."""
     rng = np.random.default_rng(5)
-    ctrl = CollocatedPFL(cp, step_reference(0.8, 0.5), Q=[4.0, 1.0])
+    ctrl = CollocatedPFL(cp, reference=step_reference(0.8, 0.5), Q=[4.0, 1.0])
     q = np.column_stack([rng.uniform(-math.pi, math.pi, 40), rng.uniform(-7, 7, (40, 2))])
     qd = rng.normal(0.0, 2.0, (40, 3))
     tau = ctrl(1.0, q, qd, dm=dm)
@@ -112,7 +112,7 @@ def test_linearisation_is_exact_at_random_states(cp, dm):
 
 
 def test_torque_limit_is_reported(cp, x0_a):
-    ctrl = CollocatedPFL(cp, step_reference(1.5, 0.0), kp=100.0, kd=20.0, torque_limit=2.0)
+    ctrl = CollocatedPFL(cp, reference=step_reference(1.5, 0.0), kp=100.0, kd=20.0, torque_limit=2.0)
     tau = ctrl(0.1, x0_a[:3], x0_a[3:])
     assert tau == 2.0
     assert ctrl.log.n_saturated == 1 and ctrl.log.summary()["saturated_intervals"] == [(0.1, 0.1)]
@@ -120,7 +120,7 @@ def test_torque_limit_is_reported(cp, x0_a):
 
 # --- closed loop -------------------------------------------------------------------------------
 def _step_run(model, x0, q1, t_final):
-    ctrl = CollocatedPFL(model, step_reference(math.pi / 2, T_STEP), Q=[q1, 1.0])
+    ctrl = CollocatedPFL(model, reference=step_reference(math.pi / 2, T_STEP), Q=[q1, 1.0])
     traj = simulate(model, t_final=t_final, x0=x0, controller=ctrl)
     return ctrl, traj
 
@@ -156,7 +156,7 @@ def test_tracking_follows_linear_error_dynamics_sp_with_cp_controller(cp, x0_a, 
         pytest.skip("rsip.models.sp (StrainModel) is not available in this checkout")
     ctrl, traj = _step_run(sp, x0_a, Q1_NO_SNAP, 1.0)
     _check_tracking(ctrl, traj)
-    cross = CollocatedPFL(cp, step_reference(math.pi / 2, T_STEP), Q=[Q1_NO_SNAP, 1.0])
+    cross = CollocatedPFL(cp, reference=step_reference(math.pi / 2, T_STEP), Q=[Q1_NO_SNAP, 1.0])
     traj_x = simulate(sp, t_final=1.0, x0=x0_a, controller=cross)
     _check_tracking(cross, traj_x)
     assert np.abs(traj_x.q - traj.q).max() < 1e-6
@@ -193,7 +193,7 @@ def test_arctan_sweeps_without_a_snap(cp):
     weights that make the step snap."""
     ref = arctan_reference()
     x0 = equilibrium_state(cp, ref(13.0)[0], branch=-1)
-    ctrl = CollocatedPFL(cp, ref, Q=[Q1_SNAP, 1.0])
+    ctrl = CollocatedPFL(cp, reference=ref, Q=[Q1_SNAP, 1.0])
     traj = simulate(cp, t0=13.0, t_final=18.5, x0=x0, controller=ctrl, dt_out=0.02)
     assert detect_snaps(traj) == []
     assert np.all(traj.q[:, 1] < -1.0)  # theta_0 stays on the negative branch
@@ -210,7 +210,7 @@ def test_zero_dynamics_converge_to_the_analysis_equilibrium(cp):
     q = _newton(cp.regularized, x_eq[:3], 0.0)
     assert np.abs(q - x_eq[:3]).max() < 1e-2
     dx = np.r_[0.0, 1e-3, -1e-3]
-    ctrl = CollocatedPFL(cp, constant_reference(1.0))
+    ctrl = CollocatedPFL(cp, reference=constant_reference(1.0))
     traj = simulate(cp, t_final=6.0, x0=np.r_[q + dx, np.zeros(3)], controller=ctrl, dt_out=0.05)
     assert np.abs(traj.q[:, 0] - 1.0).max() < 1e-10  # theta_r held exactly
     dyn = cp.regularized
@@ -228,7 +228,7 @@ def test_zero_dynamics_converge_to_the_analysis_equilibrium(cp):
 
 
 def test_singular_m22_gives_a_finite_torque_and_an_event(cp):
-    ctrl = CollocatedPFL(cp, constant_reference(0.0), use_regularized=False)
+    ctrl = CollocatedPFL(cp, reference=constant_reference(0.0), use_regularized=False)
     q_s = np.array([0.0, M22_SINGULAR_THETA0, 0.0])
     assert ctrl.rcond(q_s) < 1e-12
     tau = ctrl(0.0, q_s, np.array([0.0, 1.0, 0.0]))
@@ -241,7 +241,7 @@ def test_m22_singular_configuration_on_the_path(cp, use_regularized):
     """Through q_sip = [8.987, 0], where the tip-mass M22 is singular: the run completes, torques
     stay finite, and the controller reports the near-singular passage (the regularized model's
     M22 there has rcond ~ 1e-5; the tip-mass model's own goes to 0)."""
-    ctrl = CollocatedPFL(cp, constant_reference(0.0), use_regularized=use_regularized)
+    ctrl = CollocatedPFL(cp, reference=constant_reference(0.0), use_regularized=use_regularized)
     q_s = np.array([0.0, M22_SINGULAR_THETA0, 0.0])
     x0 = np.r_[q_s - [0.0, 0.02, 0.0], 0.0, 2.0, 0.0]  # moving through it at 2 rad/s
     traj = simulate(cp, t_final=0.03, x0=x0, controller=ctrl, dt_out=0.002)
@@ -278,9 +278,9 @@ def test_compiled_backend_asks_for_compiled_forms(cp):
         def __call__(self, t):
             return super().__call__(np.asarray(t) - 1.0)
 
-    assert simulate(cp, controller=CollocatedPFL(cp, 0.1), **kw).meta["backend"] == "compiled"
-    for ctrl, pay in [(Wrapped(cp, 0.1), None), (CollocatedPFL(cp, Shifted(0.0)), None),
-                      (CollocatedPFL(cp, 0.1), Late(m_obj=0.1, a=4.0, t_act=0.0)),
+    assert simulate(cp, controller=CollocatedPFL(cp, reference=0.1), **kw).meta["backend"] == "compiled"
+    for ctrl, pay in [(Wrapped(cp, reference=0.1), None), (CollocatedPFL(cp, reference=Shifted(0.0)), None),
+                      (CollocatedPFL(cp, reference=0.1), Late(m_obj=0.1, a=4.0, t_act=0.0)),
                       (lambda t, q, qd: 0.0, None)]:
         assert simulate(cp, controller=ctrl, payload=pay, **kw).meta["backend"] == "scipy"  # auto's fallback
         with pytest.raises(ValueError, match="backend='compiled'"):
@@ -288,7 +288,7 @@ def test_compiled_backend_asks_for_compiled_forms(cp):
     with pytest.raises(UnsupportedModel, match="no compiled form"):
         Controller().compiled_form(cp)
     assert Controller.wants_payload is False and Controller.batched is False and Controller.breakpoints == ()
-    assert isinstance(CollocatedPFL(cp, 0.1), Controller)
+    assert isinstance(CollocatedPFL(cp, reference=0.1), Controller)
 
 
 def test_compiled_and_reference_logs_agree_on_what_they_met(cp):
@@ -296,7 +296,7 @@ def test_compiled_and_reference_logs_agree_on_what_they_met(cp):
     kw = dict(t_final=0.2, x0=np.array([0.1, 0, 0, 0, 0, 0]), dt_out=0.05)
     logs = {}
     for be in ("compiled", "reference"):
-        ctrl = CollocatedPFL(cp, 0.5, torque_limit=0.01)
+        ctrl = CollocatedPFL(cp, reference=0.5, torque_limit=0.01)
         simulate(cp, controller=ctrl, backend=be, **kw)
         logs[be] = ctrl.log
     c, r = logs["compiled"], logs["reference"]

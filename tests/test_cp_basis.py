@@ -114,8 +114,9 @@ def test_trajectories_agree_between_bases(n):
     xm = np.r_[leg.monomial_coordinates(xl[: n + 1]), np.zeros(n + 1)]
     kw = dict(t_final=2.0, dt_out=0.05, rtol=1e-10, atol=1e-12, engine="compiled")
     np.testing.assert_allclose(simulate(leg, x0=xl, **kw).tip, simulate(mono, x0=xm, **kw).tip, atol=1e-9)
-    trl = simulate(leg, x0=xl, controller=CollocatedPFL(leg, ref, kp=10.0, kd=math.sqrt(21)), **kw)
-    trm = simulate(mono, x0=xm, controller=CollocatedPFL(mono, ref, kp=10.0, kd=math.sqrt(21)), **kw)
+    trl = simulate(leg, x0=xl, controller=CollocatedPFL(leg, reference=ref, kp=10.0, kd=math.sqrt(21)), **kw)
+    trm = simulate(mono, x0=xm, controller=CollocatedPFL(mono, reference=ref, kp=10.0, kd=math.sqrt(21)),
+                   **kw)
     tol = 1e-9 if n == 2 else 1e-4
     np.testing.assert_allclose(trl.tip, trm.tip, atol=tol)
     np.testing.assert_allclose(leg.monomial_coordinates(trl.q), trm.q, atol=100 * tol)
@@ -125,31 +126,21 @@ def test_cp6_simulates_in_the_legendre_basis_only():
     mono, leg = _pair(6)
     ref = step_reference(amplitude=0.5, t_step=0.2)
     xl = np.r_[0.1, -1.5, 0.3, np.zeros(4), np.zeros(7)]
-    tr = simulate(leg, x0=xl, t_final=1.0, controller=CollocatedPFL(leg, ref, kp=10.0, kd=math.sqrt(21)),
-                  engine="compiled")
+    tr = simulate(leg, x0=xl, t_final=1.0,
+                  controller=CollocatedPFL(leg, reference=ref, kp=10.0, kd=math.sqrt(21)), engine="compiled")
     assert np.all(np.isfinite(tr.q)) and abs(tr.q[-1, 0] - 0.5) < 0.1
     xm = np.r_[leg.monomial_coordinates(xl[:7]), np.zeros(7)]
     with pytest.raises(SimulationError, match="singular|step size"):
-        simulate(mono, x0=xm, t_final=1.0, controller=CollocatedPFL(mono, ref, kp=10.0, kd=math.sqrt(21)),
-                 engine="compiled")
+        simulate(mono, x0=xm, t_final=1.0,
+                 controller=CollocatedPFL(mono, reference=ref, kp=10.0, kd=math.sqrt(21)), engine="compiled")
 
 
-def test_mixed_bases_are_refused():
-    mono, leg = _pair(3)
-    with pytest.raises(ValueError, match="basis='legendre'.*basis='monomial'"):
-        simulate(mono, t_final=0.1, x0=np.zeros(8), controller=CollocatedPFL(leg, 0.0, kp=1.0, kd=1.0))
+def test_bad_bases_are_refused():
+    # a controller in the other basis is converted, not refused (tests/test_seams_control.py)
     with pytest.raises(ValueError, match="basis must be one of"):
         CurvatureModel(Params(n=3), basis="chebyshev")
     with pytest.raises(ValueError, match="route='quadrature'"):
         CurvatureModel(Params(n=2), basis="legendre", route="closed_form")
-
-
-def test_chain_refuses_a_legendre_controller():
-    from rsip.mujoco import Chain
-
-    _, leg = _pair(2)
-    with pytest.raises(ValueError, match="chain's reduced view is monomial"):
-        Chain(Params(), n_links=6).simulate(t_final=0.01, controller=CollocatedPFL(leg, 0.0, kp=1.0, kd=1.0))
 
 
 def test_branches_and_snaps_read_the_base_curvature():

@@ -136,8 +136,8 @@ class _Inertia:
 def _run_sampled(ratio, g, n=400, J_plant=1.0, bw=0.0):
     """RobustPFL on the model ``J = ratio J_plant`` driving the double integrator ``J_plant thdd =
     tau`` under the hold (integrated exactly per sample): ``|x_k|`` over the samples."""
-    ctrl = RobustPFL(_Inertia(ratio * J_plant), 0.0, kp=KP, kd=KD, control_period=T, observer_gain=g,
-                     bandwidth=bw)
+    ctrl = RobustPFL(_Inertia(ratio * J_plant), reference=0.0, kp=KP, kd=KD, control_period=T,
+                     observer_gain=g, bandwidth=bw)
     th, thd, out = 0.1, 0.0, []
     for k in range(n):
         u = ctrl(k * T, np.array([th, 0.0]), np.array([thd, 0.0])) / J_plant
@@ -169,7 +169,7 @@ def test_model_following_keeps_the_nominal_response_through_a_jump():
     ref = step_reference(amplitude=0.5, t_step=0.2005)
     errs = {}
     for bw in (0.0, 100.0):
-        ctrl = RobustPFL(_Inertia(J), ref, kp=KP, kd=KD, control_period=T, bandwidth=bw)
+        ctrl = RobustPFL(_Inertia(J), reference=ref, kp=KP, kd=KD, control_period=T, bandwidth=bw)
         th = _run_double_integrator(ctrl, J, n)
         t = T * np.arange(n)
         after = t > 0.2005
@@ -188,7 +188,7 @@ def test_model_following_rejects_a_ramp_disturbance_by_the_stiffer_loop():
     J, n, c, w = 1.0, 20000, 0.5, 30.0
     tail = {}
     for bw in (0.0, w):
-        ctrl = RobustPFL(_Inertia(J), 0.0, kp=KP, kd=KD, control_period=T, bandwidth=bw)
+        ctrl = RobustPFL(_Inertia(J), reference=0.0, kp=KP, kd=KD, control_period=T, bandwidth=bw)
         th = _run_double_integrator(ctrl, J, n, disturbance=lambda t: c * t)
         tail[bw] = abs(th[-1])
     assert tail[0.0] == pytest.approx(c * T / (J * KP), rel=1e-3)
@@ -225,7 +225,7 @@ def test_robust_controller_terms_are_eq_44(cp):
     ctrl = robust_controller(cp, reference=0.0, kp=KP, kd=KD)
     q, qd = np.array([0.3, -2.0, 1.5]), np.array([0.2, -0.1, 0.4])
     J, b = ctrl.model_terms(q, qd)
-    pfl = CollocatedPFL(cp, 0.0, kp=KP, kd=KD)
+    pfl = CollocatedPFL(cp, reference=0.0, kp=KP, kd=KD)
     schur, bias, _ = pfl._blocks(q, qd, None)
     assert J == pytest.approx(float(schur), rel=1e-8)
     assert b == pytest.approx(float(bias), rel=1e-8, abs=1e-12)
@@ -277,7 +277,7 @@ def test_robust_controller_tracks_on_the_chain_where_the_paper_law_does_not(cp):
     exact = chain.simulate(t_final=4.0, controller=ExactPFL(chain, reference=ref, kp=KP, kd=KD), q0=q0)
     ctrl = robust_controller(cp, reference=ref, kp=KP, kd=KD, control_period=chain.model.opt.timestep)
     robust = chain.simulate(t_final=4.0, controller=ctrl, q0=q0)
-    paper = chain.simulate(t_final=4.0, controller=CollocatedPFL(cp, ref, kp=KP, kd=KD), q0=q0)
+    paper = chain.simulate(t_final=4.0, controller=CollocatedPFL(cp, reference=ref, kp=KP, kd=KD), q0=q0)
 
     def err(tr):
         e = np.abs(ref(tr.t)[0] - tr.q[:, 0])
@@ -353,7 +353,7 @@ def test_robust_controller_removes_the_static_error_on_a_perturbed_cp():
     ref = step_reference(amplitude=0.3, t_step=0.5)
     x0 = np.r_[Q_FIG5, np.zeros(3)]
     final = {}
-    for name, ctrl in (("paper", CollocatedPFL(model, ref, kp=KP, kd=KD)),
+    for name, ctrl in (("paper", CollocatedPFL(model, reference=ref, kp=KP, kd=KD)),
                        ("robust", robust_controller(model, reference=ref, kp=KP, kd=KD))):
         tr = rsip.simulate(plant, t_final=5.0, x0=x0, controller=ctrl, control_period=T)
         final[name] = abs(tr.q[-1, 0] - 0.3)

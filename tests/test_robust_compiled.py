@@ -149,7 +149,7 @@ def test_law_state_is_reset_as_reset_sets_it():
 def test_the_compiled_paths_refuse_what_they_cannot_cover_by_name():
     model = CurvatureModel(Params())
     x0 = np.concatenate([Q_FIG5, np.zeros(3)])
-    scalar_ref = RobustPFL(model, lambda t: (0.0, 0.0, 0.0), kp=KP, kd=KD)  # no compiled reference
+    scalar_ref = RobustPFL(model, reference=lambda t: (0.0, 0.0, 0.0), kp=KP, kd=KD)  # no compiled reference
     with pytest.raises(UnsupportedModel, match="reference function has no compiled form"):
         scalar_ref.compiled_form(model.regularized)
     with pytest.raises(ValueError, match="backend='compiled'.*reference function has no compiled form"):
@@ -174,7 +174,7 @@ def test_the_compiled_paths_refuse_what_they_cannot_cover_by_name():
 
 def test_law_tables_are_public_and_the_collocated_pfl_keeps_its_kind():
     assert closed_loop.LAW_KINDS == {"collocated_pfl": 1, "robust_pfl": 2}
-    pfl = CollocatedPFL(CurvatureModel(Params()), step_reference(), kp=KP, kd=KD)
+    pfl = CollocatedPFL(CurvatureModel(Params()), reference=step_reference(), kp=KP, kd=KD)
     assert chain_plan(pfl, 3).ctx[0][1] == 1
     ok = robust_controller(CurvatureModel(Params()), reference=0.0, kp=KP, kd=KD)
     assert chain_plan(ok, 3).ctx[0][1] == 2
@@ -187,7 +187,7 @@ def test_python_law_takes_a_scalar_only_reference(ref):
     # a reference that returns scalars for an array of times (or fails on one) is called once per
     # sample: before the fix the reference table raised numpy's AxisError / TypeError
     model = CurvatureModel(Params())
-    ctrl = RobustPFL(model, ref, kp=KP, kd=KD, observer_gain=0.0, inertia=None, bandwidth=0.0)
+    ctrl = RobustPFL(model, reference=ref, kp=KP, kd=KD, observer_gain=0.0, inertia=None, bandwidth=0.0)
     q, qd = Q_FIG5, np.zeros(3)
     for k in range(3):
         t = k * T

@@ -75,10 +75,10 @@ def test_compiled_pauses_do_not_change_the_result(monkeypatch):
     from rsip.fast import engine
 
     kw = dict(t_final=1.0, x0=X0, dt_out=0.01, engine="compiled", rtol=1e-9, atol=1e-11)
-    ctrl = CollocatedPFL(MODEL, 0.5)
+    ctrl = CollocatedPFL(MODEL, reference=0.5)
     ref = simulate(MODEL, controller=ctrl, **kw)
     monkeypatch.setattr(engine, "PAUSE_STEPS", 7)
-    ctrl2 = CollocatedPFL(MODEL, 0.5)
+    ctrl2 = CollocatedPFL(MODEL, reference=0.5)
     paused = simulate(MODEL, controller=ctrl2, **kw)
     assert ref.meta["steps"] > 50
     np.testing.assert_array_equal(paused.q, ref.q)
@@ -220,7 +220,7 @@ def test_pfl_floating_point_error_becomes_simulation_error():
         th = np.where(np.asarray(t) > 0.3, np.nan, 0.2)
         return th, 0.0 * th, 0.0 * th
 
-    ctrl = CollocatedPFL(MODEL, ref)
+    ctrl = CollocatedPFL(MODEL, reference=ref)
     with pytest.raises(SimulationError, match="FloatingPointError") as info:
         simulate(MODEL, t_final=1.0, x0=X0, controller=ctrl, dt_out=0.05)
     err = info.value

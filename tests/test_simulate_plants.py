@@ -32,7 +32,7 @@ def test_cp_designed_pfl_drives_the_chain_through_the_same_function():
     chain = Chain(PAPER, 21)
     cp = CurvatureModel(PAPER)
     x0 = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
-    ctrl = CollocatedPFL(cp, step_reference(t_step=0.5), kp=10.0, kd=math.sqrt(21.0))
+    ctrl = CollocatedPFL(cp, reference=step_reference(t_step=0.5), kp=10.0, kd=math.sqrt(21.0))
     a = simulate(chain, t_final=0.5, x0=x0, controller=ctrl, dt_out=0.05)
     b = chain.simulate(t_final=0.5, q0=x0[:3], qd0=x0[3:], controller=ctrl, dt_out=0.05)
     assert np.array_equal(a.qpos, b.qpos)

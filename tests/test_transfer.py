@@ -339,7 +339,7 @@ def test_plan_rows_place_error_and_snaps_after_the_grasp():
     row = study.rows[0]
     assert len(seen) == 1 and seen[0].params == Params()
     assert row["plan"] == "factory" and study.row("CP", "exact", "factory") is row
-    direct = simulate(cp, t_final=4.0, x0=x0, controller=CollocatedPFL(cp, ref, kp=KP, kd=KD))
+    direct = simulate(cp, t_final=4.0, x0=x0, controller=CollocatedPFL(cp, reference=ref, kp=KP, kd=KD))
     assert row["place_error"] == pytest.approx(np.linalg.norm(direct.tip[-1] - place), abs=1e-6)
     assert row["snapped"] and 2.5 < row["snap_time"] < 4.0
     two = transfer_study(["CP"], controllers="exact", plan={"early": plan_for(0.0), "late": plan_for(3.9)},

@@ -182,8 +182,9 @@ class CollocatedPFL(Controller):
 
     Args:
       model: the controller's model (dynamics contract); the plant may differ.
-      reference: ``ref(t) -> (th_rd, thd_rd, thdd_rd)`` (see :mod:`rsip.references`) or a
-        constant [rad]; its ``breakpoints`` become the controller's.
+      reference: (keyword-only, as for every controller of rsip) ``ref(t) -> (th_rd, thd_rd,
+        thdd_rd)`` (see :mod:`rsip.references`) or a constant [rad]; its ``breakpoints`` become
+        the controller's.
       kp, kd: explicit PD gains [1/s^2, 1/s] (both or neither).
       Q, R: LQR weights on ``[e, e']`` and on ``v`` (default ``diag(1, 1)``, 1: ``kp = 1``,
         ``kd = sqrt(3)``); not together with explicit gains.
@@ -203,8 +204,8 @@ class CollocatedPFL(Controller):
     def __init__(
         self,
         model,
-        reference,
         *,
+        reference,
         kp: float | None = None,
         kd: float | None = None,
         Q=None,
@@ -270,6 +271,39 @@ class CollocatedPFL(Controller):
 
     def reset_log(self) -> None:
         self.log = ControllerLog()
+
+    def check_plant(self, plant, *, x0=None, dm: float | None = None, control_period: float | None = None) -> None:
+        """Under a zero-order hold (``control_period``, [s]) warn with
+        :class:`~rsip.errors.DesignWarning` before a run on ``plant`` from ``x0`` (the plant's
+        coordinates; None: at rest, straight) when the sampled base loop is predicted unstable:
+        the law scales the PD by ``J / J_p`` (``J`` this model's Schur complement at ``x0``, ``J_p``
+        the plant's, :func:`rsip.control.stability.base_inertia`), stable only below the edge of
+        :func:`rsip.control.stability.discrete_stability_limit` (``~ 4 / (kd T)``). Continuous
+        time (no hold) has no such bound: nothing is checked. :func:`rsip.control.base.for_plant`
+        calls it; it never stops a run."""
+        if control_period is None:
+            return
+        from rsip.control.base import model_state
+        from rsip.control.stability import base_inertia, check_sampled_loop
+
+        nq = getattr(plant, "nq", None) or getattr(getattr(plant, "params", None), "nq", self.model.nq)
+        x_p = np.zeros(2 * nq) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
+        if x_p.shape != (2 * nq,) or not np.all(np.isfinite(x_p)):
+            return
+        x_m = model_state(plant, self.model, x_p)
+        J_p = base_inertia(plant, x_p, dm=dm)
+        if x_m is None or J_p is None:
+            return
+        n = self.model.nq
+        try:
+            J_m = float(self._blocks(x_m[:n], x_m[n:], dm)[0])
+        except (ValueError, ArithmeticError):
+            return
+        if not (math.isfinite(J_m) and J_m > 0.0):
+            return
+        check_sampled_loop(repr(self), getattr(plant, "name", None) or repr(plant), J_m, J_p, self.kp, self.kd,
+                           float(control_period),
+                           advice=": design on a model with the plant's base inertia, or shorten the period")
 
     def compiled_form(self, plant) -> dict:
         """The law for the compiled backend (the protocol of :mod:`rsip.control.base`): the

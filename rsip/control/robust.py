@@ -72,7 +72,7 @@ class RobustPFL(Controller):
     Args:
       model: the controller's model (dynamics contract, e.g. CP or SP with the plant's ``J_r``);
         the only plant knowledge used.
-      reference: ``ref(t) -> (th_rd, thd_rd, thdd_rd)`` or a constant [rad].
+      reference: (keyword-only) ``ref(t) -> (th_rd, thd_rd, thdd_rd)`` or a constant [rad].
       kp, kd: outer-loop gains of eq. (45) [1/s^2], [1/s].
       control_period: sample period ``T`` [s] (> 0); default 1 ms.
       observer_gain: ``g`` in ``(0, 1]``: the fraction of the new torque-error measurement taken
@@ -100,7 +100,7 @@ class RobustPFL(Controller):
 
     wants_payload = True
 
-    def __init__(self, model, reference, *, kp: float, kd: float, control_period: float = 1e-3,
+    def __init__(self, model, *, reference, kp: float, kd: float, control_period: float = 1e-3,
                  observer_gain: float = 1.0, inertia: float | str | None = "initial",
                  torque_limit: float | None = None, bandwidth: float | None = None) -> None:
         if not hasattr(model, "forward_dynamics") or not hasattr(model, "nq"):
@@ -187,6 +187,50 @@ class RobustPFL(Controller):
         self._prev = None  # (thd_r, J, b) at the last sample
         self._J_initial = None
         self._em = None  # the reference model's (e_m, ed_m) and the reference at the last sample
+
+    def nominal_inertia(self, q, qd, *, dm: float | None = None) -> float:
+        """The base inertia ``J`` [kg m^2] that the law assumes at the first sample from the state
+        ``q, qd`` (the model's coordinates): ``inertia`` if a float, else the model's Schur
+        complement there (``"initial"`` holds that value; ``None`` re-evaluates it every sample)."""
+        if self.inertia is not None and self.inertia != "initial":
+            return float(self.inertia)
+        q = np.array(q, dtype=float)
+        qd = np.array(qd, dtype=float)
+        return self.model_terms(q, qd, dm)[0]
+
+    def check_plant(self, plant, *, x0=None, dm: float | None = None, control_period: float | None = None) -> None:
+        """Warn with :class:`~rsip.errors.DesignWarning` before a run on ``plant`` from ``x0`` (the
+        plant's coordinates; None: at rest, straight) when the sampled base loop is predicted
+        unstable: the observer and the model-following loop need ``J / J_p`` inside the interval
+        of :func:`rsip.control.stability.discrete_stability_limit` (``J`` the inertia the law
+        assumes, :meth:`nominal_inertia`; ``J_p`` the plant's, :func:`rsip.control.stability.
+        base_inertia`), at this controller's gains, ``observer_gain``, ``bandwidth`` and the
+        run's period (``control_period``, default its own). :func:`rsip.control.base.for_plant`
+        calls it (so :func:`rsip.simulate` does); it never stops a run (an inertia that cannot
+        be evaluated skips the check)."""
+        from rsip.control.base import model_state
+        from rsip.control.stability import base_inertia, check_sampled_loop
+
+        T = self.control_period if control_period is None else float(control_period)
+        nq = getattr(plant, "nq", None) or getattr(getattr(plant, "params", None), "nq", self.model.nq)
+        x_p = np.zeros(2 * nq) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
+        if x_p.shape != (2 * nq,) or not np.all(np.isfinite(x_p)):
+            return
+        x_m = model_state(plant, self.model, x_p)
+        if x_m is None:
+            return
+        J_p = base_inertia(plant, x_p, dm=dm)
+        try:
+            J_m = self.nominal_inertia(x_m[: self.model.nq], x_m[self.model.nq:], dm=dm)
+        except (ValueError, ArithmeticError):
+            return
+        if J_p is None or not (math.isfinite(J_m) and J_m > 0.0):
+            return
+        pname = getattr(plant, "name", None) or repr(plant)
+        check_sampled_loop(repr(self), pname, J_m, J_p, self.kp, self.kd, T, observer_gain=self.observer_gain,
+                           bandwidth=self.bandwidth,
+                           advice=(": design on a model with the plant's base inertia (e.g. its hub J_r), or give "
+                                   "inertia=J_p, a smaller observer_gain or bandwidth"))
 
     def compiled_form(self, plant) -> dict:
         """The law for the compiled code (the protocol of :mod:`rsip.control.base`): ``"law":
@@ -364,4 +408,4 @@ def robust_controller(model, *, reference, kp: float, kd: float, **options) -> R
     bad = sorted(set(options) - allowed)
     if bad:
         raise ValueError(f"robust_controller: unknown option(s) {bad}; valid: {sorted(allowed)}")
-    return RobustPFL(model, reference, kp=kp, kd=kd, **options)
+    return RobustPFL(model, reference=reference, kp=kp, kd=kd, **options)

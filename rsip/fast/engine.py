@@ -371,6 +371,7 @@ def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, 
     object.__setattr__(traj, "meta", meta)
     if status != 0:
         text = radau.STATUS_TEXT.get(status, f"status {status}")
+        text += getattr(model, "singular_mass_hint", "") if status == 3 else ""  # a model's advice (CP: basis)
         if capped:
             text = f"maximum number of steps ({max_steps}) reached; loosen rtol/atol or raise max_steps"
         if error is not None:

@@ -74,7 +74,7 @@ def _integrate(group: str) -> None:
     x0 = np.zeros(2 * model.nq)
     x0[0] = 0.3
     simulate(model, t_final=0.02, x0=x0, engine="compiled")
-    ctrl = CollocatedPFL(model, arctan_reference(t_shift=0.0))
+    ctrl = CollocatedPFL(model, reference=arctan_reference(t_shift=0.0))
     simulate(model, t_final=0.02, x0=x0, controller=ctrl, engine="compiled",
              payload=SigmoidPayload(m_obj=0.1, a=4.0, t_act=0.01))
     simulate(model, t_final=0.02, x0=x0, controller=ctrl, engine="compiled", control_period=0.005)  # sampled loop

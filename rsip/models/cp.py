@@ -659,6 +659,30 @@ class CurvatureModel(DynamicsModel):
         q, qd = check_pair(q, qd, self.nq)
         return self._resolved_terms(q, qd, dm, ("M", "c", "G"), "dynamics_terms")
 
+    @property
+    def singular_mass_hint(self) -> str:
+        """What to say when ``M`` of this model is found singular: in the monomial basis from
+        ``n = 4`` on, that the Legendre basis is the same model with a usable ``M`` (its condition
+        number grows like the Hilbert matrix's in the monomial basis: 1e15 at ``n = 6``, 3e9 in the
+        Legendre one); ``""`` otherwise."""
+        if self.basis != "monomial" or self.params.n < 4:
+            return ""
+        return (f"; the monomial CP(n = {self.params.n}) mass matrix is ill-conditioned (a Hilbert-like Gram "
+                "matrix): use CurvatureModel(params, basis=\"legendre\"), the same model, well conditioned "
+                "(CurvatureModel.from_monomial converts states)")
+
+    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, backend: str | None = None,
+                         engine: str | None = None) -> np.ndarray:
+        """:meth:`rsip.models.base.DynamicsModel.forward_dynamics`; a singular mass matrix of a
+        monomial CP(n >= 4) names the Legendre basis (:attr:`singular_mass_hint`)."""
+        try:
+            return super().forward_dynamics(q, qd, tau, dm=dm, backend=backend, engine=engine)
+        except NumericalError as exc:
+            hint = self.singular_mass_hint
+            if not hint or "singular" not in str(exc):
+                raise
+            raise exc.with_hint(hint) from None
+
     def monomial_coordinates(self, q) -> np.ndarray:
         """The paper's coordinates ``[theta_r, theta_0, .., theta_{n-1}]`` (``kappa = sum theta_k
         s^k``) of the states ``q (..., nq)`` of this model's basis (a copy for the monomial
@@ -667,6 +691,14 @@ class CurvatureModel(DynamicsModel):
         if self.basis == "monomial":
             return np.array(q, dtype=float)
         return q @ self._to_monomial.T
+
+    def cp_coordinate_map(self) -> np.ndarray:
+        """``T (nq, nq)`` with ``q_CP = T q``: the paper's coordinates ``[theta_r, theta_0, ..]``
+        (monomial curvature per unit normalised length, eq. 2) of this model's (the identity in
+        the monomial basis, :func:`legendre_to_monomial` in the Legendre one); velocities map the
+        same way. Controllers and plants in other coordinates meet through it
+        (:func:`rsip.control.base.coordinate_change`)."""
+        return np.eye(self.nq) if self.basis == "monomial" else self._to_monomial.copy()
 
     def from_monomial(self, theta) -> np.ndarray:
         """This model's coordinates of the paper's monomial ones ``theta (..., nq)`` (the inverse

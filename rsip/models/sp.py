@@ -116,6 +116,7 @@ from rsip.models.base import (
     check_state,
     empty_batch,
 )
+from rsip.models.cp import legendre_to_monomial
 from rsip.params import PAPER, Params, validate_range
 
 __all__ = [
@@ -533,6 +534,23 @@ class StrainModel(DynamicsModel):
             return super().base_curvature(q)
         q = check_state("q", q, self.nq)
         return q @ self._basis([0.0])[0, MODES.index("kz")]
+
+    def cp_coordinate_map(self) -> np.ndarray | None:
+        """``T (nq, nq)`` with ``q_CP = T q``: the paper's CP coordinates ``[theta_r, theta_0, ..]``
+        (monomial curvature per unit normalised length) of this model's, for bending only
+        (``modes = {"kz": order}``): ``kappa_CP(s) = L k_z(s L)``, so ``T = diag(1, L, .., L^{n})``
+        in the monomial basis (:func:`cp_sp_scaling`) and ``T = diag(1, L C)`` in the Legendre one
+        (``C`` the powers of ``s`` of ``P_k(2 s - 1)``, :func:`rsip.models.cp.legendre_to_monomial`).
+        ``None`` with any other mode (shear, twist, out-of-plane bending): no CP coordinates
+        describe those."""
+        if set(self.modes) != {"kz"}:
+            return None
+        n = self.modes["kz"] + 1
+        if self.basis == "monomial":
+            return cp_sp_scaling(self.params.L, n)
+        T = legendre_to_monomial(n)
+        T[1:, 1:] *= self.params.L
+        return T
 
     @property
     def coordinate_names(self) -> tuple[str, ...]:

@@ -75,7 +75,7 @@ def __getattr__(name: str):
     return getattr(importlib.import_module(module), name)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)  # Trajectory's short repr, not every array
 class ChainTrajectory(Trajectory):
     """A :class:`rsip.simulate.Trajectory` of the chain: ``q``, ``qd`` are the reduced (CP)
     coordinates; ``qpos``, ``qvel`` ``(nt, n_links)`` the chain's own joint state."""
@@ -472,7 +472,7 @@ class Chain:
             raise ValueError("give either reference (exact PFL) or controller, not both")
         from rsip.control.base import check_coordinate_basis
 
-        check_coordinate_basis(self, controller)
+        check_coordinate_basis(self, controller, fitted=True)  # the fit is in the model's coordinates
         sampled = controller
         if control_period is None and controller is not None:
             own = getattr(controller, "control_period", None)
@@ -515,7 +515,7 @@ class Chain:
         if controller is not None:
             meas = Measurement() if measurement is None else measurement
             n_meas = meas.order(controller, self.params.n)
-            fitc = self.fit_matrix(n_meas)
+            fitc = meas.fit_matrix(self, controller, n_meas)
             noise = meas.noise(n_samples, 1 + n_meas)
             if backend != "reference":
                 compiled = _compiled_controller(controller, 1 + n_meas, required=backend == "compiled")

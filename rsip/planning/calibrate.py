@@ -124,7 +124,7 @@ def calibrate_fold(plant, *, theta_from: float, theta_to: float, dm: float | Non
         from rsip.control import CollocatedPFL
         from rsip.simulate import simulate
 
-        ctrl = CollocatedPFL(plant, ref, kp=kp, kd=kd)
+        ctrl = CollocatedPFL(plant, reference=ref, kp=kp, kd=kd)
         tr = simulate(plant, t_final=t_final, x0=np.r_[q0, np.zeros(plant.nq)], controller=ctrl, payload=dm,
                       dt_out=dt_out)
     snaps = [s for s in detect_snaps(tr) if s.time >= t_settle]

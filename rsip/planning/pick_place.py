@@ -682,8 +682,9 @@ def run_pick_and_place(
     t0 = 0.0 if t_start is None else validate_range("t_start", t_start, lo=0.0, hi=plan.t_fold)
     x0 = plan.x0 if t_start is None else plan.quasi_static_state(t0)
     t_final = plan.t_final if t_final is None else validate_range("t_final", t_final, lo=t0, lo_open=True)
-    ctrl = CollocatedPFL(ctrl_model, plan.reference, kp=kp, kd=kd, Q=Q, R=R, torque_limit=torque_limit,
-                         use_regularized=use_regularized, rcond_warn=rcond_warn, rcond_tol=rcond_tol)
+    ctrl = CollocatedPFL(ctrl_model, reference=plan.reference, kp=kp, kd=kd, Q=Q, R=R,
+                         torque_limit=torque_limit, use_regularized=use_regularized, rcond_warn=rcond_warn,
+                         rcond_tol=rcond_tol)
     wall = time.perf_counter()
     traj = simulate(plant, t_final=t_final, x0=x0, controller=ctrl, payload=plan.payload, t0=t0,
                     dt_out=dt_out, rtol=rtol, atol=atol, progress=progress)
