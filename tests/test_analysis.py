@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from mp_fold import mp_fold
 
 from rsip.analysis import (
     condition_grid,
@@ -52,8 +53,11 @@ CP_SP = 1e-6  # CP against SP (same mass model): fold angles, configurations
 FD_HESS = 1e-6  # Hessian against finite differences of the potential (relative)
 LOST = 1e-9  # margin at a loss of controllability
 ISOLATED = 1e-5  # margin a little away from it
-# Golden number (computed by this module, CP quadrature, paper parameters; the paper says pi/2):
+# theta_rd*(0) of CP(2) at the paper's parameters (the paper says pi/2): 1.5838501152368 rad. The
+# tests take it from an independent route, the fold solved at 30 digits by mpmath from the paper's
+# formulas (tests/mp_fold.py); this literal is the regression pin the docs quote, to 1e-12.
 THETA_STAR_0 = 1.5838501152368
+MP_AGREE = 1e-12  # critical_angle against the 30-digit fold [rad] (its Newton is converged to ~1e-14)
 
 
 @pytest.fixture(scope="module")
@@ -221,7 +225,11 @@ def test_fold_continuation_agrees_with_direct_extended_system(cp, zd):
 
 def test_critical_angle(cp, zd):
     th = critical_angle(cp)
-    assert abs(th - THETA_STAR_0) < 1e-12
+    pos = next(f for f in zd.folds if f.value > 0)
+    exact = mp_fold(PAPER, 2, 0.0, np.round(np.r_[pos.value, pos.q[1:]], 2))  # Newton from 2 digits
+    assert abs(th - exact[0]) < MP_AGREE
+    np.testing.assert_allclose(pos.q[1:], exact[1:], rtol=0, atol=1e-9)
+    assert abs(exact[0] - THETA_STAR_0) < 1e-12
     assert th - math.pi / 2 > 0.013  # the paper's pi/2 is 0.0131 rad short
     # three equilibria inside (-theta*, theta*), one outside
     assert len(zero_dynamics_equilibria(cp, th - 1e-6)) == 3
@@ -390,7 +398,14 @@ def test_isolated_losses_of_controllability(cp):
     scan = controllability_scan(cp, emap)
     lost = scan.lost
     assert len(lost) == 2
-    np.testing.assert_allclose(np.sort(lost[:, 4]), [0.38275, 0.46455], atol=2e-5)
+    # the same points by an independent route: Newton on the conditions themselves, from the
+    # torques rounded to 5 digits (0.38275, 0.46455 N m, the values the docs quote)
+    exact = [_uncontrollable_point(cp, tau) for tau in (0.38275, 0.46455)]
+    order = np.argsort(lost[:, 4])
+    for row, (q, tau) in zip(lost[order], exact):
+        assert abs(row[4] - tau) < 1e-8
+        np.testing.assert_allclose(row[5:], q, rtol=0, atol=1e-7)
+    assert abs(exact[0][1] - 0.38275) < 1e-5 and abs(exact[1][1] - 0.46455) < 1e-5
     for row in lost:
         q, tau = row[5:], row[4]
         c = controllability(cp, q, tau=tau)
@@ -403,6 +418,48 @@ def test_isolated_losses_of_controllability(cp):
             if not e.stable:
                 assert controllability(cp, e.q, tau=v).margin > ISOLATED
     assert not scan.controllable_everywhere
+
+
+def _uncontrollable_point(model, tau_guess):
+    """``(q, tau)``: an equilibrium ``G(q) + K q = tau e_0`` with a real mode ``s`` that has no
+    base motion, ``(s^2 M + s D + H) v = 0`` with ``v = [0, v_2]`` (the PBH condition for the
+    input ``e_0``: two scalar conditions, ``det P_22 = 0`` and ``P_02 v_2 = 0``, ``P = s^2 M + s D
+    + H``, ``H = dG/dq + K``), solved by ``fsolve`` from ``tau_guess`` [N m], an unstable
+    equilibrium there (:func:`torque_equilibria`) and the clamped system's real mode nearest one
+    of the free system's. Raises ``AssertionError`` when no start converges."""
+    from scipy.optimize import fsolve
+
+    K, D = model.stiffness_matrix(), model.damping_matrix()
+    nq = model.nq
+    e0 = np.eye(nq)[0]
+
+    def P(q, s):
+        H = model.gravity_jacobian(q) + K
+        return s * s * model.mass_matrix(q) + s * D + 0.5 * (H + H.T)
+
+    def residual(y):
+        q, tau, s = y[:nq], y[nq], y[nq + 1]
+        p = P(q, s)
+        v2 = np.array([-p[1, 2], p[1, 1]])  # the null vector of the 2 x 2 P_22 where det P_22 = 0
+        return np.r_[model.gravity(q) + K @ q - tau * e0, np.linalg.det(p[1:, 1:]), p[0, 1:] @ v2]
+
+    def modes(M, H, Dm):
+        n = len(M)
+        A = np.block([[np.zeros((n, n)), np.eye(n)], [-np.linalg.solve(M, H), -np.linalg.solve(M, Dm)]])
+        return np.linalg.eigvals(A)
+
+    for e in torque_equilibria(model, tau_guess):
+        if e.stable:
+            continue
+        M, H = model.mass_matrix(e.q), model.gravity_jacobian(e.q) + K
+        free = modes(M, H, D)
+        clamped = modes(M[1:, 1:], H[1:, 1:], D[1:, 1:])
+        real = clamped[np.abs(clamped.imag) < 1e-9].real
+        s0 = min(real, key=lambda s: np.min(np.abs(free - s)))
+        y, _, ier, _ = fsolve(residual, np.r_[e.q, tau_guess, s0], full_output=True, xtol=1e-13)
+        if ier == 1 and np.max(np.abs(residual(y))) < 1e-12 and abs(y[nq] - tau_guess) < 1e-3:
+            return y[:nq], float(y[nq])
+    raise AssertionError(f"no uncontrollable equilibrium found near tau = {tau_guess}")
 
 
 # --- conditioning (Fig. 3a) and cost (Fig. 3b) ------------------------------------------------
@@ -522,8 +579,44 @@ def test_evaluation_cost_is_the_median_time_per_call_on_the_same_states(cp, monk
 
 
 # --- results: files and plots ------------------------------------------------------------------
+def _csv(path):
+    """``{column: [cell, ...]}`` of a CSV file, read back with the csv module."""
+    import csv
+
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    assert all(len(r) == len(header) for r in body), path
+    return {h: [r[i] for r in body] for i, h in enumerate(header)}
+
+
+def _num(col):
+    return np.array([float(x) for x in col])
+
+
+def _line_points(ax, *, marker=None):
+    """The ``(x, y)`` points of the axes' lines (those with ``marker``, or without a marker), a set."""
+    pts = set()
+    for ln in ax.get_lines():
+        m = ln.get_marker()
+        if (marker is None and m in ("None", "", None)) or (marker is not None and m == marker):
+            pts |= set(zip(np.asarray(ln.get_xdata(), dtype=float).tolist(),
+                           np.asarray(ln.get_ydata(), dtype=float).tolist()))
+    return pts
+
+
+def _branch_points(emap, c, wrap=False):
+    pts = set()
+    for b in emap.branches:
+        y = b.q[:, c]
+        if wrap:
+            y = np.angle(np.exp(1j * y))
+        pts |= set(zip(b.value.tolist(), y.tolist()))
+    return pts
+
+
 def test_results_save_load_csv_plot(tmp_path, cp, zd):
-    import matplotlib.figure
+    import matplotlib.pyplot as plt
 
     zd.save(tmp_path / "zd.npz")
     back = EquilibriumMap.load(tmp_path / "zd.npz")
@@ -535,29 +628,114 @@ def test_results_save_load_csv_plot(tmp_path, cp, zd):
         back.sample([0.3])
     zd.to_csv(tmp_path / "zd.csv")
     assert (tmp_path / "zd.csv").read_text().startswith("branch,s,theta_rd,q0")
+    col = _csv(tmp_path / "zd.csv")
+    cat = {k: np.concatenate([getattr(b, k) for b in zd.branches]) for k in ("s", "value", "q", "tau", "eigenvalues")}
+    np.testing.assert_array_equal(_num(col["branch"]), np.concatenate([np.full(len(b), i)
+                                                                       for i, b in enumerate(zd.branches)]))
+    np.testing.assert_array_equal(_num(col["s"]), cat["s"])
+    np.testing.assert_array_equal(_num(col["theta_rd"]), cat["value"])
+    np.testing.assert_array_equal(np.stack([_num(col[f"q{i}"]) for i in range(3)], 1), cat["q"])
+    np.testing.assert_array_equal(_num(col["tau_hold"]), cat["tau"])
+    np.testing.assert_array_equal(np.stack([_num(col[f"eig{i}"]) for i in range(2)], 1), cat["eigenvalues"])
+    assert col["stable"] == [str(bool(np.all(e > 0))) for e in cat["eigenvalues"]]
     table = zd.sample(np.linspace(-1, 1, 5))
     table.save(tmp_path / "t.npz")
     np.testing.assert_array_equal(EquilibriumTable.load(tmp_path / "t.npz").q, table.q)
     table.to_csv(tmp_path / "t.csv")
+    col = _csv(tmp_path / "t.csv")
+    np.testing.assert_array_equal(_num(col["theta_rd"]), table.value)
+    np.testing.assert_array_equal(np.stack([_num(col[f"q{i}"]) for i in range(3)], 1), table.q)
+    np.testing.assert_array_equal(_num(col["tau_hold"]), table.tau)
+    np.testing.assert_array_equal(_num(col["residual"]), table.residual)
+    np.testing.assert_array_equal(_num(col["branch"]), table.branch)
+    assert col["kind"] == [str(k) for k in table.kinds]
     cam = critical_angle_map(cp, [0.0, 0.1])
     cam.save(tmp_path / "c.npz")
     np.testing.assert_array_equal(CriticalAngleMap.load(tmp_path / "c.npz").theta_star, cam.theta_star)
     cam.to_csv(tmp_path / "c.csv")
+    col = _csv(tmp_path / "c.csv")
+    np.testing.assert_array_equal(_num(col["dm"]), cam.dm)
+    np.testing.assert_array_equal(_num(col["theta_star"]), cam.theta_star)
+    np.testing.assert_array_equal(_num(col["theta_star_negative"]), cam.theta_star_negative)
+    np.testing.assert_array_equal(np.stack([_num(col[f"q{i}"]) for i in range(3)], 1), cam.q_star)
     tmap = trace_torque_equilibria(cp, tau_range=(-1.0, 1.0))
     scan = controllability_scan(cp, tmap, refine=False)
     scan.save(tmp_path / "s.npz")
     np.testing.assert_array_equal(ControllabilityScan.load(tmp_path / "s.npz").margin, scan.margin)
     scan.to_csv(tmp_path / "s.csv")
+    col = _csv(tmp_path / "s.csv")
+    for k in ("branch", "s", "tau", "margin", "margin_pbh"):
+        np.testing.assert_array_equal(_num(col[k]), getattr(scan, k))
+    np.testing.assert_array_equal(np.stack([_num(col[f"q{i}"]) for i in range(3)], 1), scan.q)
+    assert col["stable"] == [str(bool(x)) for x in scan.stable]
+    assert col["mass_regularized"] == [str(bool(x)) for x in scan.mass_regularized]
     grid = fig3a_study(n=5, include_sp=False)
     grid.save(tmp_path / "g.npz")
     np.testing.assert_array_equal(ConditionGrid.load(tmp_path / "g.npz").cond, grid.cond)
     grid.to_csv(tmp_path / "g.csv")
+    col = _csv(tmp_path / "g.csv")
+    T0, T1 = np.meshgrid(grid.theta0, grid.theta1, indexing="ij")
+    np.testing.assert_array_equal(_num(col["theta0"]), T0.ravel())
+    np.testing.assert_array_equal(_num(col["theta1"]), T1.ravel())
+    for i, lab in enumerate(grid.labels):
+        with np.errstate(divide="ignore"):
+            np.testing.assert_array_equal(_num(col[f"log10_cond[{lab}]"]), np.log10(grid.cond[i]).ravel())
     cost = evaluation_cost({"CP": cp}, n_configs=2, repeat=1)
     cost.save(tmp_path / "k.npz")
     np.testing.assert_array_equal(CostTable.load(tmp_path / "k.npz").seconds, cost.seconds)
     cost.to_csv(tmp_path / "k.csv")
-    for obj in (zd, table, cam, tmap, scan, grid, cost):
-        assert isinstance(obj.plot(), matplotlib.figure.Figure)
+    col = _csv(tmp_path / "k.csv")
+    assert col["model"] == ["CP"] * 3 and col["term"] == list(cost.terms)
+    np.testing.assert_allclose(_num(col["us_per_eval"]), cost.seconds[0] * 1e6, rtol=1e-15)
+    np.testing.assert_array_equal(_num(col["ratio_to_first"]), cost.ratio[0])
+
+    # the plots hold the data: each line's points are the object's
+    fig = zd.plot()
+    for ax, c in zip(fig.axes, (1, 2)):
+        assert _line_points(ax) == _branch_points(zd, c)
+        assert _line_points(ax, marker="^") == {(f.value, float(f.q[c])) for f in zd.folds}
+    fig = table.plot()
+    st = table.stable
+    for ax, c in zip(fig.axes, (1, 2)):
+        assert _line_points(ax, marker="o") == set(zip(table.value[st].tolist(), table.q[st, c].tolist()))
+        assert _line_points(ax, marker="x") == set(zip(table.value[~st].tolist(), table.q[~st, c].tolist()))
+    fig = cam.plot()
+    (ax,) = fig.axes
+    assert _line_points(ax, marker="o") == set(zip(cam.dm.tolist(), cam.theta_star.tolist()))
+    assert _line_points(ax, marker="x") == set(zip(cam.dm.tolist(), (-cam.theta_star_negative).tolist()))
+    fig = tmap.plot()
+    assert len(fig.axes) == 3
+    for ax, c in zip(fig.axes[1:], (1, 2)):
+        assert _line_points(ax) == _branch_points(tmap, c)
+    def by_angle(pts):  # sorted by x, then by the point on the circle (a wrap may give -pi or pi)
+        return np.array(sorted(pts, key=lambda p: (p[0], round(math.cos(p[1]), 9), round(math.sin(p[1]), 9))))
+
+    wrapped = by_angle(_line_points(fig.axes[0]))  # theta_r wrapped into (-pi, pi]
+    raw = by_angle(_branch_points(tmap, 0, wrap=True))
+    assert np.all(np.abs(wrapped[:, 1]) <= math.pi)
+    np.testing.assert_array_equal(wrapped[:, 0], raw[:, 0])
+    np.testing.assert_allclose(np.exp(1j * wrapped[:, 1]), np.exp(1j * raw[:, 1]), rtol=0, atol=1e-12)
+    fig = scan.plot()
+    (ax,) = fig.axes
+    solid = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-"]
+    dashed = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+    for lines, key in ((solid, "margin"), (dashed, "margin_pbh")):
+        assert len(lines) == len(np.unique(scan.branch))
+        got = set()
+        for ln in lines:
+            got |= set(zip(np.asarray(ln.get_xdata()).tolist(), np.asarray(ln.get_ydata()).tolist()))
+        assert got == set(zip(scan.s.tolist(), getattr(scan, key).tolist()))
+    fig = grid.plot()
+    with np.errstate(divide="ignore"):
+        L = np.log10(grid.cond)
+    L = np.where(np.isinf(L), 17.0, L)
+    for i, lab in enumerate(grid.labels):
+        ax = fig.axes[[a.get_title() for a in fig.axes].index(lab)]
+        np.testing.assert_array_equal(np.asarray(ax.collections[0].get_array()).reshape(L[i].T.shape), L[i].T)
+    fig = cost.plot()
+    ax = fig.axes[0]
+    np.testing.assert_allclose([p.get_height() for p in ax.patches], cost.seconds[0] * 1e6, rtol=1e-15)
+    plt.close("all")
     with pytest.raises(ValueError, match="does not exist"):
         zd.save(tmp_path / "missing" / "zd.npz")
 

@@ -8,8 +8,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from mp_fold import mp_fold
 
-from rsip.analysis import critical_angle, zero_dynamics_equilibria
+from rsip.analysis import critical_angle, trace_zero_dynamics, zero_dynamics_equilibria
 from rsip.analysis.problems import make_problem, statics
 from rsip.elastica import blue_sky_angle
 from rsip.fast.statics import StaticsKernel
@@ -19,6 +20,7 @@ from rsip.params import Params
 
 ORDERS = range(2, 9)
 CP_SP = 1e-9  # rad: CP(n) and SP(n) blue-sky angles (issue 15)
+MP_AGREE = 1e-11  # rad: CP(n)'s blue-sky angle against the 30-digit fold (tests/mp_fold.py)
 
 
 def _params(n: int, **kw) -> Params:
@@ -131,8 +133,16 @@ def test_cp_equals_sp_blue_sky_angle(n):
 
 @pytest.mark.parametrize("n, dm, value", [(3, 0.0, 1.4755), (4, 0.0, 1.5010), (3, 0.3, 1.8078), (4, 0.3, 1.8593)])
 def test_known_values(n, dm, value):
-    """Measured with the full seed grid before the lifted search (issue 15, at 59fcccb)."""
-    assert abs(critical_angle(_cp(n), dm=dm) - value) < 5e-5
+    """CP(n)'s blue-sky angle against the fold solved at 30 digits by mpmath from the paper's
+    formulas (``tests/mp_fold.py``; Newton started from the analysis' fold rounded to 2 digits),
+    and its fold configuration. ``value``: the 4-digit figure the docs quote (a regression pin)."""
+    model = _cp(n)
+    th = critical_angle(model, dm=dm)
+    fold = min((f for f in trace_zero_dynamics(model, dm=dm).folds if f.value > 0.0), key=lambda f: f.value)
+    exact = mp_fold(model.params, n, dm, np.round(np.r_[fold.value, fold.q[1:]], 2))
+    assert abs(th - exact[0]) < MP_AGREE, (th, exact[0])
+    np.testing.assert_allclose(fold.q[1:], exact[1:], rtol=0, atol=1e-8 * (1.0 + np.max(np.abs(exact[1:]))))
+    assert abs(exact[0] - value) < 5e-5
 
 
 def test_zero_dynamics_equilibria_any_order():
