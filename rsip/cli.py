@@ -112,21 +112,37 @@ def _run_command(args: argparse.Namespace) -> int:
 def _cmd_simulate(args) -> int:
     import numpy as np
 
+    from rsip._check import check_outputs
     from rsip.figures import save_figure
-    from rsip.models.cp import CurvatureModel
-    from rsip.params import Params
     from rsip.simulate import simulate
 
+    scn = _scenario(args.scenario, args.param, kind="reference", command="rsip simulate")
+    name = _model_name(args.model or (scn.model if scn is not None else "CP"))
+    t_final = args.t_final if args.t_final is not None else (
+        None if scn is not None else DEFAULT_SIMULATE_T_FINAL)
+    if t_final is not None and all(np.isfinite([t_final, args.dt])) and t_final > 0.0 and args.dt > 0.0:
+        # the output cap of rsip.simulate, named as this command spells its options
+        check_outputs(0.0, t_final, args.dt, names=("--t-final", "--dt"))
+    if scn is None:
+        model = _model(name, _params(args.param))
     out = _out_dir(args.out)
-    p = Params()
-    model = CurvatureModel(p)
-    x0 = np.zeros(2 * model.nq)
-    x0[0] = args.theta_r0
     t_start = time.perf_counter()
-    traj = simulate(model, t_final=args.t_final, x0=x0, dt_out=args.dt, progress=not args.json)
-    traj.save(out / "open_loop_cp.npz")
-    save_figure(traj.plot(), out / "open_loop_cp")
+    if scn is None:  # open loop from a tilted rest state
+        x0 = np.zeros(2 * model.nq)
+        x0[0] = args.theta_r0
+        traj = simulate(model, t_final=t_final, x0=x0, dt_out=args.dt, progress=not args.json)
+        stem = f"open_loop_{name.lower()}"
+    else:
+        from rsip.scenario import run_scenario
+
+        traj = run_scenario(scn, model=name, t_final=t_final, progress=not args.json).trajectory
+        stem = f"{scn.name}_{name.lower()}"
+    traj.save(out / f"{stem}.npz")
+    save_figure(traj.plot(), out / stem)
     summary = {
+        "model": name,
+        "scenario": None if scn is None else scn.name,
+        "params": traj.meta.get("params"),
         "t_final": float(traj.t[-1]),
         "q_final": traj.q[-1].tolist(),
         "tip_final": traj.tip[-1].tolist(),
@@ -137,8 +153,107 @@ def _cmd_simulate(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"wrote {out / 'open_loop_cp.npz'} and {out / 'open_loop_cp.png'}")
+        print(f"wrote {out / f'{stem}.npz'} and {out / f'{stem}.png'}")
     return 0
+
+
+DEFAULT_SIMULATE_T_FINAL = 10.0
+"""``rsip simulate``'s open-loop horizon [s] (a scenario run takes the scenario's)."""
+
+
+def _param_pair(text: str) -> tuple[str, float | int]:
+    """``--param NAME=VALUE`` as ``(name, value)``: ``NAME`` a :class:`rsip.Params` field, ``VALUE``
+    an integer for ``n``, else a number (``inf`` for ``tau_max``). The range is checked when the
+    parameters are built (:class:`rsip.Params` names the field and its range)."""
+    import dataclasses
+    import math
+
+    from rsip.params import Params
+
+    fields = {f.name: f for f in dataclasses.fields(Params)}
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE (e.g. L=0.6); NAME is one of "
+                                         f"{', '.join(fields)}")
+    key, val = (t.strip() for t in text.split("=", 1))
+    if key not in fields:
+        raise argparse.ArgumentTypeError(f"{key!r} is not a Params field; valid: {', '.join(fields)}")
+    integer = fields[key].type in (int, "int")
+    try:
+        value = int(val) if integer else float(val)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{key} must be {'an integer' if integer else 'a number'}, "
+                                         f"got {val!r}") from None
+    if not integer and not math.isfinite(value) and not (key == "tau_max" and value == math.inf):
+        raise argparse.ArgumentTypeError(f"{key} must be finite{' (or inf)' if key == 'tau_max' else ''}, "
+                                         f"got {val!r}")
+    return key, value
+
+
+def _params(pairs, base=None):
+    """``base`` (default :class:`rsip.Params`'s, the paper's) with the ``--param`` pairs applied;
+    ValueError naming a field given twice or out of its range."""
+    from rsip.params import Params
+
+    changes: dict = {}
+    for key, value in pairs or ():
+        if key in changes:
+            raise ValueError(f"--param {key} given twice ({changes[key]:g} and {value:g})")
+        changes[key] = value
+    base = Params() if base is None else base
+    try:
+        return base.replace(**changes) if changes else base
+    except ValueError as exc:
+        raise ValueError(f"--param: {_one_line(exc)}") from None
+
+
+def _scenario(source, pairs, *, kind: str | None, command: str):
+    """The scenario ``source`` (a name, a TOML path, or None: none) with the ``--param`` pairs
+    applied to its ``[params]``; ``kind``: the scenario kind the command runs."""
+    if source is None:
+        return None
+    import dataclasses
+
+    from rsip.scenario import load_scenario
+
+    scn = load_scenario(source, kind=kind, command=command)
+    return dataclasses.replace(scn, params=_params(pairs, scn.params)) if pairs else scn
+
+
+def _add_params(parser: argparse.ArgumentParser, *, what: str) -> None:
+    """``--param NAME=VALUE`` (repeatable) on ``parser``."""
+    import dataclasses
+
+    from rsip.params import Params
+
+    names = ", ".join(f.name for f in dataclasses.fields(Params))
+    parser.add_argument("--param", action="append", type=_param_pair, default=None, metavar="NAME=VALUE",
+                        help=f"a rsip.Params field of {what} (repeatable; SI units, radians): {names}; "
+                             "e.g. --param L=0.6 --param dm=0.1 (default: the paper's rod)")
+
+
+def _check_recorded_params(pairs, trajs, paths) -> None:
+    """``--param`` of ``rsip render``: each trajectory must have been simulated with those values
+    (its ``meta["params"]``); ValueError naming the file, the field and both values."""
+    for key, value in pairs or ():
+        for traj, path in zip(trajs, paths, strict=True):
+            recorded = traj.meta.get("params", {}).get(key)
+            if recorded is None:
+                raise ValueError(f"{path}: --param {key}: the file records no {key} to check against")
+            if not (recorded == value or abs(float(recorded) - float(value)) <= 1e-12 * max(1.0, abs(value))):
+                raise ValueError(f"{path} was simulated with {key} = {recorded:g}, not --param {key}={value:g}: "
+                                 "a trajectory is drawn with the rod it was simulated with")
+
+
+def _scenario_help() -> str:
+    """The scenario schema for ``--help`` (the tables of :mod:`rsip.scenario`'s documentation)."""
+    from rsip import scenario
+
+    doc = scenario.__doc__ or ""
+    body = doc.split("\n\n", 1)[-1].strip()
+    names = ", ".join(scenario.scenario_names())
+    return (f"scenario files (TOML; built in: {names}; the schema is rsip.scenario's, "
+            f"`python -m pydoc rsip.scenario`):\n\n{body}\n\n--param NAME=VALUE overrides the scenario's "
+            "[params].")
 
 
 def _cmd_reproduce(args) -> int:
@@ -183,11 +298,12 @@ def _model_name(name: str) -> str:
     return model_kind(name, what="--model", contract=True)
 
 
-def _model(name: str, **params):
+def _model(name: str, params=None):
+    """The model ``name`` (CP, SP) on ``params`` (default the paper's)."""
     from rsip.params import Params
     from rsip.registry import build_model
 
-    return build_model(_model_name(name), Params(**params))
+    return build_model(_model_name(name), Params() if params is None else params)
 
 
 def _cmd_equilibria(args) -> int:
@@ -196,16 +312,19 @@ def _cmd_equilibria(args) -> int:
     from rsip.analysis import critical_angle, trace_zero_dynamics, zero_dynamics_equilibria
     from rsip.figures import save_figure
 
-    args.model = _model_name(args.model)
-    model = _model(args.model)
+    scn = _scenario(args.scenario, args.param, kind=None, command="rsip equilibria")
+    args.model = _model_name(args.model or (scn.model if scn is not None else "CP"))
+    model = _model(args.model, scn.params if scn is not None else _params(args.param))
+    if args.dm is None:  # the rod's own payload (its params.dm)
+        args.dm = model.params.dm
     out = _out_dir(args.out)
     emap = trace_zero_dynamics(model, dm=args.dm)
     stem = out / f"equilibria_{args.model}_dm{args.dm:g}"
     emap.save(f"{stem}.npz")
     emap.to_csv(f"{stem}.csv")
     save_figure(emap.plot(), stem)
-    summary = {"model": args.model, "dm": args.dm, "theta_star": critical_angle(model, dm=args.dm),
-               "files": [f"{stem}.npz", f"{stem}.csv", f"{stem}.png"]}
+    summary = {"model": args.model, "dm": args.dm, "params": model.params.to_dict(),
+               "theta_star": critical_angle(model, dm=args.dm), "files": [f"{stem}.npz", f"{stem}.csv", f"{stem}.png"]}
     if args.theta_rd is not None:
         eqs = zero_dynamics_equilibria(model, args.theta_rd, dm=args.dm)
         summary["theta_rd"] = args.theta_rd
@@ -222,10 +341,10 @@ def _cmd_equilibria(args) -> int:
 
 def _cmd_pick_place(args) -> int:
     from rsip.figures import save_figure
-    from rsip.scenario import load_scenario, run_scenario
+    from rsip.scenario import run_scenario
 
     args.model = _model_name(args.model)
-    scn = load_scenario(args.scenario, kind="pick_place", command="rsip pick-place")
+    scn = _scenario(args.scenario, args.param, kind="pick_place", command="rsip pick-place")
     out = _out_dir(args.out)
     res = run_scenario(scn, model=args.model, progress=not args.json)
     res.trajectory.save(out / f"pick_place_{args.model}.npz")
@@ -263,6 +382,7 @@ def _cmd_render(args) -> int:
             models.append(model_from_trajectory(traj, expect=kind))
         except ValueError as exc:
             raise ValueError(f"{path}: {_one_line(exc)}" + (f" (--model {kind})" if kind else "")) from None
+    _check_recorded_params(args.param, trajs, args.trajectory)
     labels = [trajectory_label(t) for t in trajs]
     if len(set(labels)) < len(labels):  # the same kind of run twice: tell them apart by file
         labels = [f"{lb}: {Path(p).stem}" for lb, p in zip(labels, args.trajectory, strict=True)]
@@ -317,7 +437,8 @@ def _cmd_transfer(args) -> int:
     # the files are staged and committed together at the end, so nothing of ours is removed on failure
     out = _out_dir(args.out, keep_on_failure=True)
     plans = None if args.plan is None else [p.strip() for p in args.plan.split(",")]
-    study = transfer_study(plants, controllers=names, scenario=args.scenario, plan=plans, t_final=args.t_final,
+    scenario = _scenario(args.scenario, args.param, kind=None, command="rsip transfer") if args.param else args.scenario
+    study = transfer_study(plants, controllers=names, scenario=scenario, plan=plans, t_final=args.t_final,
                            control_period=args.control_period, tracking_tol=args.tracking_tol,
                            progress=not args.json)
     figure_error = None
@@ -353,10 +474,19 @@ def build_parser() -> argparse.ArgumentParser:
     models = " or ".join(names) + (f" ({', '.join(aliases)} accepted)" if aliases else "")
     ap = argparse.ArgumentParser(prog="rsip", description="R-Soft Inverted Pendulum toolkit")
     sub = ap.add_subparsers(dest="command", required=True)
+    schema = _scenario_help()
+    raw = argparse.RawDescriptionHelpFormatter
 
-    sp = sub.add_parser("simulate", help="open-loop CP run from a tilted rest state")
-    sp.add_argument("--t-final", type=float, default=10.0, help="end time [s] (default 10)")
-    sp.add_argument("--theta-r0", type=float, default=0.3, help="initial base angle [rad]")
+    sp = sub.add_parser("simulate", help="open-loop run from a tilted rest state, or a scenario's closed-loop run",
+                        epilog=schema, formatter_class=raw)
+    sp.add_argument("--scenario", default=None,
+                    help="a 'reference' scenario (name or TOML path, e.g. fig5_step): run its model, reference, "
+                         "controller and initial state instead of the open-loop run")
+    sp.add_argument("--model", default=None, help=f"{models}; default CP (or the scenario's)")
+    _add_params(sp, what="the rod")
+    sp.add_argument("--t-final", type=float, default=None,
+                    help=f"end time [s] (default {DEFAULT_SIMULATE_T_FINAL:g}, or the scenario's)")
+    sp.add_argument("--theta-r0", type=float, default=0.3, help="initial base angle [rad] of the open-loop run")
     dt_out = inspect.signature(simulate).parameters["dt_out"].default
     sp.add_argument("--dt", type=float, default=dt_out, help=f"output interval [s] (default {dt_out:g}, "
                     "rsip.simulate's)")
@@ -371,17 +501,23 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--only", default=None, help="comma-separated stages (fig2,fig3,fig4,fig5,pick_place,"
                     "convergence,transfer,videos); default all")
     rp.set_defaults(func=_cmd_reproduce)
-    ep = sub.add_parser("equilibria", help="zero-dynamics equilibria map and blue-sky angle")
-    ep.add_argument("--model", default="CP", help=f"{models}; default CP")
-    ep.add_argument("--dm", type=float, default=0.0, help="payload at the tip [kg]")
+    ep = sub.add_parser("equilibria", help="zero-dynamics equilibria map and blue-sky angle", epilog=schema,
+                        formatter_class=raw)
+    ep.add_argument("--model", default=None, help=f"{models}; default CP (or the scenario's)")
+    _add_params(ep, what="the rod")
+    ep.add_argument("--scenario", default=None, help="take the model and [params] of this scenario (name or path)")
+    ep.add_argument("--dm", type=float, default=None,
+                    help="payload at the tip [kg] (default: the rod's own, params.dm, e.g. --param dm=0.1)")
     ep.add_argument("--theta-rd", type=float, default=None, help="also list the equilibria at this angle [rad]")
     ep.add_argument("--out", default="out", help="output folder (default out/)")
     ep.add_argument("--json", action="store_true", help="print key numbers as JSON")
     ep.set_defaults(func=_cmd_equilibria)
 
-    pp = sub.add_parser("pick-place", help="plan and simulate the snap pick and place (a scenario file)")
+    pp = sub.add_parser("pick-place", help="plan and simulate the snap pick and place (a scenario file)",
+                        epilog=schema, formatter_class=raw)
     pp.add_argument("scenario", nargs="?", default="pick_place", help="scenario name or TOML path")
     pp.add_argument("--model", default="CP", help=f"{models}; default CP")
+    _add_params(pp, what="the rod (overrides the scenario's [params])")
     pp.add_argument("--out", default="out", help="output folder (default out/)")
     pp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     pp.set_defaults(func=_cmd_pick_place)
@@ -404,6 +540,8 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--width", type=int, default=None, help=f"frame width [px], even ({lib})")
     rn.add_argument("--height", type=int, default=None, help=f"frame height [px], even ({lib})")
     rn.add_argument("--title", default=None, help="text in the top-left corner of every frame")
+    _add_params(rn, what="the rod the files must have been simulated with (checked against the parameters each "
+                "file records, refused where they differ; the drawing uses the recorded ones)")
     rn.add_argument("--json", action="store_true")
     rn.set_defaults(func=_cmd_render)
 
@@ -423,10 +561,13 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--json", action="store_true", help="print the rows as JSON")
     bp.set_defaults(func=_cmd_bench)
 
-    tp = sub.add_parser("transfer", help="run a design (controllers on a reference or plan) on a list of plants")
+    tp = sub.add_parser("transfer", help="run a design (controllers on a reference or plan) on a list of plants",
+                        epilog=schema, formatter_class=raw)
     tp.add_argument("scenario", nargs="?", default="fig5_step",
                     help="scenario name or TOML path: the design model, reference or plan, gains, x0, t_final "
                          "(default fig5_step)")
+    _add_params(tp, what="the design's rod (overrides the scenario's [params]; the plants are it with their "
+                "spec's FIELD=VALUE)")
     tp.add_argument("--plants", default=DEFAULT_TRANSFER_PLANTS,
                     help="comma-separated plant specs KIND[:N][:FIELD=VALUE]..., e.g. "
                          f"CP,SP,chain:21,chain:41:J_r=0.01 (default {DEFAULT_TRANSFER_PLANTS})")
