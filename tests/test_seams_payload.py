@@ -36,6 +36,7 @@ EXEMPT = {
     "rsip.params.Params.__init__": "the field itself: the value every dm=None stands for",
     "rsip.errors.NoFoldError.__init__": "records the payload of a failed search, not an input",
     "rsip.render.Track.__init__": "a stored trajectory's payload samples (data, not a plant's payload)",
+    "rsip.render.tracks.Track.__init__": "a stored trajectory's payload samples (data, not a plant's payload)",
     "rsip.fast.engine.compiled_plan": "the compiled backend's plan of rsip.simulate (checked there)",
     "rsip.control.base.for_plant": "the pre-run check of rsip.simulate: passes simulate's payload on",
     "rsip.control.pfl.CollocatedPFL.check_plant": "a pre-run design warning, called by for_plant",
