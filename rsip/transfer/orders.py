@@ -96,7 +96,8 @@ def plan_orders_on_chain(
                        critical_loaded=plan.critical_loaded, pick_offset=plan.pick_offset,
                        place_offset=plan.place_offset, predicted_place=np.asarray(plan.place_point).tolist(),
                        t_final=plan.t_final)
-            eqs = [e for e in chain.static_equilibria(plan.theta_rd1) if e.stable]
+            # the pick rest is unloaded, as the planner's (theta*(0), the payload ramps from 0)
+            eqs = [e for e in chain.static_equilibria(plan.theta_rd1, 0.0) if e.stable]
             if len(eqs) != 1:
                 raise ValueError(f"the chain has {len(eqs)} stable rests at theta_rd1 = {plan.theta_rd1:.4f}, "
                                  "not one")
