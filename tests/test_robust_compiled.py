@@ -167,7 +167,7 @@ def test_the_compiled_paths_refuse_what_they_cannot_cover_by_name():
             return 0.0
 
     with pytest.raises(UnsupportedModel, match="changes the RobustPFL law"):
-        chain_plan(Changed(model, 0.0, kp=KP, kd=KD), 3)
+        chain_plan(Changed(model, reference=0.0, kp=KP, kd=KD), 3)
     with pytest.raises(ValueError, match="nq = 3, the plant 4"):
         chain_plan(ok, 4)
 
