@@ -124,6 +124,21 @@ def test_a_legendre_cp_controller_on_the_chain_matches_the_monomial_one():
     assert np.max(np.abs(runs["monomial"].q[:, 0] - 0.1)) > 0.05  # it did move
 
 
+def test_an_sp_controller_on_the_chain_reads_per_metre_strains():
+    # L = 2: the chain's fit is CP's per-unit-s curvature; an SP design reads it divided by L^(i+1),
+    # so it acts as the CP design of the same robot does (CP and SP agree to ~1e-10)
+    from rsip.mujoco import Chain
+
+    chain = Chain(P2, 11)
+    ref = step_reference(0.5, 0.05)
+    q0 = np.array([0.1, -0.5, 0.2])
+    runs = [simulate(chain, t_final=0.3, x0=np.r_[q0, np.zeros(3)],
+                     controller=CollocatedPFL(m, reference=ref, kp=KP, kd=KD))
+            for m in (CurvatureModel(P2), StrainModel(P2))]
+    np.testing.assert_allclose(runs[1].tau, runs[0].tau, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(runs[1].qpos, runs[0].qpos, atol=1e-8)
+
+
 class _Recorder:
     """A plain controller that records the first state it is handed (zero torque)."""
 
