@@ -171,8 +171,8 @@ def blue_sky_angle(plant, *, dm: float | None = None) -> float:
         from rsip.analysis import critical_angle
 
         return float(critical_angle(plant, dm=dm))
+    value = float(plant.blue_sky_angle(dm))  # the plant checks dm and its load range
     dm_v = float(plant.params.dm if dm is None else dm)
-    value = float(plant.blue_sky_angle(dm))
     if math.isnan(value):
         raise NoFoldError(f"{_name(plant)} has no blue-sky fold at dm = {dm_v:g} kg (the rod does not "
                           "buckle under this load: one equilibrium for every theta_rd)",

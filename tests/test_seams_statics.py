@@ -205,3 +205,12 @@ def test_the_load_range_edge_is_the_same_for_the_chain_and_the_elastica():
                                                                                   rho=ch.rho)):
         with pytest.raises(ValueError, match=f"use dm <= {edge:.4g} kg"):
             call()
+
+
+@pytest.mark.parametrize("bad", [-1.0, math.nan, "0.1"])
+def test_a_bad_payload_is_refused_by_name_for_every_plant(plants, bad):
+    for name, plant in plants.items():
+        with pytest.raises(ValueError, match="dm"):
+            rsip.blue_sky_angle(plant, dm=bad)
+        with pytest.raises(ValueError, match="dm"):
+            rsip.equilibria(plant, THETA, dm=bad)
