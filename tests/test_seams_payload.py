@@ -35,8 +35,8 @@ UNLOADED = LOADED.replace(dm=0.0)
 EXEMPT = {
     "rsip.params.Params.__init__": "the field itself: the value every dm=None stands for",
     "rsip.errors.NoFoldError.__init__": "records the payload of a failed search, not an input",
-    "rsip.render.Track.__init__": "a stored trajectory's payload samples (data, not a plant's payload)",
-    "rsip.render.tracks.Track.__init__": "a stored trajectory's payload samples (data, not a plant's payload)",
+    "rsip.render.Track.__init__": "a stored trajectory's payload samples (data, not an input)",
+    "rsip.render.tracks.Track.__init__": "a stored trajectory's payload samples (data, not an input)",
     "rsip.fast.engine.compiled_plan": "the compiled backend's plan of rsip.simulate (checked there)",
     "rsip.control.base.for_plant": "the pre-run check of rsip.simulate: passes simulate's payload on",
     "rsip.control.pfl.CollocatedPFL.check_plant": "a pre-run design warning, called by for_plant",
@@ -127,8 +127,8 @@ def _model_method(name: str, kind: str):
         args = {"q": Q, "qd": QD, "tau": np.array([0.05])}
         pos = [args[p] for p in inspect.signature(fn).parameters if p in args]
         out = fn(*pos, **kw)
-        return np.concatenate([np.ravel(np.asarray(o, dtype=float)) for o in (out if isinstance(out, tuple) else
-                                                                                (out,))])
+        outs = out if isinstance(out, tuple) else (out,)
+        return np.concatenate([np.ravel(np.asarray(o, dtype=float)) for o in outs])
 
     return run
 
@@ -171,37 +171,45 @@ def _checks():
         "rsip.analysis.actuation.effective_base_inertia": lambda g, kw: actuation.effective_base_inertia(
             g("cp"), Q, **kw),
         "rsip.analysis.actuation.static_torque_error": lambda g, kw: np.array(
-            [[e.tau_chain, e.tau_model] for e in actuation.static_torque_error(g("cp"), g("chain"), 0.1, **kw)]),
+            [[e.tau_chain, e.tau_model]
+             for e in actuation.static_torque_error(g("cp"), g("chain"), 0.1, **kw)]),
         "rsip.analysis.conditioning.condition_grid": lambda g, kw: A.condition_grid(
             {"CP": g("cp_rho")}, theta0=[-0.5], theta1=[0.2], **kw).cond,
-        "rsip.analysis.conditioning.mass_null_vector": lambda g, kw: A.mass_null_vector(g("cp_rho"), Q, **kw)[0],
-        "rsip.analysis.controllability.controllability": lambda g, kw: A.controllability(g("cp"), Q, **kw).margin,
+        "rsip.analysis.conditioning.mass_null_vector": lambda g, kw: A.mass_null_vector(
+            g("cp_rho"), Q, **kw)[0],
+        "rsip.analysis.controllability.controllability": lambda g, kw: A.controllability(
+            g("cp"), Q, **kw).margin,
         "rsip.analysis.controllability.linearize": lambda g, kw: A.linearize(g("cp"), Q, **kw).A,
         "rsip.analysis.equilibria.critical_angle": lambda g, kw: A.critical_angle(g("cp"), **kw),
         "rsip.analysis.equilibria.multistart_equilibria": lambda g, kw: _eq_qs(sorted(
             A.multistart_equilibria(g("cp"), 0.1, n_per_axis=15, **kw), key=lambda e: e.q[1])),
-        "rsip.analysis.equilibria.solve_fold": lambda g, kw: A.solve_fold(g("cp"), _tip_fold_guess(g), **kw).value,
-        "rsip.analysis.equilibria.torque_equilibria": lambda g, kw: _eq_qs(A.torque_equilibria(g("cp"), 0.3, **kw)),
+        "rsip.analysis.equilibria.solve_fold": lambda g, kw: A.solve_fold(
+            g("cp"), _tip_fold_guess(g), **kw).value,
+        "rsip.analysis.equilibria.torque_equilibria": lambda g, kw: _eq_qs(
+            A.torque_equilibria(g("cp"), 0.3, **kw)),
         "rsip.analysis.equilibria.trace_torque_equilibria": lambda g, kw: np.r_[_folds(
             A.trace_torque_equilibria(g("cp"), tau_range=(-3.0, 3.0), **kw)), _eq_qs(
             A.trace_torque_equilibria(g("cp"), tau_range=(-3.0, 3.0), **kw).equilibria(0.3))],
-        "rsip.analysis.equilibria.trace_zero_dynamics": lambda g, kw: _folds(A.trace_zero_dynamics(g("cp"), **kw)),
+        "rsip.analysis.equilibria.trace_zero_dynamics": lambda g, kw: _folds(
+            A.trace_zero_dynamics(g("cp"), **kw)),
         "rsip.analysis.equilibria.zero_dynamics_equilibria": lambda g, kw: _eq_qs(
             A.zero_dynamics_equilibria(g("cp"), 0.0, **kw)),
         "rsip.analysis.equilibria.zero_dynamics_sweep": lambda g, kw: np.r_[
             A.zero_dynamics_sweep(g("cp"), n_angles=5, **kw).q.ravel(), 0.0],
-        "rsip.analysis.problems.potential_hessian": lambda g, kw: A.problems.potential_hessian(g("cp"), Q, **kw),
+        "rsip.analysis.problems.potential_hessian": lambda g, kw: A.problems.potential_hessian(
+            g("cp"), Q, **kw),
         "rsip.analysis.stability.stability": lambda g, kw: A.stability(g("cp"), Q, **kw).eigenvalues,
         "rsip.control.pfl.CollocatedPFL.rcond": lambda g, kw: CollocatedPFL(
             g("cp"), reference=ref, kp=1.0, kd=1.0).rcond(Q, **kw),
         "rsip.control.robust.RobustPFL.model_terms": lambda g, kw: _robust(g).model_terms(Q, QD, **kw),
-        "rsip.control.robust.RobustPFL.nominal_inertia": lambda g, kw: _robust(g).nominal_inertia(Q, QD, **kw),
+        "rsip.control.robust.RobustPFL.nominal_inertia": lambda g, kw: _robust(g).nominal_inertia(
+            Q, QD, **kw),
         "rsip.control.stability.base_inertia": lambda g, kw: __import__(
             "rsip.control.stability").control.stability.base_inertia(g("cp"), np.r_[Q, QD], **kw),
         "rsip.convergence.convergence_study": lambda g, kw: np.array([r["theta_star"] for r in __import__(
             "rsip.convergence").convergence.convergence_study(
-            g("params"), orders=(2,), sp_orders=(), chain_links=(11,), static_angles=(0.1,), dynamics_orders=(),
-            dynamics_links=(11,), scenarios=(), timestep_links=(), **kw).bluesky]),
+            g("params"), orders=(2,), sp_orders=(), chain_links=(11,), static_angles=(0.1,),
+            dynamics_orders=(), dynamics_links=(11,), scenarios=(), timestep_links=(), **kw).bluesky]),
         "rsip.elastica.blue_sky_angle": lambda g, kw: E.blue_sky_angle(g("params"), **kw),
         "rsip.elastica.critical_load_ratio": lambda g, kw: E.critical_load_ratio(g("params"), **kw),
         "rsip.elastica.elastica_equilibria": lambda g, kw: np.array(
@@ -211,7 +219,8 @@ def _checks():
         "rsip.elastica.Elastica.critical_load_ratio": lambda g, kw: g("elastica").critical_load_ratio(**kw),
         "rsip.elastica.Elastica.static_equilibria": lambda g, kw: np.array(
             [e.tip for e in g("elastica").static_equilibria(0.1, **kw)]),
-        "rsip.elastica.Elastica.shooting_function": lambda g, kw: g("elastica").shooting_function([0.3, -1.0], **kw),
+        "rsip.elastica.Elastica.shooting_function": lambda g, kw: g("elastica").shooting_function(
+            [0.3, -1.0], **kw),
         "rsip.mujoco.chain.Chain.blue_sky_angle": lambda g, kw: g("chain").blue_sky_angle(**kw),
         "rsip.mujoco.chain.Chain.shooting_function": lambda g, kw: g("chain").shooting_function(
             np.array([0.3, -1.0]), **kw)[0],
@@ -228,9 +237,11 @@ def _checks():
             [e.tip for e in MS.static_equilibria(g("chain"), 0.1, **kw)]),
         "rsip.planning.calibrate.calibrate_fold": lambda g, kw: CAL.calibrate_fold(
             g("chain"), theta_from=-0.5, theta_to=0.5, rate=1.0, t_settle=0.5, **kw).theta_fold,
-        "rsip.planning.calibrate.plant_rest_state": lambda g, kw: CAL.plant_rest_state(g("chain"), 0.5, **kw)[1],
+        "rsip.planning.calibrate.plant_rest_state": lambda g, kw: CAL.plant_rest_state(
+            g("chain"), 0.5, **kw)[1],
         "rsip.planning.pick_place.equilibrium_state": lambda g, kw: PL.equilibrium_state(g("cp"), 0.5, **kw),
-        "rsip.planning.pick_place.stable_equilibria": lambda g, kw: _eq_qs(PL.stable_equilibria(g("cp"), 0.0, **kw)),
+        "rsip.planning.pick_place.stable_equilibria": lambda g, kw: _eq_qs(
+            PL.stable_equilibria(g("cp"), 0.0, **kw)),
         "rsip.planning.pick_place.track_branch": lambda g, kw: PL.track_branch(
             g("cp"), PL.equilibrium_state(_plant("cp", True), -0.5)[:3], np.linspace(-0.5, 0.5, 11), **kw)[1],
         "rsip.simulate.simulate": lambda g, kw: rsip.simulate(
@@ -238,13 +249,14 @@ def _checks():
         "rsip.statics.blue_sky_angle": lambda g, kw: np.array(
             [rsip.blue_sky_angle(g(k), **kw) for k in ("cp", "chain", "elastica")]),
         "rsip.statics.equilibria": lambda g, kw: np.concatenate(
-            [np.ravel([e.tip for e in rsip.equilibria(g(k), 0.1, **kw)]) for k in ("cp", "chain", "elastica")]),
+            [np.ravel([e.tip for e in rsip.equilibria(g(k), 0.1, **kw)])
+             for k in ("cp", "chain", "elastica")]),
     }
     for cls, kind in (("rsip.models.base.DynamicsModel", "cp"), ("rsip.models.cp.CurvatureModel", "cp"),
                       ("rsip.models.sp.StrainModel", "sp")):
         for name in ("cached_terms", "coriolis_matrix", "dynamics_terms", "forward_dynamics", "gravity",
-                     "gravity_jacobian", "gravity_potential", "kinetic_energy", "mass_matrix", "potential_energy",
-                     "potential_hessian"):
+                     "gravity_jacobian", "gravity_potential", "kinetic_energy", "mass_matrix",
+                     "potential_energy", "potential_hessian"):
             c[f"{cls}.{name}"] = _model_method(name, kind)
     return c
 

@@ -60,7 +60,8 @@ def test_the_tip_is_the_plants_own_forward_kinematics(plants, chain):
         m = plants[name]
         for e in rsip.equilibria(m, THETA):
             np.testing.assert_allclose(e.tip, m.tip_position(e.q), atol=1e-12)
-            np.testing.assert_allclose(e.backbone, m.backbone(e.q, np.linspace(0, 1, len(e.backbone))), atol=1e-12)
+            s = np.linspace(0.0, 1.0, len(e.backbone))
+            np.testing.assert_allclose(e.backbone, m.backbone(e.q, s), atol=1e-12)
     for e in rsip.equilibria(chain, THETA):
         chain.reset(qpos=e.q)
         np.testing.assert_allclose(e.tip, chain.tip_position(), atol=1e-12)  # MuJoCo's tip site
@@ -115,7 +116,8 @@ def test_blue_sky_angles_of_the_plants_converge_to_the_exact_rod(chain):
     exact = rsip.blue_sky_angle(Elastica(P))
     cp = [abs(rsip.blue_sky_angle(CurvatureModel(P.replace(n=n))) - exact) for n in (2, 3)]
     assert cp[1] < 0.3 * cp[0]
-    assert rsip.blue_sky_angle(StrainModel(P)) == pytest.approx(rsip.blue_sky_angle(CurvatureModel(P)), abs=1e-10)
+    cp2 = rsip.blue_sky_angle(CurvatureModel(P))
+    assert rsip.blue_sky_angle(StrainModel(P)) == pytest.approx(cp2, abs=1e-10)
     exact_c = rsip.blue_sky_angle(Elastica(P, rho=chain.rho))
     err = [abs(rsip.blue_sky_angle(Chain(P, n_links=N)) - exact_c) for N in (21, 41)]
     assert 1.7 < math.log(err[0] / err[1]) / math.log(2.0) < 2.3
@@ -129,7 +131,8 @@ def test_the_existing_names_agree_with_the_new_ones(plants, chain):
     cp = plants["CP"]
     assert critical_angle(cp) == rsip.blue_sky_angle(cp)
     assert chain.blue_sky_angle() == rsip.blue_sky_angle(chain) == MS.blue_sky_angle(chain)
-    assert E.blue_sky_angle(P) == rsip.blue_sky_angle(plants["elastica"]) == plants["elastica"].blue_sky_angle()
+    el = plants["elastica"]
+    assert E.blue_sky_angle(P) == rsip.blue_sky_angle(el) == el.blue_sky_angle()
     old = sorted((e.q for e in zero_dynamics_equilibria(cp, THETA)), key=lambda q: q[1])
     new = sorted((e.q for e in rsip.equilibria(cp, THETA)), key=lambda q: q[1])
     np.testing.assert_allclose(np.array(old), np.array(new), atol=0)
