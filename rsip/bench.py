@@ -1,6 +1,6 @@
 """Benchmarks: one table of per-call costs, simulation real-time factors and peers, in one run.
 
-``rsip bench`` (and ``scripts/bench.py``) measure, in one process and one run:
+``rsip bench`` (and ``python -m benchmarks.bench`` in a checkout) measure, in one run:
 
 * microseconds per call of ``M``, ``C``, ``G`` and the forward dynamics of CP (quadrature and
   closed-form routes) and SP, one state and batched;
@@ -12,10 +12,12 @@
   reproduction (``rsip reproduce --quick`` in a subprocess);
 * peers side by side: PyElastica on the clamped rod against the MuJoCo chain at matched accuracy,
   SoRoMoX's GVS on the same open-loop run, jsrm. Their harness is not part of the package: it is
-  ``scripts/peers/harness.py`` of a source checkout, loaded from that file by
-  :func:`load_peer_harness` (the peers themselves run as subprocesses of their own interpreter,
-  never imported). From an installed wheel the peers' group is one row saying that they need a
-  source checkout.
+  ``benchmarks/peers/`` of a source checkout (the folder ``benchmarks/`` beside ``rsip/``), which
+  ``rsip bench`` runs as a program, ``python -m benchmarks.peers.bench_peers`` in the checkout, and
+  whose rows it reads back (:func:`checkout`); the peers themselves run as subprocesses of their own
+  interpreter (:func:`peers_python`). The package never imports or loads a file from outside itself.
+  From an installed package (no ``benchmarks/`` beside it) the peers' group is one row saying that
+  they need a source checkout.
 
 Each figure is the median of ``repeat`` runs with min and max (peers: the runs stated in the note).
 Peak memory is the peak resident set size of the run above the RSS before it (Linux ``VmHWM``,
@@ -27,7 +29,6 @@ machines are shared and noisy, so the table's metadata records the load average 
 from __future__ import annotations
 
 import csv
-import importlib.util
 import io
 import json
 import math
@@ -43,21 +44,23 @@ import tracemalloc
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 
 from rsip.io import atomic_write_text
 
-__all__ = ["BenchRow", "BenchTable", "checkout", "format_markdown", "format_table", "load_peer_harness",
-           "peers_python", "run_benchmarks", "time_call", "write_results"]
+__all__ = ["BenchRow", "BenchTable", "checkout", "format_markdown", "format_table", "peers_python",
+           "run_benchmarks", "time_call", "write_results"]
 
 NAN = math.nan
-# The folder above the imported package: a checkout (pyproject.toml and scripts/ beside rsip/), or
-# site-packages when rsip is installed from a wheel, which carries neither scripts/ nor models/.
+# The folder above the imported package: a checkout (pyproject.toml and benchmarks/ beside rsip/), or
+# site-packages when rsip is installed from a wheel, which carries neither benchmarks/ nor models/.
 REPO = Path(__file__).resolve().parent.parent
-PEERS_DIR = REPO / "scripts" / "peers"  # the peers' harness and scripts, in a checkout only
+BENCHMARKS = REPO / "benchmarks"  # the peers' harness and the benchmark programs, in a checkout only
+PEERS_PROGRAM = "benchmarks.peers.bench_peers"  # run with ``python -m`` in the checkout
+PEERS_VENV_DEFAULT = REPO / ".peers-venv"  # the peers' interpreter in a checkout (setup_peers.sh)
+PEERS_TIMEOUT_S = 6 * 3600.0  # the whole peers' group (the harness bounds each peer run itself)
 
 
 @dataclass(frozen=True)
@@ -277,81 +280,100 @@ def _err_text(res: dict) -> str:
 
 
 # --------------------------------------------------------------------------------------------
-# the hook for the peers' harness (scripts/peers/harness.py of a source checkout)
+# the peers' group: a program of the checkout (benchmarks/peers), run as a child process
 # --------------------------------------------------------------------------------------------
-_HARNESS_MODULE = "rsip_peers_harness"  # the name the harness is loaded under (sys.modules)
-
-
 def checkout() -> Path | None:
-    """The source checkout rsip runs from (with ``scripts/``), or None for an installed wheel."""
-    return REPO if (REPO / "pyproject.toml").is_file() and PEERS_DIR.is_dir() else None
+    """The source checkout rsip runs from (``pyproject.toml`` and ``benchmarks/`` beside ``rsip/``),
+    or None for an installed package."""
+    return REPO if (REPO / "pyproject.toml").is_file() and BENCHMARKS.is_dir() else None
 
 
 def _no_checkout_note() -> str:
-    return (f"not available: the peer scripts (scripts/peers/) are not installed with the package "
+    return (f"not available: the peers' harness (benchmarks/peers/) is not installed with the package "
             f"(rsip runs from {REPO}); run rsip bench from a source checkout")
 
 
-def load_peer_harness() -> ModuleType | None:
-    """The peers' harness, ``scripts/peers/harness.py`` of the checkout rsip runs from (loaded from
-    that file once, then reused), or None from an installed wheel (it carries no ``scripts/``).
-
-    Raises ``FileNotFoundError`` naming the file if a checkout has ``scripts/peers/`` without it."""
-    root = checkout()
-    if root is None:
-        return None
-    path = (root / "scripts" / "peers" / "harness.py").resolve()
-    mod = sys.modules.get(_HARNESS_MODULE)
-    if mod is not None and Path(getattr(mod, "__file__", "")).resolve() == path:
-        return mod
-    if not path.is_file():
-        raise FileNotFoundError(f"the peers' harness {path} is missing from the checkout {root}")
-    spec = importlib.util.spec_from_file_location(_HARNESS_MODULE, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[_HARNESS_MODULE] = mod
-    try:
-        spec.loader.exec_module(mod)
-    except BaseException:
-        del sys.modules[_HARNESS_MODULE]
-        raise
-    return mod
-
-
 def _peers_python() -> tuple[str | None, str]:
-    """``(interpreter, "")``, or ``(None, why not)`` for the note of the peers' rows (the harness's
-    :func:`find_peers_python`; from an installed wheel: None, the peers need a source checkout)."""
-    harness = load_peer_harness()
-    if harness is None:
+    """``(interpreter, "")``, or ``(None, why not)`` for the note of the peers' rows."""
+    if checkout() is None:
         return None, _no_checkout_note()
-    return harness.find_peers_python()
+    env = os.environ.get("RSIP_PEERS_PYTHON")
+    if env:
+        if Path(env).is_file():
+            return env, ""
+        return None, f"not available: RSIP_PEERS_PYTHON={env} is not a file"
+    env = os.environ.get("RSIP_PEERS_VENV")
+    venv = Path(env) if env else PEERS_VENV_DEFAULT
+    py = venv / "bin" / "python"
+    if py.is_file():
+        return str(py), ""
+    where = f"RSIP_PEERS_VENV={env}" if env else f"the default {PEERS_VENV_DEFAULT}"
+    return None, (f"not available: no peers interpreter at {py} ({where}); make one with "
+                  f"bash benchmarks/peers/setup_peers.sh {venv}, or point RSIP_PEERS_VENV at a virtual environment "
+                  f"or RSIP_PEERS_PYTHON at an interpreter")
 
 
 def peers_python() -> str | None:
     """The peers' interpreter, or None if there is none.
 
     ``$RSIP_PEERS_PYTHON`` (an interpreter), else ``$RSIP_PEERS_VENV/bin/python`` (a virtual
-    environment made by ``scripts/peers/setup_peers.sh VENV``), else the checkout's
-    ``.peers-venv``. None from an installed wheel: the peer scripts live in the checkout only.
+    environment made by ``bash benchmarks/peers/setup_peers.sh VENV``), else the checkout's
+    ``.peers-venv``. None from an installed package: the peers' harness lives in the checkout only.
     """
     return _peers_python()[0]
 
 
-def __getattr__(name: str):
-    # the default peers' environment is defined once, by the harness (the checkout's .peers-venv)
-    if name == "PEERS_VENV_DEFAULT":
-        harness = load_peer_harness()
-        if harness is not None:
-            return harness.PEERS_VENV_DEFAULT
-        raise AttributeError(f"{__name__}.PEERS_VENV_DEFAULT: no peers' harness here ({_no_checkout_note()})")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+def _row_from_json(r: dict) -> BenchRow:
+    """A row of the peers' program's JSON (NaN written as null)."""
+    nums = {k: NAN if r.get(k) is None else float(r[k]) for k in ("value", "lo", "hi")}
+    return BenchRow(name=str(r["name"]), unit=str(r["unit"]), note=str(r.get("note", "")),
+                    group=str(r.get("group", "")), **nums)
 
 
-def _peer_group_rows(models, params, *, quick: bool, repeat: int, log, t_sim: float) -> list[BenchRow]:
-    """The peers' rows from the checkout's harness, or one row saying that they need a checkout."""
-    harness = load_peer_harness()
-    if harness is None:
+def _stream_child(cmd: list[str], cwd: Path, log: Callable[[str], None], timeout: float) -> tuple[int, list[str]]:
+    """Run ``cmd`` in ``cwd``, its stdout discarded, each stderr line passed to ``log`` as it comes;
+    ``(exit status, the last 20 stderr lines)``. Killed after ``timeout`` seconds (status -9) or
+    when the caller is interrupted."""
+    proc = subprocess.Popen(cmd, cwd=str(cwd), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, errors="replace")
+    timer = threading.Timer(timeout, proc.kill)
+    timer.start()
+    tail: list[str] = []
+    try:
+        for line in proc.stderr:
+            line = line.rstrip()
+            if line.strip():
+                log(line.strip())
+                tail = (tail + [line])[-20:]
+        return proc.wait(), tail
+    finally:
+        timer.cancel()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+
+
+def _peer_group_rows(*, quick: bool, repeat: int, log: Callable[[str], None], t_sim: float) -> list[BenchRow]:
+    """The peers' rows from the checkout's program (:data:`PEERS_PROGRAM`, run with this
+    interpreter in the checkout), or one row saying that they need a checkout.
+
+    The program measures the chain and the models at the paper's parameters against each peer
+    and writes its rows as JSON; its progress lines go to ``log``. A program that fails gives one
+    'failed' row with the end of its error output."""
+    root = checkout()
+    if root is None:
         return [_na("peers", _no_checkout_note(), "peers")]
-    return harness.peer_rows(models, params, quick=quick, repeat=repeat, log=log, t_sim=t_sim)
+    with tempfile.TemporaryDirectory(prefix="rsip-bench-peers-") as tmp:
+        out = Path(tmp) / "peers"
+        cmd = [sys.executable, "-m", PEERS_PROGRAM, "--out", str(out), "--repeat", str(repeat),
+               "--t-sim", f"{t_sim:g}"] + (["--quick"] if quick else [])
+        rc, tail = _stream_child(cmd, root, log, PEERS_TIMEOUT_S)
+        res = out.with_suffix(".json")
+        if rc != 0 or not res.is_file():
+            why = tail[-1] if tail else f"exit status {rc}"
+            return [_na("peers", f"failed: python -m {PEERS_PROGRAM} in {root}: {why}"[:300], "peers")]
+        return [_row_from_json(r) for r in json.loads(res.read_text())["rows"]]
 
 
 # --------------------------------------------------------------------------------------------
@@ -582,9 +604,8 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
 
     # --- peers -------------------------------------------------------------------------------
     if peers:
-        models = [(n, m) for n, m in (("CP", cp), ("SP", sp)) if m is not None]
-        table += guarded("peers", "peers", lambda: _peer_group_rows(models, p, quick=quick, repeat=repeat,
-                                                                    log=log, t_sim=t_sim))
+        table += guarded("peers", "peers", lambda: _peer_group_rows(quick=quick, repeat=repeat, log=log,
+                                                                    t_sim=t_sim))
     else:
         table.append(_na("peers", "not run (peers=False)", "peers"))
     table.meta["loadavg_end"] = list(os.getloadavg())
@@ -592,7 +613,7 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     return table
 
 
-HIGHER_ORDERS = (3, 4, 6)  # CP(n) of the Fig. 5 step rows beyond the paper's n = 2 (issue 15: n = 6 at >= 100x)
+HIGHER_ORDERS = (3, 4, 6)  # CP(n) of the Fig. 5 step rows beyond the paper's n = 2
 
 
 def _higher_order_step_rows(scn, p, *, t_sim: float, quick: bool, log, guarded, group: str) -> list[BenchRow]:
@@ -627,7 +648,7 @@ def _higher_order_step_rows(scn, p, *, t_sim: float, quick: bool, log, guarded, 
 
 
 def _order_rows(*, quick: bool, repeat: int, log) -> list[BenchRow]:
-    """Analysis at higher orders (issue 15, item 1): ``critical_angle`` of CP(n) for n = 2 and 8
+    """Analysis at higher orders: ``critical_angle`` of CP(n) for n = 2 and 8
     (a fresh model per run, so nothing is cached), their ratio (target: at most 5), and the
     721-angle zero-dynamics sweep of CP(8) (target: under 10 s; not run in --quick)."""
     from dataclasses import replace
@@ -652,16 +673,16 @@ def _order_rows(*, quick: bool, repeat: int, log) -> list[BenchRow]:
         med[n] = float(np.median(walls))
         rows.append(_row(f"{label}: wall time", walls, "s", f"{len(walls)} runs; theta_rd* = {val:.10f} rad", group))
     rows.append(BenchRow("ratio critical_angle CP(8) / CP(2)", med[8] / med[2], med[8] / med[2], med[8] / med[2],
-                         "x", "target <= 5 (issue 15)", group))
+                         "x", "target <= 5", group))
     label = "zero-dynamics sweep (721 angles), CP(n = 8)"
     if quick:
         rows.append(_na(label, "not run in --quick", group))
         return rows
     log(label)
     model8 = CurvatureModel(replace(Params(), n=8))
-    walls, peak, how, out = _measure(lambda: zero_dynamics_sweep(model8, n_angles=721), repeat)
+    walls, _, _, out = _measure(lambda: zero_dynamics_sweep(model8, n_angles=721), repeat)
     rows.append(_row(f"{label}: wall time", walls, "s",
-                     f"{len(walls)} runs; folds {len(out.meta['folds'])}; target < 10 s (issue 15)", group))
+                     f"{len(walls)} runs; folds {len(out.meta['folds'])}; target < 10 s", group))
     return rows
 
 

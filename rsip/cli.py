@@ -555,7 +555,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="run a parameter sweep (TOML) on local processes or a Dask cluster",
                         add_help=False)
     sw.set_defaults(func=None)
-    bp = sub.add_parser("bench", help="print the benchmark table; write bench.json/bench.csv")
+    bp = sub.add_parser("bench", help="print the benchmark table; write bench.json/bench.csv",
+                        description="Print the benchmark table; write bench.json, bench.csv and bench.md. The "
+                                    "peers' rows (PyElastica, SoRoMoX, jsrm) come only from a source checkout: "
+                                    "when benchmarks/ lies beside the rsip package, rsip bench runs python -m "
+                                    "benchmarks.peers.bench_peers there; otherwise their group is one row "
+                                    "saying so.")
     bp.add_argument("--out", default="out", help="output folder (default out/)")
     bp.add_argument("--quick", action="store_true", help="tiny batch and a 2 s run (for tests)")
     bp.add_argument("--json", action="store_true", help="print the rows as JSON")

@@ -1,9 +1,11 @@
 """`rsip bench --quick` runs, prints the table and writes parseable JSON/CSV (no timing checks)."""
 
 import csv
+import importlib
 import json
 import math
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -44,9 +46,20 @@ def quick_run(tmp_path_factory):
     import io
 
     buf = io.StringIO()
+    before = set(sys.modules)
     with contextlib.redirect_stdout(buf):
         rc = main(["bench", "--quick", "--out", str(out)])
-    return rc, buf.getvalue(), out
+    # modules the run imported from the checkout outside the package and the installed libraries (a
+    # virtual environment may lie in the checkout): the peers' harness must not be one
+    repo, pkg = Path(__file__).resolve().parent.parent, Path(bench.__file__).resolve().parent
+
+    def from_checkout(f):
+        f = Path(f).resolve()
+        return repo in f.parents and pkg not in f.parents and "site-packages" not in f.parts
+
+    outside = sorted(m for m in set(sys.modules) - before
+                     if (f := getattr(sys.modules[m], "__file__", None)) and from_checkout(f))
+    return rc, buf.getvalue(), out, outside
 
 
 def _has(text_or_names, key):
@@ -56,7 +69,7 @@ def _has(text_or_names, key):
 
 
 def test_quick_bench_prints_table(quick_run):
-    rc, text, _ = quick_run
+    rc, text, *_ = quick_run
     assert rc == 0
     assert "load average" in text
     missing = [k for k in EXPECTED if not _has(text, k) and not _has(text, k.replace("PyElastica", "pyelastica")
@@ -65,7 +78,7 @@ def test_quick_bench_prints_table(quick_run):
 
 
 def test_quick_bench_writes_json_and_csv(quick_run):
-    _, _, out = quick_run
+    _, _, out, _ = quick_run
     data = json.loads((out / "bench.json").read_text())
     meta, rows = data["meta"], data["rows"]
     assert meta["quick"] is True
@@ -93,35 +106,46 @@ def test_quick_bench_writes_json_and_csv(quick_run):
     assert not failed, failed
 
 
-# --- the peers' harness (scripts/peers/harness.py; the peers themselves are never run in tests) ----------
+# --- the peers' harness (benchmarks/peers of the checkout; the peers themselves are never run in tests) --
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture()
-def harness():
-    mod = bench.load_peer_harness()
-    assert mod is not None, "the tests run from a source checkout"
-    return mod
+def harness(monkeypatch):
+    # the checkout's benchmarks/ is not part of the package: importable with the checkout on sys.path
+    assert bench.checkout() == REPO, "the tests run from a source checkout"
+    monkeypatch.syspath_prepend(str(REPO))
+    yield importlib.import_module("benchmarks.peers.harness")
+    for name in [m for m in sys.modules if m == "benchmarks" or m.startswith("benchmarks.")]:
+        del sys.modules[name]
+
+
+def test_quick_bench_ran_the_peers_program_without_importing_it(quick_run):
+    _, _, out, outside = quick_run
+    rows = json.loads((out / "bench.json").read_text())["rows"]
+    # the chain's settle rows are measured by the checkout's program, in its own process
+    assert any(r["name"].startswith("chain N=20 settle") and r["value"] is not None for r in rows)
+    assert outside == []
 
 
 def test_peer_harness_lives_in_the_checkout_not_in_the_package(harness):
-    # the package keeps rsip's own rows and the hook; the peers' harness is scripts/peers/harness.py
+    # the package keeps rsip's own rows and the peers' interpreter; the harness is benchmarks/peers/harness.py
     moved = ("_peer_json", "_peer_version", "_settle_time", "_settle_tol", "_elastica_error", "_chain_settle",
-             "_pe_settle", "_pyelastica_rows", "_soromox_rows", "_jsrm_row", "_peer_rows", "SETTLE_TOL",
+             "_pe_settle", "_pyelastica_rows", "_soromox_rows", "_jsrm_row", "peer_rows", "SETTLE_TOL",
              "SETTLE_THETA", "_SOROMOX_WALL", "_PE_SEARCH")
     assert [n for n in moved if hasattr(bench, n)] == []
-    assert [n for n in moved if n != "_peer_rows" and not hasattr(harness, n)] == []
-    assert Path(harness.__file__) == REPO / "scripts" / "peers" / "harness.py"
-    assert harness.CHECKOUT == REPO and harness.PEERS_VENV_DEFAULT == REPO / ".peers-venv"
-    assert bench.load_peer_harness() is harness  # loaded once, then reused
-    assert bench.PEERS_VENV_DEFAULT == harness.PEERS_VENV_DEFAULT  # defined once, by the harness
+    assert [n for n in moved if not hasattr(harness, n)] == []
+    assert Path(harness.__file__) == REPO / "benchmarks" / "peers" / "harness.py"
+    assert harness.CHECKOUT == REPO and bench.PEERS_VENV_DEFAULT == REPO / ".peers-venv"
+    assert not hasattr(bench, "load_peer_harness")
+    assert not (REPO / "scripts" / "peers").exists() and not (REPO / "scripts" / "bench.py").exists()
 
 
-def test_no_absolute_paths_of_a_machine_in_the_package_or_scripts():
+def test_no_absolute_paths_of_a_machine_in_the_package_or_benchmarks():
     # the peers' environment is found relative to the checkout or through the environment variables
     hits = []
-    for folder in ("rsip", "scripts"):
+    for folder in ("rsip", "scripts", "benchmarks"):
         for f in sorted((REPO / folder).rglob("*")):
             if f.suffix in (".py", ".sh", ".toml") and f.is_file():
                 text = f.read_text(errors="replace")
@@ -130,23 +154,63 @@ def test_no_absolute_paths_of_a_machine_in_the_package_or_scripts():
 
 
 def test_installed_location_gives_one_peer_row_saying_why(monkeypatch):
-    monkeypatch.setattr(bench, "checkout", lambda: None)  # as from a wheel: no scripts/peers beside rsip
-    assert bench.load_peer_harness() is None
+    monkeypatch.setattr(bench, "checkout", lambda: None)  # as from a wheel: no benchmarks/ beside rsip
     assert bench.peers_python() is None
     py, why = bench._peers_python()
-    assert py is None and "scripts/peers" in why and "source checkout" in why
-    (row,) = bench._peer_group_rows([], None, quick=True, repeat=1, log=lambda m: None, t_sim=2.0)
+    assert py is None and "benchmarks/peers" in why and "source checkout" in why
+    (row,) = bench._peer_group_rows(quick=True, repeat=1, log=lambda m: None, t_sim=2.0)
     assert (row.name, row.group) == ("peers", "peers") and math.isnan(row.value)
     assert row.note == why
-    with pytest.raises(AttributeError, match="PEERS_VENV_DEFAULT"):
-        bench.PEERS_VENV_DEFAULT  # noqa: B018
 
 
-def test_checkout_without_the_harness_file_names_it(monkeypatch, tmp_path):
-    (tmp_path / "scripts" / "peers").mkdir(parents=True)
-    monkeypatch.setattr(bench, "checkout", lambda: tmp_path)
-    with pytest.raises(FileNotFoundError, match=r"scripts/peers/harness\.py"):
-        bench.load_peer_harness()
+def _fake_checkout(root: Path, program: str) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "pyproject.toml").write_text("")
+    (root / "benchmarks" / "peers").mkdir(parents=True)
+    (root / "benchmarks" / "__init__.py").write_text("")
+    (root / "benchmarks" / "peers" / "__init__.py").write_text("")
+    if program:
+        (root / "benchmarks" / "peers" / "bench_peers.py").write_text(textwrap.dedent(program))
+    return root
+
+
+def test_peer_rows_come_from_the_checkouts_program(monkeypatch, tmp_path):
+    # a stand-in program: the arguments rsip bench passes, its progress lines and its JSON rows
+    root = _fake_checkout(tmp_path, """
+        import json, sys
+        from pathlib import Path
+        args = sys.argv[1:]
+        out = Path(args[args.index("--out") + 1])
+        print("peers [     0 s]: stand-in running", file=sys.stderr, flush=True)
+        print("table on stdout, not read")
+        rows = [{"name": "peer stand-in", "value": None, "lo": None, "hi": None, "unit": "-",
+                 "note": " ".join(args[2:]), "group": "peers"},
+                {"name": "stand-in ratio", "value": 0.5, "lo": 0.25, "hi": 1.0, "unit": "x", "note": "",
+                 "group": "peers"}]
+        out.with_suffix(".json").write_text(json.dumps({"meta": {}, "rows": rows}))
+    """)
+    monkeypatch.setattr(bench, "checkout", lambda: root)
+    logs = []
+    rows = bench._peer_group_rows(quick=True, repeat=2, log=logs.append, t_sim=7.5)
+    assert [r.name for r in rows] == ["peer stand-in", "stand-in ratio"]
+    assert math.isnan(rows[0].value) and rows[0].note == "--repeat 2 --t-sim 7.5 --quick"
+    assert (rows[1].value, rows[1].lo, rows[1].hi, rows[1].unit) == (0.5, 0.25, 1.0, "x")
+    assert logs == ["peers [     0 s]: stand-in running"]
+    assert "benchmarks" not in sys.modules
+
+
+def test_a_failing_peers_program_gives_one_failed_row_naming_it(monkeypatch, tmp_path):
+    root = _fake_checkout(tmp_path, "import sys; print('the harness broke', file=sys.stderr); sys.exit(2)")
+    monkeypatch.setattr(bench, "checkout", lambda: root)
+    (row,) = bench._peer_group_rows(quick=True, repeat=1, log=lambda m: None, t_sim=2.0)
+    assert row.name == "peers" and math.isnan(row.value)
+    assert row.note.startswith("failed:") and "benchmarks.peers.bench_peers" in row.note
+    assert "the harness broke" in row.note
+    # a checkout whose benchmarks/peers lacks the program: the error names the module
+    root2 = _fake_checkout(tmp_path / "other", "")
+    monkeypatch.setattr(bench, "checkout", lambda: root2)
+    (row,) = bench._peer_group_rows(quick=True, repeat=1, log=lambda m: None, t_sim=2.0)
+    assert row.note.startswith("failed:") and "No module named benchmarks.peers.bench_peers" in row.note
 
 
 def test_settle_time_and_tolerance(harness):
@@ -182,9 +246,9 @@ def test_peer_failure_is_reported_not_skipped(harness):
 
 def test_peer_rows_without_peers_interpreter(monkeypatch, harness):
     monkeypatch.setenv("RSIP_PEERS_PYTHON", "/nonexistent/python")
-    assert bench.peers_python() is None and harness.peers_python() is None
+    assert bench.peers_python() is None
     monkeypatch.setattr(harness, "_pyelastica_rows", lambda *a, **k: [])
-    rows = bench._peer_group_rows([], None, quick=True, repeat=1, log=lambda m: None, t_sim=2.0)
+    rows = harness.peer_rows([], None, quick=True, repeat=1, log=lambda m: None, t_sim=2.0)
     assert {r.name for r in rows} == {"peer pyelastica", "peer soromox", "peer jsrm"}
     assert all(r.note.startswith("not available") and "RSIP_PEERS_PYTHON" in r.note and math.isnan(r.value)
                for r in rows)

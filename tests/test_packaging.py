@@ -1,6 +1,6 @@
 """Packaging: the wheel builds without deprecation warnings, installs (non-editable) into a fresh
 virtual environment and runs the main job from a folder outside the checkout; what lives only in
-the checkout (scripts/peers, the peers' environment) is reported clearly from the wheel.
+the checkout (benchmarks/peers, the peers' environment) is reported clearly from the wheel.
 
 Fast and offline: the fresh environment gets the wheel only (``--no-deps``); its dependencies come
 from the environment running the tests through a plain path line in a ``.pth`` file (a plain line
@@ -86,7 +86,7 @@ def test_wheel_builds_without_license_deprecation(wheel_build):
         meta = z.read("rsip-0.1.0.dist-info/METADATA").decode()
     assert "License-Expression: MIT" in meta
     assert "rsip/scenarios/fig5_step.toml" in names  # package data the scenarios are loaded from
-    assert not any(n.startswith(("tests/", "scripts/")) for n in names)
+    assert not any(n.startswith(("tests/", "scripts/", "benchmarks/")) for n in names)
 
 
 def test_installed_wheel_runs_the_main_job_outside_the_checkout(venv, tmp_path):
@@ -122,7 +122,7 @@ def test_installed_wheel_renders_with_worker_processes_and_names_what_needs_a_ch
     assert out["same"] and out["frames"] == 25
     assert out["checkout"] == "None"
     py, why = out["peers"]
-    assert py is None and "scripts/peers" in why and "source checkout" in why
+    assert py is None and "benchmarks/peers" in why and "source checkout" in why
 
 
 def test_peers_environment_is_configurable(tmp_path, monkeypatch):

@@ -2,7 +2,7 @@
 
 Run with the *peers* interpreter (PyElastica is never an rsip dependency)::
 
-    .peers-venv/bin/python scripts/peers/pyelastica_settle.py --n-elems 50 --out res.json
+    .peers-venv/bin/python benchmarks/peers/pyelastica_settle.py --n-elems 50 --out res.json
 
 The rod of the paper (L = 1 m, D = 0.1 m, E J = k L, E = 0.2037 MPa, tip mass 1 kg) starts straight
 along the base direction ``theta`` (counter-clockwise from +y; gravity along -y), its first node and

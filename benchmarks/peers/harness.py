@@ -1,19 +1,17 @@
 """The peers of ``rsip bench``: PyElastica, SoRoMoX and jsrm against rsip, side by side.
 
-This file belongs to the source checkout, not to the installed package: ``rsip bench`` (through
-:func:`rsip.bench.load_peer_harness`) loads it from ``scripts/peers/`` of the checkout it runs
-from, and ``scripts/peers/bench_peers.py`` imports it directly. It runs with rsip's interpreter;
-each peer runs as a subprocess of the *peers'* interpreter (a virtual environment of its own, made
-by ``scripts/peers/setup_peers.sh``), never imported here:
+This module belongs to the source checkout, not to the installed package. ``rsip bench`` runs
+``python -m benchmarks.peers.bench_peers`` in the checkout (:func:`rsip.bench.checkout`), which
+calls :func:`peer_rows` and writes the rows as JSON for it. It runs with rsip's interpreter; each
+peer runs as a subprocess of the *peers'* interpreter (a virtual environment of its own, made by
+``bash benchmarks/peers/setup_peers.sh``; :func:`rsip.bench.peers_python`), never imported here:
 
 * ``pyelastica_settle.py``: PyElastica on the clamped rod against the MuJoCo chain at matched
   accuracy (tip error against the exact elastica, :mod:`rsip.elastica`);
 * ``soromox_rsip.py``: SoRoMoX's GVS on the open-loop run of ``rsip bench``;
 * jsrm: installed and imported only (it cannot pose the R-SIP; its row says why).
 
-The peers' interpreter is ``$RSIP_PEERS_PYTHON``, else ``$RSIP_PEERS_VENV/bin/python``, else
-``.peers-venv/bin/python`` in this checkout (:func:`find_peers_python`). Ratios are
-``rsip time / peer time`` (below 1: rsip is faster).
+Ratios are ``rsip time / peer time`` (below 1: rsip is faster).
 """
 
 from __future__ import annotations
@@ -27,46 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
-from rsip.bench import NAN, BenchRow, _err_text, _measure, _na, _row, _run_child, time_call
+from rsip.bench import NAN, BenchRow, _err_text, _measure, _na, _peers_python, _row, _run_child, time_call
 
-__all__ = ["CHECKOUT", "PEERS_DIR", "PEERS_VENV_DEFAULT", "find_peers_python", "peer_rows", "peers_python"]
+__all__ = ["CHECKOUT", "PEERS_DIR", "peer_rows"]
 
 PEERS_DIR = Path(__file__).resolve().parent  # this folder: the peer scripts
-CHECKOUT = PEERS_DIR.parent.parent  # the source checkout that holds it
-PEERS_VENV_DEFAULT = CHECKOUT / ".peers-venv"  # where setup_peers.sh puts the peers by default
+CHECKOUT = PEERS_DIR.parents[1]  # the source checkout that holds benchmarks/
 SETTLE_THETA = 1.0  # base angle of the clamped-rod settle [rad]
 SETTLE_TOL = 1e-4  # m: settled once the tip stays this close to its final position
 
 
-def find_peers_python() -> tuple[str | None, str]:
-    """``(interpreter, "")``, or ``(None, why not)`` for the note of the peers' rows."""
-    env = os.environ.get("RSIP_PEERS_PYTHON")
-    if env:
-        if Path(env).is_file():
-            return env, ""
-        return None, f"not available: RSIP_PEERS_PYTHON={env} is not a file"
-    env = os.environ.get("RSIP_PEERS_VENV")
-    venv = Path(env) if env else PEERS_VENV_DEFAULT
-    py = venv / "bin" / "python"
-    if py.is_file():
-        return str(py), ""
-    where = f"RSIP_PEERS_VENV={env}" if env else f"the default {PEERS_VENV_DEFAULT}"
-    return None, (f"not available: no peers interpreter at {py} ({where}); make one with "
-                  f"bash scripts/peers/setup_peers.sh {venv}, or point RSIP_PEERS_VENV at a virtual environment "
-                  f"or RSIP_PEERS_PYTHON at an interpreter")
-
-
-def peers_python() -> str | None:
-    """The peers' interpreter, or None if there is none.
-
-    ``$RSIP_PEERS_PYTHON`` (an interpreter), else ``$RSIP_PEERS_VENV/bin/python`` (a virtual
-    environment made by ``scripts/peers/setup_peers.sh VENV``), else this checkout's ``.peers-venv``.
-    """
-    return find_peers_python()[0]
-
-
 def _peer_json(py: str, script: str, args: list[str], timeout: float) -> tuple[dict | None, dict]:
-    """Run ``scripts/peers/<script>`` with ``args`` and ``--out``; ``(result or None, child info)``."""
+    """Run ``benchmarks/peers/<script>`` with ``args`` and ``--out``; ``(result or None, child info)``."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "res.json"
         res = _run_child([py, str(PEERS_DIR / script), *args, "--out", str(out)], timeout, cwd=CHECKOUT)
@@ -123,10 +93,11 @@ def _chain_settle(n_links: int, *, t_final: float, repeat: int, params) -> dict:
     ch = Chain(params, n_links)
     ref = constant_reference(SETTLE_THETA)
 
-    def run():
-        return ch.simulate(t_final=t_final, reference=ref, kp=400.0, kd=40.0,
+    def run(t=t_final):
+        return ch.simulate(t_final=t, reference=ref, kp=400.0, kd=40.0,
                            qpos0=[SETTLE_THETA] + [0.0] * (n_links - 1))
 
+    run(min(t_final, 0.5))  # compile / load the kernels first: this runs in a process of its own
     walls, peak, how, tr = _measure(run, repeat)
     med, lo, hi = time_call(lambda: ch.static_equilibria(SETTLE_THETA), repeat=3, min_time=0.02)
     return {"walls": walls, "peak": peak, "how": how, "t": np.asarray(tr.t), "tips": np.asarray(tr.tip),
@@ -135,7 +106,7 @@ def _chain_settle(n_links: int, *, t_final: float, repeat: int, params) -> dict:
                               key=lambda tip: float(np.linalg.norm(tip - tr.tip[-1])))}
 
 
-# PyElastica settle runs (scripts/peers/pyelastica_settle.py): mass-scaled rod inertia 1 kg/m,
+# PyElastica settle runs (pyelastica_settle.py): mass-scaled rod inertia 1 kg/m,
 # uniform damping 6/s, dt = the wave estimate (cfl 1; 2 is unstable), tip sampled every 10 ms.
 # For each chain N the search runs these (elements, shear/stretch stiffness factor) in order of
 # cost (steps x elements ~ n^2 sqrt(factor)) and stops at the first whose tip error is equal to or
@@ -404,7 +375,7 @@ def peer_rows(models, params, *, quick: bool, repeat: int, log, t_sim: float = 6
     """The peers' rows of ``rsip bench``: rsip's ``models`` (``[(name, model)]``, CP first) with
     ``params`` against each peer; a peer that is missing, or ``quick``, gives a row that says so.
     ``log(msg)`` reports progress; ``t_sim``: the open-loop horizon [s] of the SoRoMoX run."""
-    py, why = find_peers_python()
+    py, why = _peers_python()
     rows: list[BenchRow] = []
     versions: dict[str, str | None] = {}
     if py is None:

@@ -1,10 +1,11 @@
-"""Print the benchmark table and write bench.json / bench.csv (``rsip bench`` with more knobs).
+"""Print the benchmark table and write bench.json / bench.csv / bench.md (``rsip bench`` with more knobs).
 
-    python scripts/bench.py [--out out] [--quick] [--repeat 3] [--t-sim 60] [--no-peers] [--json]
+    python -m benchmarks.bench [--out out] [--quick] [--repeat 3] [--t-sim 60] [--no-peers] [--json]
 
-The peers' rows come from ``scripts/peers/harness.py`` (loaded by :func:`rsip.bench.load_peer_harness`);
-the peers run in their own interpreter (``bash scripts/peers/setup_peers.sh`` makes ``.peers-venv`` in
-the checkout; ``$RSIP_PEERS_VENV`` / ``$RSIP_PEERS_PYTHON`` point elsewhere); without it their rows say so.
+(from the checkout's top folder). The peers' rows come from ``python -m benchmarks.peers.bench_peers``,
+which :func:`rsip.bench.run_benchmarks` runs as a child process; the peers run in their own
+interpreter (``bash benchmarks/peers/setup_peers.sh`` makes ``.peers-venv`` in the checkout;
+``$RSIP_PEERS_VENV`` / ``$RSIP_PEERS_PYTHON`` point elsewhere); without it their rows say so.
 """
 
 import argparse
@@ -17,7 +18,7 @@ from rsip.bench import format_table, run_benchmarks, write_results
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="scripts/bench.py", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out", help="output folder (default out/)")
     ap.add_argument("--quick", action="store_true", help="tiny batches and 2 s runs (for tests)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per simulation figure (default 3)")

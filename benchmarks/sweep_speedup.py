@@ -5,7 +5,7 @@ The sweep: ``theta_rd*(dm)`` of the CP model (critical_angle: a fresh branch tra
 fresh output folder (nothing resumed); the wall time includes starting the workers (and the
 LocalCluster for ``--executor dask``) and writing the table and plots, as a user sees it.
 
-    python scripts/sweep_speedup.py [--runs 40] [--executor processes|dask|both] [--workers 1 2]
+    python -m benchmarks.sweep_speedup [--runs 40] [--executor processes|dask|both] [--workers 1 2]
 
 Prints one line per configuration and the speed-up ``T(1) / T(n)``. The machine's load average is
 printed too: on a machine shared with other jobs the speed-up is smaller than the core count.
@@ -19,8 +19,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rsip.sweep import parse_spec, run_sweep
 

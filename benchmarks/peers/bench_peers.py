@@ -1,10 +1,11 @@
-"""Run only the peer group of ``rsip bench`` (with rsip's interpreter) and write its table.
+"""Run the peer group of ``rsip bench`` (with rsip's interpreter) and write its table.
 
-    .venv/bin/python scripts/peers/bench_peers.py [--out out/bench_peers] [--repeat 3] [--t-sim 60]
+    python -m benchmarks.peers.bench_peers [--out out/bench_peers] [--repeat 3] [--t-sim 60] [--quick]
 
-Prints the text table and writes ``<out>.md`` (Markdown, as in ``bench.md``) and ``<out>.json``
-(atomically). The rows come from ``harness.py`` beside this file (the harness ``rsip bench`` loads);
-the peers run as subprocesses of the peers' interpreter (``harness.find_peers_python``: the
+(from the checkout's top folder). Prints the text table and writes ``<out>.md`` (Markdown, as in
+``bench.md``) and ``<out>.json`` (atomically; NaN as null). ``rsip bench`` runs this program in the
+checkout and reads its rows from the JSON. The rows come from :mod:`benchmarks.peers.harness`; the
+peers run as subprocesses of the peers' interpreter (:func:`rsip.bench.peers_python`: the
 checkout's ``.peers-venv``, or ``$RSIP_PEERS_VENV`` / ``$RSIP_PEERS_PYTHON``); the SoRoMoX wall
 budget is ``$RSIP_BENCH_SOROMOX_WALL`` (default ``harness._SOROMOX_WALL``).
 """
@@ -22,14 +23,16 @@ from pathlib import Path
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="out/bench_peers")
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--t-sim", type=float, default=60.0)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.peers.bench_peers", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="out/bench_peers", help="output files without suffix (default out/bench_peers)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per measurement (default 3)")
+    ap.add_argument("--t-sim", type=float, default=60.0, help="open-loop horizon of the SoRoMoX run [s]")
+    ap.add_argument("--quick", action="store_true", help="the chain's rows only, peers reported as not run")
     a = ap.parse_args(argv)
+    if a.repeat < 1 or not a.t_sim > 0:
+        ap.error("--repeat must be >= 1 and --t-sim > 0")
 
-    import harness  # beside this file: the script's folder is first on sys.path
-
+    from benchmarks.peers import harness
     from rsip import bench
     from rsip.io import atomic_write_text
     from rsip.models.cp import CurvatureModel
@@ -43,14 +46,14 @@ def main(argv=None) -> int:
         models.append(("SP", StrainModel(p)))
     except ImportError as exc:  # reported, not hidden
         print(f"bench_peers: SP not available: {exc}", file=sys.stderr)
-    table = bench.BenchTable(meta=bench._meta(False))
+    table = bench.BenchTable(meta=bench._meta(a.quick))
     t0 = time.perf_counter()
 
     def log(msg):
-        print(f"  peers [{time.perf_counter() - t0:6.0f} s]: {msg}", file=sys.stderr, flush=True)
+        print(f"peers [{time.perf_counter() - t0:6.0f} s]: {msg}", file=sys.stderr, flush=True)
 
     try:
-        table += harness.peer_rows(models, p, quick=False, repeat=a.repeat, log=log, t_sim=a.t_sim)
+        table += harness.peer_rows(models, p, quick=a.quick, repeat=a.repeat, log=log, t_sim=a.t_sim)
     except Exception as exc:  # noqa: BLE001 - reported in the table, as run_benchmarks does
         table.append(bench._na("peers", f"failed: {type(exc).__name__}: {exc}"[:300], "peers"))
     table.meta["loadavg_end"] = list(os.getloadavg())

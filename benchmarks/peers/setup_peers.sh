@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The peers of `rsip bench` in their own virtual environment (never rsip's): PyElastica, SoRoMoX
-# (JAX, CPU build) and jsrm from PyPI. Usage: bash scripts/peers/setup_peers.sh [VENV]
+# (JAX, CPU build) and jsrm from PyPI. Usage: bash benchmarks/peers/setup_peers.sh [VENV]
 # (default: .peers-venv in the checkout, where `rsip bench` looks; elsewhere point $RSIP_PEERS_VENV
 # or $RSIP_PEERS_PYTHON at it). A package that fails to install is reported by `rsip bench` with its error.
 set -u

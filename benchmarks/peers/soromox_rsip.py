@@ -2,7 +2,7 @@
 
 Run with the *peers* interpreter (SoRoMoX is never an rsip dependency)::
 
-    .peers-venv/bin/python scripts/peers/soromox_rsip.py --t-final 1 --out res.json
+    .peers-venv/bin/python benchmarks/peers/soromox_rsip.py --t-final 1 --out res.json
 
 SoRoMoX ships no R-SIP example; the nearest model is its Geometric Variable Strain (GVS) system,
 which is the formulation of rsip's SP model: segment 1 is a revolute joint about z (damping
