@@ -11,10 +11,10 @@ import stat
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
+from child_lines import Lines
 
 from rsip.cli import main
 
@@ -194,29 +194,58 @@ def test_interrupted_reproduce_writes_a_summary_and_no_half_stage(tmp_path, sig)
     assert "fig3" in (out / "report.md").read_text()
 
 
+REAL_STAGE_DRIVER = textwrap.dedent("""
+    import os, sys
+    import rsip.analysis as A
+
+    real, calls = A.trace_torque_equilibria, []
+
+    def traced(*args, **kwargs):
+        # fig2's second trace runs after the stage wrote its files: say so, then keep tracing
+        # (real work, a bounded number of times) until the signal arrives inside it
+        calls.append(1)
+        if len(calls) == 2:
+            print("IN_STAGE " + ",".join(sorted(os.listdir(sys.argv[1]))), flush=True)
+            for _ in range(1000):
+                real(*args, **dict(kwargs, cache=False))
+            print("NOT_INTERRUPTED", flush=True)
+        return real(*args, **kwargs)
+
+    A.trace_torque_equilibria = traced
+    from rsip.cli import main
+    sys.exit(main(["reproduce", "--quick", "--only", "fig2,fig3", "--out", sys.argv[1]]))
+""")
+
+
 def test_sigint_during_a_real_stage(tmp_path):
-    """`--quick --only fig2` interrupted inside the stage: no fig2 file, a summary, status 130."""
+    """`--quick --only fig2,fig3` interrupted inside fig2's own computation (its second torque
+    trace, after the stage wrote its data and figure): no fig2 file left, a summary, status 130.
+    The child says when it is there (a handshake), so the signal cannot land in another stage."""
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "rsip.cli", "reproduce", "--quick", "--only", "fig2,fig3",
-                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env(), cwd=tmp_path)
+    driver = tmp_path / "driver.py"
+    driver.write_text(REAL_STAGE_DRIVER)
+    proc = subprocess.Popen([sys.executable, str(driver), str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env(), cwd=tmp_path)
+    stdout, stderr = Lines(proc.stdout), Lines(proc.stderr)
     try:
-        err = ""
-        for line in proc.stderr:
-            err += line
-            if "stage 1/2: fig2" in line:
-                break
-        time.sleep(1.0)
+        line, _ = stdout.until("IN_STAGE", timeout=300)  # a cold numba cache compiles first
+        written = line.split()[1].split(",")
         proc.send_signal(signal.SIGINT)
-        _, rest = proc.communicate(timeout=60)
-        err += rest
+        assert proc.wait(timeout=60) == 130, stderr.rest(10)
+        rest, err = stdout.rest(10), stderr.rest(10)
     finally:
-        proc.kill()
-    assert proc.returncode == 130, err
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert "NOT_INTERRUPTED" not in rest
+    # the stage had written its files when the signal came
+    assert {"fig2_torque_equilibria.npz", "fig2_torque_equilibria.csv", "fig2_torque_equilibria.png"} <= set(written)
     assert "Traceback" not in err, err
     assert len(error_lines(err, "reproduce")) == 1, err
+    assert "stage 2/2" not in err  # fig3 never started
     s = json.loads((out / "summary.json").read_text())
-    assert s["interrupted"]["stage"] == "fig2" and s["stages"]["fig2"] == "interrupted"
+    assert s["interrupted"] == {"stage": "fig2", "signal": "SIGINT"}
+    assert s["stages"] == {"fig2": "interrupted", "fig3": "not run"}
     assert not list(out.glob("fig2*")) and not list(out.glob(".*"))
 
 

@@ -9,11 +9,11 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 import zipfile
 
 import numpy as np
 import pytest
+from child_lines import Lines
 
 from rsip import CurvatureModel, Params, SimulationError, Trajectory, simulate
 from rsip.control import CollocatedPFL
@@ -39,12 +39,25 @@ ENGINES = ["scipy", "compiled"]
     (dict(atol=np.array([1e-9, 1e-9])), "atol"),
     (dict(atol="1e-9"), "atol"),
 ])
-def test_absurd_tolerances_are_refused_naming_the_argument(engine, kw, name):
-    t = time.perf_counter()
+def test_absurd_tolerances_are_refused_naming_the_argument(engine, kw, name, monkeypatch):
+    """Refused before any work: no compiled plan, no integrator, no evaluation of the model."""
+    import importlib
+
+    from rsip.fast import engine as fast_engine
+
+    sim_module = importlib.import_module("rsip.simulate")  # the module (rsip.simulate is also the function)
+
+    def started(*args, **kwargs):
+        raise AssertionError("the run started before the tolerances were checked")
+
+    monkeypatch.setattr(fast_engine, "compiled_plan", started)
+    monkeypatch.setattr(fast_engine, "simulate_compiled", started)
+    monkeypatch.setattr(sim_module, "integrate", None)  # any use of scipy's integrators fails
+    for method in ("forward_dynamics", "mass_matrix", "gravity"):
+        monkeypatch.setattr(type(MODEL), method, started)
     with pytest.raises(ValueError, match=name) as info:
         simulate(MODEL, t_final=1.0, x0=X0, engine=engine, **kw)
     assert str(list(kw.values())[0])[:3] in str(info.value) or "array" in str(info.value)
-    assert time.perf_counter() - t < 5.0
 
 
 @pytest.mark.parametrize("engine", ENGINES)
@@ -89,20 +102,32 @@ def test_compiled_pauses_do_not_change_the_result(monkeypatch):
 
 
 def test_sigint_interrupts_a_long_compiled_run():
-    """Ctrl-C reaches Python while the compiled integrator runs (it returns every segment)."""
+    """Ctrl-C reaches Python while the compiled integrator runs (it returns every segment). The
+    child says when its long run is inside the integrator (after the first paused segment), and
+    counts the segments that start after that: the interrupt must end the run within a couple of
+    them, not at its end (10^8 steps, 5 * 10^4 segments)."""
     code = textwrap.dedent("""
         import sys, numpy as np
         from rsip import CurvatureModel, Params, simulate
+        from rsip.fast import radau
         m = CurvatureModel(Params())
         x0 = [0.3, 0, 0, 0, 0, 0]
         simulate(m, t_final=0.01, x0=x0, engine="compiled")  # compiled / loaded before the signal
-        print("running", flush=True)
+        segment, seen = radau.integrate_segment, []
+
+        def counted(*args):
+            out = segment(*args)
+            seen.append(out[0])
+            if len(seen) == 1:
+                print("in the integrator", flush=True)  # the parent sends SIGINT now
+            return out
+
+        radau.integrate_segment = counted
         try:
-            # max_step bounds the run below: >= 1e8 steps, minutes of work (a free run of 1e5 s
-            # settles and ends in ~2 s, and the signal would then meet the interpreter's exit)
+            # max_step bounds the run below: >= 1e8 steps, minutes of work
             simulate(m, t_final=1e3, x0=x0, engine="compiled", max_step=1e-5, max_steps=10**9, dt_out=10.0)
         except KeyboardInterrupt:
-            print("interrupted", flush=True)
+            print(f"interrupted after {len(seen) - 1} more segment(s)", flush=True)
             sys.exit(3)
         sys.exit(0)
     """)
@@ -110,20 +135,20 @@ def test_sigint_interrupts_a_long_compiled_run():
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
+    out, err = Lines(proc.stdout), Lines(proc.stderr)
     try:
-        line = proc.stdout.readline()
-        assert line.strip() == "running", proc.stderr.read()
-        time.sleep(1.0)
+        line = out.next(timeout=300)  # a cold numba cache compiles first
+        assert line is not None and line.strip() == "in the integrator", (line, err.rest(10))
         proc.send_signal(signal.SIGINT)
-        t = time.perf_counter()
-        rc = proc.wait(timeout=20)
-        waited = time.perf_counter() - t
+        rc = proc.wait(timeout=60)  # the whole run would take minutes
+        tail = out.rest(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
-    out, err = proc.stdout.read(), proc.stderr.read()
-    assert rc == 3 and "interrupted" in out, (rc, out, err[-2000:])
-    assert waited < 5.0
+            proc.wait(timeout=10)
+    assert rc == 3, (rc, tail, err.rest(10)[-2000:])
+    (more,) = [int(w) for w in tail.split() if w.isdigit()]
+    assert "interrupted after" in tail and more <= 2, tail
 
 
 # --- corrupt files (item 3) ----------------------------------------------------------------------
