@@ -93,9 +93,8 @@ def test_panels_come_from_what_varies(plants, panels):
     assert study.panels() == panels
     fig = study.plot()
     assert len(fig.axes) == len(panels) and all(n > 0 for n in _artists_per_axes(fig))
-    for p in panels:  # every row is drawn on every panel
-        drawn = {round(v, 12) for v in _plotted_values(study.plot(x=p))}
-        assert {round(r["base_error_max"], 12) for r in rows} <= drawn, p
+    drawn = {round(v, 12) for v in _plotted_values(fig)}  # every row is on the figure
+    assert {round(r["base_error_max"], 12) for r in rows} <= drawn
     plt.close("all")
 
 

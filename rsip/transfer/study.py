@@ -529,14 +529,18 @@ class TransferStudy:
     def plot(self, path=None, *, ax=None, x: str | None = None):
         """``base_error_max`` of every row, one series per controller (and per plant family):
 
-        * ``x = "n_links"``: against the chain's number of links, CP and SP rows as horizontal lines;
-        * ``x = "J_r"``: against the hub inertia, one series per plant apart from ``J_r``;
-        * ``x = "plant"``: one point per row, the plants side by side;
-        * ``x = None`` (default): the panels of :meth:`panels`, chosen from what varies among the rows.
+        * ``x = "n_links"``: the chains against their number of links (one series per controller
+          and plant variant; a variant at one N only is a point named beside it, or, if it belongs
+          to a J_r sweep, left to the J_r panel), CP and SP rows as horizontal lines;
+        * ``x = "J_r"``: the J_r sweeps against the hub inertia, one series per controller and
+          plant apart from ``J_r`` (every row if no plant has two hub inertias);
+        * ``x = "plant"``: every row, the plants side by side;
+        * ``x = None`` (default): the panels of :meth:`panels`, chosen from what varies among the
+          rows; every row is on at least one of them.
 
-        Every row is drawn: a failed run as a cross at the top with its time, a run without a
-        value (it ended before the error window) as an open circle at the bottom; a panel with
-        no value at all says so and keeps these markers. ``path``: also save it there (``.png``
+        A failed run is a cross at the top with its time, a run without a value (it ended before
+        the error window) an open marker at the bottom; a panel without any value says so and
+        keeps these markers. ``path``: also save it there (``.png``
         and ``.pdf`` beside each other, atomically; a path with a suffix writes that format
         only). ``ax`` (or an Axes as the first argument): draw one panel into it (``x`` default:
         the first of :meth:`panels`). Returns the figure (never shows it)."""
@@ -561,7 +565,10 @@ class TransferStudy:
                                         squeeze=False)
                 axes = list(axs[0])
             for a, p in zip(axes, panels):
-                _PANELS[p](a, self.rows)
+                if p == "J_r":  # beside an N panel, which has every row, only the J_r sweeps
+                    _panel_jr(a, self.rows, every_row=x is None and "n_links" not in panels)
+                else:
+                    _PANELS[p](a, self.rows)
         if path is not None:
             _save_figure(fig, Path(path))
         return fig
@@ -668,18 +675,38 @@ class _Panel:
             ax.legend(frameon=False, loc="best")
 
 
+def _swept(rows) -> set[tuple[str, str]]:
+    """``(controller label, plant apart from J_r)`` of the J_r sweeps: two hub inertias or more."""
+    jrs: dict[tuple[str, str], set] = {}
+    for r in rows:
+        jrs.setdefault((_label(r), _plant_key(r)), set()).add(r["J_r"] or 0.0)
+    return {k for k, v in jrs.items() if len(v) >= 2}
+
+
 def _panel_n(ax, rows):
     pan = _Panel(ax)
     ctrls = list(dict.fromkeys(_label(r) for r in rows))
     chain = [r for r in rows if r["n_links"] is not None]
     notes = []
+    fams: dict[tuple[str, str], list[dict]] = {}
+    for r in chain:
+        fams.setdefault((_label(r), _overrides_text(r)), []).append(r)
+    lines = any(len({r["n_links"] for r in rs}) >= 2 for rs in fams.values())
+    if lines:  # beside lines over N, a J_r sweep's other rows are left to the J_r panel
+        swept = _swept(rows)
+        fams = {k: rs for k, rs in fams.items() if len({r["n_links"] for r in rs}) >= 2
+                or (k[0], _plant_key(rs[0])) not in swept}
+    # any other variant at one N only is a point named beside it, not a legend entry
     for i, c in enumerate(ctrls):
         color, marker = _style(c, i)
-        mine = [r for r in chain if _label(r) == c]
-        for j, fam in enumerate(dict.fromkeys(_overrides_text(r) for r in mine)):
-            rs = sorted((r for r in mine if _overrides_text(r) == fam), key=lambda r: r["n_links"])
+        for j, fam in enumerate(f for (lab, f) in fams if lab == c):
+            rs = sorted(fams[(c, fam)], key=lambda r: r["n_links"])
+            point = lines and len({r["n_links"] for r in rs}) == 1
             pan.series([r["n_links"] for r in rs], rs, color=color, marker=marker, ls=_LINESTYLES[j % 4],
-                       label=f"{c}, chain" + (f" ({fam})" if fam else ""))
+                       label=None if point else f"{c}, chain" + (f" ({fam})" if fam else ""))
+            if point and not rs[0]["failed"] and _value(rs[0]) is not None:
+                ax.annotate(fam or "design", (rs[0]["n_links"], _value(rs[0])), textcoords="offset points",
+                            xytext=(4, 0), va="center", fontsize=5.5, color=color)
         for k, r in enumerate(r for r in rows if r["n_links"] is None and _label(r) == c):
             if not r["failed"] and _value(r) is not None:
                 ax.axhline(r["base_error_max"], color=color, ls=("--", ":", "-.")[k % 3], lw=0.8,
@@ -698,14 +725,20 @@ def _panel_n(ax, rows):
     pan.finish(title="base error vs N", n_rows=len(rows), notes=notes)
 
 
-def _panel_jr(ax, rows):
+def _panel_jr(ax, rows, *, every_row: bool = False):
+    """The J_r sweeps (plants apart from J_r with two hub inertias or more); the other rows too
+    where ``every_row`` or where no plant has a sweep."""
     pan = _Panel(ax)
     ctrls = list(dict.fromkeys(_label(r) for r in rows))
-    fams = list(dict.fromkeys(_plant_key(r) for r in rows))
+    fams: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        fams.setdefault((_label(r), _plant_key(r)), []).append(r)
+    swept = _swept(rows)
+    every_row = every_row or not swept
     for i, c in enumerate(ctrls):
         color, marker = _style(c, i)
-        for j, fam in enumerate(f for f in fams if any(_label(r) == c and _plant_key(r) == f for r in rows)):
-            rs = sorted((r for r in rows if _label(r) == c and _plant_key(r) == fam), key=lambda r: r["J_r"] or 0.0)
+        for j, fam in enumerate(f for (lab, f) in fams if lab == c and (every_row or (lab, f) in swept)):
+            rs = sorted(fams[(c, fam)], key=lambda r: r["J_r"] or 0.0)
             pan.series([r["J_r"] or 0.0 for r in rs], rs, color=color, marker=marker, ls=_LINESTYLES[j % 4],
                        label=f"{c}, {fam}")
     positive = [r["J_r"] for r in rows if r["J_r"]]
@@ -938,19 +971,17 @@ def _check_controller(spec: PlantSpec, label: str, plant, ctrl, *, control_perio
     cmodel = getattr(ctrl, "model", None)
     if cmodel is None or not hasattr(cmodel, "nq"):
         return
-    if spec.is_chain:
-        n = getattr(measurement, "n", None) or getattr(getattr(cmodel, "params", None), "n", None)
-        if n is not None:
-            try:
-                plant.fit_matrix(int(n))
-            except ValueError as exc:
-                raise ValueError(f"{where}: {exc}") from None
-        return
     from rsip.control.base import check_coordinate_basis
 
-    if cmodel.nq != plant.nq:
-        raise ValueError(f"{where}: the controller's model has nq = {cmodel.nq} coordinates, the plant {plant.nq}")
     try:
+        if spec.is_chain:  # the chain fits its reduced view to the controller model's order
+            n = getattr(measurement, "n", None) or getattr(getattr(cmodel, "params", None), "n", None)
+            if n is not None:
+                plant.fit_matrix(int(n))
+            check_coordinate_basis(plant, ctrl, fitted=True)
+            return
+        if cmodel.nq != plant.nq:
+            raise ValueError(f"the controller's model has nq = {cmodel.nq} coordinates, the plant {plant.nq}")
         check_coordinate_basis(plant, ctrl)
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
