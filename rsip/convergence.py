@@ -1,5 +1,5 @@
 """The model hierarchy against the exact rod: CP(n), SP(n) and the MuJoCo chain(N) converging to the
-elastica, and which one is the cheapest accurate enough (issue 15).
+elastica, and which one is the cheapest accurate enough.
 
 :func:`convergence_study` measures, for the paper's robot (:data:`rsip.params.PAPER` unless given):
 

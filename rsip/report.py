@@ -240,7 +240,7 @@ def key_numbers(summary: Mapping[str, Any]) -> list[Row]:
     return rows
 
 
-# --- transfer (issue 14): the design on other plants ------------------------------------------------
+# --- transfer: the design on other plants -------------------------------------------------------
 TRANSFER_HEAD = ("plant", "controller", "max base error [rad]", "final base error [rad]", "snap [s]",
                  "final branch", "place error [mm]", "peak |τ| [N m]", "run")
 

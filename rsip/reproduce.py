@@ -470,7 +470,7 @@ def stage_videos(ctx: _Ctx) -> None:
         ctx.summary.setdefault("videos", {})["video_pick_place.mp4"] = {"frames": res.n_frames}
 
 
-# --- transfer (issue 14): the paper's design on the chain -----------------------------------------
+# --- transfer: the paper's design on the chain ------------------------------------------------
 def _transfer_runs(quick: bool) -> dict:
     """What the ``transfer`` stage runs (sized to stay under 2 minutes on 2 cores): the Fig. 5 step
     (pi/2, from rest on the theta_0 < 0 branch) moved earlier, so that a run is short, on CP, SP
@@ -510,7 +510,7 @@ def _records(items, plant: str, **extra) -> list[dict]:
 
 
 def _transfer_diagnosis(runs: dict, x0: np.ndarray, kp: float, kd: float) -> dict:
-    """Issue 14 item 3, side by side at the same configurations, from
+    """Why the design does or does not transfer, side by side at the same configurations, from
     :mod:`rsip.analysis.actuation` (each function where this version has it; ``available`` lists
     which):
 

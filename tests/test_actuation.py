@@ -1,4 +1,4 @@
-"""Realistic actuation on the analytic plants (issue 14, item 1): the hub inertia ``Params.J_r``,
+"""Realistic actuation on the analytic plants: the hub inertia ``Params.J_r``,
 the motor limit ``Params.tau_max`` and the zero-order hold ``simulate(..., control_period=)``.
 
 Physics first: the energy balance with the hub's kinetic energy, CP = SP with the same hub, the

@@ -1,4 +1,4 @@
-"""The layout of rsip.analysis / rsip.planning (issue 13): imports point downwards, the continuation
+"""The layout of rsip.analysis / rsip.planning: imports point downwards, the continuation
 core and the validators sit at the bottom, the names that moved stay importable where they were,
 and each moved helper is one definition."""
 

@@ -1,4 +1,4 @@
-"""Analysis at every order n = 2..8 (issue 15, item 1): the compiled static terms against the numpy
+"""Analysis at every order n = 2..8: the compiled static terms against the numpy
 routes, CP(n) = SP(n) for the blue-sky angle, the measured values, and the convergence of CP(n)
 toward the exact elastica."""
 
@@ -19,7 +19,7 @@ from rsip.models.sp import StrainModel
 from rsip.params import Params
 
 ORDERS = range(2, 9)
-CP_SP = 1e-9  # rad: CP(n) and SP(n) blue-sky angles (issue 15)
+CP_SP = 1e-9  # rad: CP(n) and SP(n) blue-sky angles
 MP_AGREE = 1e-11  # rad: CP(n)'s blue-sky angle against the 30-digit fold (tests/mp_fold.py)
 
 

@@ -1,4 +1,4 @@
-"""Realistic actuation on the MuJoCo chain (issue 14 items 1 and 6): the hub inertia ``J_r`` as the
+"""Realistic actuation on the MuJoCo chain: the hub inertia ``J_r`` as the
 base hinge's armature, the motor's torque limit, the zero-order hold of the controller, what a
 controller measures (fit order, seeded noise), and the compiled controller path against the
 Python one."""
@@ -44,7 +44,7 @@ def test_J_r_is_the_base_armature_and_adds_exactly_to_the_effective_base_inertia
     plain, hub = Chain(PAPER, 21), Chain(PAPER.replace(J_r=0.01), 21)
     assert hub.model.dof_armature[0] == 0.01 and np.all(hub.model.dof_armature[1:] == 0.0)
     s0, s1 = _schur(plain, qpos), _schur(hub, qpos)
-    assert s0 < 1e-6  # the light rod: only the first link's inertia (issue 14)
+    assert s0 < 1e-6  # the light rod: only the first link's inertia
     assert s1 - s0 == pytest.approx(0.01, rel=1e-12)
 
 

@@ -50,8 +50,8 @@ def test_cp_converges_toward_the_elastica(small_study):
     for dm in (0.0, 0.3):
         ref = small_study.elastica[f"rho={PAPER.rho:g}"][f"{dm:g}"]
         e2, e3 = (abs(_theta(small_study, "CP", n, dm) - ref) for n in (2, 3))
-        assert e3 < 0.5 * e2  # issue 15: 0.085 -> 0.024 rad at dm = 0
-    # the paper's n = 2 is ~0.085 rad above the exact rod (README: elastica 1.49916 rad)
+        assert e3 < 0.5 * e2  # CP(3) more than halves CP(2)'s error
+    # the paper's n = 2 is ~0.085 rad above the exact rod
     assert abs(_theta(small_study, "CP", 2, 0.0) - small_study.elastica["rho=0"]["0"] - 0.0847) < 1e-3
 
 

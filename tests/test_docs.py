@@ -25,6 +25,7 @@ README_LINES = 150
 ISSUE_NUMBER = re.compile(r"\bissues?\s*#?\s*\d+", re.IGNORECASE)
 SCANNED = ("rsip", "tests", "docs")
 SKIPPED_DIRS = {"_build", "_generated", "generated", "gallery", "__pycache__"}
+GENERATED_FILES = {"docs/api/index.rst", "docs/sg_execution_times.rst"}  # written by the docs build
 TEXT_SUFFIXES = {".py", ".md", ".rst", ".toml", ".txt", ".css", ".cfg", ""}
 
 
@@ -73,7 +74,8 @@ def _scanned_files():
     yield README
     for top in SCANNED:
         for path in (ROOT / top).rglob("*"):
-            if any(part in SKIPPED_DIRS for part in path.relative_to(ROOT).parts):
+            rel = path.relative_to(ROOT)
+            if any(part in SKIPPED_DIRS for part in rel.parts) or rel.as_posix() in GENERATED_FILES:
                 continue
             if path.is_file() and path.suffix in TEXT_SUFFIXES:
                 yield path

@@ -1,4 +1,4 @@
-"""Issue 14 items 3-5: the actuation diagnosis, the controller that transfers, the calibrated plan.
+"""The actuation diagnosis, the controller that transfers, the calibrated plan.
 
 Each diagnosis is checked against an independent route (the Schur complement against the inverse
 mass matrix and against MuJoCo's exact PFL torque; the stability limit against the closed form

@@ -1,4 +1,4 @@
-"""The compiled form of the robust controller (issue 14 item 6): the same law as its Python one.
+"""The compiled form of the robust controller: the same law as its Python one.
 
 :class:`rsip.control.robust.RobustPFL` runs in compiled code on the MuJoCo chain
 (:mod:`rsip.fast.chain_loop`, once per sample) and on CP/SP under a zero-order hold

@@ -1,4 +1,4 @@
-"""The command line under failure (issue 16): file modes, one-line errors with nothing left
+"""The command line under failure: file modes, one-line errors with nothing left
 behind, scenarios of the wrong kind, interrupted ``reproduce``, bad ``--only``, bad sweep rows,
 corrupt trajectories."""
 

@@ -1,4 +1,4 @@
-"""Robustness of the simulator and its compiled engine (issue 16): tolerances, step cap,
+"""Robustness of the simulator and its compiled engine: tolerances, step cap,
 interruptible compiled runs, corrupt trajectory files, controller contract, PFL failures,
 compile notices and the warm-up entry point."""
 

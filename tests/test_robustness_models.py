@@ -1,4 +1,4 @@
-"""Robustness of the models, parameters and analysis at the edges of their input (issue 16):
+"""Robustness of the models, parameters and analysis at the edges of their input:
 strongly curved states, huge payloads, mixed or empty batches, non-finite input."""
 
 from __future__ import annotations

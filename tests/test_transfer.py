@@ -120,7 +120,7 @@ def test_base_error_max_ignores_the_jump_exact_pfl_on_cp():
 
 # --- failed rows ----------------------------------------------------------------------------------
 def test_paper_controller_on_chain_6_is_a_failed_row():
-    """Issue 14: CP's collocated PFL on the 6-link chain diverges at 1.3 s; the study reports it
+    """CP's collocated PFL diverges on the 6-link chain (no base inertia of its own); the study reports it
     as a failed row (with its time) and runs the other pair."""
     study = transfer_study(["chain:6"], controllers=["paper", "exact"], t_final=2.0)
     paper, exact = study.row("chain:6", "paper"), study.row("chain:6", "exact")

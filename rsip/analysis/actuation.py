@@ -1,4 +1,4 @@
-"""Why a controller designed on CP/SP does or does not transfer to the MuJoCo chain (issue 14).
+"""Why a controller designed on CP/SP does or does not transfer to the MuJoCo chain.
 
 Three diagnoses of the collocated base channel, each comparable across CP, SP and the chain:
 

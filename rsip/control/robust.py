@@ -7,7 +7,7 @@ The paper's collocated PFL (eq. 44) computes the base torque from the controller
 and makes ``thdd_r = v`` only when the model is the plant. On another plant (the MuJoCo chain,
 another ``J_r``, ``k`` or ``m``) the base obeys ``J_p thdd_r = tau - b_p``: the static part of
 ``b_p - b`` (the model's statics at the plant's equilibria) becomes a steady offset of the base,
-the dynamic part a large transient wherever ``J_p`` is small (issue 14).
+the dynamic part a large transient wherever ``J_p`` is small.
 
 :func:`robust_controller` keeps the model's law as the nominal part and adds a discrete
 disturbance observer (DOB) on the base channel. At each sample ``t_k`` (period ``T``) it
@@ -26,9 +26,9 @@ disturbance observer (DOB) on the base channel. At each sample ``t_k`` (period `
    ``v = thdd_rd + kd ed + kp e + omega_c^2 (e - e_m) + 2 omega_c (ed - ed_m)``. The nominal
    response to the reference is unchanged (the deviation ``e - e_m`` stays zero on the model),
    while what the observer leaves (its one-sample lag, ``(J_p - J) a``) is rejected by a loop
-   of ``omega_c`` instead of ``sqrt(kp)``: on the MuJoCo chain with ``J_r = 0.01`` and the arctan
-   reference the base error during the snap falls from 6.9e-3 rad (observer alone) to 1.68e-4,
-   1.005x the exact PFL's (N = 21-81; README, "Transfer").
+   of ``omega_c`` instead of ``sqrt(kp)``: during a snap, where the rod's reaction on the base
+   changes fast and the observer learns it one sample late, the base error stays near the exact
+   PFL's (the documentation's transfer results).
 
 With ``J`` the plant's inertia the base then follows ``thdd_r = v`` up to the change of ``b_p`` over
 one sample (one-sample delay), as the exact PFL does; a constant torque error is removed exactly
@@ -397,7 +397,7 @@ class RobustPFL(Controller):
 
 
 def robust_controller(model, *, reference, kp: float, kd: float, **options) -> RobustPFL:
-    """A controller designed from ``model`` alone that transfers to other plants (issue 14 item 4):
+    """A controller designed from ``model`` alone that transfers to other plants:
     :class:`RobustPFL`, the sampled collocated PFL with a disturbance observer on the base.
 
     ``options``: ``control_period`` (default 1e-3 s), ``observer_gain`` (default 1),

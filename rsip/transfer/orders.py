@@ -1,4 +1,4 @@
-"""Pick-and-place plans made on CP(n) of increasing order, each run on the MuJoCo chain (issue 15).
+"""Pick-and-place plans made on CP(n) of increasing order, each run on the MuJoCo chain.
 
 A plan (:func:`rsip.planning.plan_pick_and_place`) chooses the hold angles so that the *model's*
 rest tips land on the pick and place points; the plan is only as good as the model's statics and
