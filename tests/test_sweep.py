@@ -11,6 +11,7 @@ import json
 import logging
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -220,10 +221,17 @@ def test_failed_runs_record_their_error(tmp_path):
     res = run_sweep(CP_SPEC, out=tmp_path, workers=2, progress=False)
     assert res.complete
     by = {(r["dm"], r["k"]): r for r in res.rows}
-    assert by[(0.0, 1.0)]["status"] == "ok" and by[(0.0, 1.0)]["theta_star"] == pytest.approx(1.5838501152, abs=1e-8)
+    from rsip.analysis import critical_angle
+    from rsip.models.cp import CurvatureModel
+    from rsip.params import Params
+
+    # the paper's robot (k = 1): the sweep's row is the analysis' own answer
+    assert by[(0.0, 1.0)]["status"] == "ok"
+    assert by[(0.0, 1.0)]["theta_star"] == pytest.approx(critical_angle(CurvatureModel(Params()), dm=0.0), abs=1e-10)
     bad = by[(0.0, 5.0)]
     assert bad["status"] == "error" and bad["theta_star"] is None
-    assert "theta_star: NumericalError" in bad["error"] and "no snap" in bad["error"]
+    # a NumericalError (or its NoFoldError, where the errors module has it) naming the missing snap
+    assert re.search(r"theta_star: (NumericalError|NoFoldError)", bad["error"]) and "no snap" in bad["error"]
     assert bad["n_stable_at"] == 1  # the other recorder of that run still recorded
     assert res.n_error == 1  # (dm = 0.3, k = 5) has a fold near theta_rd = 0
 
@@ -236,10 +244,61 @@ def test_processes_and_dask_give_identical_tables(tmp_path, cluster):
     assert [r["status"] for r in a.rows].count("error") == 1  # the error row is the same too
 
 
+GATE_ENV = "RSIP_TEST_SWEEP_GATE"
+
+
+def _row_files(runs: Path) -> set[str]:
+    """The run ids with a row file in ``runs`` (not the writers' hidden temporaries)."""
+    return {p.stem for p in runs.glob("*.json") if not p.name.startswith(".")}
+
+
+@register_recorder("test_gate")
+def gate_recorder(ctx):
+    """Test only: returns dm. Where the environment names a gate folder (``RSIP_TEST_SWEEP_GATE``,
+    with ``gate.json``: ``dm`` and optionally ``rows_dir``, ``rows``), the first run with
+    ``dm >= gate dm`` to get there waits until ``rows`` row files are in ``rows_dir``, then
+    publishes its process id and dm as ``<folder>/blocked`` (atomically, once: the other runs pass) and
+    sleeps until its process is killed: a known point of a sweep for a test to act on."""
+    folder = os.environ.get(GATE_ENV)
+    if folder:
+        gate = json.loads((Path(folder) / "gate.json").read_text())
+        if ctx.dm >= gate["dm"] - 1e-12 and not (Path(folder) / "blocked").exists():
+            deadline = time.monotonic() + 120
+            while gate.get("rows") and len(_row_files(Path(gate["rows_dir"]))) < gate["rows"]:
+                assert time.monotonic() < deadline, "the earlier rows never appeared"
+                time.sleep(0.01)
+            tmp = Path(folder) / f"pid.{os.getpid()}"
+            tmp.write_text(json.dumps({"pid": os.getpid(), "dm": ctx.dm}))
+            try:
+                os.link(tmp, Path(folder) / "blocked")  # exclusive: one run holds the gate
+            except FileExistsError:
+                return ctx.dm
+            time.sleep(600)
+    return ctx.dm
+
+
+@register_recorder("test_pid")
+def pid_recorder(ctx):
+    """Test only: the process id of the worker that ran the run."""
+    return os.getpid()
+
+
+def _wait_for_gate(folder: Path, timeout: float) -> dict:
+    """What the gated run published (its event: ``pid``, ``dm``), waiting at most ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not (folder / "blocked").exists():
+        assert time.monotonic() < deadline, "no run reached the gate"
+        time.sleep(0.01)
+    return json.loads((folder / "blocked").read_text())
+
+
 def test_killed_sweep_resumes_without_duplicates(tmp_path):
+    """The sweep is killed while its third run is in flight and exactly two rows are written (the
+    third run holds a gate: known records, no race with the sweep's progress); the re-run does
+    the rest, ignores a torn temporary and redoes a truncated row."""
     spec = write_toml(tmp_path / "s.toml", """
 name = "kill"
-record = ["theta_star"]
+record = ["test_gate"]
 [base]
 model = "cp"
 [[axes]]
@@ -249,68 +308,72 @@ stop = 0.35
 num = 8
 """)
     out = tmp_path / "out"
-    code = ("import sys; from rsip.sweep import sweep_main; "
+    runs = out / "runs"
+    gate = tmp_path / "gate"
+    gate.mkdir()
+    (gate / "gate.json").write_text(json.dumps({"dm": 0.1, "rows_dir": str(runs), "rows": 2}))
+    code = ("import sys, test_sweep; from rsip.sweep import sweep_main; "
             f"sys.exit(sweep_main([{str(spec)!r}, '--out', {str(out)!r}, '--workers', '1', '--quiet']))")
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")]))
+    env[GATE_ENV] = str(gate)
     proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    runs = out / "runs"
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if runs.is_dir() and len(list(runs.glob("*.json"))) >= 2:
-                break
-            time.sleep(0.02)
+        _wait_for_gate(gate, timeout=300)
         assert proc.poll() is None, proc.stderr.read().decode()
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep, its forkserver and its workers
         proc.wait()
-    done = {p.stem for p in runs.glob("*.json")}
-    assert 2 <= len(done) < 8
+    ids = [r.run_id for r in load_spec(spec).runs]
+    done = _row_files(runs)
+    assert done == set(ids[:2])
     assert not (out / "results.csv").exists()
     # a torn write cannot pass for a row: temporaries are ignored, a truncated file is redone
     (runs / ".deadbeef.123.tmp").write_text('{"run_id": "dead')
-    victim = min(done)
+    victim = ids[0]
     (runs / f"{victim}.json").write_text('{"run_id": "' + victim + '", "stat')
     res = run_sweep(spec, out=out, workers=2, progress=False)
-    assert res.complete and res.n_skipped == len(done) - 1 and res.n_done_now == 8 - len(done) + 1
+    assert res.complete and res.n_skipped == 1 and res.n_done_now == 7
     rows = read_table(out / "results.csv")
-    ids = [r["run_id"] for r in rows]
-    assert len(ids) == len(set(ids)) == 8
-    assert ids == [r.run_id for r in load_spec(spec).runs]
+    assert [r["run_id"] for r in rows] == ids
     assert all(r["status"] == "ok" for r in rows)
-    assert sorted(r["dm"] for r in rows) == pytest.approx([0.05 * i for i in range(8)])
+    assert [r["test_gate"] for r in rows] == pytest.approx([0.05 * i for i in range(8)])
 
 
-def test_lost_dask_worker_loses_no_runs(tmp_path):
+def test_lost_dask_worker_loses_no_runs(tmp_path, monkeypatch):
+    """A worker killed while it runs a sweep's run (that run holds a gate, so the kill cannot land
+    on an idle worker or after the end): the run is done again elsewhere, none is lost."""
     from distributed import Client, LocalCluster
 
-    spec = parse_spec(cp_grid(10, "lost_worker"))
+    spec = parse_spec({"name": "lost_worker", "record": ["test_gate", "test_pid"], "base": {"model": "cp"},
+                       "axes": [{"name": "dm", "start": 0.0, "stop": 0.5, "num": 10}]})
     out = tmp_path / "out"
+    gate = tmp_path / "gate"
+    gate.mkdir()
+    (gate / "gate.json").write_text(json.dumps({"dm": 0.2}))
+    monkeypatch.setenv(GATE_ENV, str(gate))  # the workers inherit it; this process never records
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                       silence_logs=logging.CRITICAL) as cl, Client(cl) as client:
         client.wait_for_workers(2)
-        pids = client.run(os.getpid)
-        killed = {}
+        pids = set(client.run(os.getpid).values())
+        killed = []
 
         def killer():
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
-                if (out / "runs").is_dir() and len(list((out / "runs").glob("*.json"))) >= 2:
-                    addr, pid = min(pids.items())
-                    os.kill(pid, signal.SIGKILL)  # a worker process of our LocalCluster
-                    killed[addr] = pid
-                    return
-                time.sleep(0.02)
+            held = _wait_for_gate(gate, timeout=120)
+            killed.append(held)
+            if held["pid"] in pids:  # a worker process of our LocalCluster
+                os.kill(held["pid"], signal.SIGKILL)
 
         th = threading.Thread(target=killer, daemon=True)
         th.start()
         res = run_sweep(spec, out=out, scheduler=cl.scheduler_address, progress=False, retries=2)
-        th.join()
-    assert killed, "the worker was not killed"
+        th.join(timeout=10)
+    assert len(killed) == 1 and killed[0]["pid"] in pids, (killed, pids)
     assert res.complete and res.n_error == 0, [r["error"] for r in res.rows if r["error"]]
-    ids = [r["run_id"] for r in read_table(out / "results.csv")]
-    assert ids == [r.run_id for r in spec.runs]
+    rows = read_table(out / "results.csv")
+    assert [r["run_id"] for r in rows] == [r.run_id for r in spec.runs]
+    (gated,) = [r for r in rows if r["dm"] == killed[0]["dm"]]
+    assert gated["status"] == "ok" and gated["test_pid"] != killed[0]["pid"]  # done again by another worker
 
 
 CRASH_DIR = Path(tempfile.gettempdir())
