@@ -419,18 +419,30 @@ def _cpu_name() -> str:
     return platform.processor()
 
 
+@dataclass(frozen=True)
+class _Run:
+    """The settings one :func:`run_benchmarks` call shares with its groups: the paper's parameters,
+    ``quick``, the simulated horizon [s] and repetitions, the progress log and the guard that turns an
+    exception into a 'failed' row."""
+
+    p: Any
+    quick: bool
+    t_sim: float
+    repeat: int
+    log: Callable[[str], None]
+    guarded: Callable[[str, str, Callable[[], list]], list]
+
+    @property
+    def chain_ns(self) -> tuple[int, ...]:
+        return (20,) if self.quick else (20, 50)
+
+
 def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 60.0,
                    repeat: int = 3, progress: bool = True, peers: bool = True) -> BenchTable:
     """Measure the table (see the module docstring). ``quick``: small batches, 2 s runs, one
     repetition, the slow rows and the peer runs reported as not run (for the command's test)."""
-    from rsip.models.cp import CurvatureModel
     from rsip.params import Params
-    from rsip.simulate import simulate
 
-    rng = np.random.default_rng(0)
-    p = Params()
-    q = np.array([0.3, 0.8, -0.6])
-    qd = np.array([0.2, -0.4, 0.5])
     sp_batch = 1000
     if quick:
         batch, sp_batch, t_sim, repeat = 500, 100, 2.0, 1
@@ -448,26 +460,85 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
         except Exception as exc:  # noqa: BLE001 - reported in the table
             return [_na(name, f"failed: {type(exc).__name__}: {exc}"[:300], group)]
 
-    # --- per-call costs ----------------------------------------------------------------------
+    run = _Run(p=Params(), quick=quick, t_sim=t_sim, repeat=repeat, log=log, guarded=guarded)
+    rows, cp, sp = _per_call_group(run, batch=batch, sp_batch=sp_batch)
+    table += rows
+    table += _step_group(run, cp, sp)
+    table += _open_loop_group(run, cp, sp)
+    table += _analysis_group(run, cp, sp)
+    if peers:
+        table += guarded("peers", "peers", lambda: _peer_group_rows(quick=quick, repeat=repeat, log=log,
+                                                                    t_sim=t_sim))
+    else:
+        table.append(_na("peers", "not run (peers=False)", "peers"))
+    table.meta["loadavg_end"] = list(os.getloadavg())
+    table.meta["wall_s"] = time.perf_counter() - t_start
+    return table
+
+
+def _per_call_group(run: _Run, *, batch: int, sp_batch: int) -> tuple[list[BenchRow], Any, Any]:
+    """The per-call costs of CP (both routes) and SP; ``(rows, cp, sp)``, ``sp`` None when SP does
+    not import (its row says why)."""
+    from rsip.models.cp import CurvatureModel
+
+    rng = np.random.default_rng(0)
+    q = np.array([0.3, 0.8, -0.6])
+    qd = np.array([0.2, -0.4, 0.5])
     g_calls = "per call"
-    rep_calls = 3 if quick else 7
+    rep_calls = 3 if run.quick else 7
+    p = run.p
+    rows: list[BenchRow] = []
     cp = CurvatureModel(p)
-    log("CP per-call costs")
-    table += _us_rows("CP quadrature", cp, q, qd, batch=batch, rng=rng, group=g_calls, repeat=rep_calls)
-    table += _us_rows("CP closed form", CurvatureModel(p, route="closed_form"), q, qd, batch=batch, rng=rng,
-                      group=g_calls, repeat=rep_calls)
+    run.log("CP per-call costs")
+    rows += _us_rows("CP quadrature", cp, q, qd, batch=batch, rng=rng, group=g_calls, repeat=rep_calls)
+    rows += _us_rows("CP closed form", CurvatureModel(p, route="closed_form"), q, qd, batch=batch, rng=rng,
+                     group=g_calls, repeat=rep_calls)
     try:
         from rsip.models.sp import StrainModel
     except ImportError as exc:  # reported, not hidden
-        table.append(_na("SP", f"not available: {exc}", g_calls))
+        rows.append(_na("SP", f"not available: {exc}", g_calls))
         sp = None
     else:
         sp = StrainModel(p)
-        log("SP per-call costs")
-        table += _us_rows("SP", sp, q.copy(), qd, batch=sp_batch, rng=rng, group=g_calls, repeat=rep_calls)
+        run.log("SP per-call costs")
+        rows += _us_rows("SP", sp, q.copy(), qd, batch=sp_batch, rng=rng, group=g_calls, repeat=rep_calls)
+    return rows, cp, sp
 
-    # --- Fig. 5 step run ---------------------------------------------------------------------
+
+def _model_step_rows(run: _Run, scn, model, name: str, label: str, x0_step, group: str) -> list[BenchRow]:
+    """The Fig. 5 step rows of one analytic model (``repeat`` compiled runs; outside ``quick``, one
+    scipy run and the ratio)."""
+    outs = []
+
+    def once():
+        outs.append(_step_run(scn, model, x0_step(), run.t_sim))
+
+    _step_run(scn, model, x0_step(), min(run.t_sim, 1.0))  # compile / load the kernels first
+    _, peak, how, _ = _measure(once, run.repeat)
+    walls = [o[0] for o in outs]  # the simulation alone (not the initial equilibrium)
+    meta = outs[-1][2]
+    rows = _sim_rows(label, walls, peak, how, run.t_sim, group,
+                     note=f"scenario fig5_step (x0: its CP equilibrium), {meta.get('engine')} Radau rtol "
+                          f"{meta.get('rtol'):g}, {meta.get('steps', '?')} steps; {outs[-1][1]} snap(s)")
+    if meta.get("engine") == "compiled" and not run.quick:
+        run.log(f"{label} on the scipy engine (1 run)")
+        w_s, n_s, meta_s = _step_run(scn, model, x0_step(), run.t_sim, engine="scipy")
+        dq = float(np.max(np.abs(np.subtract(meta_s["q_final"], meta["q_final"]))))
+        rows.append(BenchRow(f"{label}, scipy engine: wall time", w_s, w_s, w_s, "s",
+                             f"1 run; scipy Radau around the numpy terms; {n_s} snap(s); final state "
+                             f"differs from the compiled run by {dq:.1e} rad", group))
+        r = w_s / statistics.median(walls)
+        rows.append(BenchRow(f"ratio {name} scipy / compiled (Fig. 5 step)", r, w_s / max(walls),
+                             w_s / min(walls), "x", "speed-up of the compiled path", group))
+    return rows
+
+
+def _step_group(run: _Run, cp, sp) -> list[BenchRow]:
+    """The Fig. 5 step run of CP, SP, the chain (its exact PFL, then CP's collocated PFL and robust
+    controller on N = 21) and CP(n) at higher orders."""
+    t_sim, repeat, p, log, guarded = run.t_sim, run.repeat, run.p, run.log, run.guarded
     g_step = f"Fig. 5 step run ({t_sim:g} s, collocated PFL)"
+    rows: list[BenchRow] = []
     try:
         from rsip.control import CollocatedPFL  # noqa: F401
         from rsip.references import step_reference  # noqa: F401
@@ -488,66 +559,46 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     for name, model in (("CP", cp), ("SP", sp)):
         label = f"Fig. 5 step {t_sim:g} s, {name}"
         if pfl_err is not None or model is None:
-            table.append(_na(label, pfl_err or "not available: SP model", g_step))
+            rows.append(_na(label, pfl_err or "not available: SP model", g_step))
             continue
         log(f"{label} ({repeat} runs)")
-
-        def step_rows(model=model, label=label, name=name):
-            outs = []
-
-            def run():
-                outs.append(_step_run(scn, model, x0_step(), t_sim))
-
-            _step_run(scn, model, x0_step(), min(t_sim, 1.0))  # compile / load the kernels first
-            _, peak, how, _ = _measure(run, repeat)
-            walls = [o[0] for o in outs]  # the simulation alone (not the initial equilibrium)
-            meta = outs[-1][2]
-            rows = _sim_rows(label, walls, peak, how, t_sim, g_step,
-                             note=f"scenario fig5_step (x0: its CP equilibrium), {meta.get('engine')} Radau rtol "
-                                  f"{meta.get('rtol'):g}, {meta.get('steps', '?')} steps; {outs[-1][1]} snap(s)")
-            if meta.get("engine") == "compiled" and not quick:
-                log(f"{label} on the scipy engine (1 run)")
-                w_s, n_s, meta_s = _step_run(scn, model, x0_step(), t_sim, engine="scipy")
-                dq = float(np.max(np.abs(np.subtract(meta_s["q_final"], meta["q_final"]))))
-                rows.append(BenchRow(f"{label}, scipy engine: wall time", w_s, w_s, w_s, "s",
-                                     f"1 run; scipy Radau around the numpy terms; {n_s} snap(s); final state "
-                                     f"differs from the compiled run by {dq:.1e} rad", g_step))
-                r = w_s / statistics.median(walls)
-                rows.append(BenchRow(f"ratio {name} scipy / compiled (Fig. 5 step)", r, w_s / max(walls),
-                                     w_s / min(walls), "x", "speed-up of the compiled path", g_step))
-            return rows
-
-        table += guarded(label, g_step, step_rows)
-    chain_ns = (20,) if quick else (20, 50)
-    for n in chain_ns:
+        rows += guarded(label, g_step, lambda model=model, name=name, label=label: _model_step_rows(
+            run, scn, model, name, label, x0_step, g_step))
+    for n in run.chain_ns:
         label = f"Fig. 5 step {t_sim:g} s, chain N={n}"
         if pfl_err is not None:
-            table.append(_na(label, pfl_err, g_step))
+            rows.append(_na(label, pfl_err, g_step))
             continue
         log(f"{label} ({repeat} runs)")
-        table += guarded(label, g_step, lambda n=n, label=label: _chain_step_rows(n, p, scn, t_sim, repeat,
-                                                                                     label, g_step))
+        rows += guarded(label, g_step, lambda n=n, label=label: _chain_step_rows(n, p, scn, t_sim, repeat,
+                                                                                    label, g_step))
     t_cp = min(t_sim, 10.0)
     for label, rows_of in ((f"Fig. 5 step {t_cp:g} s, chain N=21, CP CollocatedPFL", _chain_cp_rows),
                            (f"Fig. 5 step {t_cp:g} s, chain N=21, CP robust_controller", _chain_robust_rows)):
         if pfl_err is not None:
-            table.append(_na(label, pfl_err, g_step))
+            rows.append(_na(label, pfl_err, g_step))
             continue
         log(f"{label} ({repeat} runs compiled, 1 Python)")
-        table += guarded(label, g_step, lambda label=label, rows_of=rows_of: rows_of(21, p, scn, t_cp, repeat, label,
-                                                                                    g_step))
+        rows += guarded(label, g_step, lambda label=label, rows_of=rows_of: rows_of(21, p, scn, t_cp, repeat, label,
+                                                                                   g_step))
+    rows += _higher_order_step_rows(scn if pfl_err is None else None, p, t_sim=t_sim, quick=run.quick, log=log,
+                                    guarded=guarded, group=g_step)
+    return rows
 
-    table += _higher_order_step_rows(scn if pfl_err is None else None, p, t_sim=t_sim, quick=quick, log=log,
-                                     guarded=guarded, group=g_step)
 
-    # --- open loop ---------------------------------------------------------------------------
+def _open_loop_group(run: _Run, cp, sp) -> list[BenchRow]:
+    """The open-loop run from ``theta_r = 0.3`` at rest: CP, SP and the chain."""
+    from rsip.simulate import simulate
+
+    t_sim, repeat, log, guarded = run.t_sim, run.repeat, run.log, run.guarded
     g_open = f"open loop ({t_sim:g} s from theta_r = 0.3 at rest)"
+    rows: list[BenchRow] = []
     x0 = np.zeros(6)
     x0[0] = 0.3
     for name, model in (("CP", cp), ("SP", sp)):
         label = f"open loop {t_sim:g} s, {name}"
         if model is None:
-            table.append(_na(label, "not available: SP model", g_open))
+            rows.append(_na(label, "not available: SP model", g_open))
             continue
         log(f"{label} ({repeat} runs)")
 
@@ -557,34 +608,39 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
             return _sim_rows(label, walls, peak, how, t_sim, g_open,
                              note=f"{tr.meta.get('engine')} Radau, rtol {tr.meta.get('rtol'):g}")
 
-        table += guarded(label, g_open, open_rows)
-    for n in chain_ns:
+        rows += guarded(label, g_open, open_rows)
+    for n in run.chain_ns:
         label = f"open loop {t_sim:g} s, chain N={n}"
         log(f"{label} ({repeat} runs)")
 
         def chain_open(n=n, label=label):
             from rsip.mujoco.chain import Chain
 
-            ch = Chain(p, n)
+            ch = Chain(run.p, n)
             walls, peak, how, _ = _measure(lambda: ch.simulate(t_final=t_sim, q0=[0.3, 0.0, 0.0]), repeat)
             return _sim_rows(label, walls, peak, how, t_sim, g_open, note="MuJoCo implicitfast, 1 ms")
 
-        table += guarded(label, g_open, chain_open)
+        rows += guarded(label, g_open, chain_open)
+    return rows
 
-    # --- analysis and the reproduction ---------------------------------------------------------
+
+def _analysis_group(run: _Run, cp, sp) -> list[BenchRow]:
+    """The zero-dynamics sweeps, the analysis at higher orders and the quick reproduction."""
+    quick, repeat, log, guarded = run.quick, run.repeat, run.log, run.guarded
     g_ana = "analysis and reproduction"
+    rows: list[BenchRow] = []
     try:
         from rsip.analysis import zero_dynamics_sweep
     except ImportError as exc:
-        table.append(_na("zero-dynamics sweep", f"not available: {exc}", g_ana))
+        rows.append(_na("zero-dynamics sweep", f"not available: {exc}", g_ana))
     else:
         for name, model in (("CP", cp), ("SP", sp)):
             label = f"zero-dynamics sweep (721 angles), {name}"
             if model is None:
-                table.append(_na(label, "not available: SP model", g_ana))
+                rows.append(_na(label, "not available: SP model", g_ana))
                 continue
             if quick and name == "SP":
-                table.append(_na(label, "not run in --quick (about a minute)", g_ana))
+                rows.append(_na(label, "not run in --quick (about a minute)", g_ana))
                 continue
             log(label)
 
@@ -594,23 +650,14 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
                              g_ana),
                         BenchRow(f"{label}: peak memory", peak, peak, peak, "MiB", how, g_ana)]
 
-            table += guarded(label, g_ana, zd_rows)
-    table += guarded("analysis at higher orders", g_ana, lambda: _order_rows(quick=quick, repeat=repeat, log=log))
+            rows += guarded(label, g_ana, zd_rows)
+    rows += guarded("analysis at higher orders", g_ana, lambda: _order_rows(quick=quick, repeat=repeat, log=log))
     if quick:
-        table.append(_na("quick reproduction (rsip reproduce --quick)", "not run in --quick", g_ana))
+        rows.append(_na("quick reproduction (rsip reproduce --quick)", "not run in --quick", g_ana))
     else:
         log("quick reproduction (subprocess)")
-        table += guarded("quick reproduction", g_ana, lambda: _reproduce_rows(g_ana))
-
-    # --- peers -------------------------------------------------------------------------------
-    if peers:
-        table += guarded("peers", "peers", lambda: _peer_group_rows(quick=quick, repeat=repeat, log=log,
-                                                                    t_sim=t_sim))
-    else:
-        table.append(_na("peers", "not run (peers=False)", "peers"))
-    table.meta["loadavg_end"] = list(os.getloadavg())
-    table.meta["wall_s"] = time.perf_counter() - t_start
-    return table
+        rows += guarded("quick reproduction", g_ana, lambda: _reproduce_rows(g_ana))
+    return rows
 
 
 HIGHER_ORDERS = (3, 4, 6)  # CP(n) of the Fig. 5 step rows beyond the paper's n = 2
