@@ -1,11 +1,17 @@
 """Packaging: the wheel builds without deprecation warnings, installs (non-editable) into a fresh
 virtual environment and runs the main job from a folder outside the checkout; what lives only in
-the checkout (benchmarks/peers, the peers' environment) is reported clearly from the wheel.
+the checkout (scripts/peers, the peers' environment) is reported clearly from the wheel.
 
-Fast and offline: the fresh environment gets the wheel only (``--no-deps``); its dependencies come
-from the environment running the tests through a plain path line in a ``.pth`` file (a plain line
-only extends ``sys.path``: the editable install's finder there is not executed), so the ``rsip``
-imported is the wheel's, which the tests check.
+Offline where the environment running the tests has the build backend that ``pyproject.toml``'s
+``[build-system] requires`` names (``setuptools>=77``): the wheel is then built with
+``--no-build-isolation --no-index``, from what is installed. Where it has not (an older setuptools
+in the virtual environment), the build requirements are fetched once with ``pip download`` from
+the configured index and the isolated build installs them from that folder only (``--no-index
+--find-links``); with no index reachable the tests are skipped, saying so. The fresh environment
+gets the wheel only (``--no-deps``); its dependencies come from the environment running the tests
+through a plain path line in a ``.pth`` file (a plain line only extends ``sys.path``: the editable
+install's finder there is not executed), so the ``rsip`` imported is the wheel's, which the tests
+check.
 """
 
 from __future__ import annotations
@@ -26,11 +32,32 @@ from rsip import bench
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _setuptools_major() -> int:
+def build_requirements() -> list[str]:
+    """``[build-system] requires`` of the checkout's ``pyproject.toml``."""
+    import tomllib
+
+    with open(REPO / "pyproject.toml", "rb") as fh:
+        return list(tomllib.load(fh)["build-system"]["requires"])
+
+
+def unmet_requirements(requirements: list[str]) -> list[str]:
+    """The requirements the running environment does not satisfy, each with what is installed."""
     try:
-        return int(importlib.metadata.version("setuptools").split(".")[0])
-    except (importlib.metadata.PackageNotFoundError, ValueError):
-        return 0
+        from packaging.requirements import Requirement
+    except ImportError:  # pragma: no cover - pip always carries a copy
+        from pip._vendor.packaging.requirements import Requirement
+
+    out = []
+    for text in requirements:
+        req = Requirement(text)
+        try:
+            have = importlib.metadata.version(req.name)
+        except importlib.metadata.PackageNotFoundError:
+            out.append(f"{text} (not installed)")
+            continue
+        if not req.specifier.contains(have, prereleases=True):
+            out.append(f"{text} (installed: {req.name} {have})")
+    return out
 
 
 def _clean_env(**extra) -> dict:
@@ -42,15 +69,34 @@ def _clean_env(**extra) -> dict:
 @pytest.fixture(scope="module")
 def wheel_build(tmp_path_factory):
     out = tmp_path_factory.mktemp("wheel")
-    # Build isolation fetches setuptools>=77 from the configured index; an environment that has
-    # it already builds offline.
-    iso = ["--no-build-isolation"] if _setuptools_major() >= 77 else []
-    res = subprocess.run([sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "-v", "-w", str(out), *iso],
+    requires = build_requirements()
+    unmet = unmet_requirements(requires)
+    if not unmet:  # offline: the build backend is the one installed here
+        options = ["--no-build-isolation", "--no-index"]
+    else:  # isolation, from a folder of the build requirements fetched once (then no index)
+        backend = tmp_path_factory.mktemp("build_requires")
+        got = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary", ":all:",
+                              "--dest", str(backend), *requires], capture_output=True, text=True, timeout=300,
+                             env=_clean_env(), check=False)
+        if got.returncode != 0:
+            pytest.skip(f"the build needs {', '.join(unmet)} and no package index is reachable to fetch it "
+                        f"(pip download: {got.stderr.strip().splitlines()[-1:]}); install it to build offline")
+        options = ["--no-index", "--find-links", str(backend)]
+    res = subprocess.run([sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "-v", "-w", str(out), *options],
                          capture_output=True, text=True, timeout=600, env=_clean_env(), check=False)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     wheels = list(out.glob("rsip-*.whl"))
     assert len(wheels) == 1, wheels
     return wheels[0], res.stdout + res.stderr
+
+
+def test_build_requirements_are_read_from_pyproject():
+    """The offline decision reads what the build really needs, and judges versions correctly."""
+    assert any(r.replace(" ", "").startswith("setuptools>=") for r in build_requirements())
+    have = importlib.metadata.version("numpy")
+    assert unmet_requirements([f"numpy=={have}"]) == []
+    assert unmet_requirements([f"numpy>{have}"]) == [f"numpy>{have} (installed: numpy {have})"]
+    assert unmet_requirements(["rsip-no-such-package>=1"]) == ["rsip-no-such-package>=1 (not installed)"]
 
 
 @pytest.fixture(scope="module")
