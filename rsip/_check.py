@@ -29,6 +29,7 @@ __all__ = [
     "MAX_SAMPLES",
     "MAX_VALUES",
     "PACE_FACTOR",
+    "PACE_FACTOR_DIVERGING",
     "REQUIRED_METHODS",
     "TORQUE_RANGE",
     "check_angle",
@@ -40,6 +41,7 @@ __all__ = [
     "check_model",
     "check_payload",
     "check_real",
+    "grown",
     "load_ratio",
     "pace_exceeded",
     "stall_message",
@@ -192,11 +194,14 @@ def check_int(name: str, value, lo: int, hi: int) -> int:
     return int(value)
 
 
-def check_count(name: str, count: float, cap: int, *, what: str, hint: str) -> int:
-    """``count`` (a float, possibly huge or inf) as an int; ``ValueError`` naming ``name`` when it
-    exceeds ``cap`` (``what``: what is counted; ``hint``: how to fix it). Nothing is allocated."""
+def check_count(subject: str, count: float, cap: int, *, what: str, hint: str, cap_name: str = "") -> int:
+    """``count`` (a float, possibly huge or inf) as an int; ``ValueError`` starting with
+    ``subject`` (the arguments and their values) when it exceeds ``cap`` (``what``: what is
+    counted; ``cap_name``: where the cap is defined; ``hint``: how to fix it). Nothing is allocated."""
     if not count <= cap:  # also catches nan
-        raise ValueError(f"{name}: the run would need {count:.4g} {what}, more than the cap of {cap:,}; {hint}")
+        where = f" ({cap_name})" if cap_name else ""
+        raise ValueError(f"{subject}: the run would need {count:.4g} {what}, more than the cap of "
+                         f"{cap:,}{where}; {hint}")
     return int(count)
 
 
@@ -210,11 +215,14 @@ def check_outputs(t0: float, t_final: float, dt_out: float, *, state_size: int =
     ratio = span / float(dt_out)
     n = math.floor(ratio + 1e-9) + 1 if math.isfinite(ratio) else math.inf
     t_name, dt_name = names
-    hint = f"raise {dt_name} (now {dt_out:g} s) or shorten {t_name} (the span is {span:g} s)"
-    check_count(dt_name, n, MAX_OUTPUTS, what="output samples", hint=hint)
+    subject = f"{t_name} = {float(t_final):g} s with {dt_name} = {float(dt_out):g} s"
+    hint = f"raise {dt_name} or shorten {t_name}"
+    check_count(subject, n, MAX_OUTPUTS, what="output samples", hint=hint,
+                cap_name="rsip.simulate.MAX_OUTPUTS")
     if state_size:
-        check_count(dt_name, n * state_size, MAX_VALUES,
-                    what=f"recorded values ({n:.4g} samples x {state_size} per sample)", hint=hint)
+        check_count(subject, n * state_size, MAX_VALUES,
+                    what=f"recorded values ({n:.4g} samples x {state_size} per sample)", hint=hint,
+                    cap_name="rsip.simulate.MAX_VALUES")
     return int(n)
 
 
@@ -227,12 +235,13 @@ def check_samples(t0: float, t_final: float, period: float, *, name: str = "cont
     span = float(t_final) - float(t0)
     ratio = span / float(period)
     n = math.ceil(ratio - 1e-9) if math.isfinite(ratio) else math.inf
-    hint = f"raise {name} (now {period:g} s) or shorten the run (t_final - t0 = {span:g} s)"
-    check_count(name, n, MAX_SAMPLES, what="controller samples", hint=hint)
+    hint = f"raise {name} or shorten the run"
+    check_count(f"{name} = {float(period):g} s over t_final - t0 = {span:g} s", n, MAX_SAMPLES,
+                what="controller samples", hint=hint, cap_name="rsip.simulate.MAX_SAMPLES")
     if max_steps is not None and n > max_steps:
-        raise ValueError(f"{name} = {period:g} s gives {n:,} controller samples over {span:g} s, and every "
-                         f"sample restarts the integrator: more than max_steps = {max_steps:,} steps can never "
-                         f"fit; {hint}, or raise max_steps")
+        raise ValueError(f"{name} = {period:g} s gives {n:,} controller samples over {span:g} s, and "
+                         f"every sample restarts the integrator: more than max_steps = {max_steps:,} "
+                         f"steps can never fit; {hint}, or raise max_steps")
     return max(1, int(n))
 
 
@@ -260,38 +269,49 @@ def torque_bound(params, dm: float | None = None) -> float:
 PACE_FACTOR = 1000.0
 """A run stops early when, at the pace of its last steps, the rest of the horizon would take more
 than ``PACE_FACTOR`` times the steps left to it (:func:`pace_exceeded`): the step size has
-collapsed (a diverging loop, a torque beyond reason), and waiting for ``max_steps`` only costs
-time. A stiff but sound phase (a snap) slows a run by far less than this factor."""
+collapsed, and waiting for ``max_steps`` only costs time. A stiff but sound phase (a snap) slows
+a run by far less than this factor."""
+PACE_FACTOR_DIVERGING = 10.0
+"""The factor of :data:`PACE_FACTOR` for a run whose largest velocity or torque has grown a
+hundredfold (:func:`grown`): a diverging loop stops as soon as it cannot finish."""
 
 
-def pace_exceeded(t: float, t_final: float, steps: float, elapsed: float, steps_left: float) -> float | None:
+def grown(qd_from: float, qd_to: float, tau_from: float = 0.0, tau_to: float = 0.0) -> bool:
+    """Whether the largest velocity (``qd_from`` at the start, ``qd_to`` now [rad/s]) or the torque
+    (``tau_from``, ``tau_to`` [N m]) grew by more than 100 times (from at least 1 rad/s, 1 N m)."""
+    return qd_to > 100.0 * max(qd_from, 1.0) or tau_to > 100.0 * max(tau_from, 1.0)
+
+
+def pace_exceeded(t: float, t_final: float, steps: float, elapsed: float, steps_left: float, *,
+                  diverging: bool = False) -> float | None:
     """The steps the rest of the run ``[t, t_final]`` would take at the pace of the last ``steps``
     accepted steps over ``elapsed`` seconds, when that is more than :data:`PACE_FACTOR` times
-    ``steps_left``; else None (also when too few steps were taken to judge)."""
+    ``steps_left`` (:data:`PACE_FACTOR_DIVERGING` times when ``diverging``); else None (also when
+    too few steps were taken to judge)."""
     if steps < 100 or t >= t_final:
         return None
     projected = (t_final - t) * steps / elapsed if elapsed > 0.0 else math.inf
-    return projected if projected > PACE_FACTOR * max(steps_left, 1.0) else None
+    factor = PACE_FACTOR_DIVERGING if diverging else PACE_FACTOR
+    return projected if projected > factor * max(steps_left, 1.0) else None
 
 
 def stall_message(*, t: float, t_final: float, steps: float, elapsed: float, projected: float | None,
                   steps_left: float, qd_from: float, qd_to: float, tau_from: float = 0.0,
                   tau_to: float = 0.0) -> str:
     """Why a run cannot finish, for a :class:`rsip.errors.SimulationError`: the collapsed step
-    (mean of the last ``steps`` steps over ``elapsed`` s) and, when the largest velocity
-    (``qd_from`` at the start, ``qd_to`` now [rad/s]) or torque (``tau_from``, ``tau_to`` [N m])
-    grew by more than 100 times, that the closed loop diverges (the tolerances are not the cause)."""
+    (mean of the last ``steps`` steps over ``elapsed`` s) and, when the largest velocity or the
+    torque grew a hundredfold (:func:`grown`), that the closed loop diverges (the tolerances are
+    not the cause)."""
     h = elapsed / steps if steps > 0 else 0.0
-    need = "" if projected is None else f", the remaining {t_final - t:.4g} s would take ~{projected:.3g} steps"
+    need = ("" if projected is None
+            else f", the remaining {t_final - t:.4g} s would take ~{projected:.3g} steps")
     text = (f"the step size collapsed to {h:.3g} s (mean of the last {int(steps):,} steps){need}, "
             f"more than the {int(steps_left):,} left of max_steps")
-    grew_qd = qd_to > 100.0 * max(qd_from, 1.0)
-    grew_tau = tau_to > 100.0 * max(tau_from, 1.0)
-    if grew_qd or grew_tau:
+    if grown(qd_from, qd_to, tau_from, tau_to):
         what = []
-        if grew_qd:
+        if qd_to > 100.0 * max(qd_from, 1.0):
             what.append(f"max |qd| grew from {qd_from:.3g} to {qd_to:.3g}")
-        if grew_tau:
+        if tau_to > 100.0 * max(tau_from, 1.0):
             what.append(f"|tau| from {tau_from:.3g} to {tau_to:.3g} N m")
         return (f"{text}: the closed loop diverges ({', '.join(what)}); tighter or looser tolerances do not "
                 "help: check the controller against this plant (design model, gains, control period)")

@@ -23,13 +23,27 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import integrate, optimize
 
+from rsip._check import (
+    MAX_CHAIN_STEPS,
+    MAX_OUTPUTS,
+    MAX_SAMPLES,
+    MAX_VALUES,
+    TORQUE_RANGE,
+    check_outputs,
+    check_samples,
+    grown,
+    pace_exceeded,
+    stall_message,
+    torque_bound,
+)
 from rsip.control.base import for_plant, held_at, hold_grid
 from rsip.errors import NumericalError, SimulationError, UnsupportedModel
 from rsip.models.base import backend_name
 from rsip.params import validate_range
 from rsip.trajectory import Trajectory, _checked_arrays  # noqa: F401 (re-exported: rsip.simulate.Trajectory)
 
-__all__ = ["Trajectory", "simulate", "constant_payload", "BACKENDS", "RTOL_RANGE", "ATOL_RANGE", "MAX_STEPS"]
+__all__ = ["Trajectory", "simulate", "constant_payload", "BACKENDS", "RTOL_RANGE", "ATOL_RANGE", "MAX_STEPS",
+           "MAX_OUTPUTS", "MAX_VALUES", "MAX_SAMPLES", "MAX_CHAIN_STEPS", "TORQUE_RANGE", "PACE_STEPS"]
 
 _METHODS = ("Radau", "BDF", "LSODA", "RK45", "DOP853")
 BACKENDS = ("auto", "compiled", "reference")
@@ -46,6 +60,11 @@ for sub-rounding precision, above 1 the error control accepts any step."""
 MAX_STEPS = 1_000_000
 """Default cap on the accepted integrator steps of one run (all segments together): a 10 s
 run takes ~10^3 steps at the default tolerances and ~10^5 at ``rtol = 1e-13``."""
+PACE_STEPS = 200
+"""Accepted steps between two checks of the pace of a run under scipy's integrators
+(:func:`rsip._check.pace_exceeded`; the compiled backend checks at its pauses,
+:data:`rsip.fast.engine.PAUSE_STEPS`): a run whose step size has collapsed stops after a few such
+blocks, not at ``max_steps``."""
 
 
 def constant_payload(dm: float) -> Callable[[float], float]:
@@ -130,7 +149,10 @@ def simulate(
       control_period: a zero-order hold of the controller's output at this period ``T`` [s]
         (finite, > 0, <= ``t_final - t0``); ``None`` (default) takes the controller's own
         ``control_period`` attribute (a *sampled* controller, :mod:`rsip.control.base`), else the
-        controller acts in continuous time. Under a hold the controller is called exactly once
+        controller acts in continuous time. A sampled controller is designed for its own period
+        (its discrete model, its bandwidth bound ``0.5 / control_period``): another ``T`` is a
+        ``ValueError`` naming both (build the controller for ``T`` instead). Under a hold the
+        controller is called exactly once
         per sample, in time order, at ``t_k = t0 + k T`` with the state at ``t_k``; its torque is
         held until ``t_{k+1}`` (the integrator restarts at every sample) and ``traj.tau`` holds
         the held, saturated torque (right-continuous: at ``t_k`` the new value). The
@@ -146,6 +168,26 @@ def simulate(
     params.tau_max)`` (the plant's motor limit; ``inf`` by default), and ``traj.tau`` records it.
     The hub inertia ``params.J_r`` is part of the plant's mass matrix (``M[0, 0]``) and energies.
     A controller's ``reset()``, if it has one, is called once at the start of the run.
+
+    Limits. A run that cannot be done in bounded memory and time is refused before anything is
+    allocated, with a ``ValueError`` naming the argument (the caps live in :mod:`rsip._check` and
+    are re-exported here):
+
+    * at most :data:`MAX_OUTPUTS` = 10^6 output samples, ``(t_final - t0) / dt_out + 1``;
+    * at most :data:`MAX_SAMPLES` = 10^7 controller samples under a hold,
+      ``(t_final - t0) / control_period``, and no more than ``max_steps`` (every sample restarts
+      the integrator, so each costs at least one step);
+    * ``(t_final - t0) / max_step`` at most ``max_steps``.
+
+    While it runs, an applied torque outside the plant's validated range, ``|tau| <=
+    TORQUE_RANGE * torque_scale(params)`` (:func:`rsip._check.torque_bound`: 10^6 times
+    ``max(1 N m, k, k_r, g (J_r / L + (m + dm + rho L) L))``, ~1e7 N m for the paper's rod),
+    stops it with a ``SimulationError`` naming the time and the torque; so does a run whose
+    step size has collapsed so far that the rest would take more than
+    :data:`rsip._check.PACE_FACTOR` = 1000 times the steps left to it, or 10 times
+    (:data:`rsip._check.PACE_FACTOR_DIVERGING`) once its largest velocity or torque has grown a
+    hundredfold (checked every :data:`PACE_STEPS` steps, at the compiled backend's pauses); the
+    error says whether the closed loop diverges or the dynamics are stiff there.
 
     Returns:
       A :class:`Trajectory` sampled every ``dt_out`` (plus ``t_final``, or the terminal event).
@@ -196,6 +238,7 @@ def simulate(
         raise ValueError(f"t_final must be finite and > t0 = {t0}, got {t_final}")
     if not (dt_out > 0 and math.isfinite(dt_out)):
         raise ValueError(f"dt_out must be > 0, got {dt_out}")
+    check_outputs(t0, t_final, dt_out, state_size=2 * nq + 2)
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     rtol = _tolerance("rtol", rtol, RTOL_RANGE)
@@ -204,9 +247,15 @@ def simulate(
     if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
         raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
     max_steps = int(max_steps)
+    if max_step != math.inf and (t_final - t0) / max_step > max_steps:
+        raise ValueError(f"max_step = {max_step:g} s needs at least {(t_final - t0) / max_step:.4g} steps over "
+                         f"t_final - t0 = {t_final - t0:g} s, more than max_steps = {max_steps:,}: raise max_step "
+                         "or max_steps")
     backend = backend_name(backend, engine, choices=BACKENDS, default="auto", aliases=_ALIASES)
     dm_of_t = _as_payload(payload)  # validates a constant payload for both backends
     period = _control_period(control_period, controller, t0=t0, t_final=t_final)
+    if period is not None:
+        check_samples(t0, t_final, period, name="control_period", max_steps=max_steps)
     reset = getattr(controller, "reset", None)
     if callable(reset):
         reset()
@@ -275,13 +324,26 @@ def simulate(
         return tau
 
     held = []  # under a hold: the applied input of each sample so far
+    tau_bound = torque_bound(model.params, dm_of_t(t0))
+
+    def bounded(t, tau, q, qd):
+        """``tau`` unless its base torque leaves the validated range (then a SimulationError)."""
+        base = np.abs(np.asarray(tau, dtype=float).reshape(q.shape[:-1] + (-1,))[..., 0])
+        if np.any(base > tau_bound):
+            i = int(np.argmax(base))
+            qi, qdi = (q, qd) if q.ndim == 1 else (q[i], qd[i])
+            raise SimulationError(f"controller {ctrl_name} applies a base torque of {float(base.flat[i]):.4g} N m, "
+                                  f"outside the validated range |tau| <= {tau_bound:.3g} N m (rsip._check."
+                                  "torque_bound); saturate it (Params.tau_max) or check the controller",
+                                  t=float(t), x=np.concatenate([qi, qdi]))
+        return tau
 
     def rhs_batch(t, Y):
         """``Y (2 nq + 2, k)`` -> derivatives of the same shape (last two: input/dissipated work)."""
         q, qd = Y[:nq].T, Y[nq : 2 * nq].T
         dm = dm_of_t(t)
         if period is None:
-            tau = applied(control(t, q, qd, dm))
+            tau = bounded(t, applied(control(t, q, qd, dm)), q, qd)
         else:
             tau = np.broadcast_to(held[-1], q.shape[:-1] + held[-1].shape)
         qdd = model.forward_dynamics(q, qd, tau, dm=dm, backend=fd_backend)
@@ -349,19 +411,31 @@ def simulate(
     t_cur = t0
     x_cur = x0
     n_steps = 0
+    qd_start = float(np.max(np.abs(x0[nq:]))) if nq else 0.0
+    pace_mark = (t0, 0)  # (time, steps) at the last pace check
     try:
         for a, b, sampled in zip(segments[:-1], segments[1:], is_sample):
             if sampled:  # the controller, once, on the state at the sample
                 t_cur, x_cur = a, y[: 2 * nq].copy()
-                held.append(applied(control(a, y[:nq].copy(), y[nq:2 * nq].copy(), dm_of_t(a))))
+                qa, qda = y[:nq].copy(), y[nq:2 * nq].copy()
+                held.append(bounded(a, applied(control(a, qa, qda, dm_of_t(a))), qa, qda))
             solver_cls = getattr(integrate, method)
             kw = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
             solver = solver_cls(rhs, a, y, b, rtol=rtol, atol=atol, max_step=max_step, **kw)
             ev_prev = [float(e(a, y[: 2 * nq])) for e in events]
             while solver.status == "running":
                 if n_steps >= max_steps:
-                    raise SimulationError(f"maximum number of steps ({max_steps}) reached; loosen rtol/atol "
-                                          "or raise max_steps", t=t_cur, x=np.array(x_cur))
+                    raise SimulationError(_capped_text(max_steps, qd_start, x_cur, nq), t=t_cur, x=np.array(x_cur))
+                if n_steps - pace_mark[1] >= PACE_STEPS:
+                    qd_now = float(np.max(np.abs(x_cur[nq:2 * nq])))
+                    projected = pace_exceeded(t_cur, t_final, n_steps - pace_mark[1], t_cur - pace_mark[0],
+                                              max_steps - n_steps, diverging=grown(qd_start, qd_now))
+                    if projected is not None:
+                        raise SimulationError(stall_message(
+                            t=t_cur, t_final=t_final, steps=n_steps - pace_mark[1], elapsed=t_cur - pace_mark[0],
+                            projected=projected, steps_left=max_steps - n_steps, qd_from=qd_start,
+                            qd_to=qd_now), t=t_cur, x=np.array(x_cur))
+                    pace_mark = (t_cur, n_steps)
                 msg = solver.step()
                 n_steps += 1
                 if solver.status == "failed":
@@ -419,15 +493,30 @@ def simulate(
     return traj
 
 
+def _capped_text(max_steps: int, qd_from: float, x, nq: int) -> str:
+    """The message of a run that reached ``max_steps``: a diverging loop when its velocities grew a
+    hundredfold (then the tolerances are not the cause), else the advice to loosen them."""
+    qd_to = float(np.max(np.abs(np.asarray(x)[nq:2 * nq]))) if nq else 0.0
+    if qd_to > 100.0 * max(qd_from, 1.0):
+        return (f"maximum number of steps ({max_steps}) reached: the closed loop diverges (max |qd| grew from "
+                f"{qd_from:.3g} to {qd_to:.3g}); tolerances do not help: check the controller against this plant")
+    return f"maximum number of steps ({max_steps}) reached; loosen rtol/atol or raise max_steps"
+
+
 def _control_period(control_period, controller, *, t0: float, t_final: float) -> float | None:
     """The hold period of the run: ``control_period``, else the controller's own ``control_period``
-    attribute (a sampled controller), else None; ValueError naming the bad value."""
+    attribute (a sampled controller), else None; ValueError naming the bad value, and naming both
+    when ``control_period`` differs from the controller's own (a sampled controller's design
+    assumes its period: running it under another hold is another, possibly unstable, loop)."""
     name = "control_period"
+    own = getattr(controller, "control_period", None)
     if control_period is None:
-        control_period = getattr(controller, "control_period", None)
+        control_period = own
         name = f"controller {_describe(controller)}.control_period"
         if control_period is None:
             return None
+    elif own is not None:
+        check_same_period(control_period, own, controller)
     if isinstance(control_period, bool) or not isinstance(control_period, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a number of seconds (the zero-order-hold period), got {control_period!r}")
     T = float(control_period)
@@ -441,6 +530,20 @@ def _control_period(control_period, controller, *, t0: float, t_final: float) ->
         raise ValueError(f"{name} = {T:g} s is longer than the run (t_final - t0 = {t_final - t0:g} s): the "
                          "controller would be sampled once")
     return T
+
+
+def check_same_period(control_period, own, controller) -> None:
+    """``ValueError`` naming both periods unless the hold ``control_period`` [s] equals the sampled
+    ``controller``'s own ``control_period`` ``own`` (to 1e-9 relative). Shared with the chain."""
+    try:
+        T, T_own = float(control_period), float(own)
+    except (TypeError, ValueError):
+        return  # the period checks name the bad value
+    if math.isfinite(T) and math.isfinite(T_own) and abs(T - T_own) > 1e-9 * max(abs(T), abs(T_own)):
+        raise ValueError(f"control_period = {T:g} s differs from the controller's own period: "
+                         f"{_describe(controller)}.control_period = {T_own:g} s (it was designed for that sample "
+                         f"period; its bandwidth bound and discrete model assume it): build the controller with "
+                         f"control_period={T:g}, or pass control_period=None to run it at its own period")
 
 
 def _tolerance(name: str, value, rng: tuple[float, float]) -> float:

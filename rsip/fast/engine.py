@@ -33,12 +33,13 @@ import time
 
 import numpy as np
 
+from rsip._check import grown, pace_exceeded, stall_message, torque_bound
 from rsip.control.base import held_at, hold_grid
 from rsip.errors import NumericalError, SimulationError, UnsupportedModel
 from rsip.fast import closed_loop, compile_notice, radau
 from rsip.trajectory import Trajectory
 
-__all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS", "SAMPLED_CHUNK"]
+__all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS", "SAMPLED_CHUNK", "SAMPLED_PAUSE_STEPS"]
 
 # the laws' tables live with the laws (rsip.fast.closed_loop); the old private names stay as aliases
 _CONTROLLER_KINDS = closed_loop.LAW_KINDS
@@ -138,7 +139,8 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
         c_mkind, c_data = form["model"]
         Kc, Dc = (np.asarray(form[k], dtype=float) for k in ("K", "D"))
         if Kc.shape != (nq, nq):
-            raise ValueError(f"controller model has nq = {Kc.shape[0]}, the plant {nq}")
+            raise ValueError(f"controller {type(controller).__name__}'s model has nq = {Kc.shape[0]}, the plant "
+                             f"{getattr(model, 'name', type(model).__name__)} nq = {nq}")
         same = int(c_mkind == p_kind and (c_data is p_data or _same_data(c_data, p_data)))
         g = form["gains"]
         cf = np.array([g["kp"], g["kd"], g["rcond_tol"], g["rcond_warn"], g["torque_limit"]], dtype=float)
@@ -164,7 +166,8 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
             "mats": mats, "nq": nq, "nu": A.shape[1], "dyn": dyn, "payload": payload,
             "log_capacity": max(log_cap, 1), "on_finish": on_finish, "hold": bool(hold),
             "state": state, "on_state": on_state,
-            "python_controller": python_controller}
+            "python_controller": python_controller,
+            "controller_name": "" if controller is None else _name(controller)}
 
 
 def _work(nq: int) -> tuple:
@@ -188,6 +191,59 @@ exactly (see :func:`rsip.fast.radau.integrate_segment`), so this does not change
 SAMPLED_CHUNK = 2000
 """Segments per call into the compiled sampled loop (a zero-order hold): between calls Python
 handles signals and reports progress; the loop restarts the method at every segment anyway."""
+
+
+SAMPLED_PAUSE_STEPS = 20000
+"""Accepted steps after which a call into the compiled sampled loop returns early (a sound run
+takes a few steps per sample, so only a collapsing step meets it): Python then checks the held
+torques and the pace of the run, and resumes the interrupted segment exactly."""
+
+
+class _OutOfRange(ArithmeticError):
+    """A run left the validated range (a torque beyond :func:`rsip._check.torque_bound`, or a
+    step that collapsed): ``t`` [s] where, and whether the trajectory is cut there."""
+
+    def __init__(self, message: str, t: float, *, cut: bool = True):
+        super().__init__(message)
+        self.t = t
+        self.cut = cut
+
+
+def _torque_error(name: str, t: float, tau: float, bound: float, before=None) -> _OutOfRange:
+    """The error of a torque ``tau`` [N m] at ``t`` outside ``+-bound``; ``before``: the held torques
+    of the samples before it, from which a hundredfold growth is reported as a diverging loop."""
+    text = (f"controller {name} applies a base torque of {tau:.4g} N m, outside the validated range "
+            f"|tau| <= {bound:.3g} N m (rsip._check.torque_bound)")
+    if before is not None and len(before):
+        typical = float(np.median(np.abs(before)))
+        if abs(tau) > 100.0 * max(typical, 1.0):
+            return _OutOfRange(f"{text}: the closed loop diverges (|tau| grew from {typical:.3g} N m, the median of "
+                               f"the {len(before)} samples before, to {abs(tau):.3g} N m); tighter or looser "
+                               "tolerances do not help: check the controller against this plant (design model, "
+                               "gains, control period)", t)
+    return _OutOfRange(f"{text}; saturate it (Params.tau_max) or check the controller", t)
+
+
+def _check_held(held, ts, k0: int, k: int, bound: float, name: str) -> None:
+    """The samples ``k0 <= j < k`` of a held run within the validated torque range, else _OutOfRange
+    at the first one outside it."""
+    if k > k0:
+        bad = np.flatnonzero(np.abs(held[k0:k]) > bound)
+        if bad.size:
+            j = k0 + int(bad[0])
+            raise _torque_error(name, float(ts[j]), float(held[j]), bound, held[max(0, j - 20):j])
+
+
+def _check_pace(t: float, t_final: float, steps: float, elapsed: float, max_steps: int, stats, qd_from: float,
+                y, nq: int, tau_from: float = 0.0, tau_to: float = 0.0) -> None:
+    """_OutOfRange (not cut) when, at the pace of the last ``steps`` steps, the run cannot finish."""
+    left = max_steps - stats[0]
+    qd_to = float(np.max(np.abs(y[nq:2 * nq])))
+    projected = pace_exceeded(t, t_final, steps, elapsed, left, diverging=grown(qd_from, qd_to, tau_from, tau_to))
+    if projected is not None:
+        raise _OutOfRange(stall_message(t=t, t_final=t_final, steps=steps, elapsed=elapsed, projected=projected,
+                                        steps_left=left, qd_from=qd_from, qd_to=qd_to, tau_from=tau_from,
+                                        tau_to=tau_to), t, cut=False)
 
 
 def _python_input(controller, t: float, q, qd, dm, lim: float) -> float:
@@ -235,37 +291,46 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     status = 0
     carry = np.zeros(radau.carry_size(ny))
     capped = False
+    error = None
+    qd_from = float(np.max(np.abs(y[nq:2 * nq])))
     with compile_notice(plan["kinds"][0], "integrate"):
-        for a, b in zip(stops[:-1], stops[1:]):
-            h = -1.0
-            ta = a
-            while ta < b and status == 0:
-                tb = min(b, ta + chunk)
-                if b - tb < 1e-9 * max(1.0, abs(b)):
-                    tb = b
-                carry[0] = 0.0
-                t_start = ta
-                while True:
-                    budget = min(PAUSE_STEPS, max_steps - int(stats[0]))
-                    status, i_out, h = radau.integrate_segment(t_start, tb, y, h, rtol, atol, ms, 2 * nq, ctx,
-                                                               work, radau.TABLEAU, t_out, Y, i_out, stats,
-                                                               budget, carry)
-                    if status != 4:
-                        break
-                    if int(stats[0]) >= max_steps:
-                        capped = True
-                        break
-                    t_start = float(stats[5])  # paused: Python handles signals here, then resume
-                ta = tb
-                if status == 0 and progress:
-                    if callable(progress):
-                        progress(ta, t_final)
-                    else:
-                        print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall {time.perf_counter() - wall0:6.1f} s",
-                              file=sys.stderr, flush=True)
-            if status != 0:
-                break
-    return _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol)
+        try:
+            for a, b in zip(stops[:-1], stops[1:]):
+                h = -1.0
+                ta = a
+                while ta < b and status == 0:
+                    tb = min(b, ta + chunk)
+                    if b - tb < 1e-9 * max(1.0, abs(b)):
+                        tb = b
+                    carry[0] = 0.0
+                    t_start = ta
+                    while True:
+                        budget = min(PAUSE_STEPS, max_steps - int(stats[0]))
+                        status, i_out, h = radau.integrate_segment(t_start, tb, y, h, rtol, atol, ms, 2 * nq, ctx,
+                                                                   work, radau.TABLEAU, t_out, Y, i_out, stats,
+                                                                   budget, carry)
+                        if status != 4:
+                            break
+                        if int(stats[0]) >= max_steps:
+                            capped = True
+                            break
+                        # paused: Python handles signals here, checks the pace, then resumes
+                        _check_pace(float(stats[5]), t_final, budget, float(stats[5]) - t_start, max_steps, stats,
+                                    qd_from, y, nq)
+                        t_start = float(stats[5])
+                    ta = tb
+                    if status == 0 and progress:
+                        if callable(progress):
+                            progress(ta, t_final)
+                        else:
+                            print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall "
+                                  f"{time.perf_counter() - wall0:6.1f} s", file=sys.stderr, flush=True)
+                if status != 0:
+                    break
+        except _OutOfRange as exc:
+            error, status = exc, -1
+    return _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol,
+                   error=error, qd_from=qd_from)
 
 
 def _run_buffers(x0, t0: float, t_final: float, dt_out: float, ny: int, max_step) -> tuple:
@@ -287,7 +352,12 @@ def _run_buffers(x0, t0: float, t_final: float, dt_out: float, ny: int, max_step
 
 def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, atol, max_step, breakpoints,
                    progress, max_steps, period):
-    """The zero-order-hold run: the compiled sampled loop, or a Python controller sampled from here."""
+    """The zero-order-hold run: the compiled sampled loop, or a Python controller sampled from here.
+
+    Between calls (at most :data:`SAMPLED_CHUNK` segments or about :data:`SAMPLED_PAUSE_STEPS`
+    steps) the held torques are checked against the plant's validated range
+    (:func:`rsip._check.torque_bound`) and the pace of the run (:func:`rsip._check.pace_exceeded`):
+    a diverging loop stops at the first sample outside the range, not at ``max_steps``."""
     nq, ny = plan["nq"], 2 * plan["nq"] + 2
     bounds, is_sample, ts = hold_grid(t0, t_final, period, breakpoints)
     n_seg = len(is_sample)
@@ -300,20 +370,33 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
     ctrl = plan["python_controller"]
     pay = plan["payload"]
     lim = float(cf[closed_loop.CF_TAU_MAX])
+    dm0 = float(cf[6]) if cf[5] == 0.0 else float(pay(t0))
+    bound = torque_bound(model.params, dm0)
+    name = plan.get("controller_name", "")
+    qd_from = float(np.max(np.abs(y[nq:2 * nq])))
     status, capped, i, k, h = 0, False, 0, 0, -1.0
     step = max(1, n_seg // 10) if progress else SAMPLED_CHUNK
     tab = radau.TABLEAU
     error = None
     with compile_notice(plan["kinds"][0], "integrate_sampled" if ctrl is None else "integrate"):
-        while i < n_seg and status == 0:
-            i1 = min(n_seg, i + min(step, SAMPLED_CHUNK))
-            if ctrl is None:
-                status, i_out, h, i, k = radau.integrate_sampled(bounds, is_sample, i, i1, y, h, rtol, atol, ms,
-                                                                 2 * nq, ctx, work, tab, t_out, Y, i_out, stats,
-                                                                 max_steps, carry, held, k)
-            else:
-                integrate = radau.integrate_segment
-                try:
+        try:
+            while i < n_seg and status == 0:
+                i1 = min(n_seg, i + min(step, SAMPLED_CHUNK))
+                k0, t_mark, n_mark = k, float(bounds[i]), stats[0]
+                if ctrl is None:
+                    cap = min(max_steps, int(stats[0]) + SAMPLED_PAUSE_STEPS)
+                    status, i_out, h, i, k = radau.integrate_sampled(bounds, is_sample, i, i1, y, h, rtol, atol, ms,
+                                                                     2 * nq, ctx, work, tab, t_out, Y, i_out, stats,
+                                                                     cap, carry, held, k)
+                    _check_held(held, ts, k0, k, bound, name)
+                    if status == 4 and cap < max_steps:
+                        # paused inside segment i (its sample is taken and held in ctx): check, then
+                        # finish the segment exactly from the integrator's saved state
+                        status, i_out, h, i = _resume_segment(plan, ctx, work, bounds, i, y, h, rtol, atol, ms,
+                                                              t_out, Y, i_out, stats, max_steps, carry, t_final,
+                                                              t_mark, n_mark, qd_from, held, k0, k)
+                else:
+                    integrate = radau.integrate_segment
                     while i < i1:
                         ta = bounds[i]
                         if is_sample[i]:
@@ -323,42 +406,101 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
                             cf[closed_loop.CF_TAU_HELD] = tau
                             held[k] = tau
                             k += 1
+                            _check_held(held, ts, k - 1, k, bound, name)
                         carry[0] = 0.0
                         n0 = stats[0]
-                        status, i_out, h_end = integrate(ta, bounds[i + 1], y, h, rtol, atol, ms, 2 * nq, ctx,
-                                                         work, tab, t_out, Y, i_out, stats,
-                                                         max_steps - int(stats[0]), carry)
+                        t_seg = float(ta)
+                        while True:
+                            cap = min(max_steps, int(stats[0]) + SAMPLED_PAUSE_STEPS)
+                            n_call = stats[0]
+                            status, i_out, h_end = integrate(t_seg, bounds[i + 1], y, h, rtol, atol, ms, 2 * nq,
+                                                             ctx, work, tab, t_out, Y, i_out, stats,
+                                                             cap - int(stats[0]), carry)
+                            if status != 4 or cap >= max_steps:
+                                break
+                            _check_pace(float(stats[5]), t_final, stats[0] - n_call, float(stats[5]) - t_seg,
+                                        max_steps, stats, qd_from, y, nq, *_held_growth(held, k))
+                            t_seg, h = float(stats[5]), h_end
                         if status != 0:
                             break
                         # as radau.integrate_sampled: the cut last step must not shrink the next start
                         h = max(h_end, (bounds[i + 1] - ta) / max(stats[0] - n0, 1.0))
                         i += 1
-                except (NumericalError, ArithmeticError) as exc:
-                    error = exc
-                    status = -1
-            if status == 4:
-                capped = True
-            if status == 0 and progress:
-                ta = float(bounds[i])
-                if callable(progress):
-                    progress(ta, t_final)
-                else:
-                    print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall {time.perf_counter() - wall0:6.1f} s",
-                          file=sys.stderr, flush=True)
+                if status == 4:
+                    capped = True
+                if status == 0:
+                    _check_pace(float(bounds[i]) if i < n_seg else t_final, t_final, stats[0] - n_mark,
+                                (float(bounds[i]) if i < n_seg else t_final) - t_mark, max_steps, stats, qd_from,
+                                y, nq, *_held_growth(held, k))
+                if status == 0 and progress:
+                    ta = float(bounds[i])
+                    if callable(progress):
+                        progress(ta, t_final)
+                    else:
+                        print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall {time.perf_counter() - wall0:6.1f} s",
+                              file=sys.stderr, flush=True)
+        except (NumericalError, ArithmeticError) as exc:  # _OutOfRange included
+            error = exc
+            status = -1
     plan = {**plan, "held": (ts[:k], held[:k], period)}
     return _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol,
-                   error=error, meta_extra={"control_period": period, "samples": int(k)})
+                   error=error, meta_extra={"control_period": period, "samples": int(k)}, qd_from=qd_from)
+
+
+def _name(controller) -> str:
+    return getattr(controller, "__qualname__", None) or type(controller).__name__
+
+
+def _held_growth(held, k: int) -> tuple[float, float]:
+    """``(|tau|`` of the first samples, ``|tau|`` of the last ones``)`` of a held run: how much the
+    held torque grew (for the diagnosis of a stalled run)."""
+    if k == 0:
+        return 0.0, 0.0
+    first = float(np.max(np.abs(held[: min(k, 10)])))
+    return first, float(np.max(np.abs(held[max(0, k - 10):k])))
+
+
+def _resume_segment(plan, ctx, work, bounds, i, y, h, rtol, atol, ms, t_out, Y, i_out, stats, max_steps, carry,
+                    t_final, t_mark, n_mark, qd_from, held, k0, k):
+    """Finish segment ``i`` of the compiled sampled loop after it paused (status 4 with steps left),
+    checking the pace at every pause. Returns ``(status, i_out, h, i)`` as the loop goes on: ``i + 1``
+    when the segment is done."""
+    nq = plan["nq"]
+    ta = float(bounds[i])
+    n0 = stats[0]
+    while True:
+        # the pace since the call began (the chunk of segments, then each resumed call)
+        _check_pace(float(stats[5]), t_final, stats[0] - n_mark, float(stats[5]) - t_mark, max_steps, stats,
+                    qd_from, y, nq, *_held_growth(held, k))
+        t_mark, n_mark = float(stats[5]), stats[0]
+        cap = min(max_steps, int(stats[0]) + SAMPLED_PAUSE_STEPS)
+        status, i_out, h_end = radau.integrate_segment(float(stats[5]), bounds[i + 1], y, h, rtol, atol, ms, 2 * nq,
+                                                       ctx, work, radau.TABLEAU, t_out, Y, i_out, stats,
+                                                       cap - int(stats[0]), carry)
+        if status != 4 or cap >= max_steps:
+            break
+        h = h_end
+    if status != 0:
+        return status, i_out, h_end, i
+    return 0, i_out, max(h_end, (bounds[i + 1] - ta) / max(stats[0] - n0, 1.0)), i + 1
 
 
 def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol, *,
-            error=None, meta_extra=None):
-    """The trajectory of a compiled run (partial on failure, then raised in a SimulationError)."""
+            error=None, meta_extra=None, qd_from: float = 0.0):
+    """The trajectory of a compiled run (partial on failure, then raised in a SimulationError).
+
+    A run that finished is checked once more: a torque at an output sample outside the plant's
+    validated range (:func:`rsip._check.torque_bound`; the continuous compiled laws are
+    evaluated in compiled code only) is a SimulationError at the first such sample."""
     nq = plan["nq"]
     while status == 0 and i_out < len(t_out):  # t_final itself
         Y[i_out] = y
         i_out += 1
+    n_keep = i_out
+    if isinstance(error, _OutOfRange) and error.cut:  # the trajectory ends at the offending sample
+        n_keep = int(np.searchsorted(t_out[:i_out], error.t, side="right"))
     with compile_notice(plan["kinds"][0], "post"):
-        traj = _trajectory(model, plan, ctx, work, t_out[:i_out], Y[:i_out])
+        traj = _trajectory(model, plan, ctx, work, t_out[:n_keep], Y[:n_keep])
     if plan["on_finish"] is not None:  # the controller takes what its compiled law met
         plan["on_finish"](*ctx[6:9])
     if plan.get("on_state") is not None:  # a sampled law's memory at the end of the run
@@ -369,11 +511,29 @@ def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, 
             "rejected": int(stats[1]), "rhs_evals": int(stats[2]),
             "jacobians": int(stats[3]), "factorizations": int(stats[4])}
     object.__setattr__(traj, "meta", meta)
+    if status == 0 and len(traj.t):
+        bound = torque_bound(model.params, float(traj.dm[0]))
+        bad = np.flatnonzero(np.abs(traj.tau[:, 0]) > bound)
+        if bad.size:
+            j = int(bad[0])
+            err = _torque_error(plan.get("controller_name", "") or "(compiled law)", float(traj.t[j]),
+                                float(traj.tau[j, 0]), bound)
+            raise SimulationError(str(err), t=err.t, x=np.concatenate([traj.q[j], traj.qd[j]]),
+                                  trajectory=_trajectory(model, plan, ctx, work, t_out[:j + 1], Y[:j + 1]))
     if status != 0:
         text = radau.STATUS_TEXT.get(status, f"status {status}")
         text += getattr(model, "singular_mass_hint", "") if status == 3 else ""  # a model's advice (CP: basis)
         if capped:
-            text = f"maximum number of steps ({max_steps}) reached; loosen rtol/atol or raise max_steps"
+            qd_to = float(np.max(np.abs(y[nq:2 * nq])))
+            if qd_to > 100.0 * max(qd_from, 1.0):
+                text = (f"maximum number of steps ({max_steps}) reached: the closed loop diverges (max |qd| grew "
+                        f"from {qd_from:.3g} to {qd_to:.3g}); tolerances do not help: check the controller "
+                        "against this plant")
+            else:
+                text = f"maximum number of steps ({max_steps}) reached; loosen rtol/atol or raise max_steps"
+        if isinstance(error, _OutOfRange):
+            x = (np.concatenate([traj.q[-1], traj.qd[-1]]) if error.cut and len(traj.t) else y[: 2 * nq].copy())
+            raise SimulationError(str(error), t=error.t, x=x, trajectory=traj) from None
         if error is not None:
             raise SimulationError(f"{type(error).__name__}: {error}", t=float(stats[5]), x=y[: 2 * nq].copy(),
                                   trajectory=traj) from error

@@ -11,15 +11,17 @@ The names this module exported before that split (``build_spec``, ``model_texts`
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from rsip._check import MAX_CHAIN_STEPS, MAX_SAMPLES, MAX_VALUES, check_count, check_outputs, torque_bound
 from rsip.errors import NumericalError, SimulationError
 from rsip.models.cp import DEFAULT_REGULARIZATION
 from rsip.mujoco import statics
@@ -33,7 +35,7 @@ from rsip.mujoco.spec import (
 from rsip.mujoco.measurement import Measurement
 from rsip.mujoco.statics import ChainEquilibrium
 from rsip.params import PAPER, Params, validate_range
-from rsip.simulate import Trajectory, constant_payload
+from rsip.simulate import Trajectory, check_same_period, constant_payload
 
 __all__ = [
     "CHAIN_FILE",
@@ -48,6 +50,7 @@ __all__ = [
     "build_spec",
     "link_lengths",
     "model_texts",
+    "mujoco_messages",
     "open_loop_rollout",
     "realtime_factor",
     "scene_spec",
@@ -114,7 +117,9 @@ class Chain:
 
     Args:
       params: physical parameters (paper's by default).
-      n_links: number of rigid links ``N >= 2`` (``N - 1`` elastic hinges).
+      n_links: number of rigid links ``N >= 2`` (``N - 1`` elastic hinges), at least
+        ``params.n + 1``: the reduced view fits ``params.n`` coefficients to the hinges
+        (``ValueError`` otherwise, as :meth:`fit_matrix`).
       timestep: integrator step [s]; integrator: ``"implicitfast"`` (default), ``"euler"``,
         ``"discrete"``; regularization: link line density [kg/m] used when ``params.rho == 0``.
 
@@ -136,6 +141,14 @@ class Chain:
         self.spec = build_spec(
             params, n_links, timestep=timestep, integrator=integrator, regularization=regularization
         )
+        if params.n > int(n_links) - 1:
+            # the reduced view fits params.n coefficients to the N - 1 hinge angles: more unknowns
+            # than data would be an under-determined fit (the same bound as fit_matrix)
+            raise ValueError(
+                f"Params.n = {params.n} curvature coefficients cannot be fitted to the {int(n_links) - 1} hinges "
+                f"of a chain of n_links = {int(n_links)}: use n_links >= {params.n + 1} or Params.n <= "
+                f"{int(n_links) - 1}"
+            )
         self.params = params
         self.n_links = int(n_links)
         self.integrator = integrator
@@ -453,15 +466,36 @@ class Chain:
           adds ``control_period``, ``controller_backend`` and ``n_saturated`` (samples clipped by
           ``tau_max``). The run uses and leaves its final state in :attr:`data`.
 
+        Limits. Refused before anything is allocated, with a ``ValueError`` naming the argument:
+        more than :data:`rsip.simulate.MAX_CHAIN_STEPS` = 10^7 timesteps (``t_final / timestep``),
+        more than :data:`rsip.simulate.MAX_OUTPUTS` = 10^6 output samples (``t_final / dt_out +
+        1``) or :data:`rsip.simulate.MAX_VALUES` = 5 10^7 recorded joint values (output samples
+        times ``2 n_links``), more than :data:`rsip.simulate.MAX_SAMPLES` = 10^7 control samples,
+        and sensor noise of more than ``MAX_VALUES`` values; a ``control_period`` other than a
+        sampled controller's own (naming both); a :class:`~rsip.mujoco.Measurement` whose order
+        does not match the controller's model (naming the measurement). While it runs, an applied
+        torque outside the plant's validated range (:func:`rsip._check.torque_bound`, the bound of
+        :func:`rsip.simulate`; below MuJoCo's own 1e10) stops it.
+
+        MuJoCo's messages. Every MuJoCo warning of the run (:func:`mujoco_messages`: bad
+        accelerations, positions or velocities, a discarded control, ...) stops it at the step
+        where it happened, with MuJoCo's text in the error; nothing goes to stderr and no
+        ``MUJOCO_LOG.TXT`` is written into the working directory.
+
         Raises:
-          SimulationError: a MuJoCo warning (e.g. unstable step), a non-finite state or a
-            numerical failure of the controller; its ``trajectory`` holds the samples before it.
+          SimulationError: a MuJoCo warning or error, a torque outside the validated range, a
+            non-finite state or a numerical failure of the controller; its ``trajectory`` holds the
+            samples before it.
         """
         m, d = self.model, self.data
         hstep = m.opt.timestep
         t_final = validate_range("t_final", t_final, lo=0.0, lo_open=True, hi=1e7)
         n_steps = self._steps("t_final", t_final, hstep)
+        check_count(f"t_final = {t_final:g} s at the timestep {hstep:g} s", n_steps, MAX_CHAIN_STEPS,
+                    what="MuJoCo steps", hint="shorten t_final (or raise the timestep)",
+                    cap_name="rsip.simulate.MAX_CHAIN_STEPS")
         every = self._steps("dt_out", dt_out, hstep)
+        check_outputs(0.0, t_final, dt_out, state_size=2 * self.n_links)
         if backend not in ("auto", "compiled", "reference"):
             raise ValueError(f"backend must be 'auto', 'compiled' or 'reference', got {backend!r}")
         if measurement is not None and not isinstance(measurement, Measurement):
@@ -480,6 +514,8 @@ class Chain:
                 if isinstance(own, bool) or not isinstance(own, (int, float, np.integer, np.floating)):
                     raise ValueError(f"controller.control_period must be a number [s] or None, got {own!r}")
                 control_period = float(own)
+        elif controller is not None and getattr(controller, "control_period", None) is not None:
+            check_same_period(control_period, controller.control_period, controller)
         hold = 1 if control_period is None else self._steps("control_period", control_period, hstep)
         if controller is not None and hasattr(controller, "chain_form"):
             # a controller with a chain-native form (rsip.mujoco.ExactPFL): its reference and gains
@@ -511,10 +547,18 @@ class Chain:
         qpos_init, qvel_init = self._initial_state(q0, qd0, qpos0, qvel0)
         wants_dm = bool(getattr(controller, "wants_payload", False))
         n_samples = n_steps // hold + 1
+        check_count(f"control_period = {hold * hstep:g} s over t_final = {t_final:g} s", n_samples, MAX_SAMPLES,
+                    what="control samples", hint="raise control_period or shorten t_final",
+                    cap_name="rsip.simulate.MAX_SAMPLES")
         compiled = None
         if controller is not None:
             meas = Measurement() if measurement is None else measurement
             n_meas = meas.order(controller, self.params.n)
+            _check_measured_order(meas, n_meas, controller)
+            if meas.noisy:
+                check_count(f"{meas!r} over {n_samples:,} control samples", n_samples * 2 * (1 + n_meas), MAX_VALUES,
+                            what="noise values drawn in advance", hint="raise control_period or shorten t_final",
+                            cap_name="rsip.simulate.MAX_VALUES")
             fitc = meas.fit_matrix(self, controller, n_meas)
             noise = meas.noise(n_samples, 1 + n_meas)
             if backend != "reference":
@@ -533,14 +577,17 @@ class Chain:
         rec_qpos = np.empty((n_out, self.n_links))
         rec_qvel = np.empty((n_out, self.n_links))
         rec = np.empty((n_out, 5))  # t, tau, dm, work_in, dissipated
-        warn0 = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        warn0 = sum(int(w.number) for w in d.warning)
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
         i_out = 0
         next_report = 0
 
+        # a table of the reference at every step only while it is small (a long run calls it per step)
         table = (
-            _sample_reference(reference, hstep * np.arange(n_steps + 1)) if reference is not None else None
+            _sample_reference(reference, hstep * np.arange(n_steps + 1))
+            if reference is not None and n_steps < _TABLE_STEPS
+            else None
         )
         pfl = self.pfl_torque
 
@@ -589,8 +636,8 @@ class Chain:
 
         dm = dm_of_t(0.0)
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
-        badqacc = mujoco.mjtWarning.mjWARN_BADQACC
         tau_max = self.params.tau_max
+        tau_bound = torque_bound(self.params, float(dm))
         isfinite = math.isfinite
         checked = controller is not None
         n_sat = 0
@@ -604,13 +651,13 @@ class Chain:
         vbuf = np.empty((block, self.n_links))
         tbuf = np.empty(block)
         j = 0
-        warning = d.warning[badqacc]  # a live view of data's warning counter
+        warnings = d.warning  # live views of data's warning counters
 
         def flush(j: int) -> tuple[float, float]:
             v = vbuf[:j]
             return float(tbuf[:j] @ v[:, 0]), float(np.sum((v * v) @ damping))
 
-        try:
+        with mujoco_messages() as caught, _run_guard(fail, d, compiled):
             for k in range(n_steps + 1):
                 t = k * hstep
                 if varying and k > 0:
@@ -627,13 +674,16 @@ class Chain:
                     elif tau < -tau_max:
                         tau = -tau_max
                         n_sat += 1
-                if k % every == 0 or k == n_steps:
-                    if warning.number > warn0:
+                    if tau > tau_bound or tau < -tau_bound:
                         raise fail(
-                            "MuJoCo reported bad accelerations (unstable step? reduce the "
-                            "timestep or use integrator='discrete')",
+                            f"the controller applies a base torque of {tau:.4g} N m, outside the validated "
+                            f"range |tau| <= {tau_bound:.3g} N m (rsip._check.torque_bound); saturate it "
+                            "(Params.tau_max) or check the controller",
                             t,
                         )
+                if k % every == 0 or k == n_steps:
+                    if caught or sum(w.number for w in warnings) > warn0:
+                        raise fail(_mujoco_failure(caught, d), t)
                     if not (isfinite(qpos.sum()) and isfinite(qvel.sum())):
                         raise fail("non-finite state", t)
                     if j:
@@ -656,6 +706,8 @@ class Chain:
                         break
                 ctrl[0] = tau
                 step2(m, d)
+                if caught:  # MuJoCo warned in this step (e.g. a control it discarded): stop here
+                    raise fail(_mujoco_failure(caught, d), t)
                 vbuf[j] = qvel
                 tbuf[j] = tau
                 j += 1
@@ -664,11 +716,6 @@ class Chain:
                     work += dw
                     diss += dd
                     j = 0
-        except (NumericalError, ArithmeticError) as exc:
-            raise fail(str(exc), d.time) from exc
-        finally:
-            if compiled is not None:
-                compiled.finish()
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0
         traj = self._assemble(rec_qpos[:i_out], rec_qvel[:i_out], rec[:i_out], dm_of_t, varying)
@@ -809,6 +856,70 @@ class Chain:
         return out
 
 
+@contextlib.contextmanager
+def mujoco_messages() -> Iterator[list[str]]:
+    """Route MuJoCo's warnings into a list for the duration of the block, and yield it.
+
+    MuJoCo's own handler prints a warning to stderr and appends it to ``MUJOCO_LOG.TXT`` in the
+    current working directory; inside this block neither happens (``mujoco.set_mju_user_warning``)
+    and the caller reports the texts in its own error. The handler before the block is restored
+    after it. MuJoCo's errors reach Python as :class:`mujoco.FatalError` and write no file."""
+    caught: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(caught.append)
+    try:
+        yield caught
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+_WARNING_HINTS = {
+    "mjWARN_BADQACC": "MuJoCo reported bad accelerations (unstable step? reduce the timestep or use "
+                      "integrator='discrete')",
+    "mjWARN_BADCTRL": "MuJoCo discarded the motor command (a non-finite control or one beyond 1e10 is replaced "
+                      "by zero): the commanded torque was not applied",
+    "mjWARN_BADQPOS": "the joint angles left MuJoCo's range (non-finite or beyond 1e10): the run diverges",
+    "mjWARN_BADQVEL": "the joint velocities left MuJoCo's range (non-finite or beyond 1e10): the run diverges",
+}
+
+
+def _mujoco_failure(caught: list[str], d: mujoco.MjData) -> str:
+    """The message of a run stopped by MuJoCo's warnings: what each warning means, then MuJoCo's text."""
+    kinds = [mujoco.mjtWarning(i).name for i in range(len(d.warning)) if d.warning[i].number > 0]
+    hints = [_WARNING_HINTS.get(k, f"MuJoCo warned ({k})") for k in kinds] or ["MuJoCo warned"]
+    text = " ".join(" ".join(c.split()) for c in caught)
+    return "; ".join(hints) + (f"; MuJoCo's message: {text}" if text else "")
+
+
+@contextlib.contextmanager
+def _run_guard(fail: Callable[[str, float], SimulationError], d: mujoco.MjData, compiled) -> Iterator[None]:
+    """A chain run's failures as SimulationErrors (with the partial trajectory of ``fail``): a numerical
+    failure of the controller, and MuJoCo's own errors; the compiled law's log is handed back either way."""
+    try:
+        yield
+    except (NumericalError, ArithmeticError) as exc:
+        raise fail(str(exc), d.time) from exc
+    except mujoco.FatalError as exc:
+        raise fail(f"MuJoCo error: {' '.join(str(exc).split())}", d.time) from exc
+    finally:
+        if compiled is not None:
+            compiled.finish()
+
+
+def _check_measured_order(meas: Measurement, n_meas: int, controller) -> None:
+    """``ValueError`` naming the measurement when it gives a controller with a model another number of
+    coordinates than its model has (``1 + n`` against ``model.nq``)."""
+    model = getattr(controller, "model", None)
+    nq = getattr(model, "nq", None)
+    if isinstance(nq, (int, np.integer)) and not isinstance(nq, bool) and int(nq) != 1 + n_meas:
+        name = getattr(model, "name", type(model).__name__)
+        raise ValueError(
+            f"{meas!r} gives the controller 1 + n = {1 + n_meas} coordinates (theta_r and a fit of order "
+            f"{n_meas}), but controller {type(controller).__name__}'s model {name} has nq = {int(nq)}: "
+            f"use Measurement(n={int(nq) - 1}) or n=None (the controller model's order)"
+        )
+
+
 def _compiled_controller(controller, nq: int, *, required: bool):
     """The :class:`rsip.fast.chain_loop.ChainPlan` of ``controller``, or None (its Python law
     runs); with ``required`` a controller without one is a ValueError naming why."""
@@ -845,6 +956,11 @@ def _joint_basis(n_links: int, n: int) -> np.ndarray:
     s = np.arange(n_links) / (n_links - 1)
     powers = s[:, None] ** (np.arange(n) + 1) / (np.arange(n) + 1)
     return np.diff(powers, axis=0)
+
+
+_TABLE_STEPS = 1_000_000
+"""Runs of fewer steps sample the exact PFL's reference into a table first (a Python list, ~100 B
+per step); longer ones call it once per step."""
 
 
 def _sample_reference(reference, t: np.ndarray) -> list | None:
