@@ -4,9 +4,10 @@ elastica, and which one is the cheapest accurate enough.
 :func:`convergence_study` measures, for the paper's robot (:data:`rsip.params.PAPER` unless given):
 
 * **blue-sky angle** ``theta_rd*(dm)`` (the fold of the zero dynamics, Section IV) for each payload
-  in ``dms``: CP(n) by :func:`rsip.analysis.critical_angle`; SP(n) by an independent Newton solve
-  of SP's own extended system (:func:`rsip.analysis.solve_fold`) started from CP's fold mapped by
-  eq. (42), ``q_i = theta_i / L^(i+1)`` (so CP(n) = SP(n) is a check, not a copy); the chain by
+  in ``dms``: CP(n) and SP(n) each by its own fold search (:func:`rsip.analysis.critical_angle`);
+  a Newton solve of SP's extended system (:func:`rsip.analysis.solve_fold`) started from CP's fold
+  mapped by eq. (42), ``q_i = theta_i / L^(i+1)``, checks CP(n) = SP(n) (the row's ``note``: the
+  angle and fold differences, and that polish's time, which is not SP's cost); the chain by
   :meth:`rsip.mujoco.Chain.blue_sky_angle`; each against the exact elastica
   (:func:`rsip.elastica.blue_sky_angle`) of the same rod (the chain's against the elastica with the
   chain's light rod ``Chain.rho``, the affine models' against the paper's massless rod);
@@ -29,7 +30,9 @@ elastica, and which one is the cheapest accurate enough.
   (:attr:`ConvergenceStudy.reference`; ``reference="cp"``: the finest CP(n) instead, judged by
   its distance to the next-finest CP);
 * **cost**: wall time per simulated second of every run (and the wall time of every blue-sky and
-  statics solve);
+  statics solve: each model's own full computation, on a model object of its own, so that no
+  traced branches of another row or another model are reused, after one untimed call per model
+  family that loads the compiled kernels);
 * **observed orders**: the least-squares slope of ``log error`` against ``log n`` (or ``log N``),
   the algebraic order ``p`` in ``error ~ n^-p``, and for CP / SP also the geometric factor per
   order ``r`` in ``error ~ r^n`` (polynomial curvature of an analytic shape converges
@@ -342,6 +345,15 @@ def _timed(fn):
     return out, time.perf_counter() - t0
 
 
+def _warm(fn) -> None:
+    """One untimed call that loads (or compiles) the compiled kernels a model family uses, so
+    that the first timed row is not charged for it; a failure is left to the timed rows."""
+    try:
+        fn()
+    except Exception:  # noqa: BLE001, S110 - the timed call reports it
+        pass
+
+
 def convergence_study(
     params: Params = PAPER,
     *,
@@ -478,6 +490,13 @@ def _cp(params, n, basis="monomial"):
     return _CP_CACHE[key]
 
 
+def _fresh_cp(params, n):
+    """A CP(n) object of its own (no traced branches cached on it): what a timed search runs on."""
+    from rsip.models.cp import CurvatureModel
+
+    return CurvatureModel(replace(params, n=n))
+
+
 DYNAMICS_BASIS_FROM = 3
 """CP(n) is simulated in the Legendre curvature basis from this n on (the same model, another
 set of coordinates: ``CurvatureModel(basis="legendre")``): the monomial mass matrix's condition
@@ -499,12 +518,16 @@ def _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say,
         rows.append({"model": "elastica", "resolution": 0, "dm": dm, "theta_star": ref_affine[f"{dm:g}"],
                      "reference": f"elastica rho = {params.rho:g}", "error": 0.0, "wall_s": math.nan, "note": ""})
     cp_folds: dict[tuple[int, float], np.ndarray] = {}
+    # the cost of a row is its model's own full search: a fresh model object (the analysis caches
+    # traced branches per object), timed after one untimed call per family has loaded the kernels
+    if orders:
+        _warm(lambda: critical_angle(_fresh_cp(params, orders[0]), dm=dms[0]))
     for n in orders:
-        model = _cp(params, n)
         for dm in dms:
             say(f"  blue-sky angle CP({n}), dm = {dm:g}")
             note = ""
             try:
+                model = _fresh_cp(params, n)
                 th, wall = _timed(lambda: critical_angle(model, dm=dm))
                 fold = min((f for f in trace_zero_dynamics(model, dm=dm).folds if f.value > 0.0),
                            key=lambda f: f.value)
@@ -514,31 +537,38 @@ def _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say,
             rows.append({"model": "CP", "resolution": n, "dm": dm, "theta_star": th,
                          "reference": f"elastica rho = {params.rho:g}", "error": abs(th - ref_affine[f"{dm:g}"]),
                          "wall_s": wall, "note": note})
+    if sp_orders:
+        _warm(lambda: critical_angle(StrainModel(replace(params, n=sp_orders[0])), dm=dms[0]))
     for n in sp_orders:
-        sp = StrainModel(replace(params, n=n))
         for dm in dms:
-            say(f"  blue-sky angle SP({n}), dm = {dm:g} (Newton from CP's fold by eq. 42)")
+            say(f"  blue-sky angle SP({n}), dm = {dm:g} (its own search; checked from CP's fold by eq. 42)")
             note = ""
             try:
+                sp = StrainModel(replace(params, n=n))
+                th, wall = _timed(lambda: critical_angle(sp, dm=dm))
                 q_cp = cp_folds.get((n, dm))
                 if q_cp is None:
                     q_cp = np.asarray(min((f for f in trace_zero_dynamics(_cp(params, n), dm=dm).folds
                                            if f.value > 0.0), key=lambda f: f.value).q, dtype=float)
-                f_sp, wall = _timed(lambda: solve_fold(sp, sp_from_cp(q_cp, params.L), dm=dm))
-                th = float(f_sp.value)
+                # the check CP(n) = SP(n): SP's extended system polished from CP's fold (not the cost)
+                f_sp, polish = _timed(lambda: solve_fold(sp, sp_from_cp(q_cp, params.L), dm=dm))
                 dq = float(np.max(np.abs(cp_from_sp(np.asarray(f_sp.q), params.L) - q_cp)))
-                note = f"fold max |q_SP mapped - q_CP| = {dq:.2e}"
+                note = (f"own search; from CP's fold (eq. 42): |theta diff| = {abs(float(f_sp.value) - th):.2e}, "
+                        f"fold max |q_SP mapped - q_CP| = {dq:.2e}, polish {polish:.2g} s")
             except Exception as exc:  # noqa: BLE001
                 th, wall, note = math.nan, math.nan, fail(f"bluesky SP({n}) dm={dm:g}", exc)
             rows.append({"model": "SP", "resolution": n, "dm": dm, "theta_star": th,
                          "reference": f"elastica rho = {params.rho:g}", "error": abs(th - ref_affine[f"{dm:g}"]),
                          "wall_s": wall, "note": note})
+    if chain_links:
+        _warm(lambda: chain(chain_links[0]).blue_sky_angle(dms[0]))
     for N in chain_links:
         for dm in dms:
             say(f"  blue-sky angle chain N = {N}, dm = {dm:g}")
             note = ""
             try:
-                th, wall = _timed(lambda: float(chain(N).blue_sky_angle(dm)))
+                ch = chain(N)  # built outside the timing, as the CP and SP models are
+                th, wall = _timed(lambda: float(ch.blue_sky_angle(dm)))
             except Exception as exc:  # noqa: BLE001
                 th, wall, note = math.nan, math.nan, fail(f"bluesky chain N={N} dm={dm:g}", exc)
             rows.append({"model": "chain", "resolution": N, "dm": dm, "theta_star": th,
@@ -566,11 +596,12 @@ def _statics(params, orders, links, angles, chain, say, fail):
     for th in angles:
         refs[(th, params.rho)] = [e.tip for e in E.elastica_equilibria(params, th)]
     for n in orders:
-        model = _cp(params, n)
         for th in angles:
             say(f"  statics CP({n}), theta_rd = {th:g}")
             note = ""
             try:
+                # a model of its own: its search, not the blue-sky part's cached branches, is timed
+                model = _fresh_cp(params, n)
                 eqs, wall = _timed(lambda: zero_dynamics_equilibria(model, th))
                 tips = [model.tip_position(e.q) for e in eqs]
                 err = _match_tips(tips, refs[(th, params.rho)])
