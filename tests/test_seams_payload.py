@@ -253,7 +253,7 @@ def _checks():
              for k in ("cp", "chain", "elastica")]),
     }
     for cls, kind in (("rsip.models.base.DynamicsModel", "cp"), ("rsip.models.cp.CurvatureModel", "cp"),
-                      ("rsip.models.sp.StrainModel", "sp")):
+                      ("rsip.models.sp.base.StrainModel", "sp")):
         for name in ("cached_terms", "coriolis_matrix", "dynamics_terms", "forward_dynamics", "gravity",
                      "gravity_jacobian", "gravity_potential", "kinetic_energy", "mass_matrix",
                      "potential_energy", "potential_hessian"):

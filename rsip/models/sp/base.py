@@ -1,105 +1,13 @@
-"""Strain Parametrization (SP) of the R-SIP: a Geometric Variable Strain model on SE(3),
-paper Section III-B (eqs. 15-30), with the conventions of SoRoSim.
-
-Coordinates and kinematics
---------------------------
-``q = [theta_r, q_xi]``. The strain twist (eq. 16) is ``xi(X) = B_xi(X) q_xi + xi*`` with
-``xi = [k_x, k_y, k_z, s_x, s_y, s_z]`` (angular part first: torsion, two bendings, elongation, two
-shears), ``xi* = [0, 0, 0, 1, 0, 0]`` (the rod's axis is the local x axis) and the material abscissa
-``X = s L in [0, L]``. Each active mode ``m`` has a polynomial of order ``N_m``:
-``xi_m(X) = sum_k q_{m,k} b_k(X)`` with ``b_k = X^k`` (monomial, X in metres, the default) or
-``b_k = P_k(2 X / L - 1)`` (shifted Legendre). ``q_xi`` lists the modes in the order
-``kx, ky, kz, sx, sy, sz`` and, within a mode, by degree. The default is the paper's eq. (17):
-bending about z only, of order ``params.n - 1`` (affine for the paper's ``n = 2``):
-``k_z(X) = q_0 + q_1 X``.
-
-Forward kinematics is the product of exponentials (eq. 18)
-``g(X) = exp(xi_R theta_r) g_off prod_j exp(Omega_j)``: the revolute base twist
-``xi_R = [0, 0, 1, 0, 0, 0]`` (eq. 19) and a fixed rotation ``g_off = R_z(pi/2)`` so that the
-rod's axis (local x) points along inertial +y at ``theta_r = 0``: upright, as in CP, gravity along
--y. ``Omega_j`` is the Magnus expansion of the strain over sub-step ``j`` (2nd and 4th order: Zanna's
-Gauss-point formulas, as SoRoSim; 6th order: Blanes-Casas-Ros; see :func:`rsip.lie.magnus`).
-
-Grid: ``intervals`` equal intervals of ``[0, L]``, each with ``gauss`` Gauss-Legendre points; the
-nodes are the interval ends and the Gauss points, and one Magnus step joins consecutive nodes
-(SoRoSim's layout). Gauss points carry the distributed rod (quadrature weights); interval ends carry
-the lumped masses (tip at ``X = L``; regularization masses at ``s = j / P``).
-
-Differential kinematics (eqs. 20-24) is computed recursively along the rod in the spatial frame,
-``J^s_{k+1} = J^s_k + Ad_{g_k} T(Omega_k) dOmega_k/dq`` (a cumulative sum; ``T`` = :func:`rsip.lie.dexp`),
-the body Jacobian is ``J_k = Ad_{g_k}^{-1} J^s_k``, and its time derivative follows the same sum,
-``dJ^s/dt += Ad_{g_k} (ad_{eta_k} S_k + dS_k/dt)``, ``dJ_k/dt = -ad_{eta_k} J_k + Ad_{g_k}^{-1} dJ^s_k/dt``.
-
-Dynamics (eqs. 25-30), summed over the mass elements (Gauss points and lumped masses):
-
-    M = sum J^T M_cal J  (+ J_r e_0 e_0^T, the hub inertia params.J_r)  (26)
-    G = -sum J^T M_cal Ad_g^{-1} [0; g_vec]  (= dU_g/dq, U_g = -sum m g_vec . p)   (27)
-    C = sum J^T (M_cal dJ/dt + C_b(eta) J)                          (28)
-    K = blkdiag(k_r, int B^T Sigma B dX),  D = blkdiag(beta_r, int B^T Upsilon B dX)   (29, 30)
-
-with ``M_cal = mu diag(i_x, i_y, i_z, 1, 1, 1)``, ``Sigma = diag(G J_x, E J_y, E J_z, E A, G A, G A)``,
-``Upsilon = beta_SP diag(J_x, 3 J_y, 3 J_z, 3 A, A, A)`` (the paper writes them translation first),
-``A = pi D^2 / 4``, ``J_y = J_z = pi D^4 / 64``, ``J_x = 2 J_z``, ``G = E / (2 (1 + nu))``.
-
-Coriolis matrix. Eq. (28) literally uses ``C_b = ad*_eta M_cal = -ad_eta^T M_cal`` (SoRoSim). That
-gives the right ``C qd`` but ``Mdot - 2 C`` is not skew-symmetric in general. The default
-(``coriolis="christoffel"``) adds terms that vanish on ``qd``:
-``C_b = (M_cal ad_eta - ad_eta^T M_cal - B(M_cal eta)) / 2`` with ``ad_x^T p = B(p) x``
-(:func:`rsip.lie.ad_transpose_operand`); this is exactly the Christoffel-symbol matrix of ``M(q)``
-(derivation: the structure equation ``d_i J_j - d_j J_i = -ad_{J_i} J_j`` of body Jacobians), the
-same ``C`` as CP, with ``Mdot - 2 C`` skew. ``coriolis="eq28"`` gives the literal form.
-
-Mass models (the same as CP, :mod:`rsip.models.cp`)
-----------------------------------------------------
-* tip mass ``m + dm`` at ``X = L`` spread over the section: in-plane rotational inertia
-  ``(m + dm) D^2 / 12`` (CP eq. 6). In 3D ``section="strip"`` (default, CP-compatible: a uniform
-  square ``D x D`` section: ``i_y = i_z = D^2 / 12``, ``i_x = D^2 / 6`` per unit mass) or
-  ``section="disc"`` (uniform disc: ``i_y = i_z = D^2 / 16``, ``i_x = D^2 / 8``, i.e. ``J / A``);
-* a distributed line density ``params.rho`` [kg/m] with the same section inertia per length;
-* :attr:`regularized` (tip-mass-only rods have a singular ``M``): exactly CP's regularization,
-  point masses ``regularization * L / P`` at ``s = j / P``, ``j = 1..P``, ``P = 2 params.n``
-  (CP's panel ends), each with the section inertia.
-
-CP <-> SP
----------
-Same parameters: ``E J_z = k L`` and ``3 beta_SP J_z = beta L`` (paper: ``E = 0.2037 MPa`` and
-``beta_SP = 0.0067906 MPa s`` for ``k = 1 N m / rad``, ``beta = 0.1 N m s / rad``, ``L = 1 m``,
-``D = 0.1 m``); helpers :func:`youngs_modulus_from_cp`, :func:`bending_stiffness_from_sp`,
-:func:`material_damping_from_cp`, :func:`damping_from_sp`, :func:`params_from_sp`.
-
-Coordinates (planar, monomial bending basis): CP's curvature is per unit normalised length ``s``,
-SP's per metre, so ``kappa_CP(s) = L k_z(s L)`` and ``theta_i = L^{i+1} q_i`` (``theta_r``
-unchanged): ``q_CP = T q_SP`` with ``T = diag(1, L, L^2, ..., L^n)`` (:func:`cp_sp_scaling`), and
-``M_SP = T^T M_CP T``, ``C_SP = T^T C_CP T``, ``G_SP = T^T G_CP``, ``K_SP = T^T K_CP T``,
-``D_SP = T^T D_CP T``. The paper's eq. (42), ``theta_i = L^i q_i``, equates the two curvatures
-without the factor ``L`` that converts per-metre to per-unit-``s``; it agrees only for ``L = 1``.
-
-Accuracy and cost
------------------
-The defaults (``intervals = 8 P`` = 32 for ``n = 2``, ``gauss = 4``, ``magnus = 6``: 160 Magnus steps)
-agree with CP to ~1e-10 relative in ``M, C, G`` over ``|theta| <= 10`` (the acceptance bound is 1e-9;
-``scripts/sp_convergence.py`` prints the table). The error falls as ``h^magnus`` (and as
-``h^(2 gauss)`` for the rod's quadrature), so much coarser grids are enough for moderate states:
-``intervals=4, gauss=2`` (12 steps) gives ~1e-6 at ``|theta| <= 3`` and ~1e-3 at ``|theta| <= 10``,
-at about a tenth of the cost. Magnus order 4 needs ~500 steps for 1e-9 at ``|theta| = 10``.
-
-Resolution limit: a Magnus step is meaningful only while it rotates the section by less than
-``pi`` (the convergence bound of the Magnus series). The rotation of step ``j`` is at most
-``|q| . phase_weights[j]``; beyond :data:`STEP_ANGLE_LIMIT` every method raises
-:class:`~rsip.errors.NumericalError` naming the state (use more ``intervals``), and
-:meth:`state_range_mask` says where the model (and its compiled kernel, the same grid) is valid.
-
-With only planar modes (``kz, sx, sy``) and gravity in the plane the model runs a planar
-specialisation (``engine="se2"``: complex positions, every Magnus step precomputed as a polynomial
-in ``q``, no sequential products since SO(2) commutes); it is tested against the general SE(3)
-engine (``engine="se3"``: jets through the Magnus formulas, closed-form ``exp`` / ``dexp`` /
-``d dexp / dt``, a log-depth prefix product of the step exponentials). Large batches are
-processed in cache-sized chunks.
+"""The shared front of :class:`StrainModel`: options, strain basis, grid, masses, ``K``, ``D``, ``A``,
+the validated range, batching and the dynamics contract; the terms and poses come from its
+formulation, :mod:`rsip.models.sp.planar` (``"se2"``) or :mod:`rsip.models.sp.spatial` (``"se3"``),
+chosen at construction (see :mod:`rsip.models.sp.formulation`). The model itself is described in
+:mod:`rsip.models.sp`.
 """
 
 from __future__ import annotations
 
-import itertools
+import functools
 import math
 from collections.abc import Mapping, Sequence
 
@@ -107,7 +15,7 @@ import numpy as np
 from numpy.polynomial import legendre
 
 from rsip import lie
-from rsip.errors import NumericalError
+from rsip.errors import UnsupportedModel
 from rsip.models.base import (
     ANGLE_LIMIT,
     DynamicsModel,
@@ -117,22 +25,13 @@ from rsip.models.base import (
     empty_batch,
 )
 from rsip.models.cp import legendre_to_monomial
+from rsip.models.sp.formulation import Formulation
+from rsip.models.sp.mapping import cp_sp_scaling
+from rsip.models.sp.planar import PLANAR
+from rsip.models.sp.spatial import SPATIAL
 from rsip.params import PAPER, Params, validate_range
 
-__all__ = [
-    "DEFAULT_REGULARIZATION",
-    "MODES",
-    "MODE_ALIASES",
-    "StrainModel",
-    "bending_stiffness_from_sp",
-    "cp_from_sp",
-    "cp_sp_scaling",
-    "damping_from_sp",
-    "material_damping_from_cp",
-    "params_from_sp",
-    "sp_from_cp",
-    "youngs_modulus_from_cp",
-]
+__all__ = ["DEFAULT_REGULARIZATION", "FORMULATIONS", "MODES", "MODE_ALIASES", "StrainModel"]
 
 MODES = ("kx", "ky", "kz", "sx", "sy", "sz")
 """Strain modes in twist order: torsion, bending about y, bending about z, elongation, shears."""
@@ -167,192 +66,8 @@ DEFAULT_MAGNUS = 6
 DEFAULT_GAUSS = 4
 DEFAULT_INTERVALS_PER_POINT = 8  # intervals = this * P
 
-
-# --- CP <-> SP mapping --------------------------------------------------------------------------
-def _second_moment(D: float) -> float:
-    D = validate_range("D", D, lo=0.0, lo_open=True)
-    return math.pi * D**4 / 64.0
-
-
-def youngs_modulus_from_cp(k: float, L: float, D: float) -> float:
-    """``E = k L / J_z`` [Pa] (``k`` [N m / rad] is CP's bending stiffness coefficient, eq. 13)."""
-    return validate_range("k", k, lo=0.0) * validate_range("L", L, lo=0.0, lo_open=True) / _second_moment(D)
-
-
-def bending_stiffness_from_sp(E: float, L: float, D: float) -> float:
-    """``k = E J_z / L`` [N m / rad], the inverse of :func:`youngs_modulus_from_cp`."""
-    return validate_range("E", E, lo=0.0) * _second_moment(D) / validate_range("L", L, lo=0.0, lo_open=True)
-
-
-def material_damping_from_cp(beta: float, L: float, D: float) -> float:
-    """``beta_SP = beta L / (3 J_z)`` [Pa s] (the 3 from ``Upsilon``'s bending entries)."""
-    return validate_range("beta", beta, lo=0.0) * validate_range("L", L, lo=0.0, lo_open=True) / (
-        3.0 * _second_moment(D)
-    )
-
-
-def damping_from_sp(beta_sp: float, L: float, D: float) -> float:
-    """``beta = 3 beta_SP J_z / L`` [N m s / rad], the inverse of :func:`material_damping_from_cp`."""
-    return 3.0 * validate_range("beta_sp", beta_sp, lo=0.0) * _second_moment(D) / validate_range(
-        "L", L, lo=0.0, lo_open=True
-    )
-
-
-def params_from_sp(E: float, beta_sp: float, **fields) -> Params:
-    """A :class:`~rsip.params.Params` whose ``k`` and ``beta`` reproduce SP's ``E`` and
-    ``beta_SP`` (other fields as given, defaults otherwise); ``Params.youngs_modulus`` and
-    ``Params.material_damping`` then return ``E`` and ``beta_SP``."""
-    if "k" in fields or "beta" in fields:
-        raise ValueError("params_from_sp sets k and beta from E and beta_sp; do not pass them")
-    base = Params(**fields)
-    return base.replace(
-        k=bending_stiffness_from_sp(E, base.L, base.D), beta=damping_from_sp(beta_sp, base.L, base.D)
-    )
-
-
-def cp_sp_scaling(L: float, n: int) -> np.ndarray:
-    """``T = diag(1, L, L^2, ..., L^n)`` with ``q_CP = T q_SP`` (planar bending, monomial basis),
-    ``(n + 1, n + 1)``. ``M_SP = T^T M_CP T`` and likewise ``C, K, D``; ``G_SP = T^T G_CP``."""
-    L = validate_range("L", L, lo=0.0, lo_open=True)
-    return np.diag(np.concatenate([[1.0], L ** np.arange(1, n + 1)]))
-
-
-def sp_from_cp(theta, L: float) -> np.ndarray:
-    """SP coordinates from CP's ``[theta_r, theta_0, ..]``: ``q_i = theta_i / L^{i+1}``, ``(..., nq)``.
-    (Velocities map the same way.)"""
-    theta = np.asarray(theta, dtype=float)
-    return theta / np.diag(cp_sp_scaling(L, theta.shape[-1] - 1))
-
-
-def cp_from_sp(q, L: float) -> np.ndarray:
-    """CP coordinates from SP's ``[theta_r, q_0, ..]``: ``theta_i = L^{i+1} q_i``, ``(..., nq)``."""
-    q = np.asarray(q, dtype=float)
-    return q * np.diag(cp_sp_scaling(L, q.shape[-1] - 1))
-
-
-def _phi_taylor(n: int = 16) -> np.ndarray:
-    """Taylor coefficients of ``phi, phi', phi''`` (``phi(w) = sum (i w)^k / (k + 1)!``) as a real
-    ``(n, 6)`` table: columns ``(re, im)`` of each, so that ``powers @ table`` views as complex."""
-    c = np.array([1j**k / math.factorial(k + 1) for k in range(n + 2)])
-    k = np.arange(n)
-    cols = [c[:n], (k + 1) * c[1 : n + 1], (k + 1) * (k + 2) * c[2 : n + 2]]
-    return np.stack([v for col in cols for v in (col.real, col.imag)], axis=-1)
-
-
-_PHI_TAYLOR = _phi_taylor()
-
-
-# --- algebra-valued helpers for the Magnus formulas ----------------------------------------------
-class _Poly:
-    """Polynomial in ``q`` with Lie-algebra coefficients, one array per degree ``r``:
-    ``terms[r]`` of shape ``(S, d, nq, ..., nq)`` (``r`` trailing q axes); used once per model to
-    turn the Magnus formulas of every sub-step into polynomials in ``q``."""
-
-    def __init__(self, terms: dict[int, np.ndarray], f: np.ndarray):
-        self.terms = terms
-        self.f = f  # structure constants [a, b]_k = f_kij a_i b_j
-
-    def __add__(self, other: _Poly) -> _Poly:
-        out = dict(self.terms)
-        for r, a in other.terms.items():
-            out[r] = out[r] + a if r in out else a
-        return _Poly(out, self.f)
-
-    def __sub__(self, other: _Poly) -> _Poly:
-        return self + (-1.0) * other
-
-    def __rmul__(self, c: float) -> _Poly:
-        return _Poly({r: c * a for r, a in self.terms.items()}, self.f)
-
-    def bracket(self, other: _Poly) -> _Poly:
-        out: dict[int, np.ndarray] = {}
-        letters = "abcdefghmnop"
-        for r1, a in self.terms.items():
-            for r2, b in other.terms.items():
-                ia, ib = letters[:r1], letters[r1 : r1 + r2]
-                c = np.einsum(f"kij,si{ia},sj{ib}->sk{ia}{ib}", self.f, a, b)
-                r = r1 + r2
-                out[r] = out[r] + c if r in out else c
-        return _Poly(out, self.f)
-
-
-class _Jet:
-    """A twist field with its derivatives: ``v (..., S, 6)``, ``dq = dv/dq (..., S, nq, 6)``,
-    ``dt = dv/dt (..., S, 6)`` and ``dqt = d^2 v / dq dt (..., S, nq, 6)`` (``None`` = zero)."""
-
-    __slots__ = ("dq", "dqt", "dt", "v")
-
-    def __init__(self, v, dq, dt=None, dqt=None):
-        self.v, self.dq, self.dt, self.dqt = v, dq, dt, dqt
-
-    @staticmethod
-    def _add(a, b):
-        if a is None:
-            return b
-        if b is None:
-            return a
-        return a + b
-
-    def __add__(self, o: _Jet) -> _Jet:
-        return _Jet(self.v + o.v, self.dq + o.dq, self._add(self.dt, o.dt), self._add(self.dqt, o.dqt))
-
-    def __sub__(self, o: _Jet) -> _Jet:
-        return self + (-1.0) * o
-
-    def __rmul__(self, c: float) -> _Jet:
-        return _Jet(
-            c * self.v, c * self.dq,
-            None if self.dt is None else c * self.dt, None if self.dqt is None else c * self.dqt,
-        )
-
-
-def _jet_bracket(a: _Jet, b: _Jet) -> _Jet:
-    br = lie.bracket
-    av, bv = a.v[..., None, :], b.v[..., None, :]
-    v = br(a.v, b.v)
-    dq = br(a.dq, bv) + br(av, b.dq)
-    dt = dqt = None
-    if a.dt is not None:
-        dt = br(a.dt, b.v) + br(a.v, b.dt)
-        dqt = br(a.dq, b.dt[..., None, :]) + br(a.dt[..., None, :], b.dq)
-        if a.dqt is not None:
-            dqt = dqt + br(a.dqt, bv)
-        if b.dqt is not None:
-            dqt = dqt + br(av, b.dqt)
-    return _Jet(v, dq, dt, dqt)
-
-
-def _se2_structure() -> np.ndarray:
-    """Structure constants of se(2) in the coordinates ``(w, v_x, v_y)`` (se(3) rows 2, 3, 4)."""
-    f = np.zeros((3, 3, 3))
-    f[1, 0, 2], f[1, 2, 0] = -1.0, 1.0
-    f[2, 0, 1], f[2, 1, 0] = 1.0, -1.0
-    return f
-
-
-def _symmetrize(a: np.ndarray, r: int) -> np.ndarray:
-    """Symmetrize the last ``r`` axes."""
-    if r < 2:
-        return a
-    lead = a.ndim - r
-    perms = list(itertools.permutations(range(lead, a.ndim)))
-    return sum(np.transpose(a, tuple(range(lead)) + p) for p in perms) / len(perms)
-
-
-def _mm(X: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """``X @ W`` for a constant 2-D ``W`` as one GEMM over all leading axes of ``X``."""
-    return (X.reshape(-1, X.shape[-1]) @ W).reshape(X.shape[:-1] + (W.shape[-1],))
-
-
-def _apply(A: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Apply ``A (..., S, 6, 6)`` to every row of ``X (..., S, nq, 6)``: ``X @ A^T``."""
-    return X @ np.swapaxes(A, -1, -2)
-
-
-def _flat(X: np.ndarray) -> np.ndarray:
-    """``(..., K, nq, 6) -> (..., nq, K * 6)`` so that sums over nodes become one matmul."""
-    X = np.swapaxes(X, -3, -2)
-    return X.reshape(X.shape[:-2] + (-1,))
+FORMULATIONS: dict[str, Formulation] = {PLANAR.name: PLANAR, SPATIAL.name: SPATIAL}
+"""The formulations by name (``formulation=`` of :class:`StrainModel`, except ``"auto"``)."""
 
 
 # --- the model --------------------------------------------------------------------------------
@@ -377,10 +92,11 @@ class StrainModel(DynamicsModel):
       regularization_points: ``P``, the number of regularization masses (default ``2 params.n``).
       gravity_direction: unit vector of gravity in the inertial frame (default
         ``-[sin phi, cos phi, 0]`` from ``params.phi``); a z component makes the model 3D.
-      coriolis: ``"christoffel"`` (default) or ``"eq28"`` (see the module notes).
+      coriolis: ``"christoffel"`` (default) or ``"eq28"`` (see :mod:`rsip.models.sp`).
       formulation: ``"auto"`` (planar specialisation when possible: planar modes, gravity in the
         plane, Magnus tensors below ``SE2_MAX_TENSOR`` entries), ``"se2"`` or ``"se3"``; the
-        chosen one is :attr:`formulation` (only ``"se2"`` has a compiled form).
+        chosen one is :attr:`formulation` (only ``"se2"`` has a compiled form), the object that
+        computes the terms and poses is ``FORMULATIONS[model.formulation]``.
       engine: the former name of ``formulation`` (an alias; give one of the two).
       actuators: normalised abscissae of embedded torque actuators about the local z axis (as CP's
         ``A_R(s_a)``, eq. 14); planar engine only.
@@ -414,7 +130,7 @@ class StrainModel(DynamicsModel):
                 raise ValueError(f"formulation={formulation!r} and its alias engine={engine!r} disagree; give one")
             engine = formulation
         if not isinstance(params, Params):
-            raise ValueError(f"params must be a rsip.Params, got {type(params).__name__}")
+            raise ValueError(f"params must be a rsip.Params, got {type(params).__name__}")  # noqa: TRY004 (bad input: ValueError)
         self.params = params
         self.modes = self._parse_modes(modes, params)
         if basis not in BASES:
@@ -504,7 +220,7 @@ class StrainModel(DynamicsModel):
             if canon in out:
                 raise ValueError(f"strain mode {canon!r} given twice (as {name!r})")
             if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
-                raise ValueError(f"order of strain mode {name!r} must be an integer, got {order!r}")
+                raise ValueError(f"order of strain mode {name!r} must be an integer, got {order!r}")  # noqa: TRY004
             if not 0 <= order <= MAX_ORDER:
                 raise ValueError(
                     f"order of strain mode {name!r} must be in [0, {MAX_ORDER}], got {order}"
@@ -615,18 +331,18 @@ class StrainModel(DynamicsModel):
             a.setflags(write=False)
         self._build_stiffness()
         self._build_masses()
-        if self.engine == "se2" and self._se2_tensor_size() > SE2_MAX_TENSOR:
+        if self.engine == "se2" and PLANAR.tensor_size(self) > SE2_MAX_TENSOR:
             if self._engine_arg == "se2":
                 raise ValueError(
-                    f"engine='se2': the Magnus polynomials need {self._se2_tensor_size():.3g} entries "
+                    f"engine='se2': the Magnus polynomials need {PLANAR.tensor_size(self):.3g} entries "
                     f"(> {SE2_MAX_TENSOR:.3g}); lower the orders or use engine='se3'"
                 )
             self.engine = "se3"
-        if self.engine == "se2":
-            self._build_se2()
+        self._formulation = FORMULATIONS[self.engine]
+        self._formulation.build(self)
         A = [np.eye(self.nq)[0]]
         if self.actuators:
-            A += list(self._planar_angle_jacobian(np.array(self.actuators)))
+            A += list(PLANAR.angle_jacobian(self, np.array(self.actuators)))
         self._A = np.stack(A, axis=-1)
         for a in (self._K, self._D, self._A):
             a.setflags(write=False)
@@ -678,285 +394,6 @@ class StrainModel(DynamicsModel):
         mu[..., self._tip_pos] += mt
         return mu
 
-    # --- the planar specialisation: precomputed Magnus polynomials ----------------------------------
-    def _se2_tensor_size(self) -> int:
-        """Entries of the planar Magnus tensor: ``S (nq + 1)^r`` with ``r`` = bracket depth of the
-        Magnus formula (0, 1, 3 for orders 2, 4, 6) plus one if ``v`` depends on ``q``."""
-        depth = {2: 0, 4: 1, 6: 3}[self.magnus]
-        r = max(1, depth + (1 if ("sx" in self.modes or "sy" in self.modes) else 0))
-        return self._h.size * (self.nq + 1) ** r
-
-    def _build_se2(self) -> None:
-        """Precompute the planar engine: every Magnus step as a polynomial in ``q``.
-
-        In se(2) the bracket of two twists is a pure translation, so ``Omega_w = Zw1 q`` is
-        linear (the Gauss rule of ``k_z``) and ``Omega_v`` (complex ``v_x + i v_y``) a polynomial
-        of degree ``r <= 4``, stored as a symmetric homogeneous tensor ``T`` in ``x = [1, q]``:
-        ``Omega_v = T(x, .., x)``, gradient ``r T(., x, ..)``, ``D^2 Omega_v [qd] = r (r-1) T(., xd, x, ..)``.
-        """
-        f = _se2_structure()
-        rows = [2, 3, 4]
-        hB = self._hB[..., rows]  # (S, m, nq, 3)
-        pts = [
-            _Poly({0: self._hxi0[:, rows], 1: np.swapaxes(hB[:, i], -1, -2)}, f)
-            for i in range(hB.shape[1])
-        ]
-        Z = lie.magnus_combine(pts, self.magnus, br=lambda a, b: a.bracket(b))
-        terms = {r: a for r, a in Z.terms.items() if np.any(a != 0.0)}
-        for r, a in terms.items():
-            if r != 1 and np.any(a[:, 0] != 0.0):
-                raise AssertionError("se(2) Magnus step with a nonlinear angle")  # brackets translate
-        S, nq = self._h.size, self.nq
-        n1 = nq + 1
-        zw = terms[1][:, 0] if 1 in terms else np.zeros((S, nq))
-        self._Zw1 = zw  # (S, nq)
-        cv = {r: a[:, 1] + 1j * a[:, 2] for r, a in terms.items()}
-        r = max(max(cv), 1)  # <= 4 (order 6 with stretch or shear modes)
-        T = np.zeros((S,) + (n1,) * r, complex)
-        for d, c in cv.items():
-            blk = (slice(None),) + (0,) * (r - d) + (slice(1, None),) * d
-            B = np.zeros_like(T)
-            B[blk] = c
-            T += _symmetrize(B, r)
-        self._r = r
-        N3 = n1**r
-
-        T3 = T.reshape(S, N3).T  # (N3, S); real weights with (re, im) pairs -> complex views
-        self._W3 = np.stack([T3.real, T3.imag], axis=-1).reshape(N3, 2 * S)
-        T2 = np.moveaxis(T.reshape(S, n1, n1 ** (r - 1)), -1, 0)  # (N2, S, n1)
-        self._W2 = np.stack([T2.real, T2.imag], axis=-1).reshape(T2.shape[0], -1)
-        A = np.zeros((self._K_nodes, nq))
-        A[:, 0] = 1.0
-        A[1:] += np.cumsum(zw, axis=0)
-        self._A_nodes = A  # angle Jacobian at the nodes (constant)
-        self._A_steps = A[:-1]
-        self._AZ = np.concatenate([A[:-1].T, zw.T], axis=1)  # (nq, 2 S)
-        iz = self.section_inertia[2]
-        Am = A[self._mk]
-        self._Irot0 = iz * np.einsum("k,ki,kj->ij", self._mu0, Am, Am)
-        self._Irot_tip = iz * np.outer(A[self._tip_node], A[self._tip_node])
-
-    def _features(self, q, qd):
-        """Monomial features of ``x = [1, q]`` and ``xd = [0, qd]`` for the Magnus polynomials
-        (derivative factors included): rows of ``F3 (..., c3, n1^r)`` give the value,
-        ``r T(xd, x, ..)`` and ``r (r-1) T(xd, xd, x, ..)``; rows of ``F2 (..., c2, n1^(r-1))``
-        the gradient ``r T(., x, ..)`` and ``r (r-1) T(., xd, x, ..)``."""
-        r = self._r
-        lead = q.shape[:-1]
-        x = np.concatenate([np.ones(lead + (1,)), q], axis=-1)
-
-        def outer(a, b):
-            return (a[..., :, None] * b[..., None, :]).reshape(lead + (-1,))
-
-        xk = [np.ones(lead + (1,))]
-        for _ in range(r):
-            xk.append(outer(xk[-1], x))
-        if qd is None:
-            return xk[r][..., None, :], r * xk[r - 1][..., None, :]
-        xd = np.concatenate([np.zeros(lead + (1,)), qd], axis=-1)
-        if r == 1:
-            F3 = np.stack([xk[1], xd], axis=-2)
-            return F3, xk[0][..., None, :]
-        d1 = outer(xk[r - 2], xd)
-        F3 = np.stack([xk[r], r * outer(xk[r - 1], xd), r * (r - 1) * outer(d1, xd)], axis=-2)
-        F2 = np.stack([r * xk[r - 1], r * (r - 1) * d1], axis=-2)
-        return F3, F2
-
-    def _zv_eval(self, q, qd):
-        """``Omega_v`` per step ``(..., S)``, its gradient ``(..., S, nq)`` and, with ``qd``,
-        ``d Omega_v / dt``, ``qd^T H qd`` ``(..., S)`` and ``H qd`` ``(..., S, nq)``."""
-        S, n1 = self._h.size, self.nq + 1
-        F3, F2 = self._features(q, qd)
-        V = _mm(F3, self._W3).view(complex)  # (..., c3, S)
-        G = _mm(F2, self._W2).view(complex).reshape(F2.shape[:-1] + (S, n1))
-        zv, dzv = V[..., 0, :], G[..., 0, :, 1:]
-        if qd is None:
-            return zv, dzv, None, None, None
-        if self._r == 1:
-            return zv, dzv, V[..., 1, :], np.zeros_like(zv), np.zeros(dzv.shape, complex)
-        return zv, dzv, V[..., 1, :], V[..., 2, :], G[..., 1, :, 1:]
-
-    def _phi(self, w):
-        """``phi, phi', phi''`` of the step angles (:func:`rsip.lie.se2_phi`); Taylor polynomials
-        through one matmul when every ``|w| <= 0.5`` (error < 1e-17), ``(..., S)`` each."""
-        if w.size and np.max(np.abs(w)) > 0.5:
-            return lie.se2_phi(w)
-        n = _PHI_TAYLOR.shape[0]
-        if w.size <= 4096:  # few calls for small batches
-            out = np.vander(w.reshape(-1), n, increasing=True) @ _PHI_TAYLOR
-        else:  # row-wise powers are faster than vander's accumulate on large arrays
-            P = np.empty((n,) + w.shape)
-            P[0] = 1.0
-            P[1] = w
-            for k in range(2, n):
-                np.multiply(P[k - 1], w, out=P[k])
-            out = P.reshape(n, -1).T @ _PHI_TAYLOR
-        out = out.view(complex).reshape(w.shape + (3,))
-        return out[..., 0], out[..., 1], out[..., 2]
-
-    def _se2_terms(self, q, qd, dm, need):
-        """Planar ``M``, ``C``, ``c = C qd``, ``G``, ``U`` from world-frame point Jacobians:
-        ``p_k = sum_{j<k} u_j dp_j``, ``u_j = exp(i a_j)``, ``dp_j = Omega_v phi(Omega_w)``."""
-        S = self._h.size
-        A, Zw1, mk = self._A_steps, self._Zw1, self._mk - 1
-        want_d = "C" in need or "c" in need
-        if want_d:
-            az = _mm(np.stack([q, qd], axis=-2), self._AZ)
-            ad_, zwd = az[..., 1, :S], az[..., 1, S:]
-        else:
-            az = _mm(q, self._AZ)[..., None, :]
-        a, zw = az[..., 0, :S] + math.pi / 2.0, az[..., 0, S:]
-        u = np.empty(a.shape, complex)
-        uv = u.view(float).reshape(a.shape + (2,))
-        np.cos(a, out=uv[..., 0])
-        np.sin(a, out=uv[..., 1])
-        phi, phi1, phi2 = self._phi(zw)
-        zv, dzv, zvd, zvhh, hzv = self._zv_eval(q, qd if want_d else None)
-        dp = zv * phi
-        uphi = u * phi
-        g1 = u * zv * phi1
-        F = (1j * u * dp)[..., None] * A + uphi[..., None] * dzv + g1[..., None] * Zw1
-        J = np.cumsum(F, axis=-2)[..., mk, :]  # (..., Km, nq) = d p_k / dq
-        mu = self._mu(dm)
-        out = {}
-        if "M" in need:
-            Jw = J * np.sqrt(mu)[..., None]
-            mt = np.asarray(self.params.m + self._dm(dm), dtype=float)[..., None, None]
-            out["M"] = (np.swapaxes(Jw.conj(), -1, -2) @ Jw).real + self._Irot0 + mt * self._Irot_tip
-        if want_d:
-            dpd = phi * zvd + zv * phi1 * zwd
-            if "C" in need:
-                e = zvd * phi1 + zv * phi2 * zwd
-                Fd = (
-                    1j * ad_[..., None] * F
-                    + (1j * u * dpd)[..., None] * A
-                    + (u * phi1 * zwd)[..., None] * dzv + uphi[..., None] * hzv
-                    + (u * e)[..., None] * Zw1
-                )
-                Jd = np.cumsum(Fd, axis=-2)[..., mk, :]
-                out["C"] = (np.swapaxes(J.conj(), -1, -2) @ (mu[..., None] * Jd)).real
-            if "c" in need:
-                ddq = phi * zvhh + (2.0 * phi1 * zvd + zv * phi2 * zwd) * zwd
-                Fdq = u * (2j * ad_ * dpd - dp * ad_**2 + ddq)
-                Jdq = np.cumsum(Fdq, axis=-1)[..., mk]
-                out["c"] = ((mu * Jdq)[..., None, :] @ J.conj())[..., 0, :].real
-        if "Jtip" in need:
-            Jt = J[..., self._tip_pos, :]
-            out["Jtip"] = np.stack([Jt.real, Jt.imag], axis=-2)
-        gc = self._gvec[0] + 1j * self._gvec[1]
-        if "G" in need:
-            out["G"] = -(np.conj(gc) * (mu[..., None, :] @ J)[..., 0, :]).real
-        if "U" in need:
-            pos = np.cumsum(u * dp, axis=-1)[..., mk]
-            out["U"] = -(np.conj(gc) * np.sum(mu * pos, axis=-1)).real
-        return tuple(out[k] for k in need)
-
-    # --- the general SE(3) engine ----------------------------------------------------------------
-    def _base_pose(self, theta_r) -> np.ndarray:
-        """``exp(xi_R theta_r) R_z(pi/2)`` (eq. 19 with the upright offset), ``(..., 4, 4)``."""
-        a = np.asarray(theta_r) + math.pi / 2.0
-        g = np.zeros(np.shape(a) + (4, 4))
-        c, s = np.cos(a), np.sin(a)
-        g[..., 0, 0], g[..., 0, 1], g[..., 1, 0], g[..., 1, 1] = c, -s, s, c
-        g[..., 2, 2] = g[..., 3, 3] = 1.0
-        return g
-
-    def _steps(self, q, qd):
-        """Magnus steps as jets: ``Omega (..., S, 6)``, ``dOmega/dq (..., S, nq, 6)`` and, with
-        ``qd``, their time derivatives."""
-        hB = self._hB
-        m = hB.shape[1]
-        pts = []
-        for i in range(m):
-            W = self._hBflat[i]
-            v = (q @ W).reshape(q.shape[:-1] + self._hxi0.shape) + self._hxi0
-            dt = None if qd is None else (qd @ W).reshape(v.shape)
-            pts.append(_Jet(v, np.broadcast_to(hB[:, i], v.shape[:-1] + hB.shape[-2:]), dt))
-        return lie.magnus_combine(pts, self.magnus, br=_jet_bracket)
-
-    @staticmethod
-    def _scan(E: np.ndarray) -> np.ndarray:
-        """Prefix products ``E_0 E_1 ... E_k`` along axis -3 (Hillis-Steele, log2(S) batched steps)."""
-        P = E.copy()
-        d = 1
-        S = P.shape[-3]
-        while d < S:
-            P[..., d:, :, :] = P[..., :-d, :, :] @ P[..., d:, :, :]
-            d *= 2
-        return P
-
-    def _node_poses(self, q, Z=None) -> np.ndarray:
-        """Poses at all nodes, ``(..., K, 4, 4)``."""
-        if Z is None:
-            Z = self._steps(q, None)
-        g0 = self._base_pose(q[..., 0])
-        P = self._scan(lie.exp_se3(Z.v))
-        return np.concatenate([g0[..., None, :, :], g0[..., None, :, :] @ P], axis=-3)
-
-    def _se3_kinematics(self, q, qd):
-        """Body Jacobians at all nodes ``(..., K, nq, 6)`` (row ``i`` = column ``i`` of ``J``), the
-        node poses, and with ``qd`` the body velocities ``(..., K, 6)`` and ``dJ/dt``."""
-        Z = self._steps(q, qd)
-        g = self._node_poses(q, Z)
-        T = lie.dexp(Z.v)
-        Sj = _apply(T, Z.dq)  # T(Omega) dOmega/dq
-        AdG = lie.Ad(g[..., :-1, :, :])
-        contrib = _apply(AdG, Sj)
-        zero = np.zeros(contrib.shape[:-3] + (1,) + contrib.shape[-2:])
-        Js = np.concatenate([zero, np.cumsum(contrib, axis=-3)], axis=-3)
-        Js[..., 0, 2] = 1.0  # xi_R, the base joint, in the spatial frame
-        AdI = lie.Ad_inv(g)
-        J = _apply(AdI, Js)
-        if qd is None:
-            return g, J, None, None
-        eta = (qd[..., None, None, :] @ J)[..., 0, :]
-        Sd = _apply(lie.dexp_dot(Z.v, Z.dt), Z.dq)
-        if Z.dqt is not None:
-            Sd = Sd + _apply(T, Z.dqt)
-        inner = _apply(lie.ad(eta[..., :-1, :]), Sj) + Sd
-        contrib_d = _apply(AdG, inner)
-        Jsd = np.concatenate([zero, np.cumsum(contrib_d, axis=-3)], axis=-3)
-        Jd = _apply(AdI, Jsd) - _apply(lie.ad(eta), J)
-        return g, J, eta, Jd
-
-    def _se3_terms(self, q, qd, dm, need):
-        want_d = "C" in need or "c" in need
-        g, J, eta, Jd = self._se3_kinematics(q, qd if want_d else None)
-        mk = self._mk
-        g, J = g[..., mk, :, :], J[..., mk, :, :]
-        mu = self._mu(dm)  # (..., Km)
-        diag = np.concatenate([self.section_inertia, np.ones(3)])
-        Mc = mu[..., None] * diag  # (..., Km, 6) diagonal of M_cal
-        out = {}
-        if "M" in need:
-            Jt = _flat(J)
-            out["M"] = (Jt * Mc.reshape(Mc.shape[:-2] + (1, -1))) @ np.swapaxes(Jt, -1, -2)
-        if want_d:
-            eta, Jd = eta[..., mk, :], Jd[..., mk, :, :]
-            adE = lie.ad(eta)
-            McM = Mc[..., :, None] * np.eye(6)
-            if self.coriolis == "christoffel":
-                Cb = 0.5 * (
-                    McM @ adE - np.swapaxes(adE, -1, -2) @ McM
-                    - lie.ad_transpose_operand(Mc * eta)
-                )
-            else:
-                Cb = -np.swapaxes(adE, -1, -2) @ McM
-            Cmat = _flat(J) @ np.swapaxes(_flat(Mc[..., None, :] * Jd + _apply(Cb, J)), -1, -2)
-            if "C" in need:
-                out["C"] = Cmat
-            if "c" in need:
-                out["c"] = (Cmat @ qd[..., None])[..., 0]
-        if "G" in need:
-            gb = mu[..., None] * (self._gvec @ g[..., :3, :3])  # mu R^T g_vec, (..., Km, 3)
-            out["G"] = -np.sum((J[..., 3:] @ gb[..., None])[..., 0], axis=-2)
-        if "U" in need:
-            out["U"] = -np.sum(mu * (g[..., :3, 3] @ self._gvec), axis=-1)
-        if "Jtip" in need:  # world-frame velocity of the tip point: R J_v
-            t = self._tip_pos
-            out["Jtip"] = (g[..., t, :3, :3] @ np.swapaxes(J[..., t, :, 3:], -1, -2))[..., :2, :]
-        return tuple(out[k] for k in need)
-
     def _default_range_ok(self, q) -> bool:
         # one matmul and one max: the weights are scaled by their limits (NaN compares False)
         if _scaled_range_ok(q, self._range_Ws, self._range_wmax):
@@ -993,9 +430,10 @@ class StrainModel(DynamicsModel):
                 f"stronger curvature) and |alpha| <= {self.angle_limit:g} rad")
 
     def _terms(self, q, qd, dm, need, where: str = ""):
-        """Dispatch to the engine; large batches go in chunks of about ``CHUNK_STEPS`` state-steps,
-        which keeps the per-step arrays in cache (3-4x faster than one pass over 1000 states)."""
-        run = self._se2_terms if self.engine == "se2" else self._se3_terms
+        """Dispatch to the formulation; large batches go in chunks of about ``CHUNK_STEPS``
+        state-steps, which keeps the per-step arrays in cache (3-4x faster than one pass over 1000
+        states)."""
+        run = functools.partial(self._formulation.terms, self)
         if qd is not None and qd.shape != q.shape:
             q, qd = np.broadcast_arrays(q, qd)
         lead = q.shape[:-1]
@@ -1060,23 +498,9 @@ class StrainModel(DynamicsModel):
         polynomials as coefficients ``(nu, S)`` of the monomials ``E (nu, nq)``, and ``Mu (S)``
         the mass (tip excepted) beyond each step. :class:`~rsip.errors.UnsupportedModel` for the
         SE(3) formulation."""
-        from rsip.errors import UnsupportedModel
-        from rsip.models.sp_kernel import _expand_tensor
-
         if self.engine != "se2":
             raise UnsupportedModel(f"the compiled static terms cover the planar formulation, not {self.engine!r}")
-        nq, S, r = int(self.nq), int(self._h.size), int(self._r)
-        W3 = np.asarray(self._W3)
-        E, C = _expand_tensor(W3[:, 0::2] + 1j * W3[:, 1::2], nq, r)
-        mk = np.asarray(self._mk)
-        Mu = np.array([self._mu0[mk > j].sum() for j in range(S)], dtype=float)
-        g = np.asarray(self._gvec, dtype=float)
-        F = np.array([g[0], g[1], self.params.m], dtype=float)
-
-        def c(a, dtype=float):
-            return np.array(a, dtype=dtype, order="C", copy=True)
-
-        return 1, (c(F), c(self._Zw1.T), c(self._A_steps.T), c(C.real), c(C.imag), c(E, np.int64), c(Mu))
+        return PLANAR.statics_form(self)
 
     def __repr__(self) -> str:
         return (
@@ -1106,8 +530,7 @@ class StrainModel(DynamicsModel):
             reg._reg_model = None
             reg.name = f"{self.name}(regularized)"
             reg._build_masses()
-            if reg.engine == "se2":
-                reg._build_se2()
+            reg._formulation.build(reg)
             self._reg_model = reg
         return self._reg_model
 
@@ -1166,16 +589,7 @@ class StrainModel(DynamicsModel):
         self._check_range(q, f"{self.name}.pose")
         j, Zp = self._partial(q, s * self.params.L)
         E = lie.exp_se3(Zp)
-        if self.engine == "se2":
-            a = q @ self._A_nodes.T + math.pi / 2.0
-            u = np.exp(1j * a[..., :-1])
-            phi = lie.se2_phi(q @ self._Zw1.T)[0]
-            zv = self._zv_eval(q, None)[0]
-            pos = np.concatenate([np.zeros(q.shape[:-1] + (1,), complex), np.cumsum(u * zv * phi, -1)], -1)
-            gj = self._base_pose(a[..., j] - math.pi / 2.0)
-            gj[..., 0, 3], gj[..., 1, 3] = pos[..., j].real, pos[..., j].imag
-        else:
-            gj = self._node_poses(q)[..., j, :, :]
+        gj = self._formulation.node_poses(self, q, j)
         return gj @ E
 
     def backbone(self, q, s) -> np.ndarray:
@@ -1201,7 +615,7 @@ class StrainModel(DynamicsModel):
         if self.engine != "se2":
             raise ValueError("orientation(q, s) is defined for the planar model (engine='se2'); use pose()")
         q = check_state("q", q, self.nq)
-        return q @ self._planar_angle_jacobian(s).T
+        return q @ PLANAR.angle_jacobian(self, s).T
 
     def tip_pose(self, q) -> tuple[np.ndarray, np.ndarray]:
         """Tip position ``(..., 2)`` and tip angle ``alpha(1)`` ``(...,)`` (planar model, as CP)."""
@@ -1217,14 +631,6 @@ class StrainModel(DynamicsModel):
             raise ValueError("d must lie in [-1/2, 1/2]")
         off = self.params.D * d[:, None] * np.stack([np.cos(al), np.sin(al)], axis=-1)[..., None, :]
         return p[..., :, None, :] + off
-
-    def _planar_angle_jacobian(self, s) -> np.ndarray:
-        """``d alpha(s) / dq`` for the planar model (constant), ``(len(s), nq)``."""
-        s = self._check_s(s)
-        eye = np.eye(self.nq)
-        j, Zp = self._partial(eye, s * self.params.L)
-        _, Z0 = self._partial(np.zeros(self.nq), s * self.params.L)
-        return self._A_nodes[j] + (Zp[..., 2] - Z0[..., 2]).T
 
     @staticmethod
     def _check_s(s) -> np.ndarray:
