@@ -69,8 +69,9 @@ def test_committed_models_compile_and_step_one_second_without_warnings(name):
 
 @pytest.mark.parametrize("n_links", [2, 4, 10, 100])
 def test_generated_chain_steps_one_second_without_warnings(n_links):
-    chain = Chain(PAPER, n_links)
-    chain.reset(q=[2.5, 0.5, 0.0])
+    params = PAPER.replace(n=min(PAPER.n, n_links - 1))  # the fit order a chain of n_links can take
+    chain = Chain(params, n_links)
+    chain.reset(q=[2.5, 0.5, 0.0][: params.nq])
     while chain.data.time < 1.0:
         mujoco.mj_step(chain.model, chain.data)
     assert not _no_warnings(chain.data)

@@ -242,6 +242,19 @@ def test_the_chain_refuses_the_paper_rods_torque_beyond_the_range(tmp_path, monk
     _no_mujoco_output(tmp_path, capfd)
 
 
+@pytest.mark.parametrize("nthread", [1, 2])
+def test_a_rollout_keeps_mujocos_warnings_in_its_result(tmp_path, monkeypatch, capfd, nthread):
+    from rsip.mujoco.chain import open_loop_rollout
+
+    monkeypatch.chdir(tmp_path)
+    chain = _chain(m=1e-3, k=1e4)
+    start = chain.full_state(np.zeros((3, chain.n_links)))
+    bad = open_loop_rollout(chain, start, np.full((3, 5, 1), 9e9), nthread=nthread)
+    assert len(bad.warnings) == 3 and all("QACC" in w for w in bad.warnings)
+    assert open_loop_rollout(chain, start, np.zeros((3, 5, 1)), nthread=nthread).warnings == ()
+    _no_mujoco_output(tmp_path, capfd)
+
+
 def test_mujoco_messages_restores_a_users_handler():
     from rsip.mujoco.chain import mujoco_messages
 

@@ -93,7 +93,8 @@ class ChainTrajectory(Trajectory):
 class RolloutResult:
     """Batched open-loop rollout. Shapes: ``t (nstep,)``, ``qpos, qvel (nbatch, nstep, n_links)``,
     ``tip (nbatch, nstep, 2)``; ``state`` is MuJoCo's full physics state ``(nbatch, nstep, nstate)``.
-    Sample ``k`` is the state after ``k + 1`` steps."""
+    Sample ``k`` is the state after ``k + 1`` steps. ``warnings``: MuJoCo's warnings of the batch
+    (its texts, :func:`mujoco_messages`; empty when every rollout ran clean)."""
 
     t: np.ndarray
     qpos: np.ndarray
@@ -102,6 +103,7 @@ class RolloutResult:
     state: np.ndarray
     wall_s: float
     nthread: int
+    warnings: tuple[str, ...] = ()
 
     @property
     def steps_per_second(self) -> float:
@@ -1010,6 +1012,9 @@ def open_loop_rollout(
       control: motor torques ``([nbatch or 1], [nstep or 1], 1)`` [N m]; default zero.
       nstep: steps per rollout (inferred from ``control`` when given).
       nthread: worker threads; 1 runs on the calling thread.
+
+    MuJoCo's warnings (a diverging rollout) go to the result's ``warnings``, not to stderr or a
+    ``MUJOCO_LOG.TXT`` in the working directory.
     """
     if isinstance(nthread, bool) or not isinstance(nthread, (int, np.integer)) or nthread < 1:
         raise ValueError(f"nthread must be an integer >= 1, got {nthread!r}")
@@ -1025,7 +1030,7 @@ def open_loop_rollout(
     control = np.asarray(control, dtype=float)
     data = [mujoco.MjData(chain.model) for _ in range(nthread)]
     wall0 = time.perf_counter()
-    with mj_rollout.Rollout(nthread=0 if nthread == 1 else nthread) as pool:
+    with mujoco_messages() as caught, mj_rollout.Rollout(nthread=0 if nthread == 1 else nthread) as pool:
         state, _ = pool.rollout(model, data, initial_states, control, nstep=nstep)
     wall = time.perf_counter() - wall0
     nv = chain.n_links
@@ -1042,5 +1047,6 @@ def open_loop_rollout(
         state=state,
         wall_s=wall,
         nthread=int(nthread),
+        warnings=tuple(" ".join(c.split()) for c in caught),
     )
 
