@@ -188,6 +188,13 @@ def test_plot(small_study, tmp_path):
     fig = small_study.plot(tmp_path / "fig")
     assert len(fig.axes) == 1  # one chain N and one J_r: the panels come from what varies (per plant here)
     assert (tmp_path / "fig.png").stat().st_size > 0 and (tmp_path / "fig.pdf").exists()
+    # the figure holds the data: each row's base error is a point of one of its controller's lines
+    lines = [ln for a in fig.axes for ln in a.get_lines()]
+    valued = [r for r in small_study.rows if not r["failed"] and r["base_error_max"] is not None]
+    assert valued
+    for r in valued:
+        assert any(str(ln.get_label()).startswith(r["controller"])
+                   and r["base_error_max"] in np.asarray(ln.get_ydata(), dtype=float).tolist() for ln in lines), r
     fig2, ax = plt.subplots()
     assert small_study.plot(ax=ax, x="J_r") is fig2
     assert small_study.plot(ax) is fig2  # "path or ax"
