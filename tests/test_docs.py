@@ -56,6 +56,37 @@ def test_readme_python_block_runs(i, tmp_path):
     assert res.returncode == 0, f"README block {i} failed:\n{block}\n{res.stderr[-3000:]}"
 
 
+def _page_blocks() -> list[tuple[str, int, str]]:
+    pages = sorted(p for p in (ROOT / "docs").rglob("*.md") if not SKIPPED_DIRS & set(p.parts))
+    return [(str(p.relative_to(ROOT)), i, b) for p in pages for i, b in enumerate(_python_blocks(p.read_text()))]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page, i, block", _page_blocks(), ids=[f"{p}:{i}" for p, i, _ in _page_blocks()])
+def test_docs_page_python_block_runs(page, i, block, tmp_path):
+    res = _run(block, tmp_path, timeout=300)
+    assert res.returncode == 0, f"{page}, block {i} failed:\n{block}\n{res.stderr[-3000:]}"
+
+
+def test_every_public_name_has_an_api_entry():
+    """The API pages (written by docs/_ext/rsip_docs.py) describe or link every name in the
+    ``__all__`` of every public module."""
+    pytest.importorskip("sphinx", reason="the docs extra (pip install -e '.[docs]') is not installed")
+    import importlib
+
+    sys.path.insert(0, str(ROOT / "docs" / "_ext"))
+    try:
+        import rsip_docs
+    finally:
+        sys.path.pop(0)
+    mods = rsip_docs.public_modules()
+    assert "rsip" in mods and "rsip.models.cp" in mods and not any("._" in m for m in mods)
+    for m in mods:
+        page = rsip_docs.module_page(m, set(mods))
+        for name in getattr(importlib.import_module(m), "__all__", None) or []:
+            assert re.search(rf"(auto\w+:: {re.escape(name)}$|``{re.escape(name)}``)", page, re.MULTILINE), (m, name)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("example", EXAMPLES, ids=[p.stem for p in EXAMPLES])
 def test_gallery_example_runs(example, tmp_path):

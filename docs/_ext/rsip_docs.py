@@ -119,6 +119,9 @@ def module_page(modname: str, public: set[str]) -> str:
            f".. currentmodule:: {modname}", ""]
     local, elsewhere = [], []
     for name in names:
+        if not hasattr(mod, name):
+            LOG.warning(f"{modname}.__all__ names {name!r}, which the module does not define")
+            continue
         obj = getattr(mod, name)
         home = _defining_module(obj, public)
         (local if home in (None, modname) else elsewhere).append((name, obj, home))

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt
 
 from rsip.transfer import transfer_study
 
-study = transfer_study(["CP", "chain:21"], scenario="pick_place", plan=("model", "calibrated"),
+study = transfer_study(["CP", "chain:11"], scenario="pick_place", plan=("model", "calibrated"),
                        controllers="exact")
 for row in study.rows:
     print(f"{row['plant']:8s} {row['plan']:10s} snap at {row['snap_time']:.2f} s, "
