@@ -163,6 +163,38 @@ def test_a_diverging_sampled_loop_on_the_compiled_backend_is_reported_early():
     assert part.t[-1] <= info.value.t + 1e-12 and np.all(np.isfinite(part.q))
 
 
+@pytest.mark.parametrize("python_law", [False, True])
+def test_pauses_of_the_compiled_sampled_loop_keep_the_run(monkeypatch, python_law):
+    """The sampled loop returns to Python every SAMPLED_PAUSE_STEPS steps (inside a segment) and
+    resumes it: the run is the uninterrupted one (the held torques and the samples identical, the
+    state to the integrator's tolerance; only the next segment's first step guess differs)."""
+    from rsip.fast import engine
+
+    plant = CurvatureModel(Params(J_r=0.01))
+    x0 = np.array([0.0, 0.4, -0.2, 0.0, 0.0, 0.0])
+
+    def run():
+        ctrl = _robust(T=0.02)
+        if python_law:  # the same law called from Python once per sample
+            law = ctrl
+
+            def ctrl(t, q, qd):
+                return law(t, q, qd)
+
+            law.reset()
+            ctrl.reset = law.reset
+            return simulate(plant, t_final=0.4, x0=x0, controller=ctrl, control_period=0.02, backend="compiled")
+        return simulate(plant, t_final=0.4, x0=x0, controller=ctrl, backend="compiled")
+
+    ref = run()
+    monkeypatch.setattr(engine, "SAMPLED_PAUSE_STEPS", 3)
+    paused = run()
+    assert ref.meta["steps"] > 3 * ref.meta["samples"]  # segments of several steps: the pauses fall inside
+    assert paused.meta["samples"] == ref.meta["samples"] == 20
+    np.testing.assert_allclose(paused.tau, ref.tau, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(paused.q, ref.q, rtol=0, atol=1e-6)
+
+
 @pytest.mark.parametrize("kw", [{}, {"control_period": 1e-3}])
 def test_a_stalled_run_stops_early_and_says_why(kw):
     """A 5e6 N m torque (inside the range) spins the paper's rod up to ~1e5 rad/s within 0.1 ms:

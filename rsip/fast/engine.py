@@ -196,7 +196,8 @@ handles signals and reports progress; the loop restarts the method at every segm
 SAMPLED_PAUSE_STEPS = 20000
 """Accepted steps after which a call into the compiled sampled loop returns early (a sound run
 takes a few steps per sample, so only a collapsing step meets it): Python then checks the held
-torques and the pace of the run, and resumes the interrupted segment exactly."""
+torques and the pace of the run, and resumes the interrupted segment from the integrator's saved
+state (the segment after it starts from the mean step of the resumed part)."""
 
 
 class _OutOfRange(ArithmeticError):
