@@ -187,24 +187,34 @@ def _write_if_changed(path: Path, text: str) -> None:
 
 
 # --- 2. results -----------------------------------------------------------------------------------
-def _complete(folder: Path) -> bool:
+def _stages_done(folder: Path, stages: str) -> bool:
+    """Whether ``folder`` holds a run in which ``stages`` finished."""
     try:
         summary = json.loads((folder / "summary.json").read_text())
     except (OSError, ValueError):
         return False
-    stages = summary.get("stages", {})
-    return all(stages.get(s) == "done" for s in RESULT_STAGES.split(",")) and all(
-        (folder / f).exists() for f in RESULT_FILES)
+    done = summary.get("stages", {})
+    return all(done.get(s) == "done" for s in stages.split(","))
+
+
+def _complete(folder: Path) -> bool:
+    """Whether ``folder`` holds a complete run: every stage the pages read, and their files."""
+    return _stages_done(folder, RESULT_STAGES) and all((folder / f).exists() for f in RESULT_FILES)
+
+
+QUICK_STAGES = "fig2,fig3,fig4,fig5,pick_place,transfer"
 
 
 def results_dir() -> tuple[Path, str]:
     """The folder of result files for the results pages, and how it was found.
 
-    In order: ``$RSIP_DOCS_RESULTS`` (any folder a run wrote); the checkout's ``out/`` when it holds
-    a complete run (``make reproduce``); else ``docs/_build/results``, written here once by
-    ``rsip reproduce --only fig2,...,transfer`` (the main job without its videos, about three
-    minutes on two cores; ``RSIP_DOCS_QUICK=1`` takes the quick job instead) and by
-    ``rsip bench --quick``, and reused by later builds until ``make docs-clean``.
+    In order: ``$RSIP_DOCS_RESULTS`` (any folder a complete run wrote); the checkout's ``out/``
+    when it holds a complete run (``make reproduce``); else ``docs/_build/results``, written once
+    by this build and reused until ``make docs-clean``: the quick main job without its videos
+    (``rsip reproduce --quick``, about a minute on two cores), the ``convergence`` stage at full
+    resolution into ``full-convergence/`` (about as long; its ``convergence_*`` files replace
+    nothing, the quick job does not run that stage) and ``rsip bench --quick``.
+    ``RSIP_DOCS_FULL=1`` runs the full job without videos instead (several minutes).
     """
     env = os.environ.get("RSIP_DOCS_RESULTS")
     if env:
@@ -216,16 +226,28 @@ def results_dir() -> tuple[Path, str]:
     out = REPO / "out"
     if _complete(out):
         return out, "the checkout's ``out/`` (``make reproduce``)"
-    quick = os.environ.get("RSIP_DOCS_QUICK", "") not in ("", "0")
-    folder = DOCS / "_build" / ("results-quick" if quick else "results")
-    if not _complete(folder):
-        cmd = [sys.executable, "-m", "rsip.cli", "reproduce", "--only", RESULT_STAGES, "--out", str(folder)]
-        if quick:
-            cmd.insert(4, "--quick")
-        _run(cmd, "the results pages' data")
+    rsip_cli = [sys.executable, "-m", "rsip.cli"]
+    if os.environ.get("RSIP_DOCS_FULL", "") not in ("", "0"):
+        folder = DOCS / "_build" / "results-full"
+        if not _complete(folder):
+            _run(rsip_cli + ["reproduce", "--only", RESULT_STAGES, "--out", str(folder)], "the results pages")
+        how = "``rsip reproduce`` (the main job without its videos) run by this build"
+    else:
+        folder = DOCS / "_build" / "results"
+        conv = folder / "full-convergence"
+        if not _stages_done(conv, "convergence"):
+            _run(rsip_cli + ["reproduce", "--only", "convergence", "--out", str(conv)], "the hierarchy page")
+        if not _stages_done(folder, QUICK_STAGES):
+            _run(rsip_cli + ["reproduce", "--quick", "--only", QUICK_STAGES, "--out", str(folder)],
+                 "the results pages")
+        for f in list(conv.glob("convergence_*")):
+            target = folder / f.name
+            if not target.exists() or target.read_bytes() != f.read_bytes():
+                shutil.copyfile(f, target)
+        how = ("``rsip reproduce --quick`` run by this build (its ``convergence`` stage at full "
+               "resolution)")
     if not (folder / "bench.json").exists():
-        _run([sys.executable, "-m", "rsip.cli", "bench", "--quick", "--out", str(folder)], "the benchmarks page")
-    how = "``rsip reproduce --quick`` run by this build" if quick else "``rsip reproduce`` run by this build"
+        _run(rsip_cli + ["bench", "--quick", "--out", str(folder)], "the benchmarks page")
     return folder, how
 
 
@@ -451,7 +473,7 @@ class SourceDirective(SphinxDirective):
         res = _results(self.env)
         try:
             summary = res.load("summary.json")
-            quick = " (quick settings)" if summary.get("quick") else ""
+            quick = " (quick settings)" if summary.get("quick") and "quick" not in res.how else ""
         except (OSError, ValueError):
             quick = ""
         text = (f"The numbers and figures on this page are read from the files the code writes "
