@@ -168,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         browser = Browser(exe, profile)
         try:
             for page in args.pages:
-                shot = args.screenshot_dir / f"{page.stem}.png" if args.screenshot_dir else None
+                name = "_".join(page.resolve().parts[-2:]).removesuffix(".html")  # index.html of two folders
+                shot = args.screenshot_dir / f"{name}.png" if args.screenshot_dir else None
                 problems = check_page(browser, page, shot)
                 print(f"check_html: {page}: {'ok' if not problems else f'{len(problems)} problem(s)'}")
                 for p in problems:

@@ -69,6 +69,9 @@ def _first_line(obj: Any) -> str:
     return doc.strip().split("\n\n")[0].replace("\n", " ")
 
 
+ABBREVIATIONS = {"fig", "figs", "eq", "eqs", "sec", "secs", "e.g", "i.e", "vs", "ref", "al", "cf", "no"}
+
+
 def _summary(obj: Any) -> str:
     """The first sentence of a docstring (not cut inside a ``literal``), escaped for a table cell;
     a constant without a docstring of its own has none."""
@@ -80,7 +83,8 @@ def _summary(obj: Any) -> str:
         dot = text.find(". ", pos)
         if dot < 0:
             break
-        if text[:dot].count("``") % 2 == 0:
+        word = text[:dot].rsplit(" ", 1)[-1].lstrip("(").lower()
+        if text[:dot].count("``") % 2 == 0 and word not in ABBREVIATIONS:
             text = text[:dot + 1]
             break
         pos = dot + 2
