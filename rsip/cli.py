@@ -425,7 +425,12 @@ def _cmd_transfer(args) -> int:
     from rsip.transfer.controllers import resolve_controllers
     from rsip.transfer.study import DATA_FILES, FIGURE_FILES
 
-    plants = parse_plants(args.plants)  # bad specs and names fail here, before anything runs
+    if args.samples is not None or args.uncertainty is not None:
+        return _cmd_transfer_monte_carlo(args)
+    for flag, v in (("--seed", args.seed), ("--workers", args.workers)):
+        if v is not None:
+            raise ValueError(f"{flag} belongs to a Monte Carlo study: give --samples and --uncertainty too")
+    plants = parse_plants(args.plants or DEFAULT_TRANSFER_PLANTS)  # bad specs and names fail here, before anything runs
     if args.controller is None:
         names = list(controller_names())
     else:
@@ -463,6 +468,91 @@ def _cmd_transfer(args) -> int:
               f"the data are in {out / 'transfer.json'}", file=sys.stderr)
         return 1
     return 0
+
+
+DEFAULT_MC_PLANT = "chain:21"
+
+
+def _monte_carlo_source(args) -> tuple[object, int, int]:
+    """``(uncertainty, samples, seed)`` from ``--uncertainty`` (text, or a TOML file whose
+    ``[monte_carlo]`` table has ``samples``, ``seed`` and ``uncertainty``, as a sweep file's) and
+    ``--samples`` / ``--seed`` (which override the file's)."""
+    import tomllib
+
+    text, samples, seed = args.uncertainty, args.samples, args.seed
+    if text is None:
+        raise ValueError("--samples needs --uncertainty (e.g. --uncertainty 'J_r=0.005..0.02,k=+-10%', or a TOML "
+                         "file with a [monte_carlo] table)")
+    uncertainty = text
+    if text.strip().endswith(".toml"):
+        path = Path(text.strip())
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"--uncertainty: cannot read {path}: {exc}") from None
+        mc = data.get("monte_carlo")
+        if not isinstance(mc, dict) or "uncertainty" not in mc:
+            raise ValueError(f"--uncertainty: {path} has no [monte_carlo] table with an 'uncertainty' table")
+        uncertainty = mc["uncertainty"]
+        samples = mc.get("samples") if samples is None else samples
+        seed = mc.get("seed", data.get("seed")) if seed is None else seed
+    if samples is None:
+        raise ValueError("--uncertainty needs --samples N (the number of plants drawn)")
+    return uncertainty, samples, 0 if seed is None else seed
+
+
+def _cmd_transfer_monte_carlo(args) -> int:
+    """``rsip transfer --samples N --uncertainty ...``: :func:`rsip.transfer.monte_carlo` on one
+    plant; the samples are written to ``--out`` as they finish (a re-run resumes), the study and
+    its figures at the end."""
+    from rsip.transfer import staged_outputs
+    from rsip.transfer.monte_carlo import FIGURE_FILES, SAMPLES_DIR, monte_carlo
+
+    uncertainty, samples, seed = _monte_carlo_source(args)
+    plants = [p.strip() for p in (args.plants or DEFAULT_MC_PLANT).split(",")]
+    if len(plants) != 1:
+        raise ValueError(f"--plants: a Monte Carlo study runs on one nominal plant, got {args.plants!r}")
+    controller = "robust" if args.controller is None else args.controller.strip()
+    if "," in controller:
+        raise ValueError(f"--controller: a Monte Carlo study runs one controller, got {args.controller!r}")
+    if args.plan is not None:
+        raise ValueError("--plan: a Monte Carlo study of a pick_place scenario runs the plan made on the design model")
+    scenario = _scenario(args.scenario, args.param, kind=None, command="rsip transfer") if args.param else args.scenario
+    out = _out_dir(args.out, keep_on_failure=True)  # the samples written so far are kept: a re-run resumes
+    study = monte_carlo(design=_design_name(scenario), plant=plants[0], uncertainty=uncertainty, samples=samples,
+                        seed=seed, controller=controller, scenario=scenario, t_final=args.t_final,
+                        control_period=args.control_period, tracking_tol=args.tracking_tol,
+                        workers=args.workers or 1, out=out, progress=not args.json)
+    paths = [out / n for n in ("monte_carlo.json", "monte_carlo.csv")]
+    figure_error = None
+    with staged_outputs(out, FIGURE_FILES) as stage:
+        try:
+            study.plot_success(path=stage / "monte_carlo_success")
+            study.plot_errors(path=stage / "monte_carlo_errors")
+        except Exception as exc:  # noqa: BLE001 - a figure never costs the data: reported below
+            figure_error = exc
+            for name in FIGURE_FILES:
+                (stage / name).unlink(missing_ok=True)
+        else:
+            paths += [out / name for name in FIGURE_FILES]
+    if args.json:
+        print(json.dumps({"summary": study.summary(), "rows": study.rows, "files": [str(p) for p in paths]},
+                         allow_nan=False, default=str))
+    else:
+        print(study.table())
+        print(f"wrote {', '.join(str(p) for p in paths)} (samples in {out / SAMPLES_DIR})")
+    if figure_error is not None:
+        print(f"rsip transfer: the figures failed ({type(figure_error).__name__}: {_one_line(figure_error)}); "
+              f"the data are in {out / 'monte_carlo.json'}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _design_name(scenario) -> str:
+    """The design model's name of a scenario (a name, path or Scenario)."""
+    from rsip.scenario import Scenario, load_scenario
+
+    return (scenario if isinstance(scenario, Scenario) else load_scenario(scenario)).model
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -573,11 +663,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "(default fig5_step)")
     _add_params(tp, what="the design's rod (overrides the scenario's [params]; the plants are it with their "
                 "spec's FIELD=VALUE)")
-    tp.add_argument("--plants", default=DEFAULT_TRANSFER_PLANTS,
+    tp.add_argument("--plants", default=None,
                     help="comma-separated plant specs KIND[:N][:FIELD=VALUE]..., e.g. "
-                         f"CP,SP,chain:21,chain:41:J_r=0.01 (default {DEFAULT_TRANSFER_PLANTS})")
+                         f"CP,SP,chain:21,chain:41:J_r=0.01 (default {DEFAULT_TRANSFER_PLANTS}; with --samples "
+                         f"one nominal plant, default {DEFAULT_MC_PLANT})")
     tp.add_argument("--controller", default=None,
-                    help="comma-separated controllers: exact, paper, robust (default all available)")
+                    help="comma-separated controllers: exact, paper, robust (default all available; with "
+                         "--samples one, default robust)")
     tp.add_argument("--plan", default=None,
                     help="pick_place scenarios: comma-separated plans, model (made on the design model; the "
                          "default) and/or calibrated (re-made on each plant)")
@@ -590,6 +682,21 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--tracking-tol", type=float, default=tol,
                     help=f"[rad] a run is 'tracked' if it did not fail and its final base error is at most this "
                          f"(default {tol:g})")
+    tp.add_argument("--samples", type=int, default=None,
+                    help="a Monte Carlo study (rsip.transfer.monte_carlo): this many plants drawn from "
+                         "--uncertainty, the design fixed; writes monte_carlo.json/.csv, the success-rate map "
+                         "and the error distributions, and resumes from the samples already in --out")
+    tp.add_argument("--uncertainty", default=None,
+                    help="NAME=DIST,... over Params fields: LO..HI (uniform), +-P%% (uniform within P%% of the "
+                         "nominal plant's value), +-X (uniform within X of it), ~P%% (normal, std P%% of it), "
+                         "~X (normal, std X), KIND(P1,P2) (uniform, normal, lognormal: numpy's mean and sigma "
+                         "of the log); e.g. 'J_r=0.005..0.02,k=+-10%%'; or a TOML file with a [monte_carlo] "
+                         "table (samples, seed, uncertainty), as a sweep file has")
+    tp.add_argument("--seed", type=int, default=None,
+                    help="the Monte Carlo study's seed (default the TOML's, else 0): sample i draws from the i-th "
+                         "child of numpy's SeedSequence(seed)")
+    tp.add_argument("--workers", type=int, default=None,
+                    help="local worker processes of a Monte Carlo study (default 1; the rows do not depend on it)")
     tp.add_argument("--out", default="out", help="output folder (default out/)")
     tp.add_argument("--json", action="store_true", help="print the rows as JSON (no progress lines)")
     tp.set_defaults(func=_cmd_transfer)

@@ -241,24 +241,71 @@ def key_numbers(summary: Mapping[str, Any]) -> list[Row]:
 
 
 # --- transfer: the design on other plants -------------------------------------------------------
-TRANSFER_HEAD = ("plant", "controller", "max base error [rad]", "final base error [rad]", "snap [s]",
-                 "final branch", "place error [mm]", "peak |τ| [N m]", "run")
+TRANSFER_HEAD = ("plant", "controller", "max base error [rad]", "rms base error [rad]", "final base error [rad]",
+                 "tracked", "snap [s]", "final branch", "place error [mm]", "peak |τ| [N m]")
+
+
+def _tracked_text(r: Mapping[str, Any]) -> str:
+    """``yes``, ``no`` (ran to the end, final error above the tolerance) or ``no: diverged at t s:
+    reason``; missing where the row has no ``tracked``."""
+    if _get(r, "failed"):
+        t = _finite(_get(r, "failure_time"))
+        return "no: diverged" + (f" at {t:.3g} s" if t is not None else "") + f": {_get(r, 'failure_reason') or '?'}"
+    tracked = _get(r, "tracked")
+    return MISSING if tracked is None else ("yes" if tracked else "no")
 
 
 def _transfer_cells(r: Mapping[str, Any]) -> list[str]:
     """One row of the transfer table (keys of :data:`rsip.transfer.ROW_KEYS`) as text."""
-    if _get(r, "failed"):
-        t = _finite(_get(r, "failure_time"))
-        run = "diverged" + (f" at {t:.3g} s" if t is not None else "") + f": {_get(r, 'failure_reason') or '?'}"
-    else:
-        run = "ok"
     snap = fixed(_get(r, "snap_time"), 3) if _get(r, "snapped") else "no snap"
     branch = _get(r, "final_branch")
     ctrl = str(_get(r, "controller", default=MISSING)) + (f" ({_get(r, 'plan')} plan)" if _get(r, "plan") else "")
     return [str(_get(r, "plant", default=MISSING)), ctrl,
-            sig(_get(r, "base_error_max"), 3), sig(_get(r, "base_error_final"), 3), snap,
-            MISSING if branch is None else f"{int(branch):+d}", mm(_get(r, "place_error")),
-            sig(_get(r, "peak_torque"), 3), run]
+            sig(_get(r, "base_error_max"), 3), sig(_get(r, "base_error_rms"), 3), sig(_get(r, "base_error_final"), 3),
+            _tracked_text(r), snap, MISSING if branch is None else f"{int(branch):+d}", mm(_get(r, "place_error")),
+            sig(_get(r, "peak_torque"), 3)]
+
+
+_MC_QUANTITIES = (("base_error_max", "max base error [rad]", 1.0), ("base_error_final", "final base error [rad]", 1.0),
+                  ("snap_time", "snap time [s]", 1.0), ("place_error", "place error [mm]", 1e3))
+
+
+def _monte_carlo_tables(mc: Mapping[str, Any]) -> list[tuple[str, list[str], list[list[str]], str]]:
+    """The Monte Carlo study's tables (its summary, :meth:`rsip.transfer.MonteCarloStudy.summary`):
+    the tracked fraction and the quantiles of each quantity, and the worst samples."""
+    tol = _get(mc, "tracking_tol")
+    unc = _get(mc, "uncertainty", default={})
+    unc_text = ", ".join(f"{k} ~ {v[0]}({sig(v[1], 3)}, {sig(v[2], 3)})" for k, v in unc.items()
+                         if isinstance(v, Sequence) and len(v) == 3) if isinstance(unc, Mapping) else MISSING
+    rate = _finite(_get(mc, "success_rate"))
+    note = (f"{_get(mc, 'controller', default=MISSING)} controller of {_get(mc, 'design', default=MISSING)} (fixed "
+            f"design) on {_get(mc, 'samples', default=MISSING)} plants {_get(mc, 'plant', default=MISSING)} drawn from "
+            f"{unc_text or MISSING} (seed {_get(mc, 'seed', default=MISSING)}); tracked: "
+            + (f"{100 * rate:.1f} %" if rate is not None else MISSING)
+            + f" (no divergence and final base error <= {sig(tol, 3)} rad), {_get(mc, 'n_failed', default=MISSING)} "
+            "diverged. Quantiles over the samples that define the quantity.")
+    head = ["quantity", "samples", "5 %", "50 %", "95 %", "max"]
+    rows = []
+    for key, label, scale in _MC_QUANTITIES:
+        q = _get(mc, "quantiles", key, default={})
+        if not isinstance(q, Mapping):
+            continue
+
+        def cell(name, q=q, scale=scale):
+            v = _finite(_get(q, name))
+            return MISSING if v is None else sig(v * scale, 3)
+
+        rows.append([label, str(_get(q, "n", default=MISSING)), cell("q5"), cell("q50"), cell("q95"), cell("max")])
+    tables = [("Monte Carlo transfer", head, rows, note)]
+    worst = _get(mc, "worst", default=[])
+    names = [k for k in unc] if isinstance(unc, Mapping) else []
+    if isinstance(worst, Sequence) and worst:
+        tables.append(("Monte Carlo transfer: the worst samples (each re-run from its sample_seed)",
+                       ["sample", "sample_seed", *names, "tracked", "max base error [rad]", "final base error [rad]"],
+                       [[str(_get(w, "sample", default=MISSING)), str(_get(w, "sample_seed", default=MISSING)),
+                         *(sig(_get(w, k), 4) for k in names), _tracked_text(w), sig(_get(w, "base_error_max"), 3),
+                         sig(_get(w, "base_error_final"), 3)] for w in worst if isinstance(w, Mapping)], ""))
+    return tables
 
 
 _DIAG_HIDDEN = ("q", "dm", "kp", "kd", "period", "observer_gain")  # the same in every record, or shapes
@@ -276,10 +323,11 @@ def _diag_text(v) -> str:
 
 
 def transfer_tables(summary: Mapping[str, Any]) -> list[tuple[str, list[str], list[list[str]], str]]:
-    """The transfer section's tables ``(title, header, rows, note)``: the plant x controller rows,
-    and the diagnosis (effective base inertia of CP, SP and chain(N); CP's static base-torque error
-    at the chain's equilibria; the discrete-time stability limit), each where the run has it.
-    Empty when the ``transfer`` stage did not run."""
+    """The transfer section's tables ``(title, header, rows, note)``: the plant x controller rows
+    (with ``tracked`` and the rms base error), the diagnosis (effective base inertia of CP, SP and
+    chain(N); CP's static base-torque error at the chain's equilibria; the discrete-time stability
+    limit) and the Monte Carlo study (tracked fraction, quantiles, worst samples), each where the
+    run has it. Empty when the ``transfer`` stage did not run."""
     tr = _get(summary, "transfer")
     if not isinstance(tr, Mapping):
         return []
@@ -287,7 +335,10 @@ def transfer_tables(summary: Mapping[str, Any]) -> list[tuple[str, list[str], li
     note = (f"Step of {sig(_get(ref, 'amplitude'), 4)} rad at t = {sig(_get(ref, 't_step'), 3)} s, "
             f"{sig(_get(tr, 't_final'), 3)} s, kp = {sig(_get(tr, 'kp'), 3)}, kd = {sig(_get(tr, 'kd'), 3)}"
             + (f", control period {sig(_get(tr, 'control_period'), 3)} s" if _get(tr, "control_period") else "")
-            + ". Max base error: from 1 s after the step to the end (the jump itself does not count).")
+            + ". Max and rms base error: from 1 s after the step to the end (the jump itself does not count); "
+            "tracked: the run did not diverge and its final base error is at most "
+            + (f"{sig(_get(tr, 'tracking_tol'), 3)} rad" if _finite(_get(tr, "tracking_tol")) is not None
+               else "the study's tracking tolerance") + ".")
     tables = [("Transfer: every controller on every plant", list(TRANSFER_HEAD),
                [_transfer_cells(r) for r in _get(tr, "rows", default=[])], note)]
     dg = _get(tr, "diagnosis", default={})
@@ -314,6 +365,9 @@ def transfer_tables(summary: Mapping[str, Any]) -> list[tuple[str, list[str], li
     if len(tables) == 1:
         tables.append(("Diagnosis", ["what", "value"],
                        [["rsip.analysis.actuation", "not in this version (no diagnosis computed)"]], ""))
+    mc = _get(tr, "monte_carlo")
+    if isinstance(mc, Mapping):
+        tables += _monte_carlo_tables(mc)
     return tables
 
 

@@ -486,6 +486,29 @@ def _transfer_runs(quick: bool) -> dict:
             "control_period": None, "diagnosis_period": 1e-3}
 
 
+def _transfer_mc_runs(quick: bool, runs: dict) -> dict:
+    """The stage's Monte Carlo study (:func:`rsip.transfer.monte_carlo`): the robust controller of
+    CP on the 11-link chain, on the stage's step, over tolerances of the hub inertia, tip mass,
+    stiffness and damping (a few samples: the success-rate map and the error distributions of a
+    small study; ``scripts/sweep_transfer_mc.toml`` is the 200-sample one)."""
+    return {"samples": 6 if quick else 16, "seed": 2024, "plant": "chain:11", "controller": "robust",
+            "control_period": 1e-3, "workers": 2,
+            "uncertainty": {"J_r": ("uniform", 0.0, 0.02), "m": "+-10%", "k": "~10%",
+                            "beta": ("lognormal", math.log(0.1), 0.3)},
+            "t_step": runs["t_step"], "t_final": runs["t_final"]}
+
+
+def _step_scenario(t_step: float, t_final: float) -> dict:
+    """``fig5_step`` with its step of pi/2 at ``t_step`` and ``t_final`` (the transfer stage's)."""
+    from rsip.scenario import load_scenario
+    from rsip.transfer.monte_carlo import _scenario_dict
+
+    d = _scenario_dict(load_scenario("fig5_step"))
+    d["reference"] = {**d["reference"], "t_step": float(t_step)}
+    d["simulation"] = {**d.get("simulation", {}), "t_final": float(t_final)}
+    return d
+
+
 def _jsonable(v):
     """A diagnosis value as JSON: numbers, lists, dicts (dataclasses as dicts), else its text."""
     import dataclasses
@@ -592,8 +615,41 @@ def stage_transfer(ctx: _Ctx) -> None:
         "reference": {"kind": "step", "amplitude": math.pi / 2, "t_step": runs["t_step"]},
         "t_final": runs["t_final"], "kp": study.meta["kp"], "kd": study.meta["kd"],
         "control_period": runs["control_period"], "controllers": study.meta["controllers"],
+        "tracking_tol": study.meta["tracking_tol"],
         "diagnosis": _transfer_diagnosis(runs, x0, study.meta["kp"], study.meta["kd"]),
     }
+    ctx.summary["transfer"]["monte_carlo"] = _stage_monte_carlo(ctx, _transfer_mc_runs(ctx.quick, runs))
+
+
+def _stage_monte_carlo(ctx: _Ctx, mc: dict) -> dict:
+    """The transfer stage's Monte Carlo study: its files (``monte_carlo.json``, ``.csv``), the
+    success-rate map and the error distributions; returns its summary."""
+    from rsip.transfer.monte_carlo import monte_carlo
+
+    t0 = time.perf_counter()
+    study = monte_carlo(design="CP", plant=mc["plant"], uncertainty=mc["uncertainty"], samples=mc["samples"],
+                        seed=mc["seed"], controller=mc["controller"],
+                        scenario=_step_scenario(mc["t_step"], mc["t_final"]), control_period=mc["control_period"],
+                        workers=mc["workers"], progress=lambda msg: ctx.log("  " + msg))
+    wall = time.perf_counter() - t0
+    study.save(ctx.out)
+    cfg = study.meta["config"]
+    unc = ", ".join(f"{k} ~ {v[0]}({v[1]:.3g}, {v[2]:.3g})" for k, v in cfg["uncertainty"].items())
+    what = (f"the robust controller of CP (fixed design, {1e3 * mc['control_period']:g} ms hold) on "
+            f"{mc['samples']} chains of {cfg['plant']['n_links']} links drawn from {unc} (lognormal: numpy's mean "
+            f"and sigma of the log), the step of pi/2 at t = {mc['t_step']:g} s, {mc['t_final']:g} s each, seed "
+            f"{mc['seed']}")
+    ctx.save(study.plot_success("J_r", "k"), None, "transfer_mc_success",
+             f"Monte Carlo transfer: the fraction of samples tracked (final base error <= {cfg['tracking_tol']:g} rad, "
+             f"no divergence) over the hub inertia J_r and the stiffness k, per cell (tracked/samples), for {what}; "
+             "dots: tracked samples, crosses: not tracked.")
+    ctx.save(study.plot_errors(), None, "transfer_mc_errors",
+             f"Monte Carlo transfer: the distributions of the largest base error (from 1 s after the step), the "
+             f"final base error and, where a sample snapped, the snap time over the samples, with the 5, 50 and "
+             f"95 % quantiles, for {what}.")
+    return {**study.summary(), "plant": cfg["plant"]["spec"], "controller": cfg["controller"], "design": "CP",
+            "uncertainty": cfg["uncertainty"], "seed": mc["seed"], "t_step": mc["t_step"], "t_final": mc["t_final"],
+            "control_period": mc["control_period"], "tracking_tol": cfg["tracking_tol"], "wall_s": wall}
 
 
 STAGES: dict[str, Callable[[_Ctx], None]] = {

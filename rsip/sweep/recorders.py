@@ -5,6 +5,15 @@ Inside a worker, models are cached per thread (the last few parameter sets), so 
 only in the payload or held angle share a model and its traced equilibrium branches; open-loop
 chain batches (``chain_drift``) go through ``mujoco.rollout`` on ``rollout_threads`` threads.
 
+A transfer run (the option ``controller`` set) runs the design once per run
+(:meth:`RunContext.transfer`, :func:`rsip.transfer.monte_carlo.transfer_row`): the design model
+``design_model`` of order ``design_n`` on the parameters of the scenario ``scenario``, with its
+reference (or plan), gains and initial state, the controller ``controller`` built for
+``control_period``, run on the run's model with the run's params for ``t_final``. The transfer
+recorders (``base_error_max``, ``base_error_final``, ``tracked``, ``snap_time``,
+``place_error``, ``peak_torque``) read that one row; a quantity the row leaves undefined (no snap,
+no plan) is nan. The design is prepared once per worker process.
+
 A recorder of one's own: decorate ``func(ctx)`` with :func:`register_recorder` in an importable
 module (the workers import it by name).
 """
@@ -21,7 +30,7 @@ import numpy as np
 
 from rsip.params import Params
 from rsip.registry import build_model, model_kind, model_names
-from rsip.sweep.spec import RECORDERS, Recorder, register_recorder
+from rsip.sweep.spec import OPTIONS, RECORDERS, TRANSFER_OPTIONS, Recorder, register_recorder
 
 __all__ = ["RECORDERS", "Recorder", "RunContext", "register_recorder"]
 
@@ -76,17 +85,58 @@ class RunContext:
         is the payload); options: every option (defaults filled in); dm: ``params.dm``.
     Lazily built (shared by the recorders of the run): :attr:`model` (CP/SP, built with
     ``dm = 0``; pass ``dm`` explicitly), :attr:`chain` (MuJoCo chain, ``dm = 0``),
-    :meth:`plan` and :meth:`pick_place` (the planner and its simulation).
+    :meth:`plan` and :meth:`pick_place` (the planner and its simulation), :meth:`transfer` (a
+    transfer run's row).
     """
 
     def __init__(self, scenario: Mapping[str, Any]):
         self.kind = model_kind(scenario["model"])
         self.params = Params(**scenario["params"])
-        self.options = dict(scenario["options"])
+        # a run that is not a transfer run has no transfer options in its scenario
+        self.options = {**{k: OPTIONS[k].default for k in TRANSFER_OPTIONS}, **scenario["options"]}
         self.dm = self.params.dm
         self._bare = self.params.replace(dm=0.0)
         self._plan = _Lazy(self._make_plan)
         self._result = _Lazy(self._make_result)
+        self._transfer = _Lazy(self._make_transfer)
+
+    @property
+    def is_transfer(self) -> bool:
+        """Whether this is a transfer run (the option ``controller`` set)."""
+        return self.options["controller"] is not None
+
+    def transfer(self) -> dict:
+        """The transfer row (:data:`rsip.transfer.ROW_KEYS`) of this run's plant (module documentation)."""
+        return self._transfer.get()
+
+    def transfer_config(self) -> tuple[dict, Params]:
+        """``(configuration, plant params)`` of :func:`rsip.transfer.monte_carlo.transfer_row` for
+        this run: the same as :func:`rsip.transfer.monte_carlo` makes for the same design and plant."""
+        from rsip.sweep.spec import _transfer_scenario
+        from rsip.transfer.monte_carlo import _scenario_dict
+
+        o = self.options
+        if not self.is_transfer:
+            raise ValueError("not a transfer run: set the option 'controller'")
+        scn = _transfer_scenario(o["scenario"])
+        n = self.params.n if o["design_n"] is None else int(o["design_n"])
+        chain = self.kind == "chain"
+        params = self.params.replace(n=n) if chain else self.params
+        config = {
+            "design": {"model": o["design_model"], "params": scn.params.replace(n=n).to_dict(), "basis": None},
+            "scenario": _scenario_dict(scn), "controller": o["controller"], "t_final": o["t_final"],
+            "control_period": o["control_period"], "kp": None, "kd": None, "dt_out": o["dt_out"],
+            "tracking_tol": o["tracking_tol"],
+            "plant": {"spec": f"chain:{o['n_links']}" if chain else self.kind, "kind": self.kind,
+                      "n_links": o["n_links"] if chain else None, "timestep": o["chain_timestep"] if chain else None},
+        }
+        return config, params
+
+    def _make_transfer(self) -> dict:
+        from rsip.transfer.monte_carlo import transfer_row
+
+        config, params = self.transfer_config()
+        return transfer_row(config, params)
 
     def option(self, name: str):
         return self.options[name]
@@ -268,9 +318,12 @@ def _rec_predicted_snap(ctx: RunContext) -> float:
     return ctx.plan().predicted_snap_time
 
 
-@register_recorder("snap_time", kinds=("CP", "SP"), unit="s", planner=True)
+@register_recorder("snap_time", kinds=("CP", "SP"), unit="s", planner=True, transfer=True)
 def _rec_snap_time(ctx: RunContext) -> float:
-    """Simulated time of the first snap after the grasp [s] (nan without one)."""
+    """Simulated time of the first snap after the grasp [s] (nan without one); on a transfer run the
+    row's ``snap_time`` (any plant)."""
+    if ctx.is_transfer:
+        return _transfer_value(ctx, "snap_time")
     return ctx.pick_place().snap_time
 
 
@@ -286,9 +339,12 @@ def _rec_n_snaps(ctx: RunContext) -> int:
     return len(ctx.pick_place().snaps)
 
 
-@register_recorder("place_error", kinds=("CP", "SP"), unit="m", planner=True)
+@register_recorder("place_error", kinds=("CP", "SP"), unit="m", planner=True, transfer=True)
 def _rec_place_error(ctx: RunContext) -> float:
-    """Final tip distance to the planned place point [m]."""
+    """Final tip distance to the planned place point [m]; on a transfer run the row's
+    ``place_error`` (a pick_place scenario's plan; nan for a reference)."""
+    if ctx.is_transfer:
+        return _transfer_value(ctx, "place_error")
     return ctx.pick_place().place_error
 
 
@@ -299,4 +355,35 @@ def _rec_final_branch(ctx: RunContext) -> int:
     from rsip.planning import branch_labels
 
     return int(branch_labels(ctx.pick_place().trajectory.q[:, 1])[-1])
+
+
+# --- transfer runs (the option controller set) ------------------------------------------------------
+def _transfer_value(ctx: RunContext, key: str) -> float:
+    v = ctx.transfer()[key]
+    return math.nan if v is None else float(v)
+
+
+@register_recorder("base_error_max", unit="rad", transfer_only=True)
+def _rec_base_error_max(ctx: RunContext) -> float:
+    """Transfer run: the largest ``|theta_r - theta_rd|`` from 1 s after the reference's last jump
+    to the end [rad] (nan if the run ended before)."""
+    return _transfer_value(ctx, "base_error_max")
+
+
+@register_recorder("base_error_final", unit="rad", transfer_only=True)
+def _rec_base_error_final(ctx: RunContext) -> float:
+    """Transfer run: ``|theta_r - theta_rd|`` at the end [rad]."""
+    return _transfer_value(ctx, "base_error_final")
+
+
+@register_recorder("tracked", transfer_only=True)
+def _rec_tracked(ctx: RunContext) -> int:
+    """Transfer run: 1 if the run did not fail and its final base error is at most ``tracking_tol``."""
+    return int(bool(ctx.transfer()["tracked"]))
+
+
+@register_recorder("peak_torque", unit="N m", transfer_only=True)
+def _rec_peak_torque(ctx: RunContext) -> float:
+    """Transfer run: the largest applied ``|tau|`` [N m]."""
+    return _transfer_value(ctx, "peak_torque")
 

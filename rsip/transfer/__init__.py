@@ -4,9 +4,12 @@
 * :mod:`~rsip.transfer.controllers`: the controller designs by name (:data:`CONTROLLERS`:
   ``"exact"``, ``"paper"``, ``"robust"``).
 * :mod:`~rsip.transfer.study`: :func:`transfer_study` and its result :class:`TransferStudy`.
+* :mod:`~rsip.transfer.monte_carlo`: :func:`monte_carlo` (one fixed design on plants drawn from a
+  tolerance) and its result :class:`MonteCarloStudy`.
 """
 
 from rsip.transfer.controllers import CONTROLLERS, ControllerDesign, Design, controller_names
+from rsip.transfer.monte_carlo import MonteCarloStudy, monte_carlo
 from rsip.transfer.orders import PLAN_ORDER_KEYS, plan_orders_on_chain
 from rsip.transfer.plants import PlantSpec, parse_plant, parse_plants
 from rsip.transfer.study import (
@@ -28,10 +31,12 @@ __all__ = [
     "ROW_KEYS",
     "ControllerDesign",
     "Design",
+    "MonteCarloStudy",
     "PlantSpec",
     "TransferStudy",
     "controller_names",
     "error_window_start",
+    "monte_carlo",
     "parse_plant",
     "parse_plants",
     "plan_orders_on_chain",

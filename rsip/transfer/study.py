@@ -1155,13 +1155,8 @@ def transfer_study(
     }
     rows, trajs = [], []
     for k, job in enumerate(runs, 1):
-        row = dict(job.row)
-        row_traj, res = _run_one(job.plant, job.controller, job.reference, job.x0, job.t_final, job.payload, dt_out,
-                                 job.extra, job.place, job.t_act)
-        row.update(res)
-        row["tracked"] = bool(not row["failed"] and row["base_error_final"] is not None
-                              and row["base_error_final"] <= tracking_tol)
-        rows.append({kk: row.get(kk) for kk in ROW_KEYS})
+        row, row_traj = _execute(job, dt_out=dt_out, tracking_tol=tracking_tol)
+        rows.append(row)
         trajs.append(row_traj if keep_trajectories else None)
         if row["failed"]:
             status = f"FAILED at t = {_g(row['failure_time'])} s: {row['failure_reason']}"
@@ -1175,10 +1170,23 @@ def transfer_study(
     return TransferStudy(rows=rows, meta=meta, trajectories=trajs)
 
 
+def _execute(job: _Run, *, dt_out: float, tracking_tol: float) -> tuple[dict, dict | None]:
+    """Run one prepared job: ``(its row, keys ROW_KEYS; its trajectory arrays or None)``."""
+    row = dict(job.row)
+    row_traj, res = _run_one(job.plant, job.controller, job.reference, job.x0, job.t_final, job.payload, dt_out,
+                             job.extra, job.place, job.t_act)
+    row.update(res)
+    row["tracked"] = bool(not row["failed"] and row["base_error_final"] is not None
+                          and row["base_error_final"] <= tracking_tol)
+    return {kk: row.get(kk) for kk in ROW_KEYS}, row_traj
+
+
 def _prepare_runs(specs, ctrls, plans, model, *, known, reference, x0, t_final, dt_out, control_period,
-                  measurement, kp, kd, sim_extra) -> list[_Run]:
+                  measurement, kp, kd, sim_extra, build_plant=None) -> list[_Run]:
     """Every run of the study, each plant built, each task made and each controller built and
-    checked before the first run starts (``ValueError`` naming the plant spec)."""
+    checked before the first run starts (``ValueError`` naming the plant spec). ``build_plant``:
+    ``f(spec, base_params) -> plant`` instead of ``spec.build(base_params)`` (a chain of another
+    timestep)."""
     runs: list[_Run] = []
     design_cache: dict = {}
     seen: dict[tuple, str] = {}
@@ -1191,7 +1199,8 @@ def _prepare_runs(specs, ctrls, plans, model, *, known, reference, x0, t_final, 
                              f"x0 and controllers have its {model.nq} coordinates (a CP/SP plant and the chain's "
                              "reduced view have 1 + n); give the design model that order instead")
         try:
-            plant = _in_design_basis(spec.build(model.params), model)
+            built = spec.build(model.params) if build_plant is None else build_plant(spec, model.params)
+            plant = _in_design_basis(built, model)
         except ValueError as exc:
             raise ValueError(exc if str(exc).startswith(where) else f"{where}: {exc}") from None
         ident = _plant_identity(spec, plant, plant_params)
