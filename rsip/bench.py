@@ -10,6 +10,9 @@
   ``theta_r = 0.3`` at rest;
 * the zero-dynamics sweep (:func:`rsip.analysis.zero_dynamics_sweep`, 721 angles) and the quick
   reproduction (``rsip reproduce --quick`` in a subprocess);
+* a Monte Carlo transfer (:func:`rsip.transfer.monte_carlo`: the robust controller of CP on 200
+  chains of 21 links drawn from tolerances of ``J_r``, ``m``, ``k``, ``beta``, 20 s each at a 1 kHz
+  hold) on one local process per core: its wall time and its cost per sample;
 * peers side by side: PyElastica on the clamped rod against the MuJoCo chain at matched accuracy,
   SoRoMoX's GVS on the same open-loop run, jsrm. Their harness is not part of the package: it is
   ``benchmarks/peers/`` of a source checkout (the folder ``benchmarks/`` beside ``rsip/``), which
@@ -464,6 +467,7 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     rows, cp, sp = _per_call_group(run, batch=batch, sp_batch=sp_batch)
     table += rows
     table += _step_group(run, cp, sp)
+    table += guarded("Monte Carlo transfer", "Monte Carlo transfer", lambda: _monte_carlo_rows(run))
     table += _open_loop_group(run, cp, sp)
     table += _analysis_group(run, cp, sp)
     if peers:
@@ -828,6 +832,39 @@ def _chain_controller_rows(n: int, p, scn, t_sim: float, repeat: int, label: str
     rows.append(BenchRow(f"ratio chain N={n} {what} Python / compiled", r, w_py[0] / max(walls),
                          w_py[0] / min(walls), "x", f"speed-up of the compiled {law} path", group))
     return rows
+
+
+def _monte_carlo_rows(run: _Run) -> list[BenchRow]:
+    """A Monte Carlo transfer (:func:`rsip.transfer.monte_carlo`): the robust controller of CP on
+    200 chains of 21 links drawn from ``scripts/sweep_transfer_mc.toml``'s tolerances (J_r, m, k,
+    beta), the Fig. 5 step, 20 s each at a 1 kHz hold, on local processes (one per core); quick:
+    2 samples of a 6-link chain for ``t_sim``. One run: its wall time and the cost per sample."""
+    import math as _math
+
+    from rsip.transfer.monte_carlo import monte_carlo
+
+    samples, n, t_final = (2, 6, run.t_sim) if run.quick else (200, 21, 20.0)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    workers = 1 if run.quick else max(1, min(cores, samples))  # quick: no pool to start
+    group = "Monte Carlo transfer"
+    label = f"Monte Carlo transfer {samples} samples, chain N={n}, CP robust_controller, {t_final:g} s at 1 kHz"
+    procs = f"{workers} process{'es' if workers > 1 else ''}"
+    run.log(f"{label} ({procs})")
+    unc = {"J_r": ("uniform", 0.005, 0.02), "m": "+-10%", "k": "~10%", "beta": ("lognormal", _math.log(0.1), 0.3)}
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    st = monte_carlo(design="CP", plant=f"chain:{n}", uncertainty=unc, samples=samples, seed=2024,
+                     controller="robust", scenario="fig5_step", t_final=t_final, control_period=1e-3,
+                     workers=workers)
+    wall = time.perf_counter() - t0
+    runs = [r["wall_s"] for r in st.rows]
+    note = (f"1 run, {procs} (start-up and design included), load {load0:.1f}; tracked "
+            f"{st.success_rate:.0%}, {st.n_failed} diverged")
+    return [BenchRow(f"{label}: wall time", wall, wall, wall, "s", note, group),
+            BenchRow(f"{label}: wall time per sample", wall / samples, wall / samples, wall / samples, "s",
+                     f"the study's wall time / {samples}", group),
+            _row(f"{label}: one sample's run", runs, "s", "median (min, max) of the samples' own run times "
+                 "(one process each)", group)]
 
 
 def _reproduce_rows(group: str) -> list[BenchRow]:
