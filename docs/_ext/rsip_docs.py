@@ -318,6 +318,13 @@ def _results(env) -> Results:
     return res
 
 
+def _depend(env, spec: str) -> None:
+    """Rebuild the page when the result file it quotes changes (an incremental build after a new run)."""
+    path = GENERATED / "results" / spec.split("|")[0].strip()
+    if path.exists():
+        env.note_dependency(str(path))
+
+
 def fmt(value: Any, spec: str = "") -> str:
     """Format a number (or a list of numbers) with a format spec; ``None`` and NaN print as a dash."""
     if isinstance(value, (list, tuple)):
@@ -343,6 +350,7 @@ class ValueRole(SphinxRole):
 
     def run(self):
         spec, _, form = self.text.partition(";")
+        _depend(self.env, spec)
         try:
             value = _results(self.env).get(spec)
             text = fmt(value, form.strip())
@@ -400,6 +408,7 @@ class TableDirective(SphinxDirective):
 
     def run(self):
         res = _results(self.env)
+        _depend(self.env, self.arguments[0])
         try:
             data = res.get(self.arguments[0])
             if isinstance(data, dict):
@@ -453,6 +462,7 @@ class FigureDirective(SphinxDirective):
 
     def run(self):
         name = self.arguments[0]
+        _depend(self.env, name)
         if not (GENERATED / "results" / name).exists():
             return [self.state.document.reporter.warning(f"rsip-figure: no {name} in the results",
                                                          line=self.lineno)]
@@ -475,6 +485,7 @@ class SourceDirective(SphinxDirective):
 
     def run(self):
         res = _results(self.env)
+        _depend(self.env, "summary.json")
         try:
             summary = res.load("summary.json")
             quick = " (quick settings)" if summary.get("quick") and "quick" not in res.how else ""
