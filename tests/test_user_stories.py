@@ -23,7 +23,7 @@ from rsip.elastica import Elastica
 from rsip.mujoco import Chain
 from rsip.references import step_reference
 
-ROD = dict(L=0.6, m=0.2, k=0.5, dm=0.1)
+ROD = {"L": 0.6, "m": 0.2, "k": 0.5, "dm": 0.1}
 
 
 @pytest.fixture(scope="module")
