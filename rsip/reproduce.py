@@ -490,12 +490,13 @@ def _transfer_mc_runs(quick: bool, runs: dict) -> dict:
     """The stage's Monte Carlo study (:func:`rsip.transfer.monte_carlo`): the robust controller of
     CP on the 11-link chain, on the stage's step, over tolerances of the hub inertia, tip mass,
     stiffness and damping (a few samples: the success-rate map and the error distributions of a
-    small study; ``scripts/sweep_transfer_mc.toml`` is the 200-sample one)."""
+    small study; ``scripts/sweep_transfer_mc.toml`` is the 200-sample one). Each run ends 5 s after
+    the step (the error window is its last 4 s), which keeps the study within the stage's budget."""
     return {"samples": 6 if quick else 16, "seed": 2024, "plant": "chain:11", "controller": "robust",
             "control_period": 1e-3, "workers": 2,
             "uncertainty": {"J_r": ("uniform", 0.0, 0.02), "m": "+-10%", "k": "~10%",
                             "beta": ("lognormal", math.log(0.1), 0.3)},
-            "t_step": runs["t_step"], "t_final": runs["t_final"]}
+            "t_step": runs["t_step"], "t_final": min(runs["t_final"], runs["t_step"] + 5.0)}
 
 
 def _step_scenario(t_step: float, t_final: float) -> dict:

@@ -9,7 +9,8 @@ A transfer run (the option ``controller`` set) runs the design once per run
 (:meth:`RunContext.transfer`, :func:`rsip.transfer.monte_carlo.transfer_row`): the design model
 ``design_model`` of order ``design_n`` on the parameters of the scenario ``scenario``, with its
 reference (or plan), gains and initial state, the controller ``controller`` built for
-``control_period``, run on the run's model with the run's params for ``t_final``. The transfer
+``control_period``, run on the run's model with the run's params for ``t_final`` (sampled every
+``dt_out``; ``tracked``: final base error at most ``tracking_tol``). The transfer
 recorders (``base_error_max``, ``base_error_final``, ``tracked``, ``snap_time``,
 ``place_error``, ``peak_torque``) read that one row; a quantity the row leaves undefined (no snap,
 no plan) is nan. The design is prepared once per worker process.
