@@ -14,7 +14,7 @@ from rsip.cli import main
 FIGURES = ["fig2_torque_equilibria", "fig3a_condition", "fig3b_cost", "fig4_zero_dynamics", "fig5_closed_loop",
            "fig6_pick_place", "fig7_phase_space", "convergence_chain_elastica", "convergence_bluesky",
            "convergence_statics", "convergence_dynamics", "convergence_pareto", "transfer_error_vs_N",
-           "transfer_error_vs_J_r"]
+           "transfer_error_vs_J_r", "transfer_mc_success", "transfer_mc_errors"]
 VIDEOS = ["video_step.mp4", "video_pick_place.mp4"]
 
 
