@@ -689,15 +689,10 @@ def _higher_order_step_rows(scn, p, *, t_sim: float, quick: bool, log, guarded, 
             x0 = scn.initial_state(model, scn.build_reference())
             _step_run(scn, model, x0, min(t_sim, 1.0))
             wall, snaps, meta = _step_run(scn, model, x0, t_sim)
-            rows = [BenchRow(f"{label}: wall time", wall, wall, wall, "s",
+            return [BenchRow(f"{label}: wall time", wall, wall, wall, "s",
                              f"1 run, {t_sim / wall:.0f}x real time; {meta.get('engine')} Radau rtol "
                              f"{meta.get('rtol'):g}, {meta.get('steps', '?')} steps, {meta.get('rejected', '?')} "
                              f"rejected; {snaps} snap(s)", group)]
-            if meta.get("steps"):  # the step control: rejected (Newton or error test) per accepted step
-                r = meta.get("rejected", 0) / meta["steps"]
-                rows.append(BenchRow(f"{label}: rejected / accepted steps", r, r, r, "-",
-                                     f"{meta.get('rejected', 0)} / {meta['steps']}", group))
-            return rows
 
         rows += guarded(label, group, run)
     return rows
