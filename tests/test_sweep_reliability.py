@@ -177,6 +177,21 @@ def test_unreachable_scheduler_leaves_an_existing_folder_as_it_was(tmp_path, dea
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
+def test_unreachable_scheduler_is_refused_before_distributed_starts(tmp_path, dead_address, monkeypatch):
+    """The refused connection is found by a plain socket probe: distributed's client (whose event-loop
+    thread has its own fixed 10 s start limit, exceeded on a busy machine) is never built."""
+    distributed = pytest.importorskip("distributed")
+
+    def no_client(*a, **k):
+        raise AssertionError("distributed.Client was built for an address where nothing listens")
+
+    monkeypatch.setattr(distributed, "Client", no_client)
+    with pytest.raises(ValueError, match="cannot connect to the Dask scheduler") as info:
+        run_sweep(CP_ONE, out=tmp_path / "D", scheduler=dead_address, connect_timeout=1.0, progress=False)
+    assert "ConnectionRefusedError" in str(info.value)
+    assert not (tmp_path / "D").exists()
+
+
 def test_unusable_scheduler_address_creates_no_output_folder(tmp_path):
     out = tmp_path / "D"
     t0 = time.monotonic()

@@ -279,6 +279,32 @@ def _terminate(pool: cf.ProcessPoolExecutor) -> None:
             p.join(timeout=5)
 
 
+def _probe_scheduler(scheduler: str, connect_timeout: float) -> None:
+    """Refuse a plain-TCP scheduler address where nothing accepts a connection within
+    ``connect_timeout`` seconds, before ``distributed`` starts its event-loop thread (whose own start
+    has a fixed 10 s limit that a busy machine can exceed, turning "nobody listens" into an
+    ``AssertionError``). Other schemes (tls://, inproc://, ...) are left to ``distributed``."""
+    import socket
+    from urllib.parse import urlsplit
+
+    text = scheduler if "://" in scheduler else f"tcp://{scheduler}"
+    parts = urlsplit(text)
+    if parts.scheme != "tcp":
+        return
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:  # a port that is not a number: distributed names the problem
+        return
+    if not host or port is None:
+        return
+    try:
+        with socket.create_connection((host, port), timeout=connect_timeout):
+            pass
+    except OSError as exc:
+        raise ValueError(f"cannot connect to the Dask scheduler at {scheduler} within {connect_timeout:g} s "
+                         f"(connect_timeout): {type(exc).__name__}: {_one_line(str(exc))}") from None
+
+
 def _dask_client(stack: contextlib.ExitStack, *, scheduler: str | None, workers: int,
                  connect_timeout: float):
     """A ``distributed.Client`` entered on ``stack``: connected to ``scheduler`` within
@@ -295,6 +321,7 @@ def _dask_client(stack: contextlib.ExitStack, *, scheduler: str | None, workers:
         cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                    dashboard_address=":0", silence_logs=logging.ERROR))
         return stack.enter_context(Client(cluster))
+    _probe_scheduler(scheduler, connect_timeout)
     try:
         client = Client(scheduler, timeout=connect_timeout)
     except OSError as exc:  # nothing answered in time
