@@ -11,7 +11,7 @@ $(BIN)/.installed: pyproject.toml scripts/setup_system.sh
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e ".[test]"
-	# compile the numba kernels now (CP and SP in two processes), not in the user's first run
+	# compile every numba kernel the public API runs now (two processes), not in the user's first run
 	$(BIN)/python -m rsip.fast.warmup
 	touch $@
 

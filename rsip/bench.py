@@ -10,6 +10,8 @@
   ``theta_r = 0.3`` at rest;
 * the zero-dynamics sweep (:func:`rsip.analysis.zero_dynamics_sweep`, 721 angles) and the quick
   reproduction (``rsip reproduce --quick`` in a subprocess);
+* the kernel warm-up (``python -m rsip.fast.warmup`` in a subprocess, as ``make setup`` runs it)
+  on an empty kernel cache and again on the cache it made: wall and CPU time;
 * a Monte Carlo transfer (:func:`rsip.transfer.monte_carlo`: the robust controller of CP on 200
   chains of 21 links drawn from tolerances of ``J_r``, ``m``, ``k``, ``beta``, 20 s each at a 1 kHz
   hold) on one local process per core: its wall time and its cost per sample;
@@ -248,12 +250,13 @@ def _us_rows(prefix: str, model, q, qd, *, batch: int, rng, group: str, repeat: 
 # --------------------------------------------------------------------------------------------
 # child processes (the quick reproduction; the peers' harness runs its peers with these too)
 # --------------------------------------------------------------------------------------------
-def _run_child(cmd: list[str], timeout: float, *, cwd: Path | None = None) -> dict:
-    """Run ``cmd`` in ``cwd`` (default: the folder above the package); ``{rc, wall_s, maxrss_mib,
-    stdout, stderr, timed_out}`` (rusage of that child)."""
+def _run_child(cmd: list[str], timeout: float, *, cwd: Path | None = None, env: dict | None = None) -> dict:
+    """Run ``cmd`` in ``cwd`` (default: the folder above the package) with the environment ``env``
+    (default: this one); ``{rc, wall_s, cpu_s, maxrss_mib, stdout, stderr, timed_out}`` (rusage
+    of that child, ``cpu_s`` user + system including the processes it waited for)."""
     with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, cwd=str(cwd or REPO))
+        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, cwd=str(cwd or REPO), env=env)
         timed_out = threading.Event()
 
         def kill():
@@ -270,7 +273,8 @@ def _run_child(cmd: list[str], timeout: float, *, cwd: Path | None = None) -> di
         wall = time.perf_counter() - t0
         fo.seek(0)
         fe.seek(0)
-        return {"rc": proc.returncode, "wall_s": wall, "maxrss_mib": ru.ru_maxrss / 1024.0,
+        return {"rc": proc.returncode, "wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime,
+                "maxrss_mib": ru.ru_maxrss / 1024.0,
                 "stdout": fo.read().decode(errors="replace"), "stderr": fe.read().decode(errors="replace"),
                 "timed_out": timed_out.is_set()}
 
@@ -470,6 +474,7 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     table += guarded("Monte Carlo transfer", "Monte Carlo transfer", lambda: _monte_carlo_rows(run))
     table += _open_loop_group(run, cp, sp)
     table += _analysis_group(run, cp, sp)
+    table += guarded("kernel warm-up", "kernel warm-up", lambda: _warmup_rows(run))
     if peers:
         table += guarded("peers", "peers", lambda: _peer_group_rows(quick=quick, repeat=repeat, log=log,
                                                                     t_sim=t_sim))
@@ -689,10 +694,15 @@ def _higher_order_step_rows(scn, p, *, t_sim: float, quick: bool, log, guarded, 
             x0 = scn.initial_state(model, scn.build_reference())
             _step_run(scn, model, x0, min(t_sim, 1.0))
             wall, snaps, meta = _step_run(scn, model, x0, t_sim)
-            return [BenchRow(f"{label}: wall time", wall, wall, wall, "s",
+            rows = [BenchRow(f"{label}: wall time", wall, wall, wall, "s",
                              f"1 run, {t_sim / wall:.0f}x real time; {meta.get('engine')} Radau rtol "
                              f"{meta.get('rtol'):g}, {meta.get('steps', '?')} steps, {meta.get('rejected', '?')} "
                              f"rejected; {snaps} snap(s)", group)]
+            if meta.get("steps"):  # the step control: rejected (Newton or error test) per accepted step
+                r = meta.get("rejected", 0) / meta["steps"]
+                rows.append(BenchRow(f"{label}: rejected / accepted steps", r, r, r, "-",
+                                     f"{meta.get('rejected', 0)} / {meta['steps']}", group))
+            return rows
 
         rows += guarded(label, group, run)
     return rows
@@ -865,6 +875,32 @@ def _monte_carlo_rows(run: _Run) -> list[BenchRow]:
                      f"the study's wall time / {samples}", group),
             _row(f"{label}: one sample's run", runs, "s", "median (min, max) of the samples' own run times "
                  "(one process each)", group)]
+
+
+def _warmup_rows(run: _Run) -> list[BenchRow]:
+    """The kernel warm-up as ``make setup`` runs it (``python -m rsip.fast.warmup``, two processes),
+    in a child process on an empty kernel cache (every kernel compiled), then again on the cache it
+    made (loads only): wall time and CPU time (user + system, its worker processes included)."""
+    group = "kernel warm-up"
+    label = "kernel warm-up (python -m rsip.fast.warmup)"
+    if run.quick:
+        return [_na(label, "not run in --quick (a minute or more on two cores)", group)]
+    rows: list[BenchRow] = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for state in ("empty cache", "warm cache"):
+            run.log(f"{label}, {state} (subprocess)")
+            load = os.getloadavg()[0]
+            res = _run_child([sys.executable, "-m", "rsip.fast.warmup", "--quiet"], 3600, env=env)
+            if res["rc"] != 0:
+                rows.append(_na(f"{label}, {state}", f"failed: {_err_text(res)}", group))
+                break
+            wall, cpu = res["wall_s"], res["cpu_s"]
+            rows += [BenchRow(f"{label}, {state}: wall time", wall, wall, wall, "s",
+                              f"1 run, subprocess incl. start-up, load {load:.1f}", group),
+                     BenchRow(f"{label}, {state}: CPU time", cpu, cpu, cpu, "s",
+                              "user + system of the warm-up and its worker processes", group)]
+    return rows
 
 
 def _reproduce_rows(group: str) -> list[BenchRow]:

@@ -33,11 +33,16 @@ plant, the controller, its reference and the payload for their compiled forms.
 The uniform tuple type lets one compiled closed-loop right-hand side
 (:mod:`rsip.fast.closed_loop`) dispatch on the model kind without recompiling.
 
-First use. A fresh install (or any edit of these sources) compiles the kernels on the first
-compiled call, which takes about a minute on two cores; the machine code is then cached
-(:func:`cache_dir`). Such a compile announces itself on stderr (:func:`compile_notice`: numba
-reports every real compile, so a warm cache prints nothing); ``python -m rsip.fast.warmup``
-(:mod:`rsip.fast.warmup`) compiles everything ahead of time.
+First use. A fresh install (or any edit of the compiled sources, :data:`COMPILED_SOURCES`)
+compiles the kernels on the first compiled call; the machine code is then cached
+(:func:`cache_dir`, made by numba when it first saves a kernel: importing rsip writes nothing).
+Such a compile announces itself on stderr (:func:`compile_notice`: numba reports every real
+compile, so a warm cache prints nothing); ``python -m rsip.fast.warmup`` (:mod:`rsip.fast.warmup`,
+run by ``make setup``) compiles everything the public API runs ahead of time, in about a minute
+on two cores.
+
+Large batches run in threads (:func:`run_rows_in_threads`) over serial kernels that release the
+GIL, not through numba's ``parallel=True``: a threaded entry point would be a compile of its own.
 """
 
 from __future__ import annotations
@@ -45,56 +50,132 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from rsip.errors import UnsupportedModel
 
-__all__ = ["UnsupportedModel", "available", "cache_dir", "compile_notice", "run_noticed", "GROUP_NAMES"]
+__all__ = ["COMPILED_CONSTANTS", "COMPILED_SOURCES", "GROUP_NAMES", "UnsupportedModel", "available", "cache_dir",
+           "compile_notice", "run_noticed", "run_rows_in_threads", "worker_count"]
+
+COMPILED_SOURCES: tuple[str, ...] = (
+    "fast/chain_loop.py", "fast/closed_loop.py", "fast/cp.py", "fast/linalg.py", "fast/mathx.py", "fast/radau.py",
+    "fast/sp.py", "fast/statics.py",
+)
+"""The files of :mod:`rsip` (paths relative to the package folder) that hold numba-compiled code:
+their functions are cached in :func:`cache_dir`, whose name is a hash of them. A new file with
+``@njit`` code belongs here (``tests/test_warmup.py`` fails on one that is missing)."""
+
+COMPILED_CONSTANTS: tuple[str, ...] = ("_numerics.py",)
+"""Modules whose constants the compiled code reads as globals: numba freezes a global's value
+into the machine code, so these are part of the cache key too."""
+
+_PKG = Path(__file__).resolve().parent.parent
+_resolved: dict = {}  # "dir": the kernel folder of this process, "files": the compiled sources' real paths
 
 
-def cache_dir() -> Path:
-    """Where numba caches the compiled kernels: one folder per version of this package's kernel
-    sources (``$NUMBA_CACHE_DIR`` or ``$XDG_CACHE_HOME/rsip``, default ``~/.cache/rsip``).
-
-    Numba's own cache is keyed on each function's file only: a cached closed loop would keep the
-    machine code of an older kernel it inlined from another module. Keying the folder on a hash
-    of every kernel source (and numba's version) makes any edit start a fresh cache.
-    """
+def _source_key(root: Path) -> str:
+    """The hash of the compiled sources and their constants under the package folder ``root``
+    (and of numba's version): 16 hex digits."""
     h = hashlib.sha1()
-    for f in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
+    for rel in COMPILED_SOURCES + COMPILED_CONSTANTS:
+        f = root / rel
+        h.update(rel.encode())
+        h.update(f.read_bytes() if f.is_file() else b"(missing)")
     try:
         import numba
 
         h.update(numba.__version__.encode())
     except Exception:  # pragma: no cover - guarded by available()
         pass
-    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "rsip")
-    return Path(base) / f"kernels-{h.hexdigest()[:16]}"
+    return h.hexdigest()[:16]
 
 
-def _configure_cache() -> None:
+def _can_create(path: Path) -> bool:
+    """Whether ``path`` is, or could be made as, a writable folder (checked without writing)."""
+    p = path
+    while not p.exists():
+        if p.parent == p:
+            return False
+        p = p.parent
+    return p.is_dir() and os.access(p, os.W_OK | os.X_OK)
+
+
+def cache_dir() -> Path:
+    """Where numba caches the compiled kernels: one folder per version of the compiled sources
+    (:data:`COMPILED_SOURCES`, :data:`COMPILED_CONSTANTS`), ``kernels-<hash>`` under
+    ``$NUMBA_CACHE_DIR`` or ``$XDG_CACHE_HOME/rsip`` (default ``~/.cache/rsip``); where that cannot
+    be written, under a per-user temporary folder (compiled once per boot).
+
+    Numba's own cache is keyed on each function's file only: a cached closed loop would keep the
+    machine code of an older kernel it inlined from another module. Keying the folder on a hash
+    of every compiled source makes any edit of compiled code start a fresh cache, and only such
+    an edit: the drivers around it (:mod:`rsip.fast.engine`, :mod:`rsip.fast.warmup`, ...) are not
+    part of the key. Nothing is written here: numba makes the folder when it first saves a kernel.
+    """
+    path = _resolved.get("dir")
+    if path is None:
+        base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+            os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "rsip")
+        path = Path(base) / f"kernels-{_source_key(_PKG)}"
+        if not _can_create(path):  # an unwritable home
+            uid = os.getuid() if hasattr(os, "getuid") else 0
+            path = Path(tempfile.gettempdir()) / f"rsip-{uid}" / path.name
+        _resolved["dir"] = path
+    return path
+
+
+def _compiled_files() -> frozenset:
+    files = _resolved.get("files")
+    if files is None:
+        files = _resolved["files"] = frozenset(os.path.realpath(_PKG / rel) for rel in COMPILED_SOURCES)
+    return files
+
+
+def _install_locator() -> None:
+    """Make numba cache the functions of :data:`COMPILED_SOURCES` in :func:`cache_dir`, lazily.
+
+    numba picks a cache locator for each ``cache=True`` function when it is decorated; its own
+    locators make the cache folder right then (at import). This one, tried first and only for
+    rsip's compiled files, leaves the folder to numba's first save, so importing rsip writes
+    nothing, and leaves every other package's numba cache where numba puts it. Without numba's
+    locator API (another numba version) the folder is numba's ``CACHE_DIR`` instead, as numba
+    makes it."""
     try:
         import numba
-    except Exception:  # pragma: no cover
+        from numba.core import caching
+    except Exception:  # pragma: no cover - numba missing: nothing compiles
         return
-    path = cache_dir()
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / f".probe-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError:  # unwritable home: a per-user temporary folder (compiles once per boot)
-        import tempfile
+    base = getattr(caching, "UserProvidedCacheLocator", None) or getattr(caching, "_UserProvidedCacheLocator", None)
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
+    classes = getattr(impl, "_locator_classes", None)
+    if base is None or not isinstance(classes, list) or not hasattr(base, "get_suitable_cache_subpath"):
+        numba.config.CACHE_DIR = str(cache_dir())  # pragma: no cover - another numba's internals
+        return
+    if any(getattr(c, "_rsip_kernels", False) for c in classes):
+        return
 
-        path = Path(tempfile.gettempdir()) / f"rsip-{os.getuid() if hasattr(os, 'getuid') else 0}" / path.name
-    numba.config.CACHE_DIR = str(path)
+    class KernelCacheLocator(base):
+        """numba's locator for a user cache folder, in :func:`cache_dir`, made on the first save."""
+
+        _rsip_kernels = True
+
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            self._cache_path = os.path.join(str(cache_dir()), self.get_suitable_cache_subpath(py_file))
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if os.path.realpath(py_file) not in _compiled_files():
+                return None
+            return cls(py_func, py_file)  # no ensure_cache_path here: numba calls it before each save
+
+    classes.insert(0, KernelCacheLocator)
 
 
-_configure_cache()
+_install_locator()
 
 
 def available() -> bool:
@@ -106,11 +187,56 @@ def available() -> bool:
     return True
 
 
+def worker_count() -> int:
+    """Threads a large compiled batch runs in: the cores this process may use, at most
+    ``$NUMBA_NUM_THREADS`` when set."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cap = os.environ.get("NUMBA_NUM_THREADS", "")
+    return max(1, min(n, int(cap))) if cap.isdigit() and int(cap) > 0 else max(1, n)
+
+
+_pool: dict = {}
+
+
+def run_rows_in_threads(fn, n: int, block: int) -> int:
+    """``fn(s0, s1)`` over the rows ``0 <= s < n`` in contiguous ranges (multiples of ``block``
+    rows), one per thread of :func:`worker_count`; ``fn`` runs a compiled batch kernel that
+    releases the GIL (``nogil=True``) and returns the first failing row of its range (counted
+    from ``s0``) or -1. Returns the first failing row of all, or -1.
+
+    Threads instead of numba's ``parallel=True``: a threaded (parfor) entry point is a compile
+    of its own that re-optimises the whole kernel it calls, twice; here the serial kernel is the
+    only one compiled."""
+    blocks = -(-n // block)
+    k = min(worker_count(), blocks)
+    if k <= 1:
+        return fn(0, n)
+    per = -(-blocks // k) * block  # rows per thread: whole blocks
+    ranges = [(s0, min(n, s0 + per)) for s0 in range(0, n, per)]
+    pool = _pool.get("pool")
+    # a forked child inherits the pool without its threads: it makes its own
+    if pool is None or _pool["pid"] != os.getpid() or _pool["size"] < len(ranges) - 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        if pool is not None and _pool["pid"] == os.getpid():
+            pool.shutdown(wait=False)
+        pool = ThreadPoolExecutor(max_workers=len(ranges) - 1, thread_name_prefix="rsip-batch")
+        _pool.update(pool=pool, pid=os.getpid(), size=len(ranges) - 1)
+    futures = [pool.submit(fn, s0, s1) for s0, s1 in ranges[1:]]
+    first = fn(*ranges[0])
+    results = [first] + [f.result() for f in futures]
+    for (s0, _), bad in zip(ranges, results):
+        if bad >= 0:
+            return s0 + bad
+    return -1
+
+
 GROUP_NAMES = {0: "CP", 1: "SP"}
 """Kernel groups by model kind (the ``kinds[0]`` of :mod:`rsip.fast.closed_loop`)."""
 
-COMPILE_ESTIMATE_S = {"CP": 75, "SP": 40}
-"""Rough cold-compile wall time of each group's first compiled run on two cores [s]."""
+COMPILE_ESTIMATE_S = {"CP": 50, "SP": 50}
+"""Rough cold-compile time of a group's first compiled run (the kernels of both groups, which
+every closed-loop entry point links, and the integrator) on an idle core [s]."""
 
 _warm: set = set()  # (group, entry) whose compiled code this process has already run
 _state = {"active": False, "quiet": False}

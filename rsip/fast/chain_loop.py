@@ -61,7 +61,10 @@ def measured_control(t, qpos, qvel, fit, noise, dm, ctx, q, qd):
         q[i + 1] = s + noise[0, i + 1]
         qd[i + 1] = sd + noise[1, i + 1]
     if ctx[0][1] == 2:  # the sampled robust law (closed_loop.LAW_KINDS), its state in ctx[9]
-        return closed_loop.robust_control(t, q, qd, dm, ctx, work, True)
+        # the controller's data in the plant slot (never read: ctrl_same = 0) gives the context
+        # the type of the integrator's: the sampled robust law is one compile for both
+        law = (ctx[0], ctx[2], ctx[2], ctx[3], ctx[4], ctx[5], ctx[6], ctx[7], ctx[8], ctx[9])
+        return closed_loop.robust_control(t, q, qd, dm, law, work, True)
     return closed_loop.control(t, q, qd, dm, ctx, work, True)
 
 

@@ -47,7 +47,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from rsip.fast import cp as _cp
 from rsip.fast import sp as _sp
@@ -485,7 +485,7 @@ def rhs(t, y, dy, ctx, work):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # called by the sampled loop only: no compile of its own
 def sample_input(t, y, ctx, work):
     """Sample the compiled controller at ``t`` on the state ``y`` (logging it), saturate it by the
     plant's limit and hold it (``cf[CF_TAU_HELD]``); returns the held torque (NaN: not finite)."""
@@ -504,7 +504,7 @@ def sample_input(t, y, ctx, work):
     return tau
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # as sample_input
 def sample_robust(t, y, ctx, work):
     """:func:`sample_input` for the sampled robust law (``kinds[1] == 2``): one sample of
     :func:`robust_control` on the state ``y``, saturated by the plant's limit and held."""
@@ -610,7 +610,7 @@ def _forward_one(kind, data, q, qd, tau, dm, A, K, D, M, c, G, x):
     return st
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # no GIL: rsip.fast.dispatch runs row blocks of a large batch in threads
 def forward_batch(kind, data, Q, QD, T, DM, A, K, D, out):
     """``qdd`` for each row (eq. 9/25); returns the first failing row, or -1."""
     n, nq = Q.shape
@@ -623,27 +623,6 @@ def forward_batch(kind, data, Q, QD, T, DM, A, K, D, out):
             return s
         for i in range(nq):
             out[s, i] = x[nq + i]
-    return -1
-
-
-@njit(cache=True, parallel=True)
-def forward_batch_parallel(kind, data, Q, QD, T, DM, A, K, D, out):
-    """:func:`forward_batch` over all cores."""
-    n, nq = Q.shape
-    fail = np.full(n, -1, dtype=np.int64)
-    for s in prange(n):
-        M = np.empty((nq, nq))
-        c = np.empty(nq)
-        G = np.empty(nq)
-        x = np.empty(2 * nq)
-        if _forward_one(kind, data, Q[s], QD[s], T[s], DM[s], A, K, D, M, c, G, x) != 0:
-            fail[s] = s
-        else:
-            for i in range(nq):
-                out[s, i] = x[nq + i]
-    for s in range(n):
-        if fail[s] >= 0:
-            return s
     return -1
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from rsip._numerics import SINGULAR_RCOND
 from rsip.errors import UnsupportedModel
@@ -233,7 +233,7 @@ def gravity_potential(q, dm, data):
 _BLOCK = 32  # states per block of the batch-major kernel
 
 
-@njit(cache=True, fastmath=FASTMATH, inline="always")
+@njit(cache=True, fastmath=FASTMATH)  # not inlined: the serial and the threaded batch share one compile
 def _block_forward(data, Qm, QDm, T, DM, A, K, D, out, fail, b0, nb):
     """Forward dynamics (eq. 9) of the states ``b0 .. b0 + nb`` with the batch index innermost,
     so that the node loops vectorise across states (lumped masses only: ``rho = 0``)."""
@@ -377,25 +377,10 @@ def _block_forward(data, Qm, QDm, T, DM, A, K, D, out, fail, b0, nb):
             fail[b0 + b] = 1
 
 
-@njit(cache=True, parallel=True)
-def forward_batch_blocks(data, Qm, QDm, T, DM, A, K, D, out):
-    """Compiled forward dynamics of a batch (``rho = 0`` models) in blocks of 32 states over all
-    cores; returns the first failing row or -1 (see :func:`rsip.fast.closed_loop.forward_batch`)."""
-    n = Qm.shape[0]
-    nblk = (n + _BLOCK - 1) // _BLOCK
-    fail = np.zeros(n, dtype=np.int64)
-    for blk in prange(nblk):
-        b0 = blk * _BLOCK
-        _block_forward(data, Qm, QDm, T, DM, A, K, D, out, fail, b0, min(_BLOCK, n - b0))
-    for s in range(n):
-        if fail[s]:
-            return s
-    return -1
-
-
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def forward_batch_blocks_serial(data, Qm, QDm, T, DM, A, K, D, out):
-    """:func:`forward_batch_blocks` on one core (no thread start-up; for mid-size batches)."""
+    """Compiled forward dynamics of a batch (``rho = 0`` models) in blocks of 32 states on one core;
+    returns the first failing row or -1 (see :func:`rsip.fast.closed_loop.forward_batch`)."""
     n = Qm.shape[0]
     fail = np.zeros(n, dtype=np.int64)
     for b0 in range(0, n, _BLOCK):
@@ -404,3 +389,14 @@ def forward_batch_blocks_serial(data, Qm, QDm, T, DM, A, K, D, out):
         if fail[s]:
             return s
     return -1
+
+
+def forward_batch_blocks(data, Qm, QDm, T, DM, A, K, D, out) -> int:
+    """:func:`forward_batch_blocks_serial` over all cores: whole blocks of rows per thread
+    (:func:`rsip.fast.run_rows_in_threads`); the same arguments and result."""
+    from rsip.fast import run_rows_in_threads
+
+    def rows(s0, s1):
+        return forward_batch_blocks_serial(data, Qm[s0:s1], QDm[s0:s1], T[s0:s1], DM[s0:s1], A, K, D, out[s0:s1])
+
+    return run_rows_in_threads(rows, Qm.shape[0], _BLOCK)

@@ -2,7 +2,8 @@
 
 Below the models: it imports no model. The model hands over its compiled constants
 (``model.compiled_kernel()`` and its ``A, K, D``) and a checked payload; this module picks the
-kernel entry for the batch size (one state, a batch, the CP batch-major blocks, threads).
+kernel entry for the batch size (one state, a batch, the CP batch-major blocks; a large batch in
+threads, :func:`rsip.fast.run_rows_in_threads`).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import math
 import numpy as np
 
 from rsip.errors import NumericalError
-from rsip.fast import closed_loop, cp, run_noticed
+from rsip.fast import closed_loop, cp, run_noticed, run_rows_in_threads
 
 __all__ = ["forward_dynamics"]
 
@@ -23,7 +24,13 @@ def _singular(name: str, detail: str) -> NumericalError:
                           f"({detail})", where=f"{name}.forward_dynamics (compiled)")
 
 
+def _fresh(a, shape: tuple) -> np.ndarray:
+    """``a`` broadcast to ``shape`` as a new writable C-contiguous float64 array."""
+    return np.array(np.broadcast_to(a, shape), dtype=float, order="C")
+
+
 _PARALLEL_MIN = 256  # states per call above which the batch runs on all cores
+_ROWS = 32  # rows of a thread's range are whole multiples of this
 _PARALLEL_BLOCKS_MIN = 4096  # the blocked CP kernel: ~0.4 us a state on one core, threads pay off later
 
 
@@ -42,7 +49,7 @@ def forward_dynamics(consts: tuple, q: np.ndarray, qd: np.ndarray, tau, dm, *, n
         if nu == 1 and type(tau) is float:
             tv = np.full(1, tau)
         else:
-            tv = np.ascontiguousarray(np.asarray(tau, dtype=float).reshape(-1))
+            tv = np.array(tau, dtype=float).reshape(-1)  # a writable copy, as below
             if tv.shape[0] != nu:
                 raise ValueError(f"tau must have {nu} entries for one state, got shape {np.shape(tau)}")
         out = np.empty(nq)
@@ -58,29 +65,35 @@ def forward_dynamics(consts: tuple, q: np.ndarray, qd: np.ndarray, tau, dm, *, n
         return out
     lead = np.broadcast_shapes(q.shape[:-1], qd.shape[:-1])
     n = math.prod(lead)
-    Qb = np.ascontiguousarray(np.broadcast_to(q, lead + (nq,)).reshape(n, nq))
-    QDb = np.ascontiguousarray(np.broadcast_to(qd, lead + (nq,)).reshape(n, nq))
+    # fresh writable copies whatever the caller's arrays are (a broadcast view is read-only, a
+    # broadcast from fewer dimensions a writable copy): numba would compile every entry point
+    # and the kernels they call once more for each read-only / writable combination
+    Qb = _fresh(q, lead + (nq,)).reshape(n, nq)
+    QDb = _fresh(qd, lead + (nq,)).reshape(n, nq)
     tau = np.asarray(tau, dtype=float)
     if nu == 1:
         if tau.ndim == len(lead) + 1 and tau.shape[-1] == 1:
             tau = tau[..., 0]
-        T = np.broadcast_to(tau, lead).reshape(n, 1)
+        T = _fresh(tau, lead).reshape(n, 1)
     else:
         if tau.shape[-1] != nu:
             raise ValueError(f"tau must have shape (..., {nu}), got {tau.shape}")
-        T = np.broadcast_to(tau, lead + (nu,)).reshape(n, nu)
-    DM = np.broadcast_to(np.asarray(dm, dtype=float), lead).reshape(n)
+        T = _fresh(tau, lead + (nu,)).reshape(n, nu)
+    DM = _fresh(np.asarray(dm, dtype=float), lead).reshape(n)
     out = np.empty((n, nq))
-    T, DM = np.ascontiguousarray(T), np.ascontiguousarray(DM)
     # CP, lumped masses, no hub inertia (the blocked kernel assembles M itself): batch-major blocks
     if kind == 0 and data[0][5] == 0.0 and data[0][7] == 0.0 and n >= 64:
         par = n >= _PARALLEL_BLOCKS_MIN
         fn = cp.forward_batch_blocks if par else cp.forward_batch_blocks_serial
         bad = run_noticed(kind, "blocks_parallel" if par else "blocks", fn, data, Qb, QDb, T, DM, A, K, D, out)
+    elif n >= _PARALLEL_MIN:
+        def rows(s0, s1):
+            return closed_loop.forward_batch(kind, data, Qb[s0:s1], QDb[s0:s1], T[s0:s1], DM[s0:s1], A, K, D,
+                                             out[s0:s1])
+
+        bad = run_noticed(kind, "batch", run_rows_in_threads, rows, n, _ROWS)
     else:
-        par = n >= _PARALLEL_MIN
-        fn = closed_loop.forward_batch_parallel if par else closed_loop.forward_batch
-        bad = run_noticed(kind, "batch_parallel" if par else "batch", fn, kind, data, Qb, QDb, T, DM, A, K, D, out)
+        bad = run_noticed(kind, "batch", closed_loop.forward_batch, kind, data, Qb, QDb, T, DM, A, K, D, out)
     if bad >= 0:
         raise _singular(name, f"state {bad} of the batch: q = {Qb[bad]}")
     return out.reshape(lead + (nq,))

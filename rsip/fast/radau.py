@@ -1,13 +1,42 @@
 """A compiled Radau IIA (order 5) integrator for the closed-loop R-SIP, see :mod:`rsip.fast`.
 
-The method is the one of Hairer & Wanner, *Solving ODEs II*, Section IV.8 (``RADAU5``), which is
-also scipy's ``Radau``: three-stage collocation at the Radau points, simplified Newton iterations
-on the stages with the linear system block-diagonalised by the eigenvectors of ``A^-1`` (one
-real ``n x n`` and one complex ``n x n`` LU), the embedded error estimate
-``(gamma/h - J) err = f(y0) + Z^T e / h`` (refined once after a rejection), the standard step-size
-controller ``h_new = h min(10, fac err^-1/4)``, and Jacobian reuse while Newton converges fast.
-The right-hand side is :func:`rsip.fast.closed_loop.rhs` (plant + controller + reference); its
-Jacobian is taken by forward differences inside the compiled code (``n`` extra evaluations).
+The method is Hairer & Wanner's ``RADAU5`` (*Solving ODEs II*, Section IV.8; the Fortran code
+``radau5.f``), which scipy's ``Radau`` also follows: three-stage collocation at the Radau
+points, simplified Newton iterations on the stages with the linear system block-diagonalised by
+the eigenvectors of ``A^-1`` (one real ``n x n`` and one complex ``n x n`` LU), the embedded
+error estimate ``(gamma/h - J) err = f(y0) + Z^T e / h`` (the estimate filtered by
+``(I - h gamma J)^-1``; refined once on the first step and after a rejection) and Jacobian reuse
+while Newton converges fast. The right-hand side is :func:`rsip.fast.closed_loop.rhs` (plant +
+controller + reference); its Jacobian is the closed loop's, controller included, by forward
+differences inside the compiled code (``n`` extra evaluations).
+
+Step control, as ``radau5.f`` does it (where scipy differs, the difference is said):
+
+* **Newton stopping.** ``eta ||dZ|| <= fnewt`` with ``eta = theta / (1 - theta)``, ``theta`` the
+  contraction rate (from the third iteration on the geometric mean of the last two ratios) and
+  ``eta`` carried over from the last step, so that a step can converge after one iteration.
+  ``fnewt`` is ``radau5.f``'s absolute level: ``radau5.f`` runs on the tolerance
+  ``rtol' = 0.1 rtol^(2/3)`` and stops at ``max(10 eps / rtol', min(0.03, rtol'^(1/2)))`` of
+  it, which is ``~0.03`` of the user's tolerance (:func:`newton_tolerance`); scipy stops at
+  ``rtol^(1/2)`` of the user's tolerance itself, ``~3e-4`` at ``rtol = 1e-7``.
+* **Rounding floor.** The increments of a converged iteration cannot fall below the rounding
+  noise of the right-hand side. The CP(n >= 4) mass matrices are ill-conditioned (the light rod
+  is the only inertia of the higher curvature modes: ``cond M ~ 1e8`` at ``n = 4``, ``1e10`` at
+  ``n = 8``), which puts a floor of ``~1e-9`` (n = 4) to ``~1e-6`` (n = 8) under the computed
+  accelerations, and the Newton increments stop shrinking at ``~h`` times that. An iteration
+  whose increment is at most :data:`NOISE_LEVEL` of the local error tolerance after two or more
+  iterations is taken as converged (as SUNDIALS' CVODE does for a stagnating iteration): further
+  iterations only stir the noise, and the error estimate still judges the step. Such a step
+  limits the next one to ``h NOISE_LEVEL / (2 ||dZ||)`` (the floor grows with ``h``), a
+  convergence-rate limit in the manner of Gustafsson & Soderlind (1997).
+* **Newton failure.** A predicted-slow iteration shrinks ``h`` by ``0.8 q^(-1/(4 + k))``
+  (``radau5.f``'s ``HHFAC``), a diverging one halves it; a stale Jacobian is refreshed.
+* **Step size.** The predictive (Gustafsson) controller on accepted steps, the standard one
+  ``h (fac err^-1/4)`` on rejections, ``h`` kept while the ratio stays in ``[1, 1.2]``; after a
+  rejection the next step does not grow. Starting values extrapolate the last accepted step's
+  collocation polynomial, after a rejection too.
+* **Jacobian.** Recomputed after an accepted step that took more than two iterations at a rate
+  above :data:`JACOBIAN_RATE` (``radau5.f``'s advice for costly Jacobians, ``0.1``).
 
 Everything here works on one state vector ``y (ny,)``; the caller (:mod:`rsip.fast.engine`)
 splits the horizon at breakpoints and output chunks, and has :func:`integrate_segment` return
@@ -29,7 +58,8 @@ from numba import njit
 
 from rsip.fast.closed_loop import rhs, sample_input, sample_robust
 
-__all__ = ["TABLEAU", "integrate_segment", "integrate_sampled", "STATUS_TEXT", "carry_size"]
+__all__ = ["JACOBIAN_RATE", "NOISE_LEVEL", "STATUS_TEXT", "TABLEAU", "carry_size", "integrate_sampled",
+           "integrate_segment", "newton_tolerance"]
 
 _S6 = math.sqrt(6.0)
 _A = np.array([
@@ -48,7 +78,7 @@ def _tableau() -> np.ndarray:
     Ai = np.linalg.inv(_A)
     w, V = np.linalg.eig(Ai)
     i_r = int(np.argmin(np.abs(w.imag)))
-    i_c = [k for k in range(3) if w[k].imag > 0][0]
+    i_c = next(k for k in range(3) if w[k].imag > 0)
     T = np.stack([V[:, i_r].real, V[:, i_c].real, V[:, i_c].imag], axis=1)
     TI = np.linalg.inv(T)
     Lam = TI @ Ai @ T
@@ -73,7 +103,8 @@ STATUS_TEXT = {
     5: "the controller returned a non-finite torque at a sample",
 }
 
-_CARRY_HEAD = 8  # [valid, current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done, t]
+# [valid, current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done, t, faccon, h_acc, err_acc]
+_CARRY_HEAD = 11
 
 
 def carry_size(ny: int) -> int:
@@ -81,9 +112,26 @@ def carry_size(ny: int) -> int:
     return _CARRY_HEAD + ny * ny + 5 * ny
 
 
-_NEWTON_MAXITER = 6
-_MIN_FACTOR = 0.2
-_MAX_FACTOR = 10.0
+_NEWTON_MAXITER = 7  # radau5.f's NIT
+_MIN_FACTOR = 0.2  # radau5.f's FACL = 5: a step shrinks at most 5x ...
+_MAX_FACTOR = 8.0  # ... and grows at most 8x (FACR = 1/8)
+NOISE_LEVEL = 0.5
+"""Newton increment (in units of the local error tolerance) at which an iteration of two or more
+steps counts as converged: the rounding floor of the right-hand side (see the module notes)."""
+JACOBIAN_RATE = 0.1
+"""Contraction rate above which an accepted step that took more than two Newton iterations
+recomputes the Jacobian (``radau5.f``'s ``THET``, its value for costly Jacobians)."""
+
+
+@njit(cache=True)
+def newton_tolerance(rtol):
+    """The Newton stopping level ``fnewt`` of :func:`integrate_segment` in units of the user's
+    tolerance ``atol + rtol |y|``: ``radau5.f``'s ``max(10 eps / r, min(0.03, r^(1/2)))`` of its
+    internal tolerance ``r = 0.1 rtol^(2/3)`` (which is ``r / rtol`` times the user's): 0.03 for
+    ``rtol >= 1e-3`` and ``0.1^(3/2) = 0.0316`` below, a fixed fraction of the user's tolerance
+    (scipy's ``rtol^(1/2)`` shrinks with it)."""
+    r = 0.1 * rtol ** (2.0 / 3.0)
+    return max(10.0 * 2.220446049250313e-16 / r, min(0.03, math.sqrt(r))) * (r / rtol)
 
 
 @njit(cache=True)
@@ -187,7 +235,7 @@ def _dense(tau, c1, c2, Z, i):
 
 @njit(cache=True, inline="always")
 def _save_carry(carry, t, current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done,
-                J, Zprev, f0, scale):
+                faccon, h_acc, err_acc, J, Zprev, f0, scale):
     ny = f0.shape[0]
     carry[0] = 1.0
     carry[1] = 1.0 if current_jac else 0.0
@@ -197,6 +245,9 @@ def _save_carry(carry, t, current_jac, have_prev, h_prev, rejected_last, last_fa
     carry[5] = last_fail
     carry[6] = 1.0 if steps_done else 0.0
     carry[7] = t
+    carry[8] = faccon
+    carry[9] = h_acc
+    carry[10] = err_acc
     o = _CARRY_HEAD
     for i in range(ny):
         for j in range(ny):
@@ -216,13 +267,14 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
                       t_out, Y_out, i_out, stats, max_steps, carry):
     """Integrate ``y`` (in place) from ``t0`` to ``t1``; write dense output at ``t_out[i_out:]``
     ``<= t1`` into ``Y_out``. ``h``: proposed first step (<= 0: choose). ``stats`` (float64):
-    ``[steps, rejected, fev, jev, lu, t_reached]`` accumulated.
+    ``[steps, rejected, fev, jev, lu, t_reached]`` accumulated (``rejected`` counts Newton
+    failures and error-test rejections alike).
 
     ``carry`` (``(carry_size(ny),)`` float64): after ``max_steps`` accepted steps this call
     returns status 4 with the integrator's state (Jacobian, last collocation polynomial, error
-    scale, flags) saved there; called again with ``t0 = stats[5]``, the returned ``h`` and the
-    same ``carry``, it goes on as if it had not stopped. ``carry[0] = 0`` starts afresh (and
-    any other return leaves it so).
+    scale, Newton rate and step-size memory, flags) saved there; called again with
+    ``t0 = stats[5]``, the returned ``h`` and the same ``carry``, it goes on as if it had not
+    stopped. ``carry[0] = 0`` starts afresh (and any other return leaves it so).
 
     Returns ``(status, i_out, h_next)``; on failure ``y`` holds the last accepted state and
     ``stats[5]`` its time.
@@ -239,7 +291,8 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
     e2 = -1.0 / 3.0
     cc = np.array([c1, c2, 1.0])
     eps = 2.220446049250313e-16
-    newton_tol = max(10.0 * eps / rtol, min(0.03, math.sqrt(rtol)))
+    newton_tol = newton_tolerance(rtol)
+    nit = _NEWTON_MAXITER
 
     f0 = np.empty(ny)
     J = np.empty((ny, ny))
@@ -253,6 +306,9 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
     last_fail = 0
     rejected_last = False
     steps_done = False
+    faccon = 1.0  # eta = theta / (1 - theta) of the last converged iteration
+    h_acc = 0.0  # the last accepted step and its error (> 0 once there is one: Gustafsson)
+    err_acc = 0.0
     resume = carry[0] == 1.0 and carry[7] == t0 and h > 0.0
     carry[0] = 0.0
     if resume:
@@ -262,6 +318,9 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
         rejected_last = carry[4] == 1.0
         last_fail = int(carry[5])
         steps_done = carry[6] == 1.0
+        faccon = carry[8]
+        h_acc = carry[9]
+        err_acc = carry[10]
         o = _CARRY_HEAD
         for i in range(ny):
             for j in range(ny):
@@ -327,7 +386,7 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
         if n_steps >= max_steps:
             stats[5] = t
             _save_carry(carry, t, current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done,
-                        J, Zprev, f0, scale)
+                        faccon, h_acc, err_acc, J, Zprev, f0, scale)
             return 4, i_out, h
         if h < min_step_abs:
             stats[5] = t
@@ -350,7 +409,8 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
                 h *= 0.5
                 lu_h = -1.0
                 continue
-        # starting guess: the previous step's collocation polynomial, extrapolated
+        # starting guess: the last accepted step's collocation polynomial, extrapolated (also
+        # after a rejection: t is still that step's end)
         for k in range(3):
             for i in range(ny):
                 if have_prev:
@@ -361,13 +421,18 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
         for k in range(3):
             for i in range(ny):
                 W[k, i] = TI[k, 0] * Z[0, i] + TI[k, 1] * Z[1, i] + TI[k, 2] * Z[2, i]
+        # simplified Newton (radau5.f): eta = faccon carried over, theta the contraction rate
+        faccon = max(faccon, eps) ** 0.8
         converged = False
-        rate = 0.0
-        dw_old = 0.0
+        stalled = False  # converged at the rounding floor (NOISE_LEVEL), not by eta ||dZ||
+        slow = 0.0  # > 0: predicted not to converge in time (radau5.f's DYTH)
+        theta = 0.0
+        thq_old = 1.0
+        dw_old = 1.0
+        dw = 0.0
         n_iter = 0
         failed_rhs = 0
-        for it in range(_NEWTON_MAXITER):
-            n_iter = it + 1
+        while n_iter < nit:
             for k in range(3):
                 for i in range(ny):
                     ys[i] = y[i] + Z[k, i]
@@ -381,53 +446,70 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             if failed_rhs != 0:
                 break
             # transformed residuals: TI F - Lambda W / h
-            dw2 = 0.0
             for i in range(ny):
                 g0 = TI[0, 0] * F[0, i] + TI[0, 1] * F[1, i] + TI[0, 2] * F[2, i]
                 g1 = TI[1, 0] * F[0, i] + TI[1, 1] * F[1, i] + TI[1, 2] * F[2, i]
                 g2 = TI[2, 0] * F[0, i] + TI[2, 1] * F[1, i] + TI[2, 2] * F[2, i]
                 rr[i] = g0 - gam / h * W[0, i]
                 wc = complex(W[1, i], W[2, i])
-                gc = complex(g1, g2) - complex(mre, mim) / h * wc
-                rc[i] = gc
+                rc[i] = complex(g1, g2) - complex(mre, mim) / h * wc
             _lu_solve(LUr, piv_r, rr)
             _lu_solve(LUc, piv_c, rc)
+            dw2 = 0.0
+            for i in range(ny):
+                s = scale[i]
+                dw2 += (rr[i] / s) ** 2 + (rc[i].real / s) ** 2 + (rc[i].imag / s) ** 2
+            dw = math.sqrt(dw2 / (3 * ny))
+            n_iter += 1
+            if not math.isfinite(dw):
+                break
+            if n_iter > 1:
+                thq = dw / dw_old
+                theta = thq if n_iter == 2 else math.sqrt(thq * thq_old)
+                thq_old = thq
+                if theta < 0.99:
+                    faccon = theta / (1.0 - theta)
+                elif dw > NOISE_LEVEL:
+                    break  # diverges
             for i in range(ny):
                 W[0, i] += rr[i]
                 W[1, i] += rc[i].real
                 W[2, i] += rc[i].imag
-                s = scale[i]
-                dw2 += (rr[i] / s) ** 2 + (rc[i].real / s) ** 2 + (rc[i].imag / s) ** 2
-            dw = math.sqrt(dw2 / (3 * ny))
             for k in range(3):
                 for i in range(ny):
                     Z[k, i] = T[k, 0] * W[0, i] + T[k, 1] * W[1, i] + T[k, 2] * W[2, i]
-            if not math.isfinite(dw):
-                break
-            if it > 0:
-                rate = dw / dw_old
-                if rate >= 1.0 or rate ** (_NEWTON_MAXITER - it) / (1.0 - rate) * dw > newton_tol:
-                    break
-            if dw == 0.0 or (it > 0 and rate / (1.0 - rate) * dw < newton_tol):
+            dw_old = max(dw, eps)
+            if (n_iter == 1 or theta < 0.99) and faccon * dw <= newton_tol:
                 converged = True
                 break
-            dw_old = dw
+            if n_iter > 1 and dw <= NOISE_LEVEL:
+                converged = True
+                stalled = True
+                break
+            if n_iter > 1:
+                # theta < 0.99 here: will eta ||dZ|| reach fnewt, or ||dZ|| the floor, in time?
+                left = nit - n_iter
+                dyth = faccon * dw * theta ** (left - 1) / newton_tol
+                if dyth >= 1.0 and dw * theta ** left > NOISE_LEVEL:
+                    slow = dyth
+                    break
         if not converged:
             if failed_rhs != 0:
                 last_fail = failed_rhs
+            if slow > 0.0:
+                q = max(1e-4, min(20.0, slow))
+                h *= 0.8 * q ** (-1.0 / (4.0 + nit - 1 - n_iter))
+            else:
+                h *= 0.5
+            lu_h = -1.0
+            rejected_last = True
+            stats[1] += 1
             if not current_jac and failed_rhs == 0:
                 st = _counted_jacobian(t, y, f0, ctx, work, J, n_x, stats)
                 if st != 0:
                     stats[5] = t
                     return st, i_out, h
                 current_jac = True
-                lu_h = -1.0
-                continue
-            h *= 0.5
-            lu_h = -1.0
-            have_prev = False
-            rejected_last = True
-            stats[1] += 1
             continue
         # error estimate
         for i in range(ny):
@@ -437,7 +519,7 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             err[i] = f0[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
         _lu_solve(LUr, piv_r, err)
         en = _norm(err, scale)
-        if en > 1.0 and (not steps_done or rejected_last):
+        if en >= 1.0 and (not steps_done or rejected_last):
             for i in range(ny):
                 ys[i] = y[i] + err[i]
             st = rhs(t, ys, fs, ctx, work)
@@ -447,24 +529,34 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
                     err[i] = fs[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
                 _lu_solve(LUr, piv_r, err)
                 en = _norm(err, scale)
-        safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
         if not math.isfinite(en):
             h *= 0.25
             lu_h = -1.0
-            have_prev = False
             rejected_last = True
             stats[1] += 1
             continue
-        if en > 1.0:
-            fac = max(_MIN_FACTOR, safety * en ** -0.25)
-            h *= fac
+        en = max(en, 1e-10)
+        safety = 0.9 * (2 * nit + 1) / (2 * nit + n_iter)
+        quot = max(1.0 / _MAX_FACTOR, min(1.0 / _MIN_FACTOR, en ** 0.25 / safety))
+        if en >= 1.0:
+            h /= quot
             lu_h = -1.0
-            have_prev = False
             rejected_last = True
             stats[1] += 1
             continue
+        # accepted: the predictive (Gustafsson) controller, as radau5.f's PRED = 1
+        if h_acc > 0.0:
+            facgus = (h_acc / h) * (en * en / err_acc) ** 0.25 / safety
+            quot = max(quot, max(1.0 / _MAX_FACTOR, min(1.0 / _MIN_FACTOR, facgus)))
+        h_acc = h
+        err_acc = max(1e-2, en)
+        h_next = h / quot
+        if rejected_last:
+            h_next = min(h_next, h)
+        if stalled:  # the rounding floor grows with h: keep it at half NOISE_LEVEL
+            h_next = min(h_next, h * max(0.5, 0.5 * NOISE_LEVEL / max(dw, eps)))
         rejected_last = False
-        # accepted: dense output for the samples in (t, t + h]
+        # dense output for the samples in (t, t + h]
         t_new = t + h
         while i_out < t_out.shape[0] and t_out[i_out] <= t_new + 1e-12 * max(1.0, abs(t_new)):
             tau = (t_out[i_out] - t) / h
@@ -487,12 +579,8 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
         if st != 0:
             stats[5] = t
             return st, i_out, h
-        if en == 0.0:
-            fac = _MAX_FACTOR
-        else:
-            fac = min(_MAX_FACTOR, safety * en ** -0.25)
-        h_next = min(h * fac, max_step)
-        recompute = n_iter > 2 and rate > 1e-3
+        h_next = min(h_next, max_step)
+        recompute = n_iter > 2 and theta > JACOBIAN_RATE
         if recompute:
             st = _counted_jacobian(t, y, f0, ctx, work, J, n_x, stats)
             if st != 0:
@@ -502,8 +590,8 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             lu_h = -1.0
         else:
             current_jac = False
-        # keep the factorisation when the step barely changes (Hairer: 1 <= ratio < 1.2)
-        if not recompute and 1.0 <= h_next / h < 1.2:
+        # keep the factorisation when the step barely changes (radau5.f: 1 <= ratio <= 1.2)
+        if not recompute and 1.0 <= h_next / h <= 1.2:
             h_next = h
         h = h_next
         stats[5] = t

@@ -1,21 +1,30 @@
 """Compile (or load from the cache) every compiled kernel ahead of time: ``python -m rsip.fast.warmup``.
 
-A fresh install compiles the numba kernels on the first compiled call (about a minute per group
-on two cores, see :func:`rsip.fast.compile_notice`). Running this once after set-up moves that
-cost out of the first ``rsip simulate`` / ``rsip reproduce``. It exercises what those use:
+A fresh install compiles the numba kernels on the first compiled call (see
+:func:`rsip.fast.compile_notice`). Running this once after set-up (``make setup`` does) moves that
+cost out of the first ``rsip simulate`` / ``rsip reproduce``: it calls every compiled entry point
+the public API reaches, through the public API where there is one, with the argument types that
+API passes (:data:`TASKS`, each for a group, ``"CP"`` or ``"SP"``):
 
-* ``CP``: the CP kernel (terms, tip and potential, the rod-density variant), its forward
-  dynamics for one state and in batches (the per-state loop, the blocked batch kernel on one
-  core and on all cores), and the compiled closed loop and Radau integrator for an open-loop run
-  and a collocated-PFL run (arctan reference, sigmoid payload; continuous and under a zero-order
-  hold) and a run of the sampled robust PFL (:func:`rsip.control.robust_controller`);
-* ``SP``: the same for the planar SP kernel.
+* ``kernels``: the model kernel (CP: terms, tip and potential, the rod-density terms; SP: terms
+  and potential) and the PFL's eigen-solve, which every closed-loop entry point links;
+* ``statics``: the compiled static terms of the equilibrium analysis (:mod:`rsip.fast.statics`);
+* ``rhs``, ``post``: the closed loop's right-hand side and its output pass on a compiled run's
+  context (:mod:`rsip.fast.closed_loop`);
+* ``forward``: forward dynamics of one state (also the route of the sampled robust PFL's Python
+  law), of a batch, of a large batch in threads, and for lumped-mass CP the blocked batch kernel
+  (:func:`rsip.fast.dispatch.forward_dynamics`);
+* ``continuous``: compiled runs of the open loop and of the collocated PFL (a sigmoid payload);
+* ``held``: compiled runs under a zero-order hold (the collocated PFL, the sampled robust PFL of
+  :func:`rsip.control.robust_controller`, a Python controller);
+* ``chain``: the MuJoCo chain's compiled law (:mod:`rsip.fast.chain_loop`), the collocated and the
+  sampled robust PFL.
 
-Every closed-loop entry point links both kernels (the model kind is a run-time value), so the
-two groups share most of their machine code. With ``parallel=True`` and both groups the work is
-split for two processes: first the CP kernel beside the SP kernel, then the integrator beside
-the forward-dynamics entry points (each loading the other's kernel from the disk cache), then a
-check in this process that every run of both groups finds its machine code cached.
+Every closed-loop entry point links both model kernels (the model kind is a run-time value), so
+the groups share most of their machine code: the first to run compiles it, the other loads it.
+With ``parallel=True`` and both groups the tasks run in two processes (:data:`LANES`), ordered so
+that no entry point is compiled by both. ``tests/test_warmup.py`` checks that nothing the public
+API runs compiles afterwards.
 """
 
 from __future__ import annotations
@@ -23,74 +32,29 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 
-__all__ = ["GROUPS", "warmup", "main"]
+__all__ = ["GROUPS", "LANES", "TASKS", "main", "warmup"]
 
 GROUPS = ("CP", "SP")
 
 
-def _models(group: str):
+def _model(group: str, **params):
     from rsip.models.cp import CurvatureModel
     from rsip.models.sp import StrainModel
-    from rsip.params import PAPER, Params
+    from rsip.params import Params
 
-    if group == "CP":  # lumped masses (blocked batch kernel) and a rod density (per-state loop)
-        return [CurvatureModel(PAPER), CurvatureModel(Params(rho=0.1))]
-    return [StrainModel(PAPER)]
+    return (CurvatureModel if group == "CP" else StrainModel)(Params(**params))
 
 
-def _forward(group: str) -> None:
-    """Forward dynamics: one state and every batch size class of :func:`rsip.fast.dispatch.forward_dynamics`."""
-    import numpy as np
-
-    from rsip.fast import dispatch
-
-    for model in _models(group):
-        dyn = model.regularized
-        nq = dyn.nq
-        rng = np.random.default_rng(0)
-        q = np.zeros(nq)
-        q[0] = 0.3
-        dyn.forward_dynamics(q, np.zeros(nq), 0.1, engine="compiled")
-        sizes = [8, 300]
-        if group == "CP" and dyn.params.rho == 0.0:
-            sizes = [8, 100, dispatch._PARALLEL_BLOCKS_MIN]
-        for n in sizes:
-            Q = rng.uniform(-0.5, 0.5, (n, nq))
-            dyn.forward_dynamics(Q, np.zeros_like(Q), np.zeros(n), engine="compiled")
-
-
-def _integrate(group: str) -> None:
-    """Open-loop and collocated-PFL runs on the compiled engine (integrator, closed loop, outputs)."""
-    import numpy as np
-
-    from rsip.control.pfl import CollocatedPFL
-    from rsip.control.robust import robust_controller
-    from rsip.control.payload import SigmoidPayload
-    from rsip.references import arctan_reference
-    from rsip.simulate import simulate
-
-    model = _models(group)[0]
-    x0 = np.zeros(2 * model.nq)
-    x0[0] = 0.3
-    simulate(model, t_final=0.02, x0=x0, engine="compiled")
-    ctrl = CollocatedPFL(model, reference=arctan_reference(t_shift=0.0))
-    simulate(model, t_final=0.02, x0=x0, controller=ctrl, engine="compiled",
-             payload=SigmoidPayload(m_obj=0.1, a=4.0, t_act=0.01))
-    simulate(model, t_final=0.02, x0=x0, controller=ctrl, engine="compiled", control_period=0.005)  # sampled loop
-    robust = robust_controller(model, reference=arctan_reference(t_shift=0.0), kp=10.0, kd=4.0,
-                               control_period=0.005)
-    simulate(model, t_final=0.02, x0=x0, controller=robust, engine="compiled")  # the sampled robust law
-
-
-def _kernel(group: str) -> None:
-    """The model kernel itself (the callee every closed-loop entry point links); ``"CP-parallel"``:
-    the blocked CP batch kernel on all cores (run beside the SP kernel to balance the processes)."""
+def _kernels(group: str) -> None:
+    """The model kernel itself (the callee every closed-loop entry point links)."""
     import numpy as np
 
     from rsip.fast import cp, sp
+    from rsip.fast.linalg import sym_eig_jacobi
 
-    dyn = _models(group[:2])[0].regularized
+    dyn = _model(group).regularized
     _, data = dyn.compiled_kernel()
     nq = dyn.nq
     q, qd = np.full(nq, 0.1), np.zeros(nq)
@@ -99,20 +63,147 @@ def _kernel(group: str) -> None:
         sp.terms(q, qd, 0.0, data, M, c, G)
         sp.gravity_potential(q, 0.0, data)
         return
-    if group == "CP":
-        cp.terms(q, qd, 0.0, data, M, c, G)
-        cp.terms_extra(q, qd, 0.0, data, M, c, G, np.empty(3))
-        cp.gravity_potential(q, 0.0, data)
-    n = 100
-    Q = np.full((n, nq), 0.1)
-    out, T, DM = np.empty((n, nq)), np.zeros((n, 1)), np.zeros(n)
-    A, K, D = (np.ascontiguousarray(a, dtype=float)
-               for a in (dyn.input_matrix(), dyn.stiffness_matrix(), dyn.damping_matrix()))
-    fn = cp.forward_batch_blocks if group == "CP-parallel" else cp.forward_batch_blocks_serial
-    fn(data, Q, Q * 0.0, T, DM, A, K, D, out)
+    cp.terms(q, qd, 0.0, data, M, c, G)
+    cp.terms_extra(q, qd, 0.0, data, M, c, G, np.empty(3))
+    cp.gravity_potential(q, 0.0, data)
+    A = np.eye(3)
+    sym_eig_jacobi(A, np.empty(3), np.empty((3, 3)), A)  # the PFL's eigen-solve of M22 (nq > 3)
 
 
-_TASKS = {"kernel": _kernel, "forward": _forward, "integrate": _integrate}
+def _forward(group: str) -> None:
+    """Forward dynamics: one state (also what the sampled robust PFL's Python law calls) and every
+    batch size class of :func:`rsip.fast.dispatch.forward_dynamics`."""
+    import numpy as np
+
+    from rsip.fast import dispatch
+
+    models = [_model(group)] + ([_model(group, rho=0.1)] if group == "CP" else [])
+    for model in models:
+        dyn = model.regularized
+        q = np.full(dyn.nq, 0.1)
+        dyn.forward_dynamics(q, 0.0 * q, 0.1, engine="compiled")
+        sizes = [8, dispatch._PARALLEL_MIN]
+        if group == "CP" and dyn.params.rho == 0.0:  # the blocked kernel, serial and threaded
+            sizes = [8, 64, dispatch._PARALLEL_BLOCKS_MIN]
+        for n in sizes:
+            dyn.forward_dynamics(np.tile(q, (n, 1)), q, 0.1, engine="compiled")
+
+
+def _statics(group: str) -> None:
+    """The compiled static terms (gravity and its Jacobian) of the equilibrium analysis."""
+    import numpy as np
+
+    from rsip.fast.statics import StaticsKernel
+
+    model = _model(group)
+    StaticsKernel(model).evaluate(np.full((4, model.nq), 0.1), 0.0, True)
+
+
+def _closed_loop(group: str, what: str) -> None:
+    """One direct call of the closed loop's right-hand side (``"rhs"``, which the integrator
+    links) or of its output pass (``"post"``, :func:`rsip.fast.closed_loop.post`) on the context of
+    a compiled PFL run, built as :func:`rsip.fast.engine.simulate_compiled` builds it: so that the
+    two compile apart from the integrator (in the other process)."""
+    import numpy as np
+
+    from rsip.control.pfl import CollocatedPFL
+    from rsip.fast import closed_loop, engine
+    from rsip.references import arctan_reference
+
+    model = _model(group)
+    plan = engine.compiled_plan(model, controller=CollocatedPFL(model, reference=arctan_reference(t_shift=0.0)))
+    ctx, work = engine._ctx(plan), engine._work(plan["nq"])
+    y = np.zeros(2 * plan["nq"] + 2)
+    y[0] = 0.3
+    if what == "rhs":
+        closed_loop.rhs(0.0, y, np.empty_like(y), ctx, work)
+        return
+    n = 2
+    closed_loop.post(np.zeros(n), np.tile(y, (n, 1)), n, ctx, work, np.zeros(n), np.zeros(n), np.zeros(n),
+                     np.zeros((n, 2)))
+
+
+def _rhs(group: str) -> None:
+    _closed_loop(group, "rhs")
+
+
+def _post(group: str) -> None:
+    _closed_loop(group, "post")
+
+
+def _continuous(group: str) -> None:
+    """Compiled runs in continuous time: open loop, the collocated PFL with a sigmoid payload."""
+    import numpy as np
+
+    from rsip.control.payload import SigmoidPayload
+    from rsip.control.pfl import CollocatedPFL
+    from rsip.references import arctan_reference
+    from rsip.simulate import simulate
+
+    model = _model(group)
+    x0 = np.zeros(2 * model.nq)
+    x0[0] = 0.3
+    simulate(model, t_final=0.01, x0=x0, engine="compiled")
+    simulate(model, t_final=0.01, x0=x0, engine="compiled",
+             controller=CollocatedPFL(model, reference=arctan_reference(t_shift=0.0)),
+             payload=SigmoidPayload(m_obj=0.1, a=4.0, t_act=0.005))
+
+
+def _held(group: str) -> None:
+    """Compiled runs under a zero-order hold: the collocated PFL, the sampled robust PFL, a Python
+    controller."""
+    import numpy as np
+
+    from rsip.control.pfl import CollocatedPFL
+    from rsip.control.robust import robust_controller
+    from rsip.references import arctan_reference
+    from rsip.simulate import simulate
+
+    model = _model(group)
+    x0 = np.zeros(2 * model.nq)
+    x0[0] = 0.3
+    ref = arctan_reference(t_shift=0.0)
+    simulate(model, t_final=0.01, x0=x0, engine="compiled", controller=CollocatedPFL(model, reference=ref),
+             control_period=0.005)
+    robust = robust_controller(model, reference=ref, kp=10.0, kd=4.0, control_period=0.005)
+    simulate(model, t_final=0.01, x0=x0, engine="compiled", controller=robust)
+    simulate(model, t_final=0.01, x0=x0, engine="compiled", controller=lambda t, q, qd: 0.0, control_period=0.005)
+
+
+def _chain(group: str) -> None:
+    """The MuJoCo chain's compiled law: the collocated PFL and the sampled robust PFL of the
+    group's model."""
+    from rsip.control.pfl import CollocatedPFL
+    from rsip.control.robust import robust_controller
+    from rsip.mujoco import Chain
+    from rsip.params import Params
+    from rsip.references import arctan_reference
+    from rsip.simulate import simulate
+
+    chain = Chain(Params(), n_links=4)
+    model = _model(group)
+    ref = arctan_reference(t_shift=0.0)
+    simulate(chain, t_final=0.002, controller=CollocatedPFL(model, reference=ref))
+    simulate(chain, t_final=0.002, controller=robust_controller(model, reference=ref, kp=10.0, kd=4.0))
+
+
+TASKS = {"kernels": _kernels, "statics": _statics, "rhs": _rhs, "post": _post, "forward": _forward,
+         "continuous": _continuous, "held": _held, "chain": _chain}
+"""The warm-up's tasks by name; each takes a group (``"CP"`` or ``"SP"``)."""
+
+LANES = (
+    (("kernels", "CP"), ("statics", "CP"), "kernels SP", ("rhs", "CP"), "post CP", ("continuous", "CP"), "chain CP",
+     ("held", "CP"), ("rhs", "SP"), ("post", "SP"), ("continuous", "SP"), ("held", "SP")),
+    (("kernels", "SP"), ("statics", "SP"), "kernels CP", ("post", "CP"), ("chain", "CP"), ("forward", "SP"),
+     ("forward", "CP"), ("chain", "SP")),
+)
+"""The two processes of the parallel warm-up: each runs its tasks in order, and a task's name
+given alone waits until the other process has finished that task. What two entry points both
+link is compiled once, before either: the model kernels first (CP in one process, SP in the
+other); then the integrator's chain of compiles (right-hand side, integrator, sampled loop) in
+the first process, and beside it what branches off it (the output pass, the chain's law with the
+sampled robust law that the sampled loop links, forward dynamics) in the second. Every task of
+both groups is in one lane: the last ones only load machine code the lanes made."""
 
 
 def _run_tasks(tasks: list[tuple[str, str]]) -> float:
@@ -122,11 +213,87 @@ def _run_tasks(tasks: list[tuple[str, str]]) -> float:
     _state["quiet"] = True
     t0 = time.perf_counter()
     try:
-        for task, group in tasks:
-            _TASKS[task](group)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # design warnings of the tiny runs: only the compile matters
+            for task, group in tasks:
+                TASKS[task](group)
     finally:
         _state["quiet"] = False
     return time.perf_counter() - t0
+
+
+def _lane(tasks: tuple, done: dict, progress) -> float:
+    """Run one lane of :data:`LANES` (``done``: an event per task, set when a task finishes and
+    waited on by name); returns the wall time [s] of its own tasks."""
+    from rsip.fast import _state
+
+    _state["quiet"] = True
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for item in tasks:
+            if isinstance(item, str):
+                done[item].wait()
+                continue
+            task, group = item
+            t = time.perf_counter()
+            TASKS[task](group)
+            done[f"{task} {group}"].set()
+            progress.put(f"{task} {group}: {time.perf_counter() - t:.0f} s")
+    return time.perf_counter() - t0
+
+
+def _run_lanes(say) -> dict:
+    """:data:`LANES` in two processes; ``{"CP": first lane's wall time, "SP": the second's}``."""
+    import multiprocessing
+    import queue
+
+    ctx = multiprocessing.get_context("spawn")
+    names = {f"{task} {group}" for lane in LANES for task, group in (i for i in lane if not isinstance(i, str))}
+    done = {name: ctx.Event() for name in names}
+    progress = ctx.Queue()
+    results = ctx.Queue()
+    procs = [ctx.Process(target=_lane_main, args=(k, lane, done, progress, results), daemon=True)
+             for k, lane in enumerate(LANES)]
+    for p in procs:
+        p.start()
+    walls: dict = {}
+    try:
+        while len(walls) < len(procs):
+            try:
+                say(progress.get(timeout=0.2))
+            except queue.Empty:
+                pass
+            while not results.empty():
+                k, wall, error = results.get()
+                if error:
+                    raise RuntimeError(f"warm-up process {k + 1} failed: {error}")
+                walls[k] = wall
+            for k, p in enumerate(procs):
+                if k not in walls and not p.is_alive() and results.empty():
+                    try:  # its last words may still be on their way
+                        results.put(results.get(timeout=2.0))
+                    except queue.Empty:
+                        raise RuntimeError(f"warm-up process {k + 1} exited with status {p.exitcode}") from None
+        while not progress.empty():
+            say(progress.get())
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join()
+    return {"CP": walls[0], "SP": walls[1]}
+
+
+def _lane_main(k: int, lane: tuple, done: dict, progress, results) -> None:
+    try:
+        wall = _lane(lane, done, progress)
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        for ev in done.values():  # the other lane must not wait for this one forever
+            ev.set()
+        results.put((k, 0.0, f"{type(exc).__name__}: {exc}"))
+        return
+    results.put((k, wall, ""))
 
 
 def warmup(groups=GROUPS, *, parallel: bool = True, progress: bool = True) -> dict:
@@ -140,7 +307,7 @@ def warmup(groups=GROUPS, *, parallel: bool = True, progress: bool = True) -> di
 
     Returns:
       ``{group: wall seconds}`` of the work done for each group (with ``parallel=True`` the two
-      processes' shares: CP kernel and integrator / SP kernel and forward dynamics), plus
+      processes' shares of :data:`PLAN`, the first as ``"CP"``, the second as ``"SP"``), plus
       ``"total"``: the wall time of the whole warm-up.
     """
     groups = tuple(groups)
@@ -161,28 +328,10 @@ def warmup(groups=GROUPS, *, parallel: bool = True, progress: bool = True) -> di
     t_all = time.perf_counter()
     out: dict = {}
     if parallel and len(groups) == 2:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        plan = [("kernels", [[("kernel", "CP")], [("kernel", "SP"), ("kernel", "CP-parallel")]]),
-                ("integrator | forward dynamics", [[("integrate", "CP")], [("forward", "SP"), ("forward", "CP")]])]
-        shares = {"CP": 0.0, "SP": 0.0}
-        with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-            for name, (a, b) in plan:
-                t0 = time.perf_counter()
-                fa, fb = pool.submit(_run_tasks, a), pool.submit(_run_tasks, b)
-                wa, wb = fa.result(), fb.result()
-                shares["CP"] += wa
-                shares["SP"] += wb
-                say(f"{name}: {wa:.0f} s | {wb:.0f} s (wall {time.perf_counter() - t0:.0f} s)")
-        t0 = time.perf_counter()
-        _run_tasks([(task, g) for g in groups for task in ("forward", "integrate")])  # all cached now
-        say(f"check of both groups: {time.perf_counter() - t0:.0f} s")
-        out.update(shares)
+        out.update(_run_lanes(say))
     else:
         for g in groups:
-            tasks = [("kernel", g)] + ([("kernel", "CP-parallel")] if g == "CP" else [])
-            w = _run_tasks(tasks + [("forward", g), ("integrate", g)])
+            w = _run_tasks([(task, g) for task in TASKS])
             out[g] = w
             say(f"{g}: {w:.0f} s")
     out["total"] = time.perf_counter() - t_all
