@@ -285,8 +285,14 @@ def test_regularization_refined_through_singular_curve():
     det = CP.tip_singularity(a.q)  # det M = m^2 I det(.)^2 >= 0 only touches zero; this changes sign
     crossings = np.count_nonzero(np.diff(np.sign(det)) != 0)
     assert crossings >= 2
-    np.testing.assert_allclose(np.linalg.det(CP.mass_matrix(a.q[:50])),
-                               P.m**3 * P.D**2 / 12 * det[:50] ** 2, rtol=1e-8, atol=1e-20)
+    # det M = m^3 D^2 / 12 det(.)^2, with np.linalg.det's rounding as the floor: an LU solve is the
+    # determinant of M + E, ||E|| <= 3 eps ||M||, which moves it by up to ||adj M|| ||E|| =
+    # 3 eps s1^2 s2 (s the singular values of M): ~1e-19 here, under det M from the second sample
+    M = CP.mass_matrix(a.q[:50])
+    s = np.linalg.svd(M, compute_uv=False)
+    floor = 3 * np.finfo(float).eps * s[:, 0] ** 2 * s[:, 1]
+    err = np.abs(np.linalg.det(M) - P.m**3 * P.D**2 / 12 * det[:50] ** 2)
+    assert np.all(err <= 1e-8 * P.m**3 * P.D**2 / 12 * det[:50] ** 2 + floor)
     assert np.max(np.linalg.norm(a.tip - b.tip, axis=1)) < REG_REFINE_TIP
 
 
