@@ -12,7 +12,7 @@ $(BIN)/.installed: pyproject.toml scripts/setup_system.sh
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e ".[test]"
 	# compile every numba kernel the public API runs now (two processes), not in the user's first run
-	$(BIN)/python -m rsip.fast.warmup
+	$(BIN)/python -m rsip.sim.warmup
 	touch $@
 
 setup: $(BIN)/.installed

@@ -11,7 +11,7 @@ from rsip.models.base import DynamicsModel
 from rsip.models.cp import CurvatureModel
 from rsip.models.sp import StrainModel
 from rsip.params import PAPER, Params
-from rsip.simulate import Trajectory, simulate
+from rsip.sim import Trajectory, simulate
 from rsip.statics import StaticEquilibrium, blue_sky_angle, equilibria
 
 __all__ = [

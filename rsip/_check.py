@@ -218,11 +218,11 @@ def check_outputs(t0: float, t_final: float, dt_out: float, *, state_size: int =
     subject = f"{t_name} = {float(t_final):g} s with {dt_name} = {float(dt_out):g} s"
     hint = f"raise {dt_name} or shorten {t_name}"
     check_count(subject, n, MAX_OUTPUTS, what="output samples", hint=hint,
-                cap_name="rsip.simulate.MAX_OUTPUTS")
+                cap_name="rsip.sim.MAX_OUTPUTS")
     if state_size:
         check_count(subject, n * state_size, MAX_VALUES,
                     what=f"recorded values ({n:.4g} samples x {state_size} per sample)", hint=hint,
-                    cap_name="rsip.simulate.MAX_VALUES")
+                    cap_name="rsip.sim.MAX_VALUES")
     return int(n)
 
 
@@ -237,7 +237,7 @@ def check_samples(t0: float, t_final: float, period: float, *, name: str = "cont
     n = math.ceil(ratio - 1e-9) if math.isfinite(ratio) else math.inf
     hint = f"raise {name} or shorten the run"
     check_count(f"{name} = {float(period):g} s over t_final - t0 = {span:g} s", n, MAX_SAMPLES,
-                what="controller samples", hint=hint, cap_name="rsip.simulate.MAX_SAMPLES")
+                what="controller samples", hint=hint, cap_name="rsip.sim.MAX_SAMPLES")
     if max_steps is not None and n > max_steps:
         raise ValueError(f"{name} = {period:g} s gives {n:,} controller samples over {span:g} s, and "
                          f"every sample restarts the integrator: more than max_steps = {max_steps:,} "

@@ -10,7 +10,7 @@
   ``theta_r = 0.3`` at rest;
 * the zero-dynamics sweep (:func:`rsip.analysis.zero_dynamics_sweep`, 721 angles) and the quick
   reproduction (``rsip reproduce --quick`` in a subprocess);
-* the kernel warm-up (``python -m rsip.fast.warmup`` in a subprocess, as ``make setup`` runs it)
+* the kernel warm-up (``python -m rsip.sim.warmup`` in a subprocess, as ``make setup`` runs it)
   on an empty kernel cache and again on the cache it made: wall and CPU time;
 * a Monte Carlo transfer (:func:`rsip.transfer.monte_carlo`: the robust controller of CP on 200
   chains of 21 links drawn from tolerances of ``J_r``, ``m``, ``k``, ``beta``, 20 s each at a 1 kHz
@@ -471,6 +471,9 @@ def run_benchmarks(*, quick: bool = False, batch: int = 10_000, t_sim: float = 6
     rows, cp, sp = _per_call_group(run, batch=batch, sp_batch=sp_batch)
     table += rows
     table += _step_group(run, cp, sp)
+    table += guarded("native chain loop", "native chain loop against mj_step(nstep)",
+                     lambda: _native_loop_rows(run))
+    table += guarded("simulate_batch", "native chain loop against mj_step(nstep)", lambda: _batch_rows(run))
     table += guarded("Monte Carlo transfer", "Monte Carlo transfer", lambda: _monte_carlo_rows(run))
     table += _open_loop_group(run, cp, sp)
     table += _analysis_group(run, cp, sp)
@@ -597,7 +600,7 @@ def _step_group(run: _Run, cp, sp) -> list[BenchRow]:
 
 def _open_loop_group(run: _Run, cp, sp) -> list[BenchRow]:
     """The open-loop run from ``theta_r = 0.3`` at rest: CP, SP and the chain."""
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     t_sim, repeat, log, guarded = run.t_sim, run.repeat, run.log, run.guarded
     g_open = f"open loop ({t_sim:g} s from theta_r = 0.3 at rest)"
@@ -750,7 +753,7 @@ def _order_rows(*, quick: bool, repeat: int, log) -> list[BenchRow]:
 def _step_run(scn, model, x0, t_sim: float, engine: str = "auto") -> tuple[float, int, dict]:
     """:func:`rsip.scenario.run_scenario` with a given ``x0``: ``(simulation wall [s], snaps, meta)``."""
     from rsip.planning import detect_snaps
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     ref = scn.build_reference()
     ctrl = scn.build_controller(model, ref)
@@ -844,6 +847,107 @@ def _chain_controller_rows(n: int, p, scn, t_sim: float, repeat: int, label: str
     return rows
 
 
+def _native_loop_rows(run: _Run) -> list[BenchRow]:
+    """The chain's native closed loop (:func:`rsip.fast.chain_loop.run_steps`) against MuJoCo
+    alone: ``mujoco.mj_step(model, data, nstep)`` for the same number of 1 ms steps on the same
+    model, from the same state, without input. Chains of 21, 41 and 81 links (quick: 21), the Fig. 5
+    step at ``t = 1 s``; CP's ``CollocatedPFL``, CP's ``robust_controller`` (1 kHz) and the chain's
+    ``ExactPFL`` (``mj_factorM`` / ``mj_solveM`` per step). Best of ``repeat`` each; the ratio is the
+    loop's wall time (``meta["wall_s"]``: stepping, law, hold, checks, records) over
+    ``mj_step``'s, both from one process, interleaved. The whole call (set-up and the energies of
+    the output samples included) is the second number of each note."""
+    import mujoco
+
+    from rsip.control import CollocatedPFL, robust_controller
+    from rsip.models.cp import CurvatureModel
+    from rsip.mujoco import Chain, ExactPFL
+    from rsip.references import step_reference
+
+    group = "native chain loop against mj_step(nstep)"
+    t_sim = 2.0 if run.quick else 20.0
+    ns = (21,) if run.quick else (21, 41, 81)
+    repeat = max(run.repeat, 3)
+    ref = step_reference(math.pi / 2, 1.0)
+    p = run.p.replace(J_r=0.01)
+    cp = CurvatureModel(p)
+    kp, kd = 10.0, math.sqrt(21.0)
+    rows: list[BenchRow] = []
+    for n in ns:
+        ch = Chain(p, n)
+        qpos0 = next(e for e in ch.static_equilibria(0.0) if e.stable and e.reduced[1] < 0.0).qpos
+        n_steps = round(t_sim / ch.model.opt.timestep)
+        d = mujoco.MjData(ch.model)
+
+        def bare(ch=ch, d=d, qpos0=qpos0, n_steps=n_steps):
+            mujoco.mj_resetData(ch.model, d)
+            d.qpos[:] = qpos0
+            t0 = time.perf_counter()
+            mujoco.mj_step(ch.model, d, nstep=n_steps)
+            return time.perf_counter() - t0
+
+        laws = {"CollocatedPFL": lambda: CollocatedPFL(cp, reference=ref, kp=kp, kd=kd),
+                "robust_controller": lambda: robust_controller(cp, reference=ref, kp=kp, kd=kd, control_period=1e-3),
+                "ExactPFL": lambda ch=ch: ExactPFL(ch, reference=ref, kp=kp, kd=kd)}
+        for name, make in laws.items():
+            run.log(f"native loop, chain N={n}, {name}")
+            ch.simulate(t_final=0.01, controller=make(), qpos0=qpos0)  # load the kernels first
+            base, loop, call = [], [], []
+            for _ in range(repeat):
+                base.append(bare())
+                t0 = time.perf_counter()
+                tr = ch.simulate(t_final=t_sim, controller=make(), qpos0=qpos0)
+                call.append(time.perf_counter() - t0)
+                loop.append(tr.meta["wall_s"])
+            if tr.meta["loop"] != "native":
+                rows.append(_na(f"chain N={n} {name}", f"the {tr.meta['loop']} loop ran, not the native one", group))
+                continue
+            b, lo, c = min(base), min(loop), min(call)
+            rows.append(BenchRow(f"chain N={n} {name}: native loop / mj_step(nstep)", lo / b, lo / b, lo / b, "x",
+                                 f"best of {repeat}: loop {lo * 1e3:.1f} ms, mj_step {b * 1e3:.1f} ms for "
+                                 f"{n_steps} steps ({t_sim:g} s); whole call {c * 1e3:.1f} ms ({c / b:.2f}x); "
+                                 f"{t_sim / lo:.0f}x real time", group))
+    return rows
+
+
+def _batch_rows(run: _Run) -> list[BenchRow]:
+    """:func:`rsip.mujoco.simulate_batch` against the same runs one after another: 8 chains of 21
+    links (quick: 2 of 6) whose ``J_r``, ``k`` and ``beta`` differ, each driven by CP's
+    ``robust_controller`` (1 kHz) on the Fig. 5 step at ``t = 1 s``; one batch on a thread per
+    usable core. One run each way (the single runs first, on the loaded kernels)."""
+    from rsip.control import robust_controller
+    from rsip.models.cp import CurvatureModel
+    from rsip.mujoco import Chain, simulate_batch
+    from rsip.references import step_reference
+
+    group = "native chain loop against mj_step(nstep)"
+    n_runs, n, t_sim = (2, 6, run.t_sim) if run.quick else (8, 21, 20.0)
+    ref = step_reference(math.pi / 2, 1.0)
+    cp = CurvatureModel(run.p.replace(J_r=0.01))
+    params = [run.p.replace(J_r=0.005 + 0.002 * i, k=run.p.k * (0.95 + 0.0125 * i), beta=run.p.beta * (1.1 - 0.025 * i))
+              for i in range(n_runs)]
+
+    def ctrls():
+        return [robust_controller(cp, reference=ref, kp=10.0, kd=math.sqrt(21.0), control_period=1e-3)
+                for _ in range(n_runs)]
+
+    Chain(params[0], n).simulate(t_final=0.01, controller=ctrls()[0])  # load the kernels first
+    run.log(f"{n_runs} chains N={n} one after another, then as one batch")
+    chains = [Chain(p, n) for p in params]
+    t0 = time.perf_counter()
+    single = [c.simulate(t_final=t_sim, controller=k) for c, k in zip(chains, ctrls(), strict=True)]
+    w_single = time.perf_counter() - t0
+    chains = [Chain(p, n) for p in params]
+    workers = min(n_runs, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    t0 = time.perf_counter()
+    batch = simulate_batch(chains, t_final=t_sim, controllers=ctrls(), workers=workers)
+    w_batch = time.perf_counter() - t0
+    same = all(np.array_equal(a.qpos, b.qpos) for a, b in zip(single, batch, strict=True))
+    label = f"simulate_batch {n_runs} chains N={n}, robust_controller, {t_sim:g} s"
+    return [BenchRow(f"{label}: wall time per run", w_batch / n_runs, w_batch / n_runs, w_batch / n_runs, "s",
+                     f"1 batch on {workers} threads; the same runs one after another: {w_single / n_runs:.3f} s "
+                     f"per run ({w_single / w_batch:.2f}x the batch's wall time); results identical: {same}", group)]
+
+
 def _monte_carlo_rows(run: _Run) -> list[BenchRow]:
     """A Monte Carlo transfer (:func:`rsip.transfer.monte_carlo`): the robust controller of CP on
     200 chains of 21 links drawn from ``scripts/sweep_transfer_mc.toml``'s tolerances (J_r, m, k,
@@ -878,11 +982,11 @@ def _monte_carlo_rows(run: _Run) -> list[BenchRow]:
 
 
 def _warmup_rows(run: _Run) -> list[BenchRow]:
-    """The kernel warm-up as ``make setup`` runs it (``python -m rsip.fast.warmup``, two processes),
+    """The kernel warm-up as ``make setup`` runs it (``python -m rsip.sim.warmup``, two processes),
     in a child process on an empty kernel cache (every kernel compiled), then again on the cache it
     made (loads only): wall time and CPU time (user + system, its worker processes included)."""
     group = "kernel warm-up"
-    label = "kernel warm-up (python -m rsip.fast.warmup)"
+    label = "kernel warm-up (python -m rsip.sim.warmup)"
     if run.quick:
         return [_na(label, "not run in --quick (a minute or more on two cores)", group)]
     rows: list[BenchRow] = []
@@ -891,7 +995,7 @@ def _warmup_rows(run: _Run) -> list[BenchRow]:
         for state in ("empty cache", "warm cache"):
             run.log(f"{label}, {state} (subprocess)")
             load = os.getloadavg()[0]
-            res = _run_child([sys.executable, "-m", "rsip.fast.warmup", "--quiet"], 3600, env=env)
+            res = _run_child([sys.executable, "-m", "rsip.sim.warmup", "--quiet"], 3600, env=env)
             if res["rc"] != 0:
                 rows.append(_na(f"{label}, {state}", f"failed: {_err_text(res)}", group))
                 break

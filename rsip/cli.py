@@ -114,7 +114,7 @@ def _cmd_simulate(args) -> int:
 
     from rsip._check import check_outputs
     from rsip.figures import save_figure
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     scn = _scenario(args.scenario, args.param, kind="reference", command="rsip simulate")
     name = _model_name(args.model or (scn.model if scn is not None else "CP"))
@@ -557,7 +557,7 @@ def _design_name(scenario) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     from rsip.registry import ALIASES, model_names
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     names = model_names(contract=True)
     aliases = [a for a, n in ALIASES.items() if n in names]

@@ -648,7 +648,7 @@ def _run(params, kind, res, scenario, t_final, chain):
     from rsip.planning import detect_snaps
     from rsip.planning.pick_place import equilibrium_state
     from rsip.scenario import load_scenario
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     scn = load_scenario("fig5_step")
     ref = scn.build_reference()

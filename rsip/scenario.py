@@ -114,7 +114,7 @@ def _validate(where: str, data: dict, schema: dict, prefix: str = "") -> None:
 
 def _simulate_default(name: str):
     """The default of :func:`rsip.simulate`'s ``name`` (a scenario leaves out what it does not set)."""
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     return inspect.signature(simulate).parameters[name].default
 
@@ -313,7 +313,7 @@ def run_scenario(scn: Scenario | str, *, model=None, t_final: float | None = Non
     overrides the horizon.
     """
     from rsip.planning import detect_snaps, run_pick_and_place
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     if not isinstance(scn, Scenario):
         scn = load_scenario(scn)

@@ -290,7 +290,7 @@ def _snap_time(traj, t_from: float) -> float:
 def dynamics(ns: Sequence[int], t_final: float = 30.0, mismatch_n: int = 20) -> dict:
     from rsip.control.pfl import CollocatedPFL
     from rsip.references import arctan_reference, step_reference
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     out = {"runs": [], "mismatch": []}
     cp = CurvatureModel(PAPER)

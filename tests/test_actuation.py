@@ -21,7 +21,7 @@ from rsip.models.cp import CurvatureModel
 from rsip.models.sp import StrainModel, cp_sp_scaling, sp_from_cp
 from rsip.params import Params
 from rsip.references import step_reference
-from rsip.simulate import simulate
+from rsip.sim import simulate
 
 ENERGY_BALANCE_REL = 1e-6  # as tests/test_contract.py: E - E0 = W_in - W_diss at rtol 1e-7, atol 1e-9
 REL_CP = 1e-9  # SP vs CP matrices (tests/test_sp.py)

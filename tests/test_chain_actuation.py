@@ -299,6 +299,6 @@ def test_chain_loop_scratch_is_the_engines_work_layout(nq):
     """chain_loop makes closed_loop.control's work arrays inside the call; their layout must stay
     the compiled engine's."""
     from rsip.fast.chain_loop import scratch
-    from rsip.fast.engine import _work
+    from rsip.sim.compiled import _work
 
     assert [a.shape for a in scratch(nq)] == [a.shape for a in _work(nq)]

@@ -28,7 +28,7 @@ from rsip.models.cp import CurvatureModel
 from rsip.models.sp import StrainModel
 from rsip.mujoco import Chain
 from rsip.params import PAPER, Params
-from rsip.simulate import simulate
+from rsip.sim import simulate
 from tolerances import FD_REL
 
 # --- tolerances of this file (finite differences: FD_REL from tests/tolerances.py) ------------

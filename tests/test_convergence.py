@@ -169,7 +169,7 @@ def test_compiled_pfl_at_n3_matches_the_python_controller():
     from rsip.models.cp import CurvatureModel
     from rsip.planning.pick_place import equilibrium_state
     from rsip.scenario import load_scenario
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     scn = load_scenario("fig5_step")
     model = CurvatureModel(replace(PAPER, n=3))

@@ -77,7 +77,7 @@ def test_newton_tolerance_is_radau5_absolute_level(rtol):
 def test_pauses_keep_the_step_control_memory(monkeypatch):
     """The compiled run paused every few steps (Ctrl-C checks) is the uninterrupted one: the
     Newton rate and the predictive controller's memory travel in the carry."""
-    from rsip.fast import engine
+    from rsip.sim import compiled as engine
 
     model, x0, controller = _fig5(4, 0.2)
     kw = {"x0": x0, "t_final": 0.6, "dt_out": 0.05, "engine": "compiled"}

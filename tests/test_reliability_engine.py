@@ -52,9 +52,8 @@ def test_a_run_too_large_is_refused_before_it_starts(backend, kw, name):
 def test_the_caps_bound_the_counts_they_name():
     """The caps are the documented numbers, and a run just inside them is accepted by the checks
     (the count is the grid the drivers build: hold_grid's samples, t_final / dt_out + 1 outputs)."""
-    from rsip import simulate as sim_module  # noqa: F401 (the caps are re-exported there)
     from rsip._check import check_outputs, check_samples
-    from rsip.simulate import MAX_CHAIN_STEPS, MAX_OUTPUTS, MAX_SAMPLES, MAX_VALUES
+    from rsip.sim import MAX_CHAIN_STEPS, MAX_OUTPUTS, MAX_SAMPLES, MAX_VALUES
 
     assert (MAX_OUTPUTS, MAX_SAMPLES, MAX_CHAIN_STEPS, MAX_VALUES) == (10**6, 10**7, 10**7, 5 * 10**7)
     assert check_outputs(0.0, 1.0, 1.0 / (MAX_OUTPUTS - 1)) == MAX_OUTPUTS
@@ -168,7 +167,7 @@ def test_pauses_of_the_compiled_sampled_loop_keep_the_run(monkeypatch, python_la
     """The sampled loop returns to Python every SAMPLED_PAUSE_STEPS steps (inside a segment) and
     resumes it: the run is the uninterrupted one (the held torques and the samples identical, the
     state to the integrator's tolerance; only the next segment's first step guess differs)."""
-    from rsip.fast import engine
+    from rsip.sim import compiled as engine
 
     plant = CurvatureModel(Params(J_r=0.01))
     x0 = np.array([0.0, 0.4, -0.2, 0.0, 0.0, 0.0])

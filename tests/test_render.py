@@ -12,7 +12,7 @@ from PIL import Image
 
 from rsip import render
 from rsip.models.cp import CurvatureModel
-from rsip.simulate import Trajectory
+from rsip.sim import Trajectory
 
 W, H = 160, 120  # small frames keep the suite fast on a software renderer
 REPO = Path(__file__).resolve().parents[1]

@@ -19,7 +19,7 @@ from rsip.control.robust import RobustPFL
 from rsip.errors import UnsupportedModel
 from rsip.fast import closed_loop
 from rsip.fast.chain_loop import chain_plan
-from rsip.fast.engine import compiled_plan
+from rsip.sim.compiled import compiled_plan
 from rsip.models.cp import CurvatureModel
 from rsip.mujoco import Chain
 from rsip.params import Params

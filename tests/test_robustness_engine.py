@@ -43,9 +43,9 @@ def test_absurd_tolerances_are_refused_naming_the_argument(engine, kw, name, mon
     """Refused before any work: no compiled plan, no integrator, no evaluation of the model."""
     import importlib
 
-    from rsip.fast import engine as fast_engine
+    from rsip.sim import compiled as fast_engine
 
-    sim_module = importlib.import_module("rsip.simulate")  # the module (rsip.simulate is also the function)
+    sim_module = importlib.import_module("rsip.sim.api")  # the module of rsip.simulate
 
     def started(*args, **kwargs):
         raise AssertionError("the run started before the tolerances were checked")
@@ -85,7 +85,7 @@ def test_max_steps_is_validated(bad):
 
 def test_compiled_pauses_do_not_change_the_result(monkeypatch):
     """The compiled integrator stops every PAUSE_STEPS steps and resumes exactly."""
-    from rsip.fast import engine
+    from rsip.sim import compiled as engine
 
     kw = dict(t_final=1.0, x0=X0, dt_out=0.01, engine="compiled", rtol=1e-9, atol=1e-11)
     ctrl = CollocatedPFL(MODEL, reference=0.5)
@@ -290,7 +290,7 @@ def test_compile_notice_announces_a_real_compile(capsys):
 
 
 def test_warmup_entry_point_and_argument_checks():
-    from rsip.fast import warmup
+    from rsip.sim import warmup
 
     with pytest.raises(ValueError, match="groups"):
         warmup.warmup(("XP",))

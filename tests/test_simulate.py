@@ -142,5 +142,5 @@ def test_trajectory_and_payload_live_in_low_modules():
     from rsip.control.payload import SigmoidPayload
 
     mod = importlib.import_module
-    assert mod("rsip.simulate").Trajectory is mod("rsip.trajectory").Trajectory is Trajectory
+    assert mod("rsip.sim").Trajectory is mod("rsip.sim.trajectory").Trajectory is Trajectory
     assert mod("rsip.planning").SigmoidPayload is mod("rsip.planning.pick_place").SigmoidPayload is SigmoidPayload

@@ -12,7 +12,7 @@ from rsip import CurvatureModel, Params, simulate
 from rsip.control import CollocatedPFL
 from rsip.mujoco import Chain, ChainTrajectory, ExactPFL
 from rsip.references import step_reference
-from rsip.simulate import Trajectory
+from rsip.sim import Trajectory
 
 PAPER = Params()
 

@@ -30,7 +30,7 @@ from rsip.models.sp import (
     youngs_modulus_from_cp,
 )
 from rsip.params import Params
-from rsip.simulate import simulate
+from rsip.sim import simulate
 
 # --- tolerances, in one place -------------------------------------------------------------------
 REL_CP = 1e-9  # SP vs CP matrices, relative (Frobenius), |theta| <= 10

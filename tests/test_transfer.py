@@ -326,7 +326,7 @@ def test_plan_rows_place_error_and_snaps_after_the_grasp():
     from rsip.control import CollocatedPFL
     from rsip.models.cp import CurvatureModel
     from rsip.planning.pick_place import equilibrium_state
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     cp = CurvatureModel(Params())
     ref = step_reference(math.pi / 2, 1.0)  # snaps at ~3.2 s (2.2 s after the step, as Fig. 5)
@@ -370,7 +370,7 @@ def test_plan_names_are_checked_before_running():
 def test_a_trajectory_that_goes_non_finite_is_failed_at_that_sample():
     """A plant driver that returns non-finite samples instead of raising: the row fails at the
     first non-finite sample and its numbers come from the finite part before it."""
-    from rsip.simulate import Trajectory
+    from rsip.sim import Trajectory
     from rsip.transfer.study import _run_one
 
     nt = 301

@@ -1,6 +1,6 @@
-"""The kernel warm-up and the kernel cache (:mod:`rsip.fast.warmup`, :func:`rsip.fast.cache_dir`).
+"""The kernel warm-up and the kernel cache (:mod:`rsip.sim.warmup`, :func:`rsip.fast.cache_dir`).
 
-* After ``python -m rsip.fast.warmup`` nothing the public API runs compiles: a child process runs
+* After ``python -m rsip.sim.warmup`` nothing the public API runs compiles: a child process runs
   the warm-up and lists every (compiled function, signature) it holds; a second, fresh child
   calls each compiled entry point through the public API (CP and SP simulate, continuous and
   under a hold, the sampled robust law, a Python controller under a hold, the chain's compiled
@@ -117,7 +117,7 @@ def test_the_cache_is_keyed_on_the_compiled_sources_only(tmp_path):
 
     first = _cache_name(root, env)
     assert first.startswith("kernels-")
-    for driver in ("fast/engine.py", "fast/warmup.py", "fast/dispatch.py", "fast/__init__.py", "simulate.py"):
+    for driver in ("sim/compiled.py", "sim/warmup.py", "sim/api.py", "fast/dispatch.py", "fast/__init__.py"):
         edit(driver)
     assert _cache_name(root, env) == first
     edit("fast/cp.py")
@@ -179,7 +179,7 @@ _HELD = textwrap.dedent("""
 """)
 
 _WARM = _HELD + textwrap.dedent("""
-    from rsip.fast import warmup
+    from rsip.sim import warmup
     warmup.warmup(parallel=False, progress=False)
     print(json.dumps(sorted(held())))
 """)

@@ -272,7 +272,7 @@ def _soromox_rows(py, version, models, quick, log, t_peer: float) -> list[BenchR
     """SoRoMoX's GVS on the open-loop run against rsip's ``models`` (``[(name, model)]``, CP first)
     at the peer's tolerances, over the horizon the peer reached within its wall budget; errors are
     the largest tip distance from CP at ``rtol = 1e-11`` over that horizon."""
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     grp = "peers: SoRoMoX GVS (JAX, CPU), same open-loop run"
     if quick:

@@ -119,7 +119,7 @@ def kinds_of(eigenvalues) -> np.ndarray:
 
 
 def new_figure(figsize=(9.0, 4.0)):
-    """A matplotlib figure (Agg backend, as :meth:`rsip.simulate.Trajectory.plot`; never ``show``)."""
+    """A matplotlib figure (Agg backend, as :meth:`rsip.Trajectory.plot`; never ``show``)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)

@@ -26,7 +26,7 @@ Adding a controller
    * ``reset()``: called by the driver once at the start of each run, before the first call
      (a controller with internal state: integrators, filters, the last sample).
 3. Optional compiled form, ``compiled_form(plant) -> dict``, for the compiled backend
-   (:mod:`rsip.fast.engine`); without one ``backend="auto"`` runs the controller under scipy's
+   (:mod:`rsip.sim.compiled`); without one ``backend="auto"`` runs the controller under scipy's
    integrators and ``backend="compiled"`` refuses.
    ``plant`` is the integrated model (``model.regularized``). Return the law and its data::
 

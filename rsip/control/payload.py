@@ -2,7 +2,7 @@
 
 A payload is a callable ``dm(t)`` taking a float or an array of times (the result has its shape)
 and may offer ``compiled_form() -> (law, parameters)`` for the compiled backend
-(:mod:`rsip.fast.engine`); without one a run with it goes to scipy's integrators.
+(:mod:`rsip.sim.compiled`); without one a run with it goes to scipy's integrators.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ packing code beside the model: :mod:`rsip.models.cp_kernel`, :mod:`rsip.models.s
 * ``gravity_potential(q, dm, data) -> float``: ``U_g(q)`` [J].
 
 :mod:`rsip.fast.dispatch` runs the compiled forward dynamics for :mod:`rsip.models.base`;
-:mod:`rsip.fast.engine` is the compiled simulation backend of :func:`rsip.simulate`, which asks the
+:mod:`rsip.sim.compiled` is the compiled simulation backend of :func:`rsip.simulate`, which asks the
 plant, the controller, its reference and the payload for their compiled forms.
 
 The uniform tuple type lets one compiled closed-loop right-hand side
@@ -37,7 +37,7 @@ First use. A fresh install (or any edit of the compiled sources, :data:`COMPILED
 compiles the kernels on the first compiled call; the machine code is then cached
 (:func:`cache_dir`, made by numba when it first saves a kernel: importing rsip writes nothing).
 Such a compile announces itself on stderr (:func:`compile_notice`: numba reports every real
-compile, so a warm cache prints nothing); ``python -m rsip.fast.warmup`` (:mod:`rsip.fast.warmup`,
+compile, so a warm cache prints nothing); ``python -m rsip.sim.warmup`` (:mod:`rsip.sim.warmup`,
 run by ``make setup``) compiles everything the public API runs ahead of time, in about a minute
 on two cores.
 
@@ -111,7 +111,7 @@ def cache_dir() -> Path:
     Numba's own cache is keyed on each function's file only: a cached closed loop would keep the
     machine code of an older kernel it inlined from another module. Keying the folder on a hash
     of every compiled source makes any edit of compiled code start a fresh cache, and only such
-    an edit: the drivers around it (:mod:`rsip.fast.engine`, :mod:`rsip.fast.warmup`, ...) are not
+    an edit: the drivers around it (:mod:`rsip.sim.compiled`, :mod:`rsip.sim.warmup`, ...) are not
     part of the key. Nothing is written here: numba makes the folder when it first saves a kernel.
     """
     path = _resolved.get("dir")
@@ -250,7 +250,7 @@ class compile_notice:  # noqa: N801 (a context manager used like a function)
     prints ``rsip: compiling the CP kernels (once per install, ~75 s on 2 cores)...`` when the
     compile starts and ``rsip: ...done in 71 s`` at the end of the block. A warm cache prints
     nothing; after the first pass a block costs one set lookup. Nested blocks and
-    :mod:`rsip.fast.warmup` (which reports on its own) stay silent.
+    :mod:`rsip.sim.warmup` (which reports on its own) stay silent.
     """
 
     __slots__ = ("key", "listener", "t0")
@@ -277,7 +277,7 @@ class compile_notice:  # noqa: N801 (a context manager used like a function)
                     est = COMPILE_ESTIMATE_S.get(group)
                     hint = f", ~{est} s on 2 cores" if est else ""
                     print(f"rsip: compiling the {group} kernels (once per install{hint}; "
-                          "`python -m rsip.fast.warmup` does it ahead of time)...", file=sys.stderr, flush=True)
+                          "`python -m rsip.sim.warmup` does it ahead of time)...", file=sys.stderr, flush=True)
 
             def on_end(self, ev):
                 pass

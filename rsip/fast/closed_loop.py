@@ -7,7 +7,7 @@ references of :mod:`rsip.references`, for one state
 
 with ``tau`` from eq. (44)-(45) (Tikhonov-damped ``M22^-1`` as in the Python controller) or zero.
 
-``ctx`` (a tuple, built by :mod:`rsip.fast.engine`)::
+``ctx`` (a tuple, built by :mod:`rsip.sim.compiled`)::
 
     (kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state)
 

@@ -38,7 +38,7 @@ Step control, as ``radau5.f`` does it (where scipy differs, the difference is sa
 * **Jacobian.** Recomputed after an accepted step that took more than two iterations at a rate
   above :data:`JACOBIAN_RATE` (``radau5.f``'s advice for costly Jacobians, ``0.1``).
 
-Everything here works on one state vector ``y (ny,)``; the caller (:mod:`rsip.fast.engine`)
+Everything here works on one state vector ``y (ny,)``; the caller (:mod:`rsip.sim.compiled`)
 splits the horizon at breakpoints and output chunks, and has :func:`integrate_segment` return
 every ``max_steps`` accepted steps (status 4) with its whole state in ``carry``: the next call
 resumes exactly where it stopped (same steps, same results), and in between Python can deliver
@@ -262,6 +262,255 @@ def _save_carry(carry, t, current_jac, have_prev, h_prev, rejected_last, last_fa
         carry[o + ny + i] = scale[i]
 
 
+@njit(cache=True, inline="always")
+def _restore_carry(carry, J, Zprev, f0, scale):
+    """The integrator's state saved by :func:`_save_carry`: ``J, Zprev, f0, scale`` filled in place,
+    the flags and scalars returned."""
+    ny = f0.shape[0]
+    o = _CARRY_HEAD
+    for i in range(ny):
+        for j in range(ny):
+            J[i, j] = carry[o + i * ny + j]
+    o += ny * ny
+    for k in range(3):
+        for i in range(ny):
+            Zprev[k, i] = carry[o + k * ny + i]
+    o += 3 * ny
+    for i in range(ny):
+        f0[i] = carry[o + i]
+        scale[i] = carry[o + ny + i]
+    return (carry[1] == 1.0, carry[2] == 1.0, carry[3], carry[4] == 1.0, int(carry[5]), carry[6] == 1.0,
+            carry[8], carry[9], carry[10])
+
+
+@njit(cache=True, inline="always")
+def _starting_step(t0, span, y, f0, scale, ctx, work, stats):
+    """Hairer's starting step from the local scale of ``y`` and ``f``."""
+    ny = y.shape[0]
+    d0 = _norm(y, scale)
+    d1 = _norm(f0, scale)
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = min(h0, span)
+    y1 = y + h0 * f0
+    f1 = np.empty(ny)
+    st = rhs(t0 + h0, y1, f1, ctx, work)
+    stats[2] += 1
+    if st != 0:
+        return h0 * 0.01
+    d2 = _norm(f1 - f0, scale) / h0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** 0.25
+    return min(100.0 * h0, h1)
+
+
+@njit(cache=True, inline="always")
+def _factorise(J, h, gam, mre, mim, LUr, LUc, piv_r, piv_c):
+    """LU factors of ``(gamma/h I - J)`` and ``(mu/h I - J)``; False if either is singular."""
+    ny = J.shape[0]
+    for i in range(ny):
+        for j in range(ny):
+            LUr[i, j] = -J[i, j]
+            LUc[i, j] = -J[i, j]
+        LUr[i, i] += gam / h
+        LUc[i, i] += complex(mre / h, mim / h)
+    ok_r = _lu(LUr, piv_r)
+    ok_c = _lu(LUc, piv_c)
+    return ok_r and ok_c
+
+
+@njit(cache=True, inline="always")
+def _starting_values(Z, W, Zprev, have_prev, cc, h, h_prev, c1, c2, TI):
+    """Newton's starting stages: the last accepted step's collocation polynomial, extrapolated
+    (also after a rejection: ``t`` is still that step's end), and their transform ``W = TI Z``."""
+    ny = Z.shape[1]
+    for k in range(3):
+        for i in range(ny):
+            if have_prev:
+                tau = 1.0 + cc[k] * h / h_prev
+                Z[k, i] = _dense(tau, c1, c2, Zprev, i) - Zprev[2, i]
+            else:
+                Z[k, i] = 0.0
+    for k in range(3):
+        for i in range(ny):
+            W[k, i] = TI[k, 0] * Z[0, i] + TI[k, 1] * Z[1, i] + TI[k, 2] * Z[2, i]
+
+
+@njit(cache=True, inline="always")
+def _newton(t, h, y, Z, W, F, ys, fs, rr, rc, scale, T, TI, gam, mre, mim, cc, LUr, piv_r, LUc, piv_c,
+            faccon, newton_tol, nit, ctx, work, stats):
+    """Simplified Newton on the stages (``radau5.f``): ``eta = faccon`` carried over, ``theta`` the
+    contraction rate. ``Z, W`` updated in place. Returns ``(converged, stalled, slow, theta, dw,
+    n_iter, failed_rhs, faccon)``: ``stalled`` when it converged at the rounding floor
+    (:data:`NOISE_LEVEL`) rather than by ``eta ||dZ||``, ``slow > 0`` when predicted not to
+    converge in time (``radau5.f``'s DYTH), ``failed_rhs`` the status of a failed right-hand side."""
+    ny = y.shape[0]
+    eps = 2.220446049250313e-16
+    faccon = max(faccon, eps) ** 0.8
+    converged = False
+    stalled = False
+    slow = 0.0
+    theta = 0.0
+    thq_old = 1.0
+    dw_old = 1.0
+    dw = 0.0
+    n_iter = 0
+    failed_rhs = 0
+    while n_iter < nit:
+        for k in range(3):
+            for i in range(ny):
+                ys[i] = y[i] + Z[k, i]
+            st = rhs(t + cc[k] * h, ys, fs, ctx, work)
+            stats[2] += 1
+            if st != 0:
+                failed_rhs = st
+                break
+            for i in range(ny):
+                F[k, i] = fs[i]
+        if failed_rhs != 0:
+            break
+        # transformed residuals: TI F - Lambda W / h
+        for i in range(ny):
+            g0 = TI[0, 0] * F[0, i] + TI[0, 1] * F[1, i] + TI[0, 2] * F[2, i]
+            g1 = TI[1, 0] * F[0, i] + TI[1, 1] * F[1, i] + TI[1, 2] * F[2, i]
+            g2 = TI[2, 0] * F[0, i] + TI[2, 1] * F[1, i] + TI[2, 2] * F[2, i]
+            rr[i] = g0 - gam / h * W[0, i]
+            wc = complex(W[1, i], W[2, i])
+            rc[i] = complex(g1, g2) - complex(mre, mim) / h * wc
+        _lu_solve(LUr, piv_r, rr)
+        _lu_solve(LUc, piv_c, rc)
+        dw2 = 0.0
+        for i in range(ny):
+            s = scale[i]
+            dw2 += (rr[i] / s) ** 2 + (rc[i].real / s) ** 2 + (rc[i].imag / s) ** 2
+        dw = math.sqrt(dw2 / (3 * ny))
+        n_iter += 1
+        if not math.isfinite(dw):
+            break
+        if n_iter > 1:
+            thq = dw / dw_old
+            theta = thq if n_iter == 2 else math.sqrt(thq * thq_old)
+            thq_old = thq
+            if theta < 0.99:
+                faccon = theta / (1.0 - theta)
+            elif dw > NOISE_LEVEL:
+                break  # diverges
+        for i in range(ny):
+            W[0, i] += rr[i]
+            W[1, i] += rc[i].real
+            W[2, i] += rc[i].imag
+        for k in range(3):
+            for i in range(ny):
+                Z[k, i] = T[k, 0] * W[0, i] + T[k, 1] * W[1, i] + T[k, 2] * W[2, i]
+        dw_old = max(dw, eps)
+        if (n_iter == 1 or theta < 0.99) and faccon * dw <= newton_tol:
+            converged = True
+            break
+        if n_iter > 1 and dw <= NOISE_LEVEL:
+            converged = True
+            stalled = True
+            break
+        if n_iter > 1:
+            # theta < 0.99 here: will eta ||dZ|| reach fnewt, or ||dZ|| the floor, in time?
+            left = nit - n_iter
+            dyth = faccon * dw * theta ** (left - 1) / newton_tol
+            if dyth >= 1.0 and dw * theta ** left > NOISE_LEVEL:
+                slow = dyth
+                break
+    return converged, stalled, slow, theta, dw, n_iter, failed_rhs, faccon
+
+
+@njit(cache=True, inline="always")
+def _error_norm(t, h, y, ynew, Z, f0, err, ys, fs, scale, LUr, piv_r, rtol, atol, refine, ctx, work, stats):
+    """The embedded error estimate ``(gamma/h - J) err = f(y0) + Z^T e / h`` in the scaled norm,
+    refined once through ``f(y0 + err)`` when ``refine`` and the first estimate fails. Writes
+    ``ynew = y + Z[2]`` and the new error scale."""
+    ny = y.shape[0]
+    S6 = math.sqrt(6.0)
+    e0 = (-13.0 - 7.0 * S6) / 3.0
+    e1 = (-13.0 + 7.0 * S6) / 3.0
+    e2 = -1.0 / 3.0
+    for i in range(ny):
+        ynew[i] = y[i] + Z[2, i]
+        scale[i] = atol + max(abs(y[i]), abs(ynew[i])) * rtol
+    for i in range(ny):
+        err[i] = f0[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
+    _lu_solve(LUr, piv_r, err)
+    en = _norm(err, scale)
+    if en >= 1.0 and refine:
+        for i in range(ny):
+            ys[i] = y[i] + err[i]
+        st = rhs(t, ys, fs, ctx, work)
+        stats[2] += 1
+        if st == 0:
+            for i in range(ny):
+                err[i] = fs[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
+            _lu_solve(LUr, piv_r, err)
+            en = _norm(err, scale)
+    return en
+
+
+@njit(cache=True, inline="always")
+def _dense_output(t, h, y, Z, c1, c2, t_out, Y_out, i_out):
+    """Dense output for the samples in ``(t, t + h]``; returns the next sample's index."""
+    ny = y.shape[0]
+    t_new = t + h
+    while i_out < t_out.shape[0] and t_out[i_out] <= t_new + 1e-12 * max(1.0, abs(t_new)):
+        tau = (t_out[i_out] - t) / h
+        for i in range(ny):
+            Y_out[i_out, i] = y[i] + _dense(tau, c1, c2, Z, i)
+        i_out += 1
+    return i_out
+
+
+@njit(cache=True, inline="always")
+def _scratch(ny):
+    """The work arrays of :func:`integrate_segment`: ``f0, J, scale, Z, W, F, Zprev, LUr, LUc,
+    piv_r, piv_c, ys, fs, rr, rc, err, ynew``."""
+    return (np.empty(ny), np.empty((ny, ny)), np.empty(ny), np.zeros((3, ny)), np.zeros((3, ny)),
+            np.zeros((3, ny)), np.zeros((3, ny)), np.empty((ny, ny)), np.empty((ny, ny), dtype=np.complex128),
+            np.empty(ny, dtype=np.int64), np.empty(ny, dtype=np.int64), np.empty(ny), np.empty(ny),
+            np.empty(ny), np.empty(ny, dtype=np.complex128), np.empty(ny), np.empty(ny))
+
+
+@njit(cache=True, inline="always")
+def _after_newton_failure(h, slow, nit, n_iter):
+    """The step after a Newton failure: reduced as ``radau5.f`` does when it predicted slow
+    convergence (``slow`` = DYTH > 0), halved otherwise."""
+    if slow > 0.0:
+        q = max(1e-4, min(20.0, slow))
+        return h * (0.8 * q ** (-1.0 / (4.0 + nit - 1 - n_iter)))
+    return h * 0.5
+
+
+@njit(cache=True, inline="always")
+def _accepted_step(h, en, quot, safety, h_acc, err_acc, rejected_last, stalled, dw):
+    """The step after an accepted one: the predictive (Gustafsson) controller, as ``radau5.f``'s
+    PRED = 1, no growth right after a rejection, and kept at half :data:`NOISE_LEVEL` when Newton
+    stopped on the rounding floor (which grows with ``h``)."""
+    eps = 2.220446049250313e-16
+    if h_acc > 0.0:
+        facgus = (h_acc / h) * (en * en / err_acc) ** 0.25 / safety
+        quot = max(quot, max(1.0 / _MAX_FACTOR, min(1.0 / _MIN_FACTOR, facgus)))
+    h_next = h / quot
+    if rejected_last:
+        h_next = min(h_next, h)
+    if stalled:
+        h_next = min(h_next, h * max(0.5, 0.5 * NOISE_LEVEL / max(dw, eps)))
+    return h_next
+
+
+@njit(cache=True, inline="always")
+def _accept(y, ynew, Z, Zprev):
+    """Move to the accepted step's end; its stages become the next step's predictor."""
+    for i in range(y.shape[0]):
+        y[i] = ynew[i]
+    for k in range(3):
+        for i in range(y.shape[0]):
+            Zprev[k, i] = Z[k, i]
+
+
 @njit(cache=True)
 def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
                       t_out, Y_out, i_out, stats, max_steps, carry):
@@ -280,59 +529,27 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
     ``stats[5]`` its time.
     """
     ny = y.shape[0]
-    T = tab[0:3]
-    TI = tab[3:6]
+    T, TI = tab[0:3], tab[3:6]
     gam, mre, mim = tab[6, 0], tab[6, 1], tab[6, 2]
     S6 = math.sqrt(6.0)
-    c1 = (4.0 - S6) / 10.0
-    c2 = (4.0 + S6) / 10.0
-    e0 = (-13.0 - 7.0 * S6) / 3.0
-    e1 = (-13.0 + 7.0 * S6) / 3.0
-    e2 = -1.0 / 3.0
+    c1, c2 = (4.0 - S6) / 10.0, (4.0 + S6) / 10.0
     cc = np.array([c1, c2, 1.0])
     eps = 2.220446049250313e-16
-    newton_tol = newton_tolerance(rtol)
-    nit = _NEWTON_MAXITER
+    newton_tol, nit = newton_tolerance(rtol), _NEWTON_MAXITER
 
-    f0 = np.empty(ny)
-    J = np.empty((ny, ny))
-    scale = np.empty(ny)
-    Z = np.zeros((3, ny))
-    W = np.zeros((3, ny))
-    F = np.zeros((3, ny))
-    Zprev = np.zeros((3, ny))
+    f0, J, scale, Z, W, F, Zprev, LUr, LUc, piv_r, piv_c, ys, fs, rr, rc, err, ynew = _scratch(ny)
     have_prev = False
     h_prev = 1.0
     last_fail = 0
     rejected_last = False
     steps_done = False
     faccon = 1.0  # eta = theta / (1 - theta) of the last converged iteration
-    h_acc = 0.0  # the last accepted step and its error (> 0 once there is one: Gustafsson)
-    err_acc = 0.0
+    h_acc, err_acc = 0.0, 0.0  # the last accepted step and its error (> 0 once there is one: Gustafsson)
     resume = carry[0] == 1.0 and carry[7] == t0 and h > 0.0
     carry[0] = 0.0
     if resume:
-        current_jac = carry[1] == 1.0
-        have_prev = carry[2] == 1.0
-        h_prev = carry[3]
-        rejected_last = carry[4] == 1.0
-        last_fail = int(carry[5])
-        steps_done = carry[6] == 1.0
-        faccon = carry[8]
-        h_acc = carry[9]
-        err_acc = carry[10]
-        o = _CARRY_HEAD
-        for i in range(ny):
-            for j in range(ny):
-                J[i, j] = carry[o + i * ny + j]
-        o += ny * ny
-        for k in range(3):
-            for i in range(ny):
-                Zprev[k, i] = carry[o + k * ny + i]
-        o += 3 * ny
-        for i in range(ny):
-            f0[i] = carry[o + i]
-            scale[i] = carry[o + ny + i]
+        (current_jac, have_prev, h_prev, rejected_last, last_fail, steps_done, faccon, h_acc,
+         err_acc) = _restore_carry(carry, J, Zprev, f0, scale)
     else:
         st = rhs(t0, y, f0, ctx, work)
         stats[2] += 1
@@ -348,37 +565,10 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             scale[i] = atol + abs(y[i]) * rtol
     span = t1 - t0
     if h <= 0.0:
-        # Hairer's starting step from the local scale of y and f
-        d0 = _norm(y, scale)
-        d1 = _norm(f0, scale)
-        h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-        h0 = min(h0, span)
-        y1 = y + h0 * f0
-        f1 = np.empty(ny)
-        st = rhs(t0 + h0, y1, f1, ctx, work)
-        stats[2] += 1
-        if st != 0:
-            h = h0 * 0.01
-        else:
-            d2 = _norm(f1 - f0, scale) / h0
-            if d1 <= 1e-15 and d2 <= 1e-15:
-                h1 = max(1e-6, h0 * 1e-3)
-            else:
-                h1 = (0.01 / max(d1, d2)) ** 0.25
-            h = min(100.0 * h0, h1)
+        h = _starting_step(t0, span, y, f0, scale, ctx, work, stats)
     h = min(h, max_step, span)
 
-    LUr = np.empty((ny, ny))
-    LUc = np.empty((ny, ny), dtype=np.complex128)
-    piv_r = np.empty(ny, dtype=np.int64)
-    piv_c = np.empty(ny, dtype=np.int64)
     lu_h = -1.0
-    ys = np.empty(ny)
-    fs = np.empty(ny)
-    rr = np.empty(ny)
-    rc = np.empty(ny, dtype=np.complex128)
-    err = np.empty(ny)
-    ynew = np.empty(ny)
     t = t0
     min_step_abs = 10.0 * eps * max(abs(t0), abs(t1), 1.0)
     n_steps = 0
@@ -393,114 +583,22 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             return (last_fail if last_fail != 0 else 1), i_out, h
         if t + h > t1 or t1 - (t + h) < min_step_abs:
             h = t1 - t
-        # factorise (gamma/h I - J) and (mu/h I - J)
         if lu_h != h:
-            for i in range(ny):
-                for j in range(ny):
-                    LUr[i, j] = -J[i, j]
-                    LUc[i, j] = -J[i, j]
-                LUr[i, i] += gam / h
-                LUc[i, i] += complex(mre / h, mim / h)
-            ok_r = _lu(LUr, piv_r)
-            ok_c = _lu(LUc, piv_c)
+            ok = _factorise(J, h, gam, mre, mim, LUr, LUc, piv_r, piv_c)
             stats[4] += 1
             lu_h = h
-            if not (ok_r and ok_c):
+            if not ok:
                 h *= 0.5
                 lu_h = -1.0
                 continue
-        # starting guess: the last accepted step's collocation polynomial, extrapolated (also
-        # after a rejection: t is still that step's end)
-        for k in range(3):
-            for i in range(ny):
-                if have_prev:
-                    tau = 1.0 + cc[k] * h / h_prev
-                    Z[k, i] = _dense(tau, c1, c2, Zprev, i) - Zprev[2, i]
-                else:
-                    Z[k, i] = 0.0
-        for k in range(3):
-            for i in range(ny):
-                W[k, i] = TI[k, 0] * Z[0, i] + TI[k, 1] * Z[1, i] + TI[k, 2] * Z[2, i]
-        # simplified Newton (radau5.f): eta = faccon carried over, theta the contraction rate
-        faccon = max(faccon, eps) ** 0.8
-        converged = False
-        stalled = False  # converged at the rounding floor (NOISE_LEVEL), not by eta ||dZ||
-        slow = 0.0  # > 0: predicted not to converge in time (radau5.f's DYTH)
-        theta = 0.0
-        thq_old = 1.0
-        dw_old = 1.0
-        dw = 0.0
-        n_iter = 0
-        failed_rhs = 0
-        while n_iter < nit:
-            for k in range(3):
-                for i in range(ny):
-                    ys[i] = y[i] + Z[k, i]
-                st = rhs(t + cc[k] * h, ys, fs, ctx, work)
-                stats[2] += 1
-                if st != 0:
-                    failed_rhs = st
-                    break
-                for i in range(ny):
-                    F[k, i] = fs[i]
-            if failed_rhs != 0:
-                break
-            # transformed residuals: TI F - Lambda W / h
-            for i in range(ny):
-                g0 = TI[0, 0] * F[0, i] + TI[0, 1] * F[1, i] + TI[0, 2] * F[2, i]
-                g1 = TI[1, 0] * F[0, i] + TI[1, 1] * F[1, i] + TI[1, 2] * F[2, i]
-                g2 = TI[2, 0] * F[0, i] + TI[2, 1] * F[1, i] + TI[2, 2] * F[2, i]
-                rr[i] = g0 - gam / h * W[0, i]
-                wc = complex(W[1, i], W[2, i])
-                rc[i] = complex(g1, g2) - complex(mre, mim) / h * wc
-            _lu_solve(LUr, piv_r, rr)
-            _lu_solve(LUc, piv_c, rc)
-            dw2 = 0.0
-            for i in range(ny):
-                s = scale[i]
-                dw2 += (rr[i] / s) ** 2 + (rc[i].real / s) ** 2 + (rc[i].imag / s) ** 2
-            dw = math.sqrt(dw2 / (3 * ny))
-            n_iter += 1
-            if not math.isfinite(dw):
-                break
-            if n_iter > 1:
-                thq = dw / dw_old
-                theta = thq if n_iter == 2 else math.sqrt(thq * thq_old)
-                thq_old = thq
-                if theta < 0.99:
-                    faccon = theta / (1.0 - theta)
-                elif dw > NOISE_LEVEL:
-                    break  # diverges
-            for i in range(ny):
-                W[0, i] += rr[i]
-                W[1, i] += rc[i].real
-                W[2, i] += rc[i].imag
-            for k in range(3):
-                for i in range(ny):
-                    Z[k, i] = T[k, 0] * W[0, i] + T[k, 1] * W[1, i] + T[k, 2] * W[2, i]
-            dw_old = max(dw, eps)
-            if (n_iter == 1 or theta < 0.99) and faccon * dw <= newton_tol:
-                converged = True
-                break
-            if n_iter > 1 and dw <= NOISE_LEVEL:
-                converged = True
-                stalled = True
-                break
-            if n_iter > 1:
-                # theta < 0.99 here: will eta ||dZ|| reach fnewt, or ||dZ|| the floor, in time?
-                left = nit - n_iter
-                dyth = faccon * dw * theta ** (left - 1) / newton_tol
-                if dyth >= 1.0 and dw * theta ** left > NOISE_LEVEL:
-                    slow = dyth
-                    break
+        _starting_values(Z, W, Zprev, have_prev, cc, h, h_prev, c1, c2, TI)
+        converged, stalled, slow, theta, dw, n_iter, failed_rhs, faccon = _newton(
+            t, h, y, Z, W, F, ys, fs, rr, rc, scale, T, TI, gam, mre, mim, cc, LUr, piv_r, LUc, piv_c,
+            faccon, newton_tol, nit, ctx, work, stats)
         if not converged:
             if failed_rhs != 0:
                 last_fail = failed_rhs
-            if slow > 0.0:
-                q = max(1e-4, min(20.0, slow))
-                h *= 0.8 * q ** (-1.0 / (4.0 + nit - 1 - n_iter))
-            else:
-                h *= 0.5
+            h = _after_newton_failure(h, slow, nit, n_iter)
             lu_h = -1.0
             rejected_last = True
             stats[1] += 1
@@ -511,24 +609,8 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
                     return st, i_out, h
                 current_jac = True
             continue
-        # error estimate
-        for i in range(ny):
-            ynew[i] = y[i] + Z[2, i]
-            scale[i] = atol + max(abs(y[i]), abs(ynew[i])) * rtol
-        for i in range(ny):
-            err[i] = f0[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
-        _lu_solve(LUr, piv_r, err)
-        en = _norm(err, scale)
-        if en >= 1.0 and (not steps_done or rejected_last):
-            for i in range(ny):
-                ys[i] = y[i] + err[i]
-            st = rhs(t, ys, fs, ctx, work)
-            stats[2] += 1
-            if st == 0:
-                for i in range(ny):
-                    err[i] = fs[i] + (e0 * Z[0, i] + e1 * Z[1, i] + e2 * Z[2, i]) / h
-                _lu_solve(LUr, piv_r, err)
-                en = _norm(err, scale)
+        en = _error_norm(t, h, y, ynew, Z, f0, err, ys, fs, scale, LUr, piv_r, rtol, atol,
+                         not steps_done or rejected_last, ctx, work, stats)
         if not math.isfinite(en):
             h *= 0.25
             lu_h = -1.0
@@ -544,34 +626,16 @@ def integrate_segment(t0, t1, y, h, rtol, atol, max_step, n_x, ctx, work, tab,
             rejected_last = True
             stats[1] += 1
             continue
-        # accepted: the predictive (Gustafsson) controller, as radau5.f's PRED = 1
-        if h_acc > 0.0:
-            facgus = (h_acc / h) * (en * en / err_acc) ** 0.25 / safety
-            quot = max(quot, max(1.0 / _MAX_FACTOR, min(1.0 / _MIN_FACTOR, facgus)))
+        h_next = _accepted_step(h, en, quot, safety, h_acc, err_acc, rejected_last, stalled, dw)
         h_acc = h
         err_acc = max(1e-2, en)
-        h_next = h / quot
-        if rejected_last:
-            h_next = min(h_next, h)
-        if stalled:  # the rounding floor grows with h: keep it at half NOISE_LEVEL
-            h_next = min(h_next, h * max(0.5, 0.5 * NOISE_LEVEL / max(dw, eps)))
         rejected_last = False
-        # dense output for the samples in (t, t + h]
-        t_new = t + h
-        while i_out < t_out.shape[0] and t_out[i_out] <= t_new + 1e-12 * max(1.0, abs(t_new)):
-            tau = (t_out[i_out] - t) / h
-            for i in range(ny):
-                Y_out[i_out, i] = y[i] + _dense(tau, c1, c2, Z, i)
-            i_out += 1
-        for i in range(ny):
-            y[i] = ynew[i]
-        t = t_new
+        i_out = _dense_output(t, h, y, Z, c1, c2, t_out, Y_out, i_out)
+        _accept(y, ynew, Z, Zprev)
+        t = t + h
         n_steps += 1
         steps_done = True
         stats[0] += 1
-        for k in range(3):
-            for i in range(ny):
-                Zprev[k, i] = Z[k, i]
         have_prev = True
         h_prev = h
         st = rhs(t, y, f0, ctx, work)

@@ -4,12 +4,14 @@ Modules, lowest first: :mod:`~rsip.mujoco.spec` (the model as an ``MjSpec``),
 :mod:`~rsip.mujoco.statics` (equilibria and the blue-sky angle, functions of a chain),
 :mod:`~rsip.mujoco.measurement` (what a controller on the chain sees), :mod:`~rsip.mujoco.chain`
 (the runtime :class:`Chain`), :mod:`~rsip.mujoco.pfl` (the exact PFL
-controller), :mod:`~rsip.mujoco.files` (the generated files of ``models/``) and
+controller), :mod:`~rsip.mujoco.batch` (many runs at once), :mod:`~rsip.mujoco.files` (the
+generated files of ``models/``) and
 :mod:`~rsip.mujoco.bench` (the benchmark run).
 
 Inside this package ``import mujoco`` is the absolute import of the real MuJoCo package.
 """
 
+from rsip.mujoco.batch import simulate_batch
 from rsip.mujoco.bench import benchmark_run, realtime_factor
 from rsip.mujoco.chain import Chain, ChainTrajectory, RolloutResult, open_loop_rollout
 from rsip.mujoco.files import CHAIN_FILE, SCENE_FILE, write_models
@@ -34,5 +36,6 @@ __all__ = [
     "open_loop_rollout",
     "realtime_factor",
     "scene_spec",
+    "simulate_batch",
     "write_models",
 ]

@@ -35,7 +35,7 @@ from rsip.mujoco.spec import (
 from rsip.mujoco.measurement import Measurement
 from rsip.mujoco.statics import ChainEquilibrium
 from rsip.params import PAPER, Params, validate_range
-from rsip.simulate import Trajectory, check_same_period, constant_payload
+from rsip.sim.api import Trajectory, check_same_period, constant_payload
 
 __all__ = [
     "CHAIN_FILE",
@@ -80,7 +80,7 @@ def __getattr__(name: str):
 
 @dataclass(frozen=True, eq=False, repr=False)  # Trajectory's short repr, not every array
 class ChainTrajectory(Trajectory):
-    """A :class:`rsip.simulate.Trajectory` of the chain: ``q``, ``qd`` are the reduced (CP)
+    """A :class:`rsip.Trajectory` of the chain: ``q``, ``qd`` are the reduced (CP)
     coordinates; ``qpos``, ``qvel`` ``(nt, n_links)`` the chain's own joint state."""
 
     qpos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
@@ -448,6 +448,16 @@ class Chain:
         without one); ``"reference"`` calls its Python law. A ``CollocatedPFL``'s
         :class:`~rsip.control.pfl.ControllerLog` is filled either way.
 
+        The native loop. With a compiled law, the exact PFL or no input, ``backend="auto"`` (and
+        ``"compiled"``) runs the whole loop in compiled code (:func:`rsip.fast.chain_loop.run_steps`:
+        MuJoCo's ``mj_step1`` / ``mj_step2`` called from machine code, no Python per step, the GIL
+        released), with the same statements in the same order as the Python loop: the same
+        trajectory bit for bit. ``"native"`` insists on it (``ValueError`` naming why it cannot
+        run, e.g. a plain Python controller); ``"python"`` steps MuJoCo from Python, with the
+        compiled law where there is one (the loop the native one is tested against). A callable
+        ``payload(t)`` and a reference that does not take arrays are still called from Python,
+        once per step, between chunks of the native loop. ``traj.meta["loop"]`` says which loop ran.
+
         Args:
           t_final: end time [s], a multiple of the timestep.
           payload: ``dm`` [kg], constant or a callable ``dm(t)``; default ``params.dm``.
@@ -458,21 +468,23 @@ class Chain:
           control_period: the hold period [s], a positive multiple of the timestep.
           measurement: :class:`rsip.mujoco.Measurement` of a reduced-view controller (default
             ``Measurement()``: the fit of the controller model's order, no noise).
-          backend: ``"auto"``, ``"compiled"`` or ``"reference"`` (how a controller is evaluated).
+          backend: ``"auto"``, ``"native"``, ``"compiled"``, ``"python"`` or ``"reference"`` (which
+            loop steps MuJoCo, and how a controller is evaluated: see above).
 
         Returns:
           :class:`ChainTrajectory`: ``q, qd`` reduced (order ``params.n``, no noise), ``tau (nt,
           1)`` applied, ``tip``, ``dm``, MuJoCo's kinetic (armature ``J_r`` included) and potential
           energies, ``work_in = sum h tau qvel_0^+``, ``dissipated = sum h qvel^+ . D qvel^+`` (the
           discrete work of the integrator's update), and the chain state ``qpos, qvel``. ``meta``
-          adds ``control_period``, ``controller_backend`` and ``n_saturated`` (samples clipped by
-          ``tau_max``). The run uses and leaves its final state in :attr:`data`.
+          adds ``control_period``, ``controller_backend``, ``loop`` (``"native"`` or ``"python"``)
+          and ``n_saturated`` (samples clipped by ``tau_max``). The run uses and leaves its final
+          state in :attr:`data`.
 
         Limits. Refused before anything is allocated, with a ``ValueError`` naming the argument:
-        more than :data:`rsip.simulate.MAX_CHAIN_STEPS` = 10^7 timesteps (``t_final / timestep``),
-        more than :data:`rsip.simulate.MAX_OUTPUTS` = 10^6 output samples (``t_final / dt_out +
-        1``) or :data:`rsip.simulate.MAX_VALUES` = 5 10^7 recorded joint values (output samples
-        times ``2 n_links``), more than :data:`rsip.simulate.MAX_SAMPLES` = 10^7 control samples,
+        more than :data:`rsip.sim.MAX_CHAIN_STEPS` = 10^7 timesteps (``t_final / timestep``),
+        more than :data:`rsip.sim.MAX_OUTPUTS` = 10^6 output samples (``t_final / dt_out +
+        1``) or :data:`rsip.sim.MAX_VALUES` = 5 10^7 recorded joint values (output samples
+        times ``2 n_links``), more than :data:`rsip.sim.MAX_SAMPLES` = 10^7 control samples,
         and sensor noise of more than ``MAX_VALUES`` values; a ``control_period`` other than a
         sampled controller's own (naming both); a :class:`~rsip.mujoco.Measurement` whose order
         does not match the controller's model (naming the measurement). While it runs, an applied
@@ -489,17 +501,28 @@ class Chain:
             non-finite state or a numerical failure of the controller; its ``trajectory`` holds the
             samples before it.
         """
+        return self._simulate(t_final=t_final, reference=reference, kp=kp, kd=kd, controller=controller,
+                              payload=payload, dt_out=dt_out, q0=q0, qd0=qd0, qpos0=qpos0, qvel0=qvel0,
+                              progress=progress, control_period=control_period, measurement=measurement,
+                              backend=backend)
+
+    def _simulate(self, *, t_final, reference=None, kp=None, kd=None, controller=None, payload=None, dt_out=0.01,
+                  q0=None, qd0=None, qpos0=None, qvel0=None, progress=False, control_period=None, measurement=None,
+                  backend="auto", messages: list | None = None) -> ChainTrajectory:
+        """:meth:`simulate`; ``messages``: a list that already receives MuJoCo's warnings (a batch's,
+        :func:`rsip.mujoco.simulate_batch`): no handler of the run's own, and warnings are found
+        by this run's counters only (the list holds every run's)."""
         m, d = self.model, self.data
         hstep = m.opt.timestep
         t_final = validate_range("t_final", t_final, lo=0.0, lo_open=True, hi=1e7)
         n_steps = self._steps("t_final", t_final, hstep)
         check_count(f"t_final = {t_final:g} s at the timestep {hstep:g} s", n_steps, MAX_CHAIN_STEPS,
                     what="MuJoCo steps", hint="shorten t_final (or raise the timestep)",
-                    cap_name="rsip.simulate.MAX_CHAIN_STEPS")
+                    cap_name="rsip.sim.MAX_CHAIN_STEPS")
         every = self._steps("dt_out", dt_out, hstep)
         check_outputs(0.0, t_final, dt_out, state_size=2 * self.n_links)
-        if backend not in ("auto", "compiled", "reference"):
-            raise ValueError(f"backend must be 'auto', 'compiled' or 'reference', got {backend!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
         if measurement is not None and not isinstance(measurement, Measurement):
             raise ValueError(
                 f"measurement must be a rsip.mujoco.Measurement or None, got {type(measurement).__name__}"
@@ -551,8 +574,9 @@ class Chain:
         n_samples = n_steps // hold + 1
         check_count(f"control_period = {hold * hstep:g} s over t_final = {t_final:g} s", n_samples, MAX_SAMPLES,
                     what="control samples", hint="raise control_period or shorten t_final",
-                    cap_name="rsip.simulate.MAX_SAMPLES")
+                    cap_name="rsip.sim.MAX_SAMPLES")
         compiled = None
+        noise = None
         if controller is not None:
             meas = Measurement() if measurement is None else measurement
             n_meas = meas.order(controller, self.params.n)
@@ -560,11 +584,19 @@ class Chain:
             if meas.noisy:
                 check_count(f"{meas!r} over {n_samples:,} control samples", n_samples * 2 * (1 + n_meas), MAX_VALUES,
                             what="noise values drawn in advance", hint="raise control_period or shorten t_final",
-                            cap_name="rsip.simulate.MAX_VALUES")
+                            cap_name="rsip.sim.MAX_VALUES")
             fitc = meas.fit_matrix(self, controller, n_meas)
             noise = meas.noise(n_samples, 1 + n_meas)
             if backend != "reference":
-                compiled = _compiled_controller(controller, 1 + n_meas, required=backend == "compiled")
+                compiled = _compiled_controller(controller, 1 + n_meas, backend=backend,
+                                                required=backend in ("compiled", "native"))
+        native = backend in ("auto", "compiled", "native") and (controller is None or compiled is not None)
+        if native:
+            why = _native_missing()
+            if why is not None:
+                if backend == "native":
+                    raise ValueError(f"backend='native' cannot run on {self!r}: {why}")
+                native = False
         reset = getattr(sampled, "reset", None)
         if callable(reset) and control_period is not None:
             reset()
@@ -580,147 +612,227 @@ class Chain:
         rec_qvel = np.empty((n_out, self.n_links))
         rec = np.empty((n_out, 5))  # t, tau, dm, work_in, dissipated
         warn0 = sum(int(w.number) for w in d.warning)
-        wall0 = time.perf_counter()
-        cpu0 = time.process_time()
+        own_messages = messages is None
         i_out = 0
         next_report = 0
 
-        # a table of the reference at every step only while it is small (a long run calls it per step)
+        # the reference at every step, sampled by one call on the step times while the run is short
+        # (one row per step); a long run, or a reference that takes no arrays, calls it per step
         table = (
             _sample_reference(reference, hstep * np.arange(n_steps + 1))
             if reference is not None and n_steps < _TABLE_STEPS
             else None
         )
         pfl = self.pfl_torque
-
-        if table is not None:
-
-            def input_at(t: float, dm: float, k: int) -> float:
-                th, thd, thdd = table[k]
-                return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
-
-        elif reference is not None:
-
-            def input_at(t: float, dm: float, k: int) -> float:
-                th, thd, thdd = reference(t)
-                return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
-
-        elif compiled is not None:
-            from rsip.fast.chain_loop import measured_control as law
-
-            ctx, qbuf, qdbuf = compiled.ctx, compiled.q, compiled.qd
+        zero_noise = None
+        if compiled is not None:
             zero_noise = np.zeros((2, 1 + n_meas))
-            _warm_up(compiled, qpos, qvel, fitc, zero_noise, float(dm_of_t(0.0)))
-
-            def input_at(t: float, dm: float, k: int) -> float:
-                row = zero_noise if noise is None else noise[k // hold]
-                return law(t, qpos, qvel, fitc, row, dm, ctx, qbuf, qdbuf)
-
-        elif controller is not None:
-
-            def input_at(t: float, dm: float, k: int) -> float:
-                q_red = np.concatenate([qpos[:1], fitc @ qpos[1:]])
-                qd_red = np.concatenate([qvel[:1], fitc @ qvel[1:]])
-                if noise is not None:
-                    q_red += noise[k // hold, 0]
-                    qd_red += noise[k // hold, 1]
-                tau = controller(t, q_red, qd_red, dm=dm) if wants_dm else controller(t, q_red, qd_red)
-                return float(np.asarray(tau, dtype=float).reshape(-1)[0])
-
-        else:
-
-            def input_at(t: float, dm: float, k: int) -> float:
-                return 0.0
+            if not native:
+                _warm_up(compiled, qpos, qvel, fitc, zero_noise, float(dm_of_t(0.0)))
 
         def fail(msg: str, t: float):
             traj = self._assemble(rec_qpos[:i_out], rec_qvel[:i_out], rec[:i_out], dm_of_t, varying)
             return SimulationError(msg, t=t, x=np.concatenate([qpos, qvel]), trajectory=traj)
 
+        def warned() -> str:
+            return _mujoco_failure(caught if own_messages else [], d)
+
         dm = dm_of_t(0.0)
-        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         tau_max = self.params.tau_max
         tau_bound = torque_bound(self.params, float(dm))
-        isfinite = math.isfinite
         checked = controller is not None
         n_sat = 0
         tau = 0.0
         # work and dissipation of each step use the velocity after it, qvel^+ (the one the
         # position update uses): sums of tau qvel_0^+ and qvel^+ . D qvel^+, times h. The
-        # velocities and torques of the steps since the last sample are buffered and summed at
-        # once (per step that costs a row copy, not two small numpy reductions)
-        work = diss = 0.0
+        # velocities and torques of the steps since the last output sample (at most `block`) are
+        # buffered and summed at once, in step order (rsip.fast.chain_loop.block_sums: both loops)
         block = min(every, 512)
         vbuf = np.empty((block, self.n_links))
         tbuf = np.empty(block)
-        j = 0
-        warnings = d.warning  # live views of data's warning counters
+        handler = mujoco_messages() if own_messages else contextlib.nullcontext(messages)
+        wall0 = time.perf_counter()
+        cpu0 = time.process_time()
 
-        def flush(j: int) -> tuple[float, float]:
-            v = vbuf[:j]
-            return float(tbuf[:j] @ v[:, 0]), float(np.sum((v * v) @ damping))
+        if native:
+            from rsip.fast import chain_loop as cl
+            from rsip.fast import compile_notice
 
-        with mujoco_messages() as caught, _run_guard(fail, d, compiled):
-            for k in range(n_steps + 1):
-                t = k * hstep
-                if varying and k > 0:
-                    dm = float(dm_of_t(t))
-                    self._write_payload(dm)
-                step1(m, d)
-                if k % hold == 0:
-                    tau = input_at(t, dm, k)
-                    if checked and not isfinite(tau):
+            ip = np.zeros(cl.IP_SIZE, dtype=np.int64)
+            ip[[cl.IP_NSTEPS, cl.IP_HOLD, cl.IP_EVERY, cl.IP_BLOCK]] = n_steps, hold, every, block
+            ip[cl.IP_MODE] = cl.MODE_LAW if compiled is not None else (
+                cl.MODE_EXACT if reference is not None else cl.MODE_OPEN)
+            ip[cl.IP_CHECKED], ip[cl.IP_VARYING], ip[cl.IP_DISCRETE] = checked, varying, self._discrete
+            ip[cl.IP_PAYLOAD], ip[cl.IP_WARN0], ip[cl.IP_NOISY] = self._payload, warn0, noise is not None
+            fp = np.zeros(cl.FP_SIZE)
+            fp[[cl.FP_H, cl.FP_TAU_MAX, cl.FP_TAU_BOUND]] = hstep, tau_max, tau_bound
+            fp[cl.FP_KP], fp[cl.FP_KD] = (kp, kd) if reference is not None else (0.0, 0.0)
+            fp[cl.FP_D2] = self.params.D**2
+            st = np.zeros(4)
+            st[cl.ST_DM] = float(dm)
+            ist = np.zeros(4, dtype=np.int64)
+            ptr = np.array([m._address, d._address], dtype=np.uint64)
+            v = self._views
+            if compiled is not None:
+                ctx, qbuf, qdbuf, fit_n = compiled.ctx, compiled.q, compiled.qd, fitc
+                noise_n = zero_noise[None] if noise is None else noise
+            else:
+                nq = self.params.nq
+                ctx, qbuf, qdbuf = cl.dummy_ctx(nq), np.zeros(nq), np.zeros(nq)
+                fit_n, noise_n = np.zeros((nq - 1, self.n_links - 1)), np.zeros((1, 2, nq))
+            ref_all = None if table is None else np.ascontiguousarray(table)
+            ref_rows, ref0 = (ref_all, 0) if ref_all is not None else (np.zeros((1, 3)), 0)
+            dms, dm0 = np.zeros(1), 0
+            chunk = _NATIVE_CHUNK if not progress else max(1, min(_NATIVE_CHUNK, n_steps // 20))
+            kind = int(ctx[0][2]) if compiled is not None else 0
+
+            def call(k_end: int) -> int:
+                return cl.run_steps(k_end, ptr, ip, fp, st, ist, qpos, qvel, ctrl, d.warning.number, m.body_mass,
+                                    m.body_inertia, v["M"], v["qfrc_passive"], v["qfrc_bias"], damping,
+                                    self._metric_sparse, self._M_saved, self._h_stiffness, self._pfl_x,
+                                    self._pfl_y, fit_n, noise_n, ctx, qbuf, qdbuf, ref_rows, ref0, dms, dm0,
+                                    rec_qpos, rec_qvel, rec, vbuf, tbuf)
+
+            with compile_notice(kind, "chain native"):
+                call(0)  # no step: compiles (a cold cache) or loads the loop before the clock starts
+            wall0 = time.perf_counter()
+            cpu0 = time.process_time()
+            with handler as caught, _run_guard(fail, d, compiled):
+                status = cl.STOP_RUNNING
+                while status == cl.STOP_RUNNING:
+                    k = int(ist[cl.IST_K])
+                    k_end = min(k + chunk, n_steps + 1)
+                    if reference is not None and ref_all is None:  # the reference per step, in Python
+                        ref_rows, ref0 = _reference_rows(reference, hstep, k, k_end), k
+                    if varying:  # the payload per step, in Python (step 0 keeps dm(0))
+                        dms, dm0 = np.array([float(dm_of_t(i * hstep)) for i in range(k, k_end)]), k
+                    status = call(k_end)
+                    i_out = int(ist[cl.IST_OUT])
+                    k = int(ist[cl.IST_K])
+                    tau = float(st[cl.ST_TAU])
+                    t = min(k, n_steps) * hstep
+                    if varying:
+                        self._dm = float(st[cl.ST_DM])
+                    if status == cl.STOP_TAU_NONFINITE:
                         raise NumericalError(f"controller returned {tau}", where="controller")
-                    if tau > tau_max:
-                        tau = tau_max
-                        n_sat += 1
-                    elif tau < -tau_max:
-                        tau = -tau_max
-                        n_sat += 1
-                    if tau > tau_bound or tau < -tau_bound:
-                        raise fail(
-                            f"the controller applies a base torque of {tau:.4g} N m, outside the validated "
-                            f"range |tau| <= {tau_bound:.3g} N m (rsip._check.torque_bound); saturate it "
-                            "(Params.tau_max) or check the controller",
-                            t,
-                        )
-                if k % every == 0 or k == n_steps:
-                    if caught or sum(w.number for w in warnings) > warn0:
-                        raise fail(_mujoco_failure(caught, d), t)
-                    if not (isfinite(qpos.sum()) and isfinite(qvel.sum())):
+                    if status == cl.STOP_TAU_BOUND:
+                        raise fail(_torque_message(tau, tau_bound), t)
+                    if status in (cl.STOP_WARNED_OUT, cl.STOP_WARNED_STEP) or (own_messages and caught):
+                        raise fail(warned(), t)
+                    if status == cl.STOP_NONFINITE:
                         raise fail("non-finite state", t)
-                    if j:
-                        dw, dd = flush(j)
+                    if progress and i_out and rec[i_out - 1, 0] >= next_report:
+                        t_rep = rec[i_out - 1, 0]
+                        print(f"  chain: t = {t_rep:8.3f} / {t_final:g} s   wall "
+                              f"{time.perf_counter() - wall0:6.1f} s", flush=True)
+                        next_report = t_rep + t_final / 10
+            n_sat = int(ist[cl.IST_SAT])
+            dm = float(st[cl.ST_DM])
+        else:
+            if table is not None:
+                table = table.tolist()
+
+                def input_at(t: float, dm: float, k: int) -> float:
+                    th, thd, thdd = table[k]
+                    return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
+
+            elif reference is not None:
+
+                def input_at(t: float, dm: float, k: int) -> float:
+                    th, thd, thdd = reference(t)
+                    return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
+
+            elif compiled is not None:
+                from rsip.fast.chain_loop import measured_control as law
+
+                ctx, qbuf, qdbuf = compiled.ctx, compiled.q, compiled.qd
+
+                def input_at(t: float, dm: float, k: int) -> float:
+                    row = zero_noise if noise is None else noise[k // hold]
+                    return law(t, qpos, qvel, fitc, row, dm, ctx, qbuf, qdbuf)
+
+            elif controller is not None:
+
+                def input_at(t: float, dm: float, k: int) -> float:
+                    q_red = np.concatenate([qpos[:1], fitc @ qpos[1:]])
+                    qd_red = np.concatenate([qvel[:1], fitc @ qvel[1:]])
+                    if noise is not None:
+                        q_red += noise[k // hold, 0]
+                        qd_red += noise[k // hold, 1]
+                    tau = controller(t, q_red, qd_red, dm=dm) if wants_dm else controller(t, q_red, qd_red)
+                    return float(np.asarray(tau, dtype=float).reshape(-1)[0])
+
+            else:
+
+                def input_at(t: float, dm: float, k: int) -> float:
+                    return 0.0
+
+            step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+            isfinite = math.isfinite
+            flush = _block_sums_function()
+            work = diss = 0.0
+            j = 0
+            warnings = d.warning  # live views of data's warning counters
+            counters = warnings.number
+            with handler as caught, _run_guard(fail, d, compiled):
+                # a warning of this step: MuJoCo's message (a run of its own) or its counters (a batch)
+                stepped_warned = (lambda: caught) if own_messages else (lambda: int(counters.sum()) > warn0)
+                for k in range(n_steps + 1):
+                    t = k * hstep
+                    if varying and k > 0:
+                        dm = float(dm_of_t(t))
+                        self._write_payload(dm)
+                    step1(m, d)
+                    if k % hold == 0:
+                        tau = input_at(t, dm, k)
+                        if checked and not isfinite(tau):
+                            raise NumericalError(f"controller returned {tau}", where="controller")
+                        if tau > tau_max:
+                            tau = tau_max
+                            n_sat += 1
+                        elif tau < -tau_max:
+                            tau = -tau_max
+                            n_sat += 1
+                        if tau > tau_bound or tau < -tau_bound:
+                            raise fail(_torque_message(tau, tau_bound), t)
+                    if k % every == 0 or k == n_steps:
+                        if (own_messages and caught) or sum(w.number for w in warnings) > warn0:
+                            raise fail(warned(), t)
+                        if not (isfinite(qpos.sum()) and isfinite(qvel.sum())):
+                            raise fail("non-finite state", t)
+                        if j:
+                            dw, dd = flush(tbuf, vbuf, j, damping)
+                            work += dw
+                            diss += dd
+                            j = 0
+                        rec_qpos[i_out] = qpos
+                        rec_qvel[i_out] = qvel
+                        rec[i_out] = (t, tau, dm, hstep * work, hstep * diss)
+                        i_out += 1
+                        if progress and t >= next_report:
+                            print(
+                                f"  chain: t = {t:8.3f} / {t_final:g} s   wall "
+                                f"{time.perf_counter() - wall0:6.1f} s",
+                                flush=True,
+                            )
+                            next_report = t + t_final / 10
+                        if k == n_steps:
+                            break
+                    ctrl[0] = tau
+                    step2(m, d)
+                    if stepped_warned():  # MuJoCo warned in this step (e.g. a control it discarded): stop here
+                        raise fail(warned(), t)
+                    vbuf[j] = qvel
+                    tbuf[j] = tau
+                    j += 1
+                    if j == block:
+                        dw, dd = flush(tbuf, vbuf, j, damping)
                         work += dw
                         diss += dd
                         j = 0
-                    rec_qpos[i_out] = qpos
-                    rec_qvel[i_out] = qvel
-                    rec[i_out] = (t, tau, dm, hstep * work, hstep * diss)
-                    i_out += 1
-                    if progress and t >= next_report:
-                        print(
-                            f"  chain: t = {t:8.3f} / {t_final:g} s   wall "
-                            f"{time.perf_counter() - wall0:6.1f} s",
-                            flush=True,
-                        )
-                        next_report = t + t_final / 10
-                    if k == n_steps:
-                        break
-                ctrl[0] = tau
-                step2(m, d)
-                if caught:  # MuJoCo warned in this step (e.g. a control it discarded): stop here
-                    raise fail(_mujoco_failure(caught, d), t)
-                vbuf[j] = qvel
-                tbuf[j] = tau
-                j += 1
-                if j == block:
-                    dw, dd = flush(j)
-                    work += dw
-                    diss += dd
-                    j = 0
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0
-        traj = self._assemble(rec_qpos[:i_out], rec_qvel[:i_out], rec[:i_out], dm_of_t, varying)
+        traj = self._assemble(rec_qpos[:i_out], rec_qvel[:i_out], rec[:i_out], dm_of_t, varying, native=native)
         mode = (
             "exact PFL"
             if reference is not None
@@ -742,6 +854,7 @@ class Chain:
                 None if controller is None else ("compiled" if compiled is not None else "python")
             ),
             "n_saturated": n_sat,
+            "loop": "native" if native else "python",
         }
         if controller is not None:
             meta["measurement"] = {"n": n_meas, "noise_q": meas.noise_q, "noise_qd": meas.noise_qd,
@@ -786,18 +899,27 @@ class Chain:
             raise ValueError(f"{name} = {value} must be a positive multiple of the timestep {hstep}")
         return n
 
-    def _assemble(self, qpos, qvel, rec, dm_of_t, varying) -> ChainTrajectory:
+    def _assemble(self, qpos, qvel, rec, dm_of_t, varying, *, native: bool = False) -> ChainTrajectory:
         nt = len(rec)
         kin = np.empty(nt)
         pot = np.empty(nt)
         tip = np.empty((nt, 2))
         d = self._scratch
         final_dm = self._dm
-        for i in range(nt):
-            if varying:
-                self._write_payload(float(rec[i, 2]))
-            kin[i], pot[i] = self.energy(qpos[i], qvel[i])
-            tip[i] = d.site_xpos[self._tip_site, :2]
+        if native and nt:  # the same MuJoCo calls per sample (energy()), from compiled code
+            from rsip.fast.chain_loop import output_energies
+
+            m = self.model
+            output_energies(np.array([m._address, d._address], dtype=np.uint64), d.qpos, d.qvel, d.energy,
+                            d.site_xpos, self._tip_site, m.body_mass, m.body_inertia, self._payload,
+                            self.params.D**2, varying, np.ascontiguousarray(qpos), np.ascontiguousarray(qvel),
+                            np.ascontiguousarray(rec[:, 2]), kin, pot, tip)
+        else:
+            for i in range(nt):
+                if varying:
+                    self._write_payload(float(rec[i, 2]))
+                kin[i], pot[i] = self.energy(qpos[i], qvel[i])
+                tip[i] = d.site_xpos[self._tip_site, :2]
         if varying:
             self._write_payload(final_dm)
         meta = {
@@ -922,9 +1044,9 @@ def _check_measured_order(meas: Measurement, n_meas: int, controller) -> None:
         )
 
 
-def _compiled_controller(controller, nq: int, *, required: bool):
+def _compiled_controller(controller, nq: int, *, required: bool, backend: str = "compiled"):
     """The :class:`rsip.fast.chain_loop.ChainPlan` of ``controller``, or None (its Python law
-    runs); with ``required`` a controller without one is a ValueError naming why."""
+    runs); with ``required`` a controller without one is a ValueError naming why (and ``backend``)."""
     if getattr(controller, "compiled_form", None) is None and not required:
         return None  # a plain callable: no need to import numba
     from rsip.errors import UnsupportedModel
@@ -936,9 +1058,66 @@ def _compiled_controller(controller, nq: int, *, required: bool):
     except (UnsupportedModel, ImportError) as exc:
         if required:
             raise ValueError(
-                f"backend='compiled' cannot run controller {controller!r} on the chain: {exc}"
+                f"backend={backend!r} cannot run controller {controller!r} on the chain: {exc}"
             ) from None
         return None
+
+
+BACKENDS = ("auto", "native", "compiled", "python", "reference")
+"""Values of :meth:`Chain.simulate`'s ``backend``."""
+
+_NATIVE_CHUNK = 8192
+"""Steps of the native loop between its returns to Python (progress, Ctrl-C, a per-step payload or
+reference sampled in Python): ~0.1 s of a 21-link chain."""
+
+
+def _native_missing() -> str | None:
+    """Why the native loop cannot run in this process, or None."""
+    from rsip import fast
+
+    if not fast.available():
+        return "numba is not importable"
+    from rsip.fast.chain_loop import load_library
+
+    if not load_library():
+        return "libmujoco's functions (mj_step1, mj_step2, ...) cannot be loaded from the mujoco package"
+    return None
+
+
+def _torque_message(tau: float, tau_bound: float) -> str:
+    return (f"the controller applies a base torque of {tau:.4g} N m, outside the validated "
+            f"range |tau| <= {tau_bound:.3g} N m (rsip._check.torque_bound); saturate it "
+            "(Params.tau_max) or check the controller")
+
+
+def _block_sums_function():
+    """:func:`rsip.fast.chain_loop.block_sums` (the native loop's sums), or the same sums in numpy
+    when numba is missing (then no native loop runs to agree with)."""
+    from rsip import fast
+
+    if fast.available():
+        from rsip.fast.chain_loop import block_sums
+
+        return block_sums
+
+    def sums(tbuf, vbuf, j, damping):
+        dw = dd = 0.0
+        for i in range(j):
+            dw += float(tbuf[i] * vbuf[i, 0])
+            dd += float(np.sum(vbuf[i] * vbuf[i] * damping))
+        return dw, dd
+
+    return sums
+
+
+def _reference_rows(reference, hstep: float, k0: int, k1: int) -> np.ndarray:
+    """``(k1 - k0, 3)``: the reference at the steps ``k0 .. k1 - 1`` from one scalar call each
+    (the values the Python loop's per-step calls give)."""
+    out = np.empty((k1 - k0, 3))
+    for i in range(k0, k1):
+        th, thd, thdd = reference(i * hstep)
+        out[i - k0] = (th, thd, thdd)
+    return out
 
 
 def _warm_up(plan, qpos, qvel, fit, noise, dm: float) -> None:
@@ -961,11 +1140,11 @@ def _joint_basis(n_links: int, n: int) -> np.ndarray:
 
 
 _TABLE_STEPS = 1_000_000
-"""Runs of fewer steps sample the exact PFL's reference into a table first (a Python list, ~100 B
-per step); longer ones call it once per step."""
+"""Runs of fewer steps sample the exact PFL's reference into a table first (24 B per step, a
+Python list of ~100 B per step in the Python loop); longer ones call it once per step."""
 
 
-def _sample_reference(reference, t: np.ndarray) -> list | None:
+def _sample_reference(reference, t: np.ndarray) -> np.ndarray | None:
     """``[(th, thd, thdd)]`` at the step times from one call on the array ``t`` when ``reference``
     accepts arrays and agrees with its scalar calls (checked at a few times); else None (the loop
     then calls it once per step). The references of :mod:`rsip.references` accept arrays."""
@@ -980,7 +1159,7 @@ def _sample_reference(reference, t: np.ndarray) -> list | None:
     for k in np.unique(np.linspace(0, t.size - 1, 7).astype(int)):
         if not np.allclose([float(x) for x in reference(float(t[k]))], cols[k], rtol=1e-12, atol=1e-12):
             return None
-    return cols.tolist()
+    return np.ascontiguousarray(cols, dtype=float)
 
 
 def _check_reference(reference) -> None:

@@ -122,7 +122,7 @@ def calibrate_fold(plant, *, theta_from: float, theta_to: float, dm: float | Non
                             dt_out=dt_out)
     else:
         from rsip.control import CollocatedPFL
-        from rsip.simulate import simulate
+        from rsip.sim import simulate
 
         ctrl = CollocatedPFL(plant, reference=ref, kp=kp, kd=kd)
         tr = simulate(plant, t_final=t_final, x0=np.r_[q0, np.zeros(plant.nq)], controller=ctrl, payload=dm,

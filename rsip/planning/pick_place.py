@@ -671,7 +671,7 @@ def run_pick_and_place(
       dt_out, rtol, atol, progress: :func:`rsip.simulate` options.
     """
     from rsip.control import CollocatedPFL
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     if not isinstance(plan, PickPlacePlan):
         raise ValueError(f"plan must be a PickPlacePlan, got {type(plan).__name__}")  # noqa: TRY004 (bad input: ValueError)

@@ -29,7 +29,7 @@ into the pixels with PIL (shipped with matplotlib).
 
 :func:`render_tracks` renders the frames in several processes (``workers``, default one per usable
 CPU for long videos), each with its own scene and EGL context; the video is the same, frame for
-frame, as one process renders it. By default it reports progress on stderr when stderr is a
+frame, as one process renders it. By default it shows a progress bar on stderr when stderr is a
 terminal and the render has run for more than two seconds. :func:`iter_frames` decodes a video
 one frame at a time, so checking a long clip holds one frame in memory (12 s at 960 x 480 and 30
 fps is 0.5 GB as one array); :func:`read_video` stacks them all.

@@ -223,7 +223,7 @@ def model_from_trajectory(traj, *, expect: str | None = None):
     ``qpos``) and timestep.
 
     Args:
-      traj: a :class:`rsip.simulate.Trajectory` or :class:`rsip.mujoco.ChainTrajectory`.
+      traj: a :class:`rsip.Trajectory` or :class:`rsip.mujoco.ChainTrajectory`.
       expect: a registry name (``"CP"``, ``"SP"``, ``"chain"`` or an alias): ``ValueError``
         naming both unless ``traj`` is a run of that kind (the command line's ``--model``).
 
@@ -336,7 +336,7 @@ def track_from_model(model, traj, *, label: str | None = None, n_points: int = 4
         :class:`rsip.mujoco.Chain` (then :func:`track_from_chain`). It must match ``traj``: the
         same kind, order ``n`` (number of links), basis and rod length as ``traj`` records, else
         ``ValueError`` naming both.
-      traj: a :class:`rsip.simulate.Trajectory` (``t``, ``q``, ``tip``, ``dm``).
+      traj: a :class:`rsip.Trajectory` (``t``, ``q``, ``tip``, ``dm``).
       label: shown under the robot; default the trajectory's ``meta["model"]`` or the model's name.
       n_points: backbone samples ``ns`` (uniform in ``s``), >= 2 (the chain draws its own links).
       times: if given, ``q`` (and tip, payload) are interpolated at these times ``(nf,)`` before
@@ -376,7 +376,7 @@ def track_from_trajectory(traj, *, model=None, label: str | None = None, n_point
     """A :class:`Track` of any stored trajectory, drawn as what was simulated.
 
     Args:
-      traj: a :class:`rsip.simulate.Trajectory` of CP or SP, or a :class:`rsip.mujoco.ChainTrajectory`.
+      traj: a :class:`rsip.Trajectory` of CP or SP, or a :class:`rsip.mujoco.ChainTrajectory`.
       model: None (default): rebuilt from ``traj.meta`` (:func:`model_from_trajectory`); a registry
         name (``"CP"``, ``"SP"``, ``"chain"``): the same, refused unless ``traj`` is a run of that
         kind; or a model object, refused unless it matches ``traj`` (:func:`track_from_model`).
@@ -391,11 +391,11 @@ def track_from_trajectory(traj, *, model=None, label: str | None = None, n_point
 
 def load_trajectory(path):
     """Read a trajectory file written by rsip: a :class:`rsip.mujoco.ChainTrajectory` when it holds
-    the chain's joint angles ``qpos``, else a :class:`rsip.simulate.Trajectory`.
+    the chain's joint angles ``qpos``, else a :class:`rsip.Trajectory`.
 
-    Raises ``FileNotFoundError`` or ``ValueError`` as :meth:`rsip.simulate.Trajectory.load` does.
+    Raises ``FileNotFoundError`` or ``ValueError`` as :meth:`rsip.Trajectory.load` does.
     """
-    from rsip.trajectory import Trajectory
+    from rsip.sim.trajectory import Trajectory
 
     try:
         with np.load(path, allow_pickle=False) as z:

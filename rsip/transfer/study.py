@@ -784,7 +784,7 @@ def _save_figure(fig, path: Path) -> list[Path]:
 
 # --- the study ------------------------------------------------------------------------------------
 def _simulate_accepts(name: str) -> bool:
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     return name in inspect.signature(simulate).parameters
 
@@ -1249,7 +1249,7 @@ def _prepare_runs(specs, ctrls, plans, model, *, known, reference, x0, t_final, 
 
 def _run_one(plant, controller, ref, x0, t_final, payload, dt_out, extra, place, t_act):
     """Simulate one pair; ``(trajectory arrays or None, row quantities)``; divergence is caught."""
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     failed, t_fail, reason, traj = False, None, None, None
     wall = time.perf_counter()

@@ -6,11 +6,12 @@ Two backends integrate a model with the dynamics contract (the driver picks one,
   (``forward_dynamics(backend="numpy")``) and the controller's Python law; the plain, slow oracle.
   When ``"auto"`` cannot run compiled (a Python controller, events, another method), the same
   scipy driver runs with the plant's default forward dynamics (compiled where it has a kernel).
-* ``"compiled"``: rsip's compiled Radau IIA around the numba kernels (:mod:`rsip.fast.engine`),
+* ``"compiled"``: rsip's compiled Radau IIA around the numba kernels (:mod:`rsip.sim.compiled`),
   which asks the plant, the controller, its reference and the payload for their compiled forms.
 
 A plant with its own driver (:class:`rsip.mujoco.Chain`) runs that instead. The driver imports
-the backends; no backend imports the driver. :class:`Trajectory` lives in :mod:`rsip.trajectory`.
+the backends; no backend imports the driver. :class:`Trajectory` lives in :mod:`rsip.sim.trajectory`;
+:mod:`rsip.sim` re-exports this module's public names.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from rsip.control.base import for_plant, held_at, hold_grid
 from rsip.errors import NumericalError, SimulationError, UnsupportedModel
 from rsip.models.base import backend_name
 from rsip.params import validate_range
-from rsip.trajectory import Trajectory, _checked_arrays  # noqa: F401 (re-exported: rsip.simulate.Trajectory)
+from rsip.sim.trajectory import Trajectory, _checked_arrays  # noqa: F401 (re-exported: rsip.Trajectory)
 
 __all__ = ["Trajectory", "simulate", "constant_payload", "BACKENDS", "RTOL_RANGE", "ATOL_RANGE", "MAX_STEPS",
            "MAX_OUTPUTS", "MAX_VALUES", "MAX_SAMPLES", "MAX_CHAIN_STEPS", "TORQUE_RANGE", "PACE_STEPS"]
@@ -63,7 +64,7 @@ run takes ~10^3 steps at the default tolerances and ~10^5 at ``rtol = 1e-13``.""
 PACE_STEPS = 200
 """Accepted steps between two checks of the pace of a run under scipy's integrators
 (:func:`rsip._check.pace_exceeded`; the compiled backend checks at its pauses,
-:data:`rsip.fast.engine.PAUSE_STEPS`): a run whose step size has collapsed stops after a few such
+:data:`rsip.sim.compiled.PAUSE_STEPS`): a run whose step size has collapsed stops after a few such
 blocks, not at ``max_steps``."""
 
 
@@ -135,7 +136,7 @@ def simulate(
       progress: True prints a line every ~10 % of the horizon; a callable gets ``(t, t_final)``.
       backend: ``"reference"`` (scipy's integrators around the NumPy terms of the plant and the
         controller's Python law: the oracle), ``"compiled"`` (rsip's compiled Radau IIA around the
-        numba kernels, :mod:`rsip.fast.engine`; raises ``ValueError`` naming what it does not
+        numba kernels, :mod:`rsip.sim.compiled`; raises ``ValueError`` naming what it does not
         cover: events, controllers/payloads/references without a compiled form, models without
         one, methods other than Radau), or ``"auto"`` (default: compiled when it covers the run;
         otherwise scipy's integrators around the Python controller and the plant's default
@@ -260,7 +261,7 @@ def simulate(
     if callable(reset):
         reset()
     if backend != "reference":
-        from rsip.fast.engine import compiled_plan, simulate_compiled
+        from rsip.sim.compiled import compiled_plan, simulate_compiled
 
         try:
             plan = compiled_plan(model, controller=controller, payload=payload, events=events, method=method,

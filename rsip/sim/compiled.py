@@ -21,8 +21,9 @@ integrator does each sample's segment with the torque held. The plant's torque l
 (``params.tau_max``) and hub inertia (``params.J_r``, in the kernel data) apply on every path.
 
 Anything else runs under scipy's integrators (``auto``) or is refused with the reason
-(``compiled``). This module imports no model, controller or driver (only the sampling instants of the controller
-protocol, :func:`rsip.control.base.hold_grid`): the driver imports it.
+(``compiled``). This module imports no model or controller class (only the sampling instants of
+the controller protocol, :func:`rsip.control.base.hold_grid`) and not :mod:`rsip.sim.api`, which
+imports it; the kernels of :mod:`rsip.fast` import nothing from here.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from rsip._check import grown, pace_exceeded, stall_message, torque_bound
 from rsip.control.base import held_at, hold_grid
 from rsip.errors import NumericalError, SimulationError, UnsupportedModel
 from rsip.fast import closed_loop, compile_notice, radau
-from rsip.trajectory import Trajectory
+from rsip.sim.trajectory import Trajectory
 
 __all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS", "SAMPLED_CHUNK", "SAMPLED_PAUSE_STEPS"]
 

@@ -1,4 +1,4 @@
-"""Compile (or load from the cache) every compiled kernel ahead of time: ``python -m rsip.fast.warmup``.
+"""Compile (or load from the cache) every compiled kernel ahead of time: ``python -m rsip.sim.warmup``.
 
 A fresh install compiles the numba kernels on the first compiled call (see
 :func:`rsip.fast.compile_notice`). Running this once after set-up (``make setup`` does) moves that
@@ -102,12 +102,13 @@ def _statics(group: str) -> None:
 def _closed_loop(group: str, what: str) -> None:
     """One direct call of the closed loop's right-hand side (``"rhs"``, which the integrator
     links) or of its output pass (``"post"``, :func:`rsip.fast.closed_loop.post`) on the context of
-    a compiled PFL run, built as :func:`rsip.fast.engine.simulate_compiled` builds it: so that the
+    a compiled PFL run, built as :func:`rsip.sim.compiled.simulate_compiled` builds it: so that the
     two compile apart from the integrator (in the other process)."""
     import numpy as np
 
     from rsip.control.pfl import CollocatedPFL
-    from rsip.fast import closed_loop, engine
+    from rsip.fast import closed_loop
+    from rsip.sim import compiled as engine
     from rsip.references import arctan_reference
 
     model = _model(group)
@@ -138,7 +139,7 @@ def _continuous(group: str) -> None:
     from rsip.control.payload import SigmoidPayload
     from rsip.control.pfl import CollocatedPFL
     from rsip.references import arctan_reference
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     model = _model(group)
     x0 = np.zeros(2 * model.nq)
@@ -157,7 +158,7 @@ def _held(group: str) -> None:
     from rsip.control.pfl import CollocatedPFL
     from rsip.control.robust import robust_controller
     from rsip.references import arctan_reference
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     model = _model(group)
     x0 = np.zeros(2 * model.nq)
@@ -178,7 +179,7 @@ def _chain(group: str) -> None:
     from rsip.mujoco import Chain
     from rsip.params import Params
     from rsip.references import arctan_reference
-    from rsip.simulate import simulate
+    from rsip.sim import simulate
 
     chain = Chain(Params(), n_links=4)
     model = _model(group)
@@ -322,7 +323,7 @@ def warmup(groups=GROUPS, *, parallel: bool = True, progress: bool = True) -> di
 
     def say(text):
         if progress:
-            print(f"rsip.fast.warmup: {text}", file=sys.stderr, flush=True)
+            print(f"rsip.sim.warmup: {text}", file=sys.stderr, flush=True)
 
     say(f"kernel cache {fast.cache_dir()}")
     t_all = time.perf_counter()
@@ -340,8 +341,8 @@ def warmup(groups=GROUPS, *, parallel: bool = True, progress: bool = True) -> di
 
 
 def main(argv=None) -> int:
-    """``python -m rsip.fast.warmup [--groups CP SP] [--serial] [--quiet]``; returns the exit status."""
-    ap = argparse.ArgumentParser(prog="python -m rsip.fast.warmup",
+    """``python -m rsip.sim.warmup [--groups CP SP] [--serial] [--quiet]``; returns the exit status."""
+    ap = argparse.ArgumentParser(prog="python -m rsip.sim.warmup",
                                  description="compile rsip's numba kernels ahead of the first run")
     ap.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS), help="kernel groups (default: all)")
     ap.add_argument("--serial", action="store_true", help="compile in this process only")
@@ -350,7 +351,7 @@ def main(argv=None) -> int:
     try:
         warmup(args.groups, parallel=not args.serial, progress=not args.quiet)
     except RuntimeError as exc:
-        print(f"rsip.fast.warmup: {exc}", file=sys.stderr)
+        print(f"rsip.sim.warmup: {exc}", file=sys.stderr)
         return 1
     return 0
 

@@ -1,7 +1,7 @@
 """The :class:`Trajectory` result of a simulation: sampled states, inputs, energies; save, load, plot.
 
-A low module (it imports only :mod:`rsip.io`): every simulation backend builds one, and
-:mod:`rsip.simulate` re-exports it.
+A low module (it imports only :mod:`rsip.io`): both routes of the driver build one, and
+:mod:`rsip.sim` (and :mod:`rsip`) re-export it.
 """
 
 from __future__ import annotations
