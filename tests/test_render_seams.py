@@ -15,7 +15,7 @@ from rsip.models.cp import CurvatureModel
 from rsip.models.sp import StrainModel
 from rsip.mujoco.chain import Chain
 from rsip.params import Params
-from rsip.simulate import simulate
+from rsip.sim import simulate
 
 W, H = 96, 64  # tiny frames: rendering runs on a software renderer in the tests
 X0 = [0.4, 0.3, 0.0, 0.0, 0.0, 0.0]  # tilted and bent, at rest: it falls and swings
@@ -115,7 +115,7 @@ def test_chain_trajectory_file_round_trip(chain_run, tmp_path):
     assert type(back) is type(chain_run)
     np.testing.assert_array_equal(back.qpos, chain_run.qpos)
     # Read as a plain Trajectory it has lost its joint angles: refused with the way out, not drawn as CP.
-    from rsip.simulate import Trajectory
+    from rsip.sim import Trajectory
 
     with pytest.raises(ValueError, match="load_trajectory"):
         render.track_from_trajectory(Trajectory.load(path))
@@ -267,20 +267,24 @@ class _Stderr(io.StringIO):
 @pytest.mark.parametrize("tty, after_s, shown", [(True, 0.0, True), (False, 0.0, False), (True, 1e9, False)])
 def test_progress_by_default_on_a_terminal_for_long_renders(cp_run, tmp_path, monkeypatch, tty, after_s,
                                                             shown):
-    # how long a render must have run before the automatic lines start
+    # how long a render must have run before the default bar shows
     monkeypatch.setattr(render.video, "_PROGRESS_AFTER_S", after_s)
     err = _Stderr(tty)
     monkeypatch.setattr("sys.stderr", err)
     tr = render.track_from_trajectory(cp_run)
     render.render_tracks([tr], path=tmp_path / "p.mp4", fps=10, width=W, height=H)
-    lines = [ln for ln in err.getvalue().splitlines() if "frame" in ln]
-    assert bool(lines) == shown, err.getvalue()
+    shown_bar = "render p.mp4" in err.getvalue()
+    assert shown_bar == shown, err.getvalue()
     if shown:
-        assert lines[-1].split("wall")[0].split()[-3:] == ["6", "/", "6"]
+        assert "6/6" in err.getvalue().split("\r")[-1]  # the bar's last state: every frame
     err = _Stderr(tty)
     monkeypatch.setattr("sys.stderr", err)
     render.render_tracks([tr], path=tmp_path / "p.mp4", fps=10, width=W, height=H, progress=False)
-    assert "frame" not in err.getvalue()
+    assert err.getvalue() == ""
+    seen = []
+    render.render_tracks([tr], path=tmp_path / "p.mp4", fps=10, width=W, height=H,
+                         progress=lambda done, total, what: seen.append((done, total)))
+    assert seen == [(k, 6.0) for k in range(1, 7)] and err.getvalue() == ""
     with pytest.raises(ValueError, match="progress"):
         render.render_tracks([tr], path=tmp_path / "p.mp4", progress="yes")
 

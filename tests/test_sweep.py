@@ -197,11 +197,13 @@ def test_example_sweeps_are_valid():
 
 
 # --- running ----------------------------------------------------------------------------------
-def test_local_run_writes_table_plots_and_resumes(tmp_path, capsys):
+def test_local_run_writes_table_plots_and_resumes(tmp_path):
     out = tmp_path / "o"
-    res = run_sweep(CHAIN_SPEC, out=out, workers=2)
-    err = capsys.readouterr().err
-    assert "10/10 done" in err and "runs/s" in err and "ETA" in err
+    seen = []
+    res = run_sweep(CHAIN_SPEC, out=out, workers=2, progress=lambda done, total, what: seen.append((done, total, what)))
+    counts = [d for d, _, _ in seen]
+    assert counts == sorted(counts) and counts[-1] == 10 and {t for _, t, _ in seen} == {10}
+    assert any("10 to run" in w for _, _, w in seen) and "0 errors" in seen[-2][2]  # the last: the summary
     assert res.complete and res.n_done_now == 10 and res.n_error == 0
     rows = read_table(out / "results.csv")
     assert [r["index"] for r in rows] == list(range(10))

@@ -9,15 +9,15 @@ decodes a video one frame at a time, :func:`read_video` all at once.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from rsip.io import atomic_path
+from rsip.progress import ProgressArg, check_progress, reporter
 from rsip.render.pool import _render_ordered, _workers
 from rsip.render.scene import Scene
 from rsip.render.tracks import PickPlace, Track, _times, frame_times, track_from_trajectory
@@ -96,33 +96,14 @@ def read_video(path) -> np.ndarray:
     return np.stack(images) if images else np.zeros((0, h, w, 3), dtype=np.uint8)
 
 
-_PROGRESS_AFTER_S = 2.0  # s: the automatic progress lines start once a render has run this long
-
-
-def _stderr_is_terminal() -> bool:
-    try:
-        return bool(sys.stderr.isatty())
-    except (AttributeError, ValueError):  # replaced by an object without isatty, or closed
-        return False
-
-
-def _progress_mode(progress) -> bool | Callable[[int, int], None]:
-    """``progress`` as the render loop uses it: a callable, or whether to print lines."""
-    if callable(progress):
-        return progress
-    if progress is None:
-        return _stderr_is_terminal()
-    if not isinstance(progress, bool):
-        raise ValueError("progress must be None (automatic), a bool or a callable (done, total), "  # noqa: TRY004
-                         f"got {progress!r}")
-    return progress
+_PROGRESS_AFTER_S = 2.0  # s: the default bar shows once a render has run this long (short renders stay silent)
 
 
 def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1.0, width: int = 640,
                   height: int = 480, t=None, object_=None, trace: bool | float = True,
                   time_stamp: bool = True, title: str | None = None, quality: str = "normal",
                   crf: float = 20.0,
-                  progress: bool | None | Callable[[int, int], None] = None,
+                  progress: ProgressArg = True,
                   workers: int | None = None) -> RenderResult:
     """Render tracks side by side into an mp4 at ``path``, written atomically.
 
@@ -134,9 +115,10 @@ def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1
       t: explicit frame times [s] instead of the uniform resampling by ``fps`` and ``speed``.
       object_, trace, time_stamp, title, quality: see :class:`Scene`.
       crf: h264 constant rate factor (lower is better quality, larger files).
-      progress: None (default): a line on stderr every ~10 % of the frames when stderr is a
-        terminal, once the render has run for 2 s (short renders stay silent); True: those lines
-        always, from the first frame; False: none; a callable gets ``(done, total)`` per frame.
+      progress: True (default): a bar of the frames on stderr when it is a terminal, shown once
+        the render has run for 2 s (short renders stay silent); False / None: none; a callable
+        ``progress(done, total, what)`` (:mod:`rsip.progress`) gets the frames written after
+        each frame.
       workers: processes that render (each with its own EGL context); None: one per usable CPU,
         fewer for short videos. The video is the same whatever the number.
     """
@@ -145,7 +127,7 @@ def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1
     path = Path(path)
     if path.suffix.lower() != ".mp4":
         raise ValueError(f"path must end in .mp4, got {path}")
-    report = _progress_mode(progress)
+    check_progress(progress)
     times = _times(tracks, t, fps, speed)
     n = len(times)
     workers = _workers(workers, n)
@@ -155,16 +137,12 @@ def render_tracks(tracks: Sequence, *, path, fps: float = 30.0, speed: float = 1
                 title=title, quality=quality) as scene,
           atomic_path(path, suffix=".mp4") as tmp,
           mediapy.VideoWriter(tmp, shape=(scene.height, scene.width), fps=fps, crf=crf,
-                              ffmpeg_args=["-movflags", "+faststart"]) as writer):
-        for k, img in enumerate(_render_ordered(scene, times, workers)):
+                              ffmpeg_args=["-movflags", "+faststart"]) as writer,
+          reporter(progress, n, desc=f"render {path.name}", unit="frame", delay=_PROGRESS_AFTER_S,
+                   counts=True) as rep):
+        for img in _render_ordered(scene, times, workers):
             writer.add_image(img)
-            if callable(report):
-                report(k + 1, n)
-            elif report and (k + 1 == n or (k + 1) % max(1, n // 10) == 0):
-                wall = time.perf_counter() - wall0
-                if progress is True or wall >= _PROGRESS_AFTER_S:
-                    print(f"  render {path.name}: frame {k + 1} / {n}   wall {wall:6.1f} s",
-                          file=sys.stderr, flush=True)
+            rep.advance()
     return RenderResult(path=path, n_frames=n, width=scene.width, height=scene.height, fps=float(fps),
                         t=times, wall_s=time.perf_counter() - wall0)
 
@@ -174,12 +152,12 @@ def render_trajectories(trajectories: Sequence, *, path, models: Sequence | None
                         speed: float = 1.0, width: int = 640, height: int = 480,
                         object_: PickPlace | Sequence[PickPlace | None] | None = None,
                         trace: bool | float = True, time_stamp: bool = True, title: str | None = None,
-                        quality: str = "normal", progress: bool | None | Callable[[int, int], None] = None,
+                        quality: str = "normal", progress: ProgressArg = True,
                         workers: int | None = None) -> RenderResult:
     """Stored trajectories side by side (left to right) to an mp4, each drawn as what was simulated.
 
     Args:
-      trajectories: :class:`rsip.simulate.Trajectory` (CP, SP) or :class:`rsip.mujoco.ChainTrajectory`
+      trajectories: :class:`rsip.Trajectory` (CP, SP) or :class:`rsip.mujoco.ChainTrajectory`
         objects (e.g. from :func:`load_trajectory`).
       models: one entry per trajectory, each None (rebuilt from the trajectory's ``meta``), a
         registry name that the trajectory must be a run of, or a model object that must match it
@@ -217,7 +195,7 @@ def render_trajectory(model, traj, *, path, label: str | None = None, n_points: 
                       fps: float = 30.0, speed: float = 1.0, width: int = 640, height: int = 480,
                       object_: PickPlace | None = None, trace: bool | float = True,
                       time_stamp: bool = True, title: str | None = None, quality: str = "normal",
-                      progress: bool | None | Callable[[int, int], None] = None,
+                      progress: ProgressArg = True,
                       workers: int | None = None) -> RenderResult:
     """One stored trajectory to an mp4, its backbone evaluated at the frame times.
 

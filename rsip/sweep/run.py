@@ -34,6 +34,7 @@ import numpy as np
 
 from rsip.errors import RsipError
 from rsip.io import atomic_write_json
+from rsip.progress import ProgressArg, check_progress, reporter
 from rsip.sweep import recorders as _recorders
 from rsip.sweep.lifeline import worker_init
 from rsip.sweep.plots import _plot_axes
@@ -122,66 +123,6 @@ def _task(run: Run, record: Sequence[str]) -> dict:
 # =============================================================================================
 # Progress
 # =============================================================================================
-class _Progress:
-    def __init__(self, total: int, skipped: int, *, enabled: bool, stream=None):
-        self.total, self.skipped = total, skipped
-        self.todo = total - skipped
-        self.done = 0
-        self.errors = 0
-        self.enabled = enabled
-        self.stream = sys.stderr if stream is None else stream
-        self.t0 = time.perf_counter()
-        self.last = -1e9
-        try:
-            self.tty = self.stream.isatty()
-        except (AttributeError, ValueError):
-            self.tty = False
-        self.every = 0.25 if self.tty else 5.0
-
-    def start(self, executor: str) -> None:
-        if self.enabled:
-            self.stream.write(f"sweep: {self.total} runs, {self.skipped} already done, {self.todo} to run "
-                              f"({executor})\n")
-            self.stream.flush()
-
-    def update(self, row: Mapping[str, Any]) -> None:
-        self.done += 1
-        self.errors += row.get("status") == "error"
-        now = time.perf_counter()
-        step = max(1, self.todo // 20)
-        if self.enabled and (now - self.last >= self.every or self.done == self.todo
-                             or (not self.tty and self.done % step == 0)):
-            self.last = now
-            self._write(now)
-
-    def _write(self, now: float) -> None:
-        el = now - self.t0
-        rate = self.done / el if el > 0 else 0.0
-        left = self.todo - self.done
-        eta = left / rate if rate > 0 else math.inf
-        msg = (f"sweep: {self.skipped + self.done}/{self.total} done ({self.errors} errors), "
-               f"{rate:.2f} runs/s, ETA {_hms(eta)}")
-        if self.tty:
-            self.stream.write("\r" + msg.ljust(78) + ("\n" if left == 0 else ""))
-        else:
-            self.stream.write(msg + "\n")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled and self.tty and self.done != self.todo:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _hms(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    s = round(s)
-    h, r = divmod(s, 3600)
-    m, s = divmod(r, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
-
-
 # =============================================================================================
 # Executors
 # =============================================================================================
@@ -370,7 +311,7 @@ def run_sweep(
     executor: str = "processes",
     scheduler: str | None = None,
     workers: int | None = None,
-    progress: bool = True,
+    progress: ProgressArg = True,
     retries: int = 2,
     retry_errors: bool = False,
     plots: bool = True,
@@ -387,7 +328,10 @@ def run_sweep(
       scheduler: Dask scheduler address (``tcp://host:port``); None with ``"dask"``: a LocalCluster.
       workers: worker processes, 1 to :data:`MAX_WORKERS` (default: all cores; ignored with a
         scheduler address).
-      progress: done/total, rate and ETA on stderr.
+      progress: True (default): a bar of the runs done, with the rate, the time left and the
+        errors so far, on stderr when it is a terminal; False / None: none; a callable
+        ``progress(done, total, what)`` (:mod:`rsip.progress`) gets the rows done (those of a
+        previous call included) after each run, and the sweep's messages.
       retries: Dask task retries / process-pool restarts per run, 0 to :data:`MAX_RETRIES`.
       retry_errors: run again the runs whose rows have status 'error'.
       plots: write the per-axis summary plots.
@@ -395,6 +339,7 @@ def run_sweep(
         :data:`MAX_CONNECT_TIMEOUT`); then ``ValueError``.
     """
     t0 = time.perf_counter()
+    check_progress(progress)
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec) if isinstance(spec, (str, os.PathLike)) else parse_spec(spec)
     if executor not in ("processes", "dask"):
@@ -428,8 +373,7 @@ def run_sweep(
     if retry_errors:
         have = {rid: row for rid, row in have.items() if row["status"] == "ok"}
     stale = len(existing) - len({rid for rid in existing if rid in by_id})
-    if progress and stale:
-        print(f"sweep: {stale} row file(s) in {runs_dir} are not runs of this sweep (ignored)", file=sys.stderr)
+    notes = [f"sweep: {stale} row file(s) in {runs_dir} are not runs of this sweep (ignored)"] if stale else []
     if bad:  # reported even when quiet: a bad row is never counted as done
         more = f"; ... ({len(bad) - 10} more)" if len(bad) > 10 else ""
         print(f"sweep: {len(bad)} row file(s) in {runs_dir} are not valid rows, those runs are done again: "
@@ -447,44 +391,48 @@ def run_sweep(
             raise ValueError(f"output folder {runs_dir} is not writable")
         atomic_write_json(out / "sweep.json", spec.to_dict(), indent=1, default=None)
         return _run_todo(spec, todo, out=out, client=client, executor=executor, scheduler=scheduler,
-                         workers=workers, retries=retries, progress=progress, plots=plots, t0=t0)
+                         workers=workers, retries=retries, progress=progress, plots=plots, t0=t0, notes=notes)
 
 
 def _run_todo(spec: SweepSpec, todo: list[dict], *, out: Path, client, executor: str, scheduler: str | None,
-              workers: int, retries: int, progress: bool, plots: bool, t0: float) -> SweepResult:
+              workers: int, retries: int, progress: ProgressArg, plots: bool, t0: float, notes: Sequence[str] = ()) -> SweepResult:
     """The second half of :func:`run_sweep`: run ``todo`` (the output folder exists), write the
-    table and the plots."""
+    table and the plots; ``notes``: messages for ``progress`` first."""
     runs_dir = out / "runs"
-    prog = _Progress(len(spec.runs), len(spec.runs) - len(todo), enabled=progress)
-    prog.start(executor if scheduler is None else f"dask at {scheduler}")
-    done_now = 0
+    n_total, n_skipped = len(spec.runs), len(spec.runs) - len(todo)
+    done_now = errors = 0
+    with reporter(progress, n_total, desc="sweep", unit="run", counts=True) as rep:
+        for msg in notes:
+            rep.note(msg)
+        rep.note(f"sweep: {n_total} runs, {n_skipped} already done, {len(todo)} to run "
+                 f"({executor if scheduler is None else f'dask at {scheduler}'})")
+        rep.update(n_skipped)
 
-    def sink(row: dict) -> None:
-        nonlocal done_now
-        _write_row(runs_dir, row)
-        done_now += 1
-        prog.update(row)
+        def sink(row: dict) -> None:
+            nonlocal done_now, errors
+            _write_row(runs_dir, row)
+            done_now += 1
+            errors += row.get("status") == "error"
+            rep.advance(1, f"{errors} errors")
 
-    try:
-        if todo:
-            if executor == "processes":
-                _run_processes(todo, workers, retries, sink)
-            else:
-                _run_dask(client, todo, retries=retries, sink=sink)
-    finally:
-        prog.close()
-        rows_all, _ = _read_rows(runs_dir, spec.record)
-        rows = [_flat(rows_all[r.run_id]) for r in spec.runs if r.run_id in rows_all]
-        csv_path = out / "results.csv"
-        _write_csv(csv_path, spec.columns, rows)
-    plot_paths = _plot_axes(spec, rows, out / "plots") if plots and rows else []
-    n_err = sum(r["status"] == "error" for r in rows)
-    res = SweepResult(spec=spec, out=out, rows=rows, columns=spec.columns, csv_path=csv_path, plots=plot_paths,
-                      n_total=len(spec.runs), n_done_now=done_now, n_skipped=len(spec.runs) - len(todo),
-                      n_error=n_err, n_missing=len(spec.runs) - len(rows), wall_s=time.perf_counter() - t0)
-    if progress:
-        print(f"sweep: {len(rows)}/{len(spec.runs)} rows ({n_err} errors) in {csv_path}; "
-              f"{done_now} run now in {res.wall_s:.1f} s", file=sys.stderr)
+        try:
+            if todo:
+                if executor == "processes":
+                    _run_processes(todo, workers, retries, sink)
+                else:
+                    _run_dask(client, todo, retries=retries, sink=sink)
+        finally:
+            rows_all, _ = _read_rows(runs_dir, spec.record)
+            rows = [_flat(rows_all[r.run_id]) for r in spec.runs if r.run_id in rows_all]
+            csv_path = out / "results.csv"
+            _write_csv(csv_path, spec.columns, rows)
+        plot_paths = _plot_axes(spec, rows, out / "plots") if plots and rows else []
+        n_err = sum(r["status"] == "error" for r in rows)
+        res = SweepResult(spec=spec, out=out, rows=rows, columns=spec.columns, csv_path=csv_path, plots=plot_paths,
+                          n_total=n_total, n_done_now=done_now, n_skipped=n_skipped, n_error=n_err,
+                          n_missing=n_total - len(rows), wall_s=time.perf_counter() - t0)
+        rep.note(f"sweep: {len(rows)}/{n_total} rows ({n_err} errors) in {csv_path}; "
+                 f"{done_now} run now in {res.wall_s:.1f} s")
     return res
 
 
