@@ -37,10 +37,11 @@ EXEMPT = {
     "rsip.errors.NoFoldError.__init__": "records the payload of a failed search, not an input",
     "rsip.render.Track.__init__": "a stored trajectory's payload samples (data, not an input)",
     "rsip.render.tracks.Track.__init__": "a stored trajectory's payload samples (data, not an input)",
-    "rsip.fast.engine.compiled_plan": "the compiled backend's plan of rsip.simulate (checked there)",
+    "rsip.sim.compiled.compiled_plan": "the compiled backend's plan of rsip.simulate (checked there)",
     "rsip.control.base.for_plant": "the pre-run check of rsip.simulate: passes simulate's payload on",
     "rsip.control.pfl.CollocatedPFL.check_plant": "a pre-run design warning, called by for_plant",
     "rsip.control.robust.RobustPFL.check_plant": "a pre-run design warning, called by for_plant",
+    "rsip.control.hardware.Hardware.check_plant": "the wrapped controller's pre-run design warning, called by for_plant",
 }
 
 
@@ -244,7 +245,7 @@ def _checks():
             PL.stable_equilibria(g("cp"), 0.0, **kw)),
         "rsip.planning.pick_place.track_branch": lambda g, kw: PL.track_branch(
             g("cp"), PL.equilibrium_state(_plant("cp", True), -0.5)[:3], np.linspace(-0.5, 0.5, 11), **kw)[1],
-        "rsip.simulate.simulate": lambda g, kw: rsip.simulate(
+        "rsip.sim.api.simulate": lambda g, kw: rsip.simulate(
             g("cp"), t_final=0.2, x0=np.r_[Q, QD], **{"payload": kw["dm"]} if kw else {}).q[-1],
         "rsip.statics.blue_sky_angle": lambda g, kw: np.array(
             [rsip.blue_sky_angle(g(k), **kw) for k in ("cp", "chain", "elastica")]),
