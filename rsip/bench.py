@@ -220,11 +220,11 @@ def _us_rows(prefix: str, model, q, qd, *, batch: int, rng, group: str, repeat: 
 
     def fd_one_np():
         k[0] ^= 1
-        return model.forward_dynamics(q, qds[k[0]], 0.1, engine="numpy")
+        return model.forward_dynamics(q, qds[k[0]], 0.1, backend="numpy")
 
     def fd_batch_np():
         k[0] ^= 1
-        return model.forward_dynamics(qb, qdbs[k[0]], taub, engine="numpy")
+        return model.forward_dynamics(qb, qdbs[k[0]], taub, backend="numpy")
 
     compiled = model.regularized._has_kernel()
     calls = {
@@ -534,7 +534,7 @@ def _model_step_rows(run: _Run, scn, model, name: str, label: str, x0_step, grou
                           f"{meta.get('rtol'):g}, {meta.get('steps', '?')} steps; {outs[-1][1]} snap(s)")
     if meta.get("engine") == "compiled" and not run.quick:
         run.log(f"{label} on the scipy engine (1 run)")
-        w_s, n_s, meta_s = _step_run(scn, model, x0_step(), run.t_sim, engine="scipy")
+        w_s, n_s, meta_s = _step_run(scn, model, x0_step(), run.t_sim, backend="reference")
         dq = float(np.max(np.abs(np.subtract(meta_s["q_final"], meta["q_final"]))))
         rows.append(BenchRow(f"{label}, scipy engine: wall time", w_s, w_s, w_s, "s",
                              f"1 run; scipy Radau around the numpy terms; {n_s} snap(s); final state "
@@ -750,7 +750,7 @@ def _order_rows(*, quick: bool, repeat: int, log) -> list[BenchRow]:
     return rows
 
 
-def _step_run(scn, model, x0, t_sim: float, engine: str = "auto") -> tuple[float, int, dict]:
+def _step_run(scn, model, x0, t_sim: float, backend: str = "auto") -> tuple[float, int, dict]:
     """:func:`rsip.scenario.run_scenario` with a given ``x0``: ``(simulation wall [s], snaps, meta)``."""
     from rsip.planning import detect_snaps
     from rsip.sim import simulate
@@ -759,7 +759,7 @@ def _step_run(scn, model, x0, t_sim: float, engine: str = "auto") -> tuple[float
     ctrl = scn.build_controller(model, ref)
     sim = dict(scn.simulation, t_final=t_sim)
     t0 = time.perf_counter()
-    traj = simulate(model, x0=x0, controller=ctrl, engine=engine, **sim)
+    traj = simulate(model, x0=x0, controller=ctrl, backend=backend, **sim)
     return time.perf_counter() - t0, len(detect_snaps(traj)), dict(traj.meta, q_final=traj.q[-1].tolist())
 
 

@@ -95,15 +95,15 @@ def stage_fig3(ctx: _Ctx) -> None:
     cost_models = {"CP default": models["CP"], "CP closed form": CurvatureModel(p, route="closed_form")}
     if "SP" in models:
         cost_models["SP"] = models["SP"]
-    from rsip.analysis.conditioning import FORWARD_ENGINES
+    from rsip.analysis.conditioning import FORWARD_BACKENDS
     from rsip.figures import fig3b_cost
     from rsip.report import PAPER
 
-    # forward dynamics by engine for the models whose forward_dynamics is their own formulation (the
+    # forward dynamics by backend for the models whose forward_dynamics is their own formulation (the
     # closed form's integrates the regularized quadrature route)
-    engines = {lab: FORWARD_ENGINES for lab in cost_models if lab != "CP closed form"}
+    backends = {lab: FORWARD_BACKENDS for lab in cost_models if lab != "CP closed form"}
     cost = evaluation_cost(cost_models, n_configs=30 if ctx.quick else 200, repeat=3 if ctx.quick else 5,
-                           engines=engines)
+                           backends=backends)
     cost.save(ctx.out / "fig3b_cost.npz")
     cost.to_csv(ctx.out / "fig3b_cost.csv")
     paper = {"SP": {"M": PAPER["sp_cost_ratio_M"].value, "G": PAPER["sp_cost_ratio_G"].value}}

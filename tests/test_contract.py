@@ -48,7 +48,7 @@ MODELS = {
     "CP-n2": lambda: CurvatureModel(Params()),
     "CP-n3": lambda: CurvatureModel(replace(Params(), n=3)),
     "SP-planar": lambda: StrainModel(Params()),
-    "SP-se3": lambda: StrainModel(Params(), engine="se3", **_SE3),
+    "SP-se3": lambda: StrainModel(Params(), formulation="se3", **_SE3),
     "SP-3d": lambda: StrainModel(
         Params(), modes={"kx": 0, "ky": 1, "kz": 1}, gravity_direction=[0.3, -0.8, 0.5], **_SE3
     ),
@@ -68,9 +68,9 @@ def model(request):
 
 
 def test_models_are_what_their_ids_say():
-    engines = {name: getattr(_model(name), "engine", None) for name in MODELS}
-    assert engines["SP-planar"] == "se2"
-    assert engines["SP-se3"] == engines["SP-3d"] == "se3"
+    formulations = {name: getattr(_model(name), "formulation", None) for name in MODELS}
+    assert formulations["SP-planar"] == "se2"
+    assert formulations["SP-se3"] == formulations["SP-3d"] == "se3"
     assert _model("CP-n3").nq == 4 and _model("SP-3d").nq == 6
     assert all(_model(name).params.rho == 0.0 for name in MODELS)  # the paper's tip-mass robot
 
@@ -157,15 +157,15 @@ def test_potential_hessian_is_the_derivative_of_g_plus_kq(model):
 def test_forward_dynamics_solves_the_equation_of_motion(model):
     q, qd = _states(model, seed=4)
     """``M qdd + C qd + G = A tau - K q - D qd`` with the terms of :attr:`regularized` (which
-    ``forward_dynamics`` integrates), on both engines."""
+    ``forward_dynamics`` integrates), on both backends."""
     tau = np.array([0.3, -0.2, 0.5])
     m = model.regularized
     rhs = m.generalized_force(q, qd, tau)
-    for engine in ("numpy", "auto"):
-        qdd = model.forward_dynamics(q, qd, tau, engine=engine)
+    for backend in ("numpy", "auto"):
+        qdd = model.forward_dynamics(q, qd, tau, backend=backend)
         lhs = (np.einsum("kij,kj->ki", m.mass_matrix(q), qdd) + m.gravity(q)
                + np.einsum("kij,kj->ki", m.coriolis_matrix(q, qd), qd))
-        np.testing.assert_allclose(lhs, rhs, rtol=0, atol=1e-9 * _scale(lhs), err_msg=engine)
+        np.testing.assert_allclose(lhs, rhs, rtol=0, atol=1e-9 * _scale(lhs), err_msg=backend)
 
 
 def _open_loop_torque(t, q, qd):
@@ -177,7 +177,7 @@ def test_energy_balance_of_an_open_loop_run_with_damping(model):
     """``E - E0 = W_in - W_diss`` (the trajectory's energies are those of ``model.regularized``)."""
     rng = np.random.default_rng(5)
     x0 = np.concatenate([rng.uniform(-0.5, 0.5, model.nq), rng.uniform(-0.5, 0.5, model.nq)])
-    t_final = 0.2 if getattr(model, "engine", None) == "se3" else 0.3  # se3: the slow engine
+    t_final = 0.2 if getattr(model, "formulation", None) == "se3" else 0.3  # se3: the slow formulation
     tr = simulate(model, t_final=t_final, x0=x0, controller=_open_loop_torque, engine="scipy", dt_out=0.02)
     assert tr.t[-1] == pytest.approx(t_final)
     dE = tr.energy - tr.energy[0]
@@ -203,7 +203,7 @@ def _call(model, method: str, q, qd, tau, dm):
         "elastic_potential": lambda: model.elastic_potential(q),
         "generalized_force": lambda: model.generalized_force(q, qd, tau),
         "forward_dynamics": lambda: model.forward_dynamics(q, qd, tau, dm=dm),
-        "forward_dynamics_numpy": lambda: model.forward_dynamics(q, qd, tau, dm=dm, engine="numpy"),
+        "forward_dynamics_numpy": lambda: model.forward_dynamics(q, qd, tau, dm=dm, backend="numpy"),
         "dynamics_terms": lambda: model.dynamics_terms(q, qd, dm=dm),
         "backbone": lambda: model.backbone(q, s),
         "tip_position": lambda: model.tip_position(q),

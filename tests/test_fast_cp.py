@@ -10,12 +10,12 @@ import pytest
 
 from rsip import CurvatureModel, Params, SimulationError, simulate
 from rsip.control import CollocatedPFL
+from rsip.control.payload import SigmoidPayload
 from rsip.errors import NumericalError
 from rsip.fast import UnsupportedModel
 from rsip.fast import cp as fcp
 from rsip.fast import radau
 from rsip.params import PAPER
-from rsip.planning.pick_place import SigmoidPayload
 from rsip.references import arctan_reference, ramp_reference, sine_reference, step_reference
 
 KERNEL_REL = 1e-12
@@ -66,38 +66,38 @@ def test_compiled_forward_dynamics_matches_numpy_single_and_batched():
     model = CurvatureModel(Params(rho=0.05))
     rng = np.random.default_rng(0)
     q, qd = rng.uniform(-2, 2, (2, 3))
-    a = model.forward_dynamics(q, qd, 0.3, dm=0.2, engine="compiled")
-    b = model.forward_dynamics(q, qd, 0.3, dm=0.2, engine="numpy")
+    a = model.forward_dynamics(q, qd, 0.3, dm=0.2, backend="compiled")
+    b = model.forward_dynamics(q, qd, 0.3, dm=0.2, backend="numpy")
     np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
     Q, QD = rng.uniform(-3, 3, (2, 600, 3))  # above the parallel threshold
     T = rng.uniform(-1, 1, 600)
-    a = model.forward_dynamics(Q, QD, T, dm=0.4, engine="compiled")
-    b = model.forward_dynamics(Q, QD, T, dm=0.4, engine="numpy")
+    a = model.forward_dynamics(Q, QD, T, dm=0.4, backend="compiled")
+    b = model.forward_dynamics(Q, QD, T, dm=0.4, backend="numpy")
     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
     # a payload per state: each row as its own single-state call
     DM = rng.uniform(0, 0.5, 600)
-    a = model.forward_dynamics(Q, QD, T, dm=DM, engine="compiled")
+    a = model.forward_dynamics(Q, QD, T, dm=DM, backend="compiled")
     for i in (0, 17, 599):
-        b = model.forward_dynamics(Q[i], QD[i], T[i], dm=float(DM[i]), engine="numpy")
+        b = model.forward_dynamics(Q[i], QD[i], T[i], dm=float(DM[i]), backend="numpy")
         np.testing.assert_allclose(a[i], b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
     # broadcasting: one q against many qd
-    a = model.forward_dynamics(Q[0], QD[:5], T[:5], engine="compiled")
-    b = model.forward_dynamics(np.repeat(Q[:1], 5, axis=0), QD[:5], T[:5], engine="numpy")
+    a = model.forward_dynamics(Q[0], QD[:5], T[:5], backend="compiled")
+    b = model.forward_dynamics(np.repeat(Q[:1], 5, axis=0), QD[:5], T[:5], backend="numpy")
     np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * np.abs(b).max())
 
 
 def test_compiled_forward_dynamics_reports_a_singular_mass_matrix():
     tip_only = CurvatureModel(PAPER, regularization=0.0)  # M singular at q = 0
     with pytest.raises(NumericalError, match="singular"):
-        tip_only.forward_dynamics(np.zeros(3), np.zeros(3), 0.0, engine="compiled")
+        tip_only.forward_dynamics(np.zeros(3), np.zeros(3), 0.0, backend="compiled")
     with pytest.raises(NumericalError, match="state 1 of the batch"):
         tip_only.forward_dynamics(np.array([[0.3, 0.5, 1.0], [0.0, 0.0, 0.0]]), np.zeros((2, 3)), 0.0,
-                                  engine="compiled")
-    with pytest.raises(ValueError, match="engine"):
-        tip_only.forward_dynamics(np.zeros(3), np.zeros(3), 0.0, engine="fortran")
+                                  backend="compiled")
+    with pytest.raises(ValueError, match="backend"):
+        tip_only.forward_dynamics(np.zeros(3), np.zeros(3), 0.0, backend="fortran")
     with pytest.raises(ValueError, match="quadrature"):
         CurvatureModel(Params(rho=0.1), route="closed_form").forward_dynamics(
-            np.zeros(3), np.zeros(3), 0.0, engine="compiled")
+            np.zeros(3), np.zeros(3), 0.0, backend="compiled")
 
 
 def test_radau_tableau_diagonalises_inverse_A():

@@ -1,5 +1,5 @@
 """The compiled planar SP kernel (:mod:`rsip.fast.sp`) against the numpy reference
-(``StrainModel.dynamics_terms`` / ``gravity_potential`` of the planar engine)."""
+(``StrainModel.dynamics_terms`` / ``gravity_potential`` of the planar formulation)."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ CASES = {
 def _model(name):
     p, kw, _ = CASES[name]
     m = StrainModel(p, **kw).regularized
-    assert m.engine == "se2"
+    assert m.formulation == "se2"
     return m
 
 
@@ -212,12 +212,12 @@ def test_pack_layout():
         ({"modes": {"kx": 0, "kz": 1}}, "se3"),  # torsion: out of plane
         ({"modes": {"kz": 1, "sz": 0}}, "se3"),  # out-of-plane shear
         ({"gravity_direction": [0.0, -0.8, 0.6]}, "se3"),  # gravity out of the plane
-        ({"engine": "se3"}, "se3"),  # planar robot on the general engine
+        ({"formulation": "se3"}, "se3"),  # planar robot on the general formulation
     ],
 )
 def test_pack_rejects_se3_models(kw, why):
     model = StrainModel(PAPER, **kw).regularized
-    assert model.engine == "se3"
+    assert model.formulation == "se3"
     with pytest.raises(UnsupportedModel, match=why):
         fsp.pack(model)
 
@@ -229,13 +229,12 @@ def test_pack_rejects_other_models():
         fsp.pack(CurvatureModel(PAPER))
 
 
-def test_formulation_names_the_se2_se3_choice_and_engine_stays_an_alias():
+def test_formulation_names_the_se2_se3_choice_and_engine_is_refused():
     a = StrainModel(PAPER, formulation="se3")
-    b = StrainModel(PAPER, engine="se3")
-    assert a.formulation == a.engine == b.formulation == "se3"
+    assert a.formulation == "se3" and not hasattr(a, "engine")
     assert StrainModel(PAPER).formulation == "se2"
-    with pytest.raises(ValueError, match="disagree"):
-        StrainModel(PAPER, formulation="se2", engine="se3")
+    with pytest.raises(TypeError, match="engine"):
+        StrainModel(PAPER, engine="se3")
     with pytest.raises(ValueError, match="formulation"):
         StrainModel(PAPER, formulation="se4")
     with pytest.raises(UnsupportedModel, match="formulation='se2'"):

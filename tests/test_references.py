@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rsip.planning import SigmoidPayload
+from rsip.control import SigmoidPayload
 from rsip.references import (
     arctan_reference,
     constant_reference,

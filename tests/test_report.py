@@ -197,22 +197,24 @@ def test_numbers_have_sensible_digits():
     assert fixed(17.226519824597293, 3) == "17.227" and fixed("x", 2) == MISSING
 
 
-# --- Fig. 3(b): both engines and the paper's ratios ----------------------------------------------
-def test_evaluation_cost_times_both_engines():
+# --- Fig. 3(b): both backends and the paper's ratios ---------------------------------------------
+def test_evaluation_cost_times_both_backends():
     from rsip.analysis import evaluation_cost
     from rsip.models.cp import CurvatureModel
     from rsip.params import PAPER as P
 
     cp, cf = CurvatureModel(P), CurvatureModel(P, route="closed_form")
     table = evaluation_cost({"CP": cp, "CF": cf}, n_configs=3, repeat=1,
-                            engines={"CP": ("numpy", "compiled")})
+                            backends={"CP": ("numpy", "compiled")})
     assert table.terms == ("M", "G", "C", "qdd (numpy)", "qdd (compiled)")
     assert np.all(np.isfinite(table.seconds[0])) and np.all(np.isnan(table.seconds[1, 3:]))
     assert "CF / compiled" in table.meta["unavailable"]
     with pytest.raises(ValueError, match="'gpu'"):
-        evaluation_cost({"CP": cp}, n_configs=1, repeat=1, engines=("gpu",))
+        evaluation_cost({"CP": cp}, n_configs=1, repeat=1, backends=("gpu",))
     with pytest.raises(ValueError, match="unknown model label"):
-        evaluation_cost({"CP": cp}, n_configs=1, repeat=1, engines={"SP": ("numpy",)})
+        evaluation_cost({"CP": cp}, n_configs=1, repeat=1, backends={"SP": ("numpy",)})
+    with pytest.raises(TypeError, match="engines"):
+        evaluation_cost({"CP": cp}, n_configs=1, repeat=1, engines=("numpy",))
 
 
 def test_fig3b_shows_compiled_and_paper_ratios():
@@ -226,7 +228,7 @@ def test_fig3b_shows_compiled_and_paper_ratios():
     fig, data = fig3b_cost(cost, paper_ratios={"SP": {"M": 1.8649, "G": 2.3825}}, paper_note="paper")
     ax, axr = fig.axes[:2]
     heights = sorted(round(p.get_height(), 1) for p in ax.patches)
-    assert 16.2 in heights and 19.8 in heights  # the compiled engine is drawn, not only numpy
+    assert 16.2 in heights and 19.8 in heights  # the compiled backend is drawn, not only numpy
     stars = [ln for ln in axr.lines if ln.get_marker() == "*"]
     assert sorted(round(float(ln.get_ydata()[0]), 4) for ln in stars) == [1.8649, 2.3825]
     assert ax.get_yscale() == "log"

@@ -259,8 +259,8 @@ def test_pfl_floating_point_error_becomes_simulation_error():
 def test_no_compile_notice_when_warm(capsys):
     def run(model):
         simulate(model, t_final=0.01, x0=X0, engine="compiled")
-        model.forward_dynamics(X0[:3], X0[3:], 0.0, engine="compiled")
-        model.forward_dynamics(np.tile(X0[:3], (100, 1)), np.zeros((100, 3)), 0.0, engine="compiled")
+        model.forward_dynamics(X0[:3], X0[3:], 0.0, backend="compiled")
+        model.forward_dynamics(np.tile(X0[:3], (100, 1)), np.zeros((100, 3)), 0.0, backend="compiled")
 
     run(MODEL)  # compiles here if the cache is cold (and may say so)
     capsys.readouterr()

@@ -100,7 +100,7 @@ def test_range_helpers_for_the_compiled_path():
 def test_forward_dynamics_auto_falls_back_to_the_resolved_numpy_route():
     cp = CurvatureModel()
     q, qd = STRONG[0], np.zeros(3)
-    a = cp.forward_dynamics(q, qd, 0.0, engine="numpy")
+    a = cp.forward_dynamics(q, qd, 0.0, backend="numpy")
     np.testing.assert_array_equal(cp.forward_dynamics(q, qd, 0.0), a)
 
 
@@ -124,7 +124,7 @@ def test_analysis_at_the_validated_load_cp_matches_sp():
 
 
 # --- 2., 3. shapes and non-finite input ----------------------------------------------------------
-MODELS = [CurvatureModel(), StrainModel(), CurvatureModel(Params(rho=0.2)), StrainModel(engine="se3")]
+MODELS = [CurvatureModel(), StrainModel(), CurvatureModel(Params(rho=0.2)), StrainModel(formulation="se3")]
 
 
 @pytest.mark.parametrize("model", MODELS, ids=["CP", "SP", "CP-rod", "SP-se3"])
@@ -134,7 +134,7 @@ def test_mixed_batch_shapes_are_named(model):
         lambda: model.coriolis_matrix(q, qd),
         lambda: model.dynamics_terms(q, qd),
         lambda: model.cached_terms(q, qd),
-        lambda: model.forward_dynamics(q, qd, np.zeros(5), engine="numpy"),
+        lambda: model.forward_dynamics(q, qd, np.zeros(5), backend="numpy"),
         lambda: model.forward_dynamics(q, qd, np.zeros(5)),
         lambda: model.kinetic_energy(q, qd),
         lambda: model.generalized_force(q, qd, np.zeros(5)),
@@ -154,9 +154,9 @@ def test_non_finite_input_is_named_before_the_mass_matrix(model):
         model.forward_dynamics(q, np.zeros(3), 0.0)
     with pytest.raises(ValueError, match=r"qd contains a non-finite value at index \(1, 0\)"):
         qd = np.array([[0, 0, 0], [np.inf, 0, 0]])
-        model.forward_dynamics(np.zeros((2, 3)), qd, np.zeros(2), engine="numpy")
+        model.forward_dynamics(np.zeros((2, 3)), qd, np.zeros(2), backend="numpy")
     with pytest.raises(ValueError, match=r"tau contains a non-finite value"):
-        model.forward_dynamics(np.zeros(3), np.zeros(3), np.nan, engine="numpy")
+        model.forward_dynamics(np.zeros(3), np.zeros(3), np.nan, backend="numpy")
 
 
 # --- 4. empty batches -------------------------------------------------------------------------
@@ -173,7 +173,7 @@ def test_empty_batches_work_on_every_method(model):
         "potential": (model.potential_energy(z), (0,)),
         "gravity_jacobian": (model.gravity_jacobian(z), (0, nq, nq)),
         "hessian": (model.potential_hessian(z), (0, nq, nq)),
-        "forward_numpy": (model.forward_dynamics(z, z, np.zeros(0), engine="numpy"), (0, nq)),
+        "forward_numpy": (model.forward_dynamics(z, z, np.zeros(0), backend="numpy"), (0, nq)),
         "forward": (model.forward_dynamics(z, z, np.zeros(0)), (0, nq)),
         "backbone": (model.backbone(z, [0.0, 0.5]), (0, 2, 2)),
         "tip": (model.tip_position(z), (0, 2)),
@@ -184,7 +184,7 @@ def test_empty_batches_work_on_every_method(model):
     shapes["terms"] = (M, (0, nq, nq))
     for name, (a, shape) in shapes.items():
         assert np.shape(a) == shape, name
-    if model.name == "CP" or getattr(model, "engine", "") == "se2":
+    if model.name == "CP" or getattr(model, "formulation", "") == "se2":
         assert model.orientation(z, [0.5]).shape == (0, 1)
         assert model.section_points(z, [0.5], [0.1]).shape == (0, 1, 1, 2)
 

@@ -129,11 +129,14 @@ def test_backend_vocabulary_and_its_engine_alias():
         simulate(MODEL, backend="fortran", **kw)
     with pytest.raises(ValueError, match="engine must be one of"):
         simulate(MODEL, engine="fortran", **kw)
+
+
+def test_forward_dynamics_takes_backend_only():
     q, qd = X0[:3], X0[3:]
-    np.testing.assert_array_equal(MODEL.forward_dynamics(q, qd, 0.1, backend="numpy"),
-                                  MODEL.forward_dynamics(q, qd, 0.1, engine="numpy"))
-    with pytest.raises(ValueError, match="disagree"):
-        MODEL.forward_dynamics(q, qd, 0.1, backend="numpy", engine="compiled")
+    with pytest.raises(TypeError, match="engine"):
+        MODEL.forward_dynamics(q, qd, 0.1, engine="numpy")
+    with pytest.raises(ValueError, match="backend must be one of"):
+        MODEL.forward_dynamics(q, qd, 0.1, backend="scipy")
 
 
 def test_trajectory_and_payload_live_in_low_modules():
@@ -143,4 +146,5 @@ def test_trajectory_and_payload_live_in_low_modules():
 
     mod = importlib.import_module
     assert mod("rsip.sim").Trajectory is mod("rsip.sim.trajectory").Trajectory is Trajectory
-    assert mod("rsip.planning").SigmoidPayload is mod("rsip.planning.pick_place").SigmoidPayload is SigmoidPayload
+    assert mod("rsip.control").SigmoidPayload is SigmoidPayload
+    assert "SigmoidPayload" not in mod("rsip.planning.pick_place").__all__  # the planner does not re-export it

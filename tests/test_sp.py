@@ -35,7 +35,7 @@ from rsip.sim import simulate
 # --- tolerances, in one place -------------------------------------------------------------------
 REL_CP = 1e-9  # SP vs CP matrices, relative (Frobenius), |theta| <= 10
 TIP_TRAJ = 1e-6  # SP vs CP tip over a 10 s open-loop run [m]
-ENGINES = 1e-11  # planar engine vs SE(3) engine, relative
+SE2_SE3 = 1e-11  # planar formulation vs SE(3) formulation, relative
 FD = 1e-6  # identities checked by central differences, relative
 ENERGY = 1e-7  # relative energy drift of a conservative 3D run
 EXACT = 1e-14  # closed-form poses [m]
@@ -192,7 +192,7 @@ def test_property_planar_equals_cp(vals):
     assert rel(sp.coriolis_matrix(th, thd), cp.coriolis_matrix(th, thd), floor) < REL_CP
 
 
-# --- planar engine == SE(3) engine ----------------------------------------------------------------
+# --- planar formulation == SE(3) formulation ------------------------------------------------------
 @pytest.mark.parametrize(
     "kw",
     [
@@ -203,18 +203,18 @@ def test_property_planar_equals_cp(vals):
         {"modes": {"kz": 1, "sy": 1}, "magnus": 6, "intervals": 4, "gauss": 2, "section": "disc"},
     ],
 )
-def test_planar_engine_equals_se3_engine(rng, kw):
+def test_planar_formulation_equals_se3_formulation(rng, kw):
     p = Params(rho=0.3, phi=0.4)
-    a, b = StrainModel(p, engine="se2", **kw), StrainModel(p, engine="se3", **kw)
-    assert (a.engine, b.engine) == ("se2", "se3")
+    a, b = StrainModel(p, formulation="se2", **kw), StrainModel(p, formulation="se3", **kw)
+    assert (a.formulation, b.formulation) == ("se2", "se3")
     q, qd = rng.uniform(-3, 3, (2, 20, a.nq))
     q[:, 3:] *= 0.1  # keep stretch and shear moderate
-    assert rel(a.mass_matrix(q), b.mass_matrix(q)) < ENGINES
-    assert rel(a.coriolis_matrix(q, qd), b.coriolis_matrix(q, qd)) < ENGINES
-    assert rel(a.gravity(q), b.gravity(q)) < ENGINES
-    assert rel(a.gravity_potential(q)[:, None], b.gravity_potential(q)[:, None]) < ENGINES
+    assert rel(a.mass_matrix(q), b.mass_matrix(q)) < SE2_SE3
+    assert rel(a.coriolis_matrix(q, qd), b.coriolis_matrix(q, qd)) < SE2_SE3
+    assert rel(a.gravity(q), b.gravity(q)) < SE2_SE3
+    assert rel(a.gravity_potential(q)[:, None], b.gravity_potential(q)[:, None]) < SE2_SE3
     for x, y in zip(a.dynamics_terms(q, qd), b.dynamics_terms(q, qd)):
-        assert rel(x, y) < ENGINES
+        assert rel(x, y) < SE2_SE3
     s = np.linspace(0, 1, 7)
     np.testing.assert_allclose(a.pose(q, s), b.pose(q, s), atol=1e-12)
 
@@ -250,7 +250,7 @@ def states3d(rng, model, n=6):
 
 
 def test_3d_mass_matrix_symmetric_positive_definite(rng, model3d):
-    assert model3d.engine == "se3"
+    assert model3d.formulation == "se3"
     q, _ = states3d(rng, model3d, 20)
     M = model3d.mass_matrix(q)
     np.testing.assert_allclose(M, np.swapaxes(M, -1, -2), atol=1e-15)
@@ -309,11 +309,11 @@ def test_3d_energy_conserved_without_damping():
 
 
 # --- closed-form poses --------------------------------------------------------------------------
-@pytest.mark.parametrize("engine", ["se2", "se3"])
+@pytest.mark.parametrize("formulation", ["se2", "se3"])
 @pytest.mark.parametrize("magnus", [2, 4, 6])
-def test_straight_rod_is_exact(engine, magnus):
+def test_straight_rod_is_exact(formulation, magnus):
     L = 1.7
-    m = StrainModel(Params(L=L), engine=engine, magnus=magnus)
+    m = StrainModel(Params(L=L), formulation=formulation, magnus=magnus)
     th_r = np.array([0.0, 0.4, -2.0])
     q = np.zeros((3, m.nq))
     q[:, 0] = th_r
@@ -417,9 +417,9 @@ def test_section_and_stiffness_of_all_modes():
         ({"youngs_modulus": -1.0}, "youngs_modulus"),
         ({"material_damping": float("nan")}, "material_damping"),
         ({"gravity_direction": [0.0, 0.0, 0.0]}, "gravity_direction"),
-        ({"engine": "se2", "modes": {"kx": 0, "kz": 1}}, "planar"),
-        ({"engine": "se2", "gravity_direction": [0, -1, 1]}, "planar"),
-        ({"engine": "gpu"}, "engine"),
+        ({"formulation": "se2", "modes": {"kx": 0, "kz": 1}}, "planar"),
+        ({"formulation": "se2", "gravity_direction": [0, -1, 1]}, "planar"),
+        ({"formulation": "gpu"}, "formulation"),
         ({"coriolis": "sorosim"}, "coriolis"),
     ],
 )
@@ -455,7 +455,7 @@ def test_contract_and_sizes():
 
 def test_planar_helpers_match_cp(rng):
     cp, sp = pair(OTHER_L)
-    sp3 = StrainModel(Params(L=OTHER_L), engine="se3")
+    sp3 = StrainModel(Params(L=OTHER_L), formulation="se3")
     th, _ = cp_states(rng, 6)
     q = sp_from_cp(th, OTHER_L)
     T = cp_sp_scaling(OTHER_L, 2)
@@ -474,6 +474,6 @@ def test_planar_helpers_match_cp(rng):
 
 def test_large_planar_models_fall_back_to_se3():
     modes = {"kz": 6, "sx": 6, "sy": 6}
-    assert StrainModel(Params(), modes=modes).engine == "se3"
-    with pytest.raises(ValueError, match="engine='se3'"):
-        StrainModel(Params(), modes=modes, engine="se2")
+    assert StrainModel(Params(), modes=modes).formulation == "se3"
+    with pytest.raises(ValueError, match="formulation='se3'"):
+        StrainModel(Params(), modes=modes, formulation="se2")

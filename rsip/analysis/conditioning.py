@@ -310,24 +310,25 @@ class CostTable:
         return fig
 
 
-FORWARD_ENGINES = ("numpy", "compiled")
+FORWARD_BACKENDS = ("numpy", "compiled")
+"""The ``backend=`` values of ``forward_dynamics`` that :func:`evaluation_cost` can time."""
 
 
 def evaluation_cost(models: Mapping[str, Any], *, n_configs: int = 200, repeat: int = 5,
                     rng: np.random.Generator | None = None, scale: float = 3.0,
                     coordinates: Mapping[str, Callable] | None = None,
-                    engines: tuple[str, ...] | Mapping[str, tuple[str, ...]] = ()) -> CostTable:
+                    backends: tuple[str, ...] | Mapping[str, tuple[str, ...]] = ()) -> CostTable:
     """Time per evaluation of ``M(q)``, ``G(q)`` and ``C(q, qd)`` for each model, one configuration
     per call, on the same ``n_configs`` random states (CP coordinates uniform in
     ``[-scale, scale]``, mapped by ``coordinates`` as in :func:`condition_grid`), ``repeat`` rounds
     with the models interleaved; the median round is reported. A measurement, not a test.
 
-    ``engines``: also time ``forward_dynamics(q, qd, 0, engine=e)`` for each ``e`` in
-    :data:`FORWARD_ENGINES` given (term ``"qdd (e)"``): ``M``, ``G``, ``C`` are the numpy terms,
+    ``backends``: also time ``forward_dynamics(q, qd, 0, backend=b)`` for each ``b`` in
+    :data:`FORWARD_BACKENDS` given (term ``"qdd (b)"``): ``M``, ``G``, ``C`` are the numpy terms,
     while a simulation runs the compiled kernel where the model has one. A tuple applies to every
-    model, a mapping ``{label: engines}`` to those labels only (e.g. not to the CP closed form,
+    model, a mapping ``{label: backends}`` to those labels only (e.g. not to the CP closed form,
     whose ``forward_dynamics`` integrates the regularized quadrature route). A model without that
-    engine, or not asked for it, gets NaN there, with the reason in ``meta["unavailable"]``."""
+    backend, or not asked for it, gets NaN there, with the reason in ``meta["unavailable"]``."""
     if not models:
         raise ValueError("models must be a non-empty {label: model} mapping")
     for m in models.values():
@@ -337,15 +338,15 @@ def evaluation_cost(models: Mapping[str, Any], *, n_configs: int = 200, repeat: 
     for name, v, lo in (("n_configs", n_configs, 1), ("repeat", repeat, 1)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-    per_model = ({lab: tuple(engines.get(lab, ())) for lab in models} if isinstance(engines, Mapping)
-                 else {lab: tuple(engines) for lab in models})
-    if isinstance(engines, Mapping) and set(engines) - set(models):
-        raise ValueError(f"engines: unknown model label(s) {sorted(set(engines) - set(models))}; "
+    per_model = ({lab: tuple(backends.get(lab, ())) for lab in models} if isinstance(backends, Mapping)
+                 else {lab: tuple(backends) for lab in models})
+    if isinstance(backends, Mapping) and set(backends) - set(models):
+        raise ValueError(f"backends: unknown model label(s) {sorted(set(backends) - set(models))}; "
                          f"valid: {list(models)}")
-    for lab, es in per_model.items():
-        if any(e not in FORWARD_ENGINES for e in es) or len(set(es)) != len(es):
-            raise ValueError(f"engines[{lab!r}] must be distinct names from {FORWARD_ENGINES}, got {es!r}")
-    engines = tuple(e for e in FORWARD_ENGINES if any(e in es for es in per_model.values()))
+    for lab, bs in per_model.items():
+        if any(b not in FORWARD_BACKENDS for b in bs) or len(set(bs)) != len(bs):
+            raise ValueError(f"backends[{lab!r}] must be distinct names from {FORWARD_BACKENDS}, got {bs!r}")
+    timed = tuple(b for b in FORWARD_BACKENDS if any(b in bs for bs in per_model.values()))
     rng = np.random.default_rng(0) if rng is None else rng
     nq = next(iter(models.values())).nq
     th = rng.uniform(-scale, scale, (n_configs, nq))
@@ -356,17 +357,17 @@ def evaluation_cost(models: Mapping[str, Any], *, n_configs: int = 200, repeat: 
     for lab in labels:
         f = coordinates.get(lab, _default_coordinates)
         states[lab] = (np.ascontiguousarray(f(th)), np.ascontiguousarray(f(thd)))
-    terms = ("M", "G", "C") + tuple(f"qdd ({e})" for e in engines)
+    terms = ("M", "G", "C") + tuple(f"qdd ({b})" for b in timed)
     unavailable: dict[str, str] = {}
     for lab in labels:
-        for e in engines:
-            if e not in per_model[lab]:
-                unavailable[f"{lab} / {e}"] = "not timed (not asked for)"
+        for b in timed:
+            if b not in per_model[lab]:
+                unavailable[f"{lab} / {b}"] = "not timed (not asked for)"
                 continue
             try:  # also compiles (or loads) the kernel outside the timed loops
-                models[lab].forward_dynamics(states[lab][0][0], states[lab][1][0], 0.0, engine=e)
-            except ValueError as exc:  # the model has no such engine (e.g. the closed-form route)
-                unavailable[f"{lab} / {e}"] = str(exc)
+                models[lab].forward_dynamics(states[lab][0][0], states[lab][1][0], 0.0, backend=b)
+            except ValueError as exc:  # the model has no such backend (e.g. the closed-form route)
+                unavailable[f"{lab} / {b}"] = str(exc)
     times = np.zeros((repeat, len(labels), len(terms)))
     for r in range(repeat):
         for i, lab in enumerate(labels):
@@ -385,13 +386,13 @@ def evaluation_cost(models: Mapping[str, Any], *, n_configs: int = 200, repeat: 
             for j in range(n_configs):
                 m.coriolis_matrix(Q[j], Qd[j])
             times[r, i, 2] = (time.perf_counter() - t) / n_configs
-            for k, e in enumerate(engines, start=3):
-                if f"{lab} / {e}" in unavailable:
+            for k, b in enumerate(timed, start=3):
+                if f"{lab} / {b}" in unavailable:
                     times[r, i, k] = np.nan
                     continue
                 t = time.perf_counter()
                 for j in range(n_configs):
-                    m.forward_dynamics(Q[j], Qd[j], 0.0, engine=e)
+                    m.forward_dynamics(Q[j], Qd[j], 0.0, backend=b)
                 times[r, i, k] = (time.perf_counter() - t) / n_configs
     med = np.median(times, axis=0)
     spread = (times.max(axis=0) - times.min(axis=0)) / med

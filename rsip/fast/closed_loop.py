@@ -20,7 +20,7 @@ with ``tau`` from eq. (44)-(45) (Tikhonov-damped ``M22^-1`` as in the Python con
 * ``cf`` float64: ``[kp, kd, rcond_tol, rcond_warn, torque_limit (inf: none), payload_kind, dm,
   m_obj, a, t_act, tau_max, hold, tau_held]``: payload kind 0 is the constant ``dm``, 1 the
   pick-and-place sigmoid ``m_obj / (1 + exp(-a (t - t_act)))``
-  (:class:`rsip.planning.pick_place.SigmoidPayload`); ``tau_max`` the plant's motor limit
+  (:class:`rsip.control.payload.SigmoidPayload`); ``tau_max`` the plant's motor limit
   (``params.tau_max``: the applied torque is ``clip(tau, -tau_max, tau_max)``); ``hold`` 1 under a
   zero-order hold: the right-hand side then applies ``tau_held`` (set at each sample by
   :func:`sample_input` or by Python) instead of evaluating the controller.

@@ -1,4 +1,4 @@
-"""Compiled kernel of the planar SP model (:class:`rsip.models.sp.StrainModel`, ``engine="se2"``).
+"""Compiled kernel of the planar SP model (:class:`rsip.models.sp.StrainModel`, ``formulation="se2"``).
 
 A loop port of ``StrainModel._se2_terms``: the same formulas, evaluated for one state with plain
 loops (no numpy temporaries). The numpy implementation stays the reference
@@ -6,7 +6,7 @@ loops (no numpy temporaries). The numpy implementation stays the reference
 
 Magnus steps as polynomials
 ---------------------------
-The planar engine stores the translational part of every Magnus step as a symmetric homogeneous
+The planar formulation stores the translational part of every Magnus step as a symmetric homogeneous
 tensor ``T_j`` of degree ``r`` in ``x = [1, q]``. :func:`pack` expands it once into an ordinary
 polynomial in ``q``, ``Omega_v,j(q) = sum_m c_{j,m} q^m`` over the monomials ``m`` whose coefficient
 is non-zero for some step (``theta_r`` never enters the strain, so its monomials drop out), and

@@ -343,20 +343,17 @@ class DynamicsModel(abc.ABC):
                 f"qd {qd.shape}"
             ) from None
 
-    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, backend: str | None = None,
-                         engine: str | None = None) -> np.ndarray:
+    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, backend: str = "auto") -> np.ndarray:
         """Accelerations ``qdd`` from eq. (9)/(25), ``(..., nq)``.
 
         Integrates :attr:`regularized` (see there). Raises :class:`NumericalError` if the mass
         matrix is singular or the result non-finite. ``backend``: ``"numpy"`` (the model's own
         terms, the reference), ``"compiled"`` (the numba kernel of :mod:`rsip.fast`, from
         :meth:`compiled_form`; ValueError if the model has none) or ``"auto"`` (default: compiled
-        when available). ``engine`` is the older name of ``backend`` (an alias).
+        when available).
         """
-        if backend is None and engine is None:
-            backend = "auto"
-        elif not (backend in BACKENDS and engine is None):
-            backend = backend_name(backend, engine, choices=BACKENDS, default="auto")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         model = self.regularized
         q, qd = check_pair(q, qd, self.nq)
         # one cheap test; the named checks run only when it fails (or a sum overflows)

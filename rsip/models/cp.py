@@ -671,12 +671,11 @@ class CurvatureModel(DynamicsModel):
                 "matrix): use CurvatureModel(params, basis=\"legendre\"), the same model, well conditioned "
                 "(CurvatureModel.from_monomial converts states)")
 
-    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, backend: str | None = None,
-                         engine: str | None = None) -> np.ndarray:
+    def forward_dynamics(self, q, qd, tau, *, dm: float | None = None, backend: str = "auto") -> np.ndarray:
         """:meth:`rsip.models.base.DynamicsModel.forward_dynamics`; a singular mass matrix of a
         monomial CP(n >= 4) names the Legendre basis (:attr:`singular_mass_hint`)."""
         try:
-            return super().forward_dynamics(q, qd, tau, dm=dm, backend=backend, engine=engine)
+            return super().forward_dynamics(q, qd, tau, dm=dm, backend=backend)
         except NumericalError as exc:
             hint = self.singular_mass_hint
             if not hint or "singular" not in str(exc):

@@ -38,10 +38,10 @@ def pack(model) -> tuple:
     Raises :class:`~rsip.fast.UnsupportedModel` for anything but the planar (``se2``) formulation."""
     from rsip.fast.sp import LANES
 
-    if model.engine != "se2":
+    if model.formulation != "se2":
         raise UnsupportedModel(
-            f"rsip.fast.sp covers the planar formulation only (formulation='se2', alias engine); this "
-            f"model uses formulation={model.engine!r} (modes {tuple(model.modes)}, gravity {tuple(model.gravity_direction)})"
+            f"rsip.fast.sp covers the planar formulation only (formulation='se2'); this "
+            f"model uses formulation={model.formulation!r} (modes {tuple(model.modes)}, gravity {tuple(model.gravity_direction)})"
         )
     if model.coriolis != "christoffel":
         raise UnsupportedModel(f"rsip.fast.sp covers coriolis='christoffel' only, got {model.coriolis!r}")

@@ -4,7 +4,6 @@ from rsip.planning.calibrate import FoldCalibration, calibrate_fold, calibrated_
 from rsip.planning.pick_place import (
     PickPlacePlan,
     PickPlaceResult,
-    SigmoidPayload,
     equilibrium_state,
     plan_pick_and_place,
     reachable_tips,
@@ -18,7 +17,6 @@ __all__ = [
     "FoldCalibration",
     "PickPlacePlan",
     "PickPlaceResult",
-    "SigmoidPayload",
     "SnapEvent",
     "branch_labels",
     "calibrate_fold",

@@ -50,7 +50,7 @@ from scipy import integrate, optimize
 from rsip._check import check_payload
 from rsip.analysis.continuation import NEWTON_TOL, follow, newton_fixed
 from rsip.analysis.problems import ZeroDynamicsProblem, potential_hessian
-from rsip.control.payload import SigmoidPayload  # noqa: F401 (moved; re-exported here)
+from rsip.control.payload import SigmoidPayload
 from rsip.params import validate_payload, validate_range
 from rsip.planning.snap import SnapEvent, detect_snaps
 from rsip.references import RampReference
@@ -58,7 +58,6 @@ from rsip.references import RampReference
 __all__ = [
     "PickPlacePlan",
     "PickPlaceResult",
-    "SigmoidPayload",
     "equilibrium_state",
     "plan_pick_and_place",
     "reachable_tips",

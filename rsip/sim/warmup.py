@@ -81,12 +81,12 @@ def _forward(group: str) -> None:
     for model in models:
         dyn = model.regularized
         q = np.full(dyn.nq, 0.1)
-        dyn.forward_dynamics(q, 0.0 * q, 0.1, engine="compiled")
+        dyn.forward_dynamics(q, 0.0 * q, 0.1, backend="compiled")
         sizes = [8, dispatch._PARALLEL_MIN]
         if group == "CP" and dyn.params.rho == 0.0:  # the blocked kernel, serial and threaded
             sizes = [8, 64, dispatch._PARALLEL_BLOCKS_MIN]
         for n in sizes:
-            dyn.forward_dynamics(np.tile(q, (n, 1)), q, 0.1, engine="compiled")
+            dyn.forward_dynamics(np.tile(q, (n, 1)), q, 0.1, backend="compiled")
 
 
 def _statics(group: str) -> None:
@@ -144,8 +144,8 @@ def _continuous(group: str) -> None:
     model = _model(group)
     x0 = np.zeros(2 * model.nq)
     x0[0] = 0.3
-    simulate(model, t_final=0.01, x0=x0, engine="compiled")
-    simulate(model, t_final=0.01, x0=x0, engine="compiled",
+    simulate(model, t_final=0.01, x0=x0, backend="compiled")
+    simulate(model, t_final=0.01, x0=x0, backend="compiled",
              controller=CollocatedPFL(model, reference=arctan_reference(t_shift=0.0)),
              payload=SigmoidPayload(m_obj=0.1, a=4.0, t_act=0.005))
 
@@ -164,11 +164,11 @@ def _held(group: str) -> None:
     x0 = np.zeros(2 * model.nq)
     x0[0] = 0.3
     ref = arctan_reference(t_shift=0.0)
-    simulate(model, t_final=0.01, x0=x0, engine="compiled", controller=CollocatedPFL(model, reference=ref),
+    simulate(model, t_final=0.01, x0=x0, backend="compiled", controller=CollocatedPFL(model, reference=ref),
              control_period=0.005)
     robust = robust_controller(model, reference=ref, kp=10.0, kd=4.0, control_period=0.005)
-    simulate(model, t_final=0.01, x0=x0, engine="compiled", controller=robust)
-    simulate(model, t_final=0.01, x0=x0, engine="compiled", controller=lambda t, q, qd: 0.0, control_period=0.005)
+    simulate(model, t_final=0.01, x0=x0, backend="compiled", controller=robust)
+    simulate(model, t_final=0.01, x0=x0, backend="compiled", controller=lambda t, q, qd: 0.0, control_period=0.005)
 
 
 def _chain(group: str) -> None:

@@ -115,7 +115,7 @@ from rsip.models.sp.base import (  # noqa: F401 (the options' and the grid's con
     DEFAULT_INTERVALS_PER_POINT,
     DEFAULT_MAGNUS,
     DEFAULT_REGULARIZATION,
-    ENGINES,
+    FORMULATION_CHOICES,
     MAX_ORDER,
     MODE_ALIASES,
     MODES,

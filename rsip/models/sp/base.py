@@ -50,10 +50,9 @@ DEFAULT_REGULARIZATION = 1e-3  # kg/m, as CP
 BASES = ("monomial", "legendre")
 SECTIONS = ("strip", "disc")
 CORIOLIS = ("christoffel", "eq28")
-ENGINES = ("auto", "se2", "se3")
 MAX_ORDER = 20
 CHUNK_STEPS = 8192  # batch chunk size in states x Magnus steps (cache-sized)
-SE2_MAX_TENSOR = 1 << 22  # planar engine only when its Magnus tensors stay below this size
+SE2_MAX_TENSOR = 1 << 22  # planar formulation only when its Magnus tensors stay below this size
 # Resolution limit of one Magnus step: its rotation angle int |omega| dX must stay below pi, the
 # convergence bound of the Magnus series; beyond it the step's twist is meaningless (the error
 # of G against a 100x finer CP rule, default grid, order 6: 4e-9 m g L at 1 rad, 1.5e-6 at 2.8 rad,
@@ -68,6 +67,8 @@ DEFAULT_INTERVALS_PER_POINT = 8  # intervals = this * P
 
 FORMULATIONS: dict[str, Formulation] = {PLANAR.name: PLANAR, SPATIAL.name: SPATIAL}
 """The formulations by name (``formulation=`` of :class:`StrainModel`, except ``"auto"``)."""
+FORMULATION_CHOICES = ("auto", *FORMULATIONS)
+"""The values of ``formulation=`` of :class:`StrainModel`."""
 
 
 # --- the model --------------------------------------------------------------------------------
@@ -97,9 +98,8 @@ class StrainModel(DynamicsModel):
         plane, Magnus tensors below ``SE2_MAX_TENSOR`` entries), ``"se2"`` or ``"se3"``; the
         chosen one is :attr:`formulation` (only ``"se2"`` has a compiled form), the object that
         computes the terms and poses is ``FORMULATIONS[model.formulation]``.
-      engine: the former name of ``formulation`` (an alias; give one of the two).
       actuators: normalised abscissae of embedded torque actuators about the local z axis (as CP's
-        ``A_R(s_a)``, eq. 14); planar engine only.
+        ``A_R(s_a)``, eq. 14); planar formulation only.
     """
 
     name = "SP"
@@ -121,14 +121,9 @@ class StrainModel(DynamicsModel):
         regularization_points: int | None = None,
         gravity_direction: Sequence[float] | None = None,
         coriolis: str = "christoffel",
-        engine: str = "auto",
+        formulation: str = "auto",
         actuators: Sequence[float] = (),
-        formulation: str | None = None,
     ) -> None:
-        if formulation is not None:
-            if engine != "auto" and engine != formulation:
-                raise ValueError(f"formulation={formulation!r} and its alias engine={engine!r} disagree; give one")
-            engine = formulation
         if not isinstance(params, Params):
             raise ValueError(f"params must be a rsip.Params, got {type(params).__name__}")  # noqa: TRY004 (bad input: ValueError)
         self.params = params
@@ -175,21 +170,21 @@ class StrainModel(DynamicsModel):
             gd = gd / nrm
         self.gravity_direction = gd
         self._gvec = params.g * gd
-        if engine not in ENGINES:
-            raise ValueError(f"formulation (engine) must be one of {ENGINES}, got {engine!r}")
+        if formulation not in FORMULATION_CHOICES:
+            raise ValueError(f"formulation must be one of {FORMULATION_CHOICES}, got {formulation!r}")
         planar_ok = all(m in PLANAR_MODES for m in self.modes) and gd[2] == 0.0 and coriolis == "christoffel"
-        if engine == "se2" and not planar_ok:
+        if formulation == "se2" and not planar_ok:
             raise ValueError(
-                "engine='se2' needs planar modes only (kz, sx, sy), gravity in the x-y plane and "
+                "formulation='se2' needs planar modes only (kz, sx, sy), gravity in the x-y plane and "
                 "coriolis='christoffel'"
             )
-        self._engine_arg = engine
-        self.engine = ("se2" if planar_ok else "se3") if engine == "auto" else engine
+        self._formulation_arg = formulation
+        self._formulation = FORMULATIONS[("se2" if planar_ok else "se3") if formulation == "auto" else formulation]
         self.actuators = tuple(
             validate_range(f"actuators[{j}]", s, lo=0.0, hi=1.0) for j, s in enumerate(actuators)
         )
-        if self.actuators and self.engine != "se2":
-            raise ValueError("actuators are supported by the planar engine only (engine='se2')")
+        if self.actuators and self.formulation != "se2":
+            raise ValueError("actuators are supported by the planar formulation only (formulation='se2')")
         self._reg_density = 0.0
         self._reg_model: StrainModel | None = None
         self._build()
@@ -331,14 +326,13 @@ class StrainModel(DynamicsModel):
             a.setflags(write=False)
         self._build_stiffness()
         self._build_masses()
-        if self.engine == "se2" and PLANAR.tensor_size(self) > SE2_MAX_TENSOR:
-            if self._engine_arg == "se2":
+        if self.formulation == "se2" and PLANAR.tensor_size(self) > SE2_MAX_TENSOR:
+            if self._formulation_arg == "se2":
                 raise ValueError(
-                    f"engine='se2': the Magnus polynomials need {PLANAR.tensor_size(self):.3g} entries "
-                    f"(> {SE2_MAX_TENSOR:.3g}); lower the orders or use engine='se3'"
+                    f"formulation='se2': the Magnus polynomials need {PLANAR.tensor_size(self):.3g} entries "
+                    f"(> {SE2_MAX_TENSOR:.3g}); lower the orders or use formulation='se3'"
                 )
-            self.engine = "se3"
-        self._formulation = FORMULATIONS[self.engine]
+            self._formulation = SPATIAL
         self._formulation.build(self)
         A = [np.eye(self.nq)[0]]
         if self.actuators:
@@ -466,8 +460,8 @@ class StrainModel(DynamicsModel):
     # --- the contract -----------------------------------------------------------------------
     @property
     def formulation(self) -> str:
-        """``"se2"`` (the planar specialisation) or ``"se3"`` (the general GVS); also ``engine``."""
-        return self.engine
+        """``"se2"`` (the planar specialisation) or ``"se3"`` (the general GVS)."""
+        return self._formulation.name
 
     def compiled_form(self) -> tuple[int, tuple]:
         """``(kind, data)`` for the compiled kernel :mod:`rsip.fast.sp` (packed by
@@ -498,14 +492,14 @@ class StrainModel(DynamicsModel):
         polynomials as coefficients ``(nu, S)`` of the monomials ``E (nu, nq)``, and ``Mu (S)``
         the mass (tip excepted) beyond each step. :class:`~rsip.errors.UnsupportedModel` for the
         SE(3) formulation."""
-        if self.engine != "se2":
-            raise UnsupportedModel(f"the compiled static terms cover the planar formulation, not {self.engine!r}")
+        if self.formulation != "se2":
+            raise UnsupportedModel(f"the compiled static terms cover the planar formulation, not {self.formulation!r}")
         return PLANAR.statics_form(self)
 
     def __repr__(self) -> str:
         return (
             f"StrainModel(modes={self.modes}, basis={self.basis!r}, intervals={self.intervals}, "
-            f"gauss={self.gauss}, magnus={self.magnus}, engine={self.engine!r}, params={self.params})"
+            f"gauss={self.gauss}, magnus={self.magnus}, formulation={self.formulation!r}, params={self.params})"
         )
 
     @property
@@ -612,8 +606,8 @@ class StrainModel(DynamicsModel):
     def orientation(self, q, s) -> np.ndarray:
         """Inertial angle ``alpha(s)`` of the section (planar model; 0 = upright, as CP),
         ``(..., len(s))`` [rad], unwrapped: ``alpha`` is linear in ``q``."""
-        if self.engine != "se2":
-            raise ValueError("orientation(q, s) is defined for the planar model (engine='se2'); use pose()")
+        if self.formulation != "se2":
+            raise ValueError("orientation(q, s) is defined for the planar model (formulation='se2'); use pose()")
         q = check_state("q", q, self.nq)
         return q @ PLANAR.angle_jacobian(self, s).T
 
