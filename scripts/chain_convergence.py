@@ -463,7 +463,7 @@ def bench(
     nstep: int = 1000,
     threads: Sequence[int] = (1, 2),
 ) -> dict:
-    from rsip.mujoco.chain import benchmark_run
+    from rsip.mujoco.bench import benchmark_run
 
     out = {
         "rtf": [],

@@ -13,7 +13,8 @@ from rsip import elastica as E
 from rsip.errors import SimulationError
 from rsip.models.cp import CurvatureModel
 from rsip.mujoco import CHAIN_FILE, SCENE_FILE, Chain, ChainTrajectory, open_loop_rollout, write_models
-from rsip.mujoco.chain import build_spec, link_lengths, model_texts
+from rsip.mujoco.chain import build_spec, link_lengths
+from rsip.mujoco.files import model_texts
 from rsip.params import PAPER, Params
 
 MODELS = Path(__file__).resolve().parents[1] / "models"

@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -38,44 +39,18 @@ from rsip.params import PAPER, Params, validate_range
 from rsip.sim.api import Trajectory, check_same_period, constant_payload
 
 __all__ = [
-    "CHAIN_FILE",
     "DEFAULT_N_LINKS",
     "DEFAULT_TIMESTEP",
-    "SCENE_FILE",
     "Chain",
     "ChainEquilibrium",
     "ChainTrajectory",
     "RolloutResult",
-    "benchmark_run",
     "build_spec",
     "link_lengths",
-    "model_texts",
     "mujoco_messages",
     "open_loop_rollout",
-    "realtime_factor",
     "scene_spec",
-    "write_models",
 ]
-
-# Names of the modules above this one (they import Chain), resolved on first access so that
-# ``from rsip.mujoco.chain import model_texts`` keeps working without an import cycle.
-_LAZY = {
-    "CHAIN_FILE": "rsip.mujoco.files",
-    "SCENE_FILE": "rsip.mujoco.files",
-    "model_texts": "rsip.mujoco.files",
-    "write_models": "rsip.mujoco.files",
-    "benchmark_run": "rsip.mujoco.bench",
-    "realtime_factor": "rsip.mujoco.bench",
-}
-
-
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    return getattr(importlib.import_module(module), name)
 
 
 @dataclass(frozen=True, eq=False, repr=False)  # Trajectory's short repr, not every array
@@ -512,8 +487,21 @@ class Chain:
         """:meth:`simulate`; ``messages``: a list that already receives MuJoCo's warnings (a batch's,
         :func:`rsip.mujoco.simulate_batch`): no handler of the run's own, and warnings are found
         by this run's counters only (the list holds every run's)."""
-        m, d = self.model, self.data
-        hstep = m.opt.timestep
+        run = self._run_inputs(t_final=t_final, reference=reference, kp=kp, kd=kd, controller=controller,
+                               payload=payload, dt_out=dt_out, q0=q0, qd0=qd0, qpos0=qpos0, qvel0=qvel0,
+                               control_period=control_period, measurement=measurement, backend=backend)
+        run.progress, run.messages = progress, messages
+        reset = getattr(run.sampled, "reset", None)
+        if callable(reset) and run.control_period is not None:
+            reset()
+        self._start_run(run)
+        wall, cpu = self._loop_native(run) if run.native else self._loop_python(run)
+        return self._run_result(run, wall, cpu)
+
+    def _run_inputs(self, *, t_final, reference, kp, kd, controller, payload, dt_out, q0, qd0, qpos0, qvel0,
+                    control_period, measurement, backend) -> _ChainRun:
+        """The checked inputs of a run (:meth:`simulate`'s argument checks, in its order)."""
+        hstep = self.model.opt.timestep
         t_final = validate_range("t_final", t_final, lo=0.0, lo_open=True, hi=1e7)
         n_steps = self._steps("t_final", t_final, hstep)
         check_count(f"t_final = {t_final:g} s at the timestep {hstep:g} s", n_steps, MAX_CHAIN_STEPS,
@@ -533,14 +521,7 @@ class Chain:
 
         check_coordinate_basis(self, controller, fitted=True)  # the fit is in the model's coordinates
         sampled = controller
-        if control_period is None and controller is not None:
-            own = getattr(controller, "control_period", None)
-            if own is not None:
-                if isinstance(own, bool) or not isinstance(own, (int, float, np.integer, np.floating)):
-                    raise ValueError(f"controller.control_period must be a number [s] or None, got {own!r}")
-                control_period = float(own)
-        elif controller is not None and getattr(controller, "control_period", None) is not None:
-            check_same_period(control_period, controller.control_period, controller)
+        control_period = _control_period(controller, control_period)
         hold = 1 if control_period is None else self._steps("control_period", control_period, hstep)
         if controller is not None and hasattr(controller, "chain_form"):
             # a controller with a chain-native form (rsip.mujoco.ExactPFL): its reference and gains
@@ -548,296 +529,337 @@ class Chain:
                 raise ValueError("the gains of an ExactPFL controller are its own; do not give kp, kd")
             reference, kp, kd = controller.chain_form(self)
             controller = None
-        if reference is not None:
-            if not callable(reference):
-                raise ValueError("reference must be a callable ref(t) -> (th, thd, thdd)")
-            if kp is None or kd is None:
-                raise ValueError("the exact PFL needs both gains kp and kd")
-            kp = validate_range("kp", kp, lo=0.0, hi=1e9)
-            kd = validate_range("kd", kd, lo=0.0, hi=1e9)
-            _check_reference(reference)
-        elif kp is not None or kd is not None:
-            raise ValueError("kp and kd are the gains of the reference's PFL; give a reference")
+        kp, kd = _check_exact_pfl(reference, kp, kd)
         if controller is not None and not callable(controller):
             raise ValueError("controller must be a callable u(t, q, qd) -> tau")
         if payload is None:
-            dm_of_t = constant_payload(self.params.dm)
-            varying = False
+            dm_of_t, varying = constant_payload(self.params.dm), False
         elif callable(payload):
-            dm_of_t = payload
-            varying = True
+            dm_of_t, varying = payload, True
         else:
-            dm_of_t = constant_payload(validate_range("payload", payload, lo=0.0, hi=1e6))
-            varying = False
+            dm_of_t, varying = constant_payload(validate_range("payload", payload, lo=0.0, hi=1e6)), False
         qpos_init, qvel_init = self._initial_state(q0, qd0, qpos0, qvel0)
-        wants_dm = bool(getattr(controller, "wants_payload", False))
+        run = _ChainRun(t_final=t_final, hstep=hstep, n_steps=n_steps, every=every, hold=hold, reference=reference,
+                        kp=kp, kd=kd, controller=controller, sampled=sampled, dm_of_t=dm_of_t, varying=varying,
+                        qpos_init=qpos_init, qvel_init=qvel_init, control_period=control_period,
+                        wants_dm=bool(getattr(controller, "wants_payload", False)))
         n_samples = n_steps // hold + 1
         check_count(f"control_period = {hold * hstep:g} s over t_final = {t_final:g} s", n_samples, MAX_SAMPLES,
                     what="control samples", hint="raise control_period or shorten t_final",
                     cap_name="rsip.sim.MAX_SAMPLES")
-        compiled = None
-        noise = None
         if controller is not None:
-            meas = Measurement() if measurement is None else measurement
-            n_meas = meas.order(controller, self.params.n)
-            _check_measured_order(meas, n_meas, controller)
-            if meas.noisy:
-                check_count(f"{meas!r} over {n_samples:,} control samples", n_samples * 2 * (1 + n_meas), MAX_VALUES,
-                            what="noise values drawn in advance", hint="raise control_period or shorten t_final",
-                            cap_name="rsip.sim.MAX_VALUES")
-            fitc = meas.fit_matrix(self, controller, n_meas)
-            noise = meas.noise(n_samples, 1 + n_meas)
-            if backend != "reference":
-                compiled = _compiled_controller(controller, 1 + n_meas, backend=backend,
-                                                required=backend in ("compiled", "native"))
-        native = backend in ("auto", "compiled", "native") and (controller is None or compiled is not None)
+            self._measure_inputs(run, measurement, backend, n_samples)
+        native = backend in ("auto", "compiled", "native") and (controller is None or run.compiled is not None)
         if native:
             why = _native_missing()
             if why is not None:
                 if backend == "native":
                     raise ValueError(f"backend='native' cannot run on {self!r}: {why}")
                 native = False
-        reset = getattr(sampled, "reset", None)
-        if callable(reset) and control_period is not None:
-            reset()
+        run.native = native
+        return run
 
+    def _measure_inputs(self, run: _ChainRun, measurement, backend: str, n_samples: int) -> None:
+        """What the controller of ``run`` measures (fit, noise) and its compiled law, into ``run``."""
+        controller = run.controller
+        meas = Measurement() if measurement is None else measurement
+        n_meas = meas.order(controller, self.params.n)
+        _check_measured_order(meas, n_meas, controller)
+        if meas.noisy:
+            check_count(f"{meas!r} over {n_samples:,} control samples", n_samples * 2 * (1 + n_meas), MAX_VALUES,
+                        what="noise values drawn in advance", hint="raise control_period or shorten t_final",
+                        cap_name="rsip.sim.MAX_VALUES")
+        run.meas, run.n_meas = meas, n_meas
+        run.fitc = meas.fit_matrix(self, controller, n_meas)
+        run.noise = meas.noise(n_samples, 1 + n_meas)
+        if backend != "reference":
+            run.compiled = _compiled_controller(controller, 1 + n_meas, backend=backend,
+                                                required=backend in ("compiled", "native"))
+
+    def _start_run(self, run: _ChainRun) -> None:
+        """Reset the data to the initial state and make the run's records and buffers."""
+        m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        d.qpos[:] = qpos_init
-        d.qvel[:] = qvel_init
-        self.set_payload(dm_of_t(0.0))
-        qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
-        damping = m.dof_damping.copy()
+        d.qpos[:] = run.qpos_init
+        d.qvel[:] = run.qvel_init
+        self.set_payload(run.dm_of_t(0.0))
+        run.damping = m.dof_damping.copy()
+        n_steps, every = run.n_steps, run.every
         n_out = n_steps // every + 1 + (1 if n_steps % every else 0)
-        rec_qpos = np.empty((n_out, self.n_links))
-        rec_qvel = np.empty((n_out, self.n_links))
-        rec = np.empty((n_out, 5))  # t, tau, dm, work_in, dissipated
-        warn0 = sum(int(w.number) for w in d.warning)
-        own_messages = messages is None
-        i_out = 0
-        next_report = 0
-
+        run.rec_qpos = np.empty((n_out, self.n_links))
+        run.rec_qvel = np.empty((n_out, self.n_links))
+        run.rec = np.empty((n_out, 5))  # t, tau, dm, work_in, dissipated
+        run.warn0 = sum(int(w.number) for w in d.warning)
         # the reference at every step, sampled by one call on the step times while the run is short
         # (one row per step); a long run, or a reference that takes no arrays, calls it per step
-        table = (
-            _sample_reference(reference, hstep * np.arange(n_steps + 1))
-            if reference is not None and n_steps < _TABLE_STEPS
+        run.table = (
+            _sample_reference(run.reference, run.hstep * np.arange(n_steps + 1))
+            if run.reference is not None and n_steps < _TABLE_STEPS
             else None
         )
-        pfl = self.pfl_torque
-        zero_noise = None
-        if compiled is not None:
-            zero_noise = np.zeros((2, 1 + n_meas))
-            if not native:
-                _warm_up(compiled, qpos, qvel, fitc, zero_noise, float(dm_of_t(0.0)))
-
-        def fail(msg: str, t: float):
-            traj = self._assemble(rec_qpos[:i_out], rec_qvel[:i_out], rec[:i_out], dm_of_t, varying)
-            return SimulationError(msg, t=t, x=np.concatenate([qpos, qvel]), trajectory=traj)
-
-        def warned() -> str:
-            return _mujoco_failure(caught if own_messages else [], d)
-
-        dm = dm_of_t(0.0)
-        tau_max = self.params.tau_max
-        tau_bound = torque_bound(self.params, float(dm))
-        checked = controller is not None
-        n_sat = 0
-        tau = 0.0
+        if run.compiled is not None:
+            run.zero_noise = np.zeros((2, 1 + run.n_meas))
+            if not run.native:
+                _warm_up(run.compiled, d.qpos, d.qvel, run.fitc, run.zero_noise, float(run.dm_of_t(0.0)))
+        run.dm = run.dm_of_t(0.0)
+        run.tau_max = self.params.tau_max
+        run.tau_bound = torque_bound(self.params, float(run.dm))
+        run.checked = run.controller is not None
         # work and dissipation of each step use the velocity after it, qvel^+ (the one the
         # position update uses): sums of tau qvel_0^+ and qvel^+ . D qvel^+, times h. The
         # velocities and torques of the steps since the last output sample (at most `block`) are
         # buffered and summed at once, in step order (rsip.fast.chain_loop.block_sums: both loops)
-        block = min(every, 512)
-        vbuf = np.empty((block, self.n_links))
-        tbuf = np.empty(block)
-        handler = mujoco_messages() if own_messages else contextlib.nullcontext(messages)
+        run.block = min(every, 512)
+        run.vbuf = np.empty((run.block, self.n_links))
+        run.tbuf = np.empty(run.block)
+
+    def _fail(self, run: _ChainRun, msg: str, t: float) -> SimulationError:
+        """The error of a run stopped at ``t``, with the samples recorded before it."""
+        d = self.data
+        traj = self._assemble(run.rec_qpos[:run.i_out], run.rec_qvel[:run.i_out], run.rec[:run.i_out], run.dm_of_t,
+                              run.varying)
+        return SimulationError(msg, t=t, x=np.concatenate([d.qpos, d.qvel]), trajectory=traj)
+
+    def _handler(self, run: _ChainRun):
+        """The run's MuJoCo message handler: its own, or the batch's list."""
+        return mujoco_messages() if run.messages is None else contextlib.nullcontext(run.messages)
+
+    def _native_call(self, run: _ChainRun):
+        """``call(k_end) -> status``: :func:`rsip.fast.chain_loop.run_steps` with the run's arrays."""
+        from rsip.fast import chain_loop as cl
+
+        m, d = self.model, self.data
+        ip = np.zeros(cl.IP_SIZE, dtype=np.int64)
+        ip[[cl.IP_NSTEPS, cl.IP_HOLD, cl.IP_EVERY, cl.IP_BLOCK]] = run.n_steps, run.hold, run.every, run.block
+        ip[cl.IP_MODE] = cl.MODE_LAW if run.compiled is not None else (
+            cl.MODE_EXACT if run.reference is not None else cl.MODE_OPEN)
+        ip[cl.IP_CHECKED], ip[cl.IP_VARYING], ip[cl.IP_DISCRETE] = run.checked, run.varying, self._discrete
+        ip[cl.IP_PAYLOAD], ip[cl.IP_WARN0], ip[cl.IP_NOISY] = self._payload, run.warn0, run.noise is not None
+        fp = np.zeros(cl.FP_SIZE)
+        fp[[cl.FP_H, cl.FP_TAU_MAX, cl.FP_TAU_BOUND]] = run.hstep, run.tau_max, run.tau_bound
+        fp[cl.FP_KP], fp[cl.FP_KD] = (run.kp, run.kd) if run.reference is not None else (0.0, 0.0)
+        fp[cl.FP_D2] = self.params.D**2
+        run.st = st = np.zeros(4)
+        st[cl.ST_DM] = float(run.dm)
+        run.ist = ist = np.zeros(4, dtype=np.int64)
+        ptr = np.array([m._address, d._address], dtype=np.uint64)
+        v = self._views
+        if run.compiled is not None:
+            ctx, qbuf, qdbuf, fit_n = run.compiled.ctx, run.compiled.q, run.compiled.qd, run.fitc
+            noise_n = run.zero_noise[None] if run.noise is None else run.noise
+        else:
+            nq = self.params.nq
+            ctx, qbuf, qdbuf = cl.dummy_ctx(nq), np.zeros(nq), np.zeros(nq)
+            fit_n, noise_n = np.zeros((nq - 1, self.n_links - 1)), np.zeros((1, 2, nq))
+        run.ref_all = None if run.table is None else np.ascontiguousarray(run.table)
+        run.ref_rows, run.ref0 = (run.ref_all, 0) if run.ref_all is not None else (np.zeros((1, 3)), 0)
+        run.dms, run.dm0 = np.zeros(1), 0
+        args = (ptr, ip, fp, st, ist, d.qpos, d.qvel, d.ctrl, d.warning.number, m.body_mass, m.body_inertia, v["M"],
+                v["qfrc_passive"], v["qfrc_bias"], run.damping, self._metric_sparse, self._M_saved, self._h_stiffness,
+                self._pfl_x, self._pfl_y, fit_n, noise_n, ctx, qbuf, qdbuf)
+
+        def call(k_end: int) -> int:
+            return cl.run_steps(k_end, *args, run.ref_rows, run.ref0, run.dms, run.dm0, run.rec_qpos, run.rec_qvel,
+                                run.rec, run.vbuf, run.tbuf)
+
+        return call
+
+    def _loop_native(self, run: _ChainRun) -> tuple[float, float]:
+        """The run in compiled code (:func:`rsip.fast.chain_loop.run_steps`), in chunks of steps
+        between which Python reports progress and samples a per-step reference or payload;
+        ``(wall, cpu)`` of the loop [s]."""
+        from rsip.fast import chain_loop as cl
+        from rsip.fast import compile_notice
+
+        d, hstep, n_steps, reference = self.data, run.hstep, run.n_steps, run.reference
+        call = self._native_call(run)
+        st, ist = run.st, run.ist
+        chunk = _NATIVE_CHUNK if not run.progress else max(1, min(_NATIVE_CHUNK, n_steps // 20))
+        kind = int(run.compiled.ctx[0][2]) if run.compiled is not None else 0
+        with compile_notice(kind, "chain native"):
+            call(0)  # no step: compiles (a cold cache) or loads the loop before the clock starts
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
+        next_report = 0
+        with self._handler(run) as caught, _run_guard(lambda msg, t: self._fail(run, msg, t), d, run.compiled):
+            status = cl.STOP_RUNNING
+            while status == cl.STOP_RUNNING:
+                k = int(ist[cl.IST_K])
+                k_end = min(k + chunk, n_steps + 1)
+                if reference is not None and run.ref_all is None:  # the reference per step, in Python
+                    run.ref_rows, run.ref0 = _reference_rows(reference, hstep, k, k_end), k
+                if run.varying:  # the payload per step, in Python (step 0 keeps dm(0))
+                    run.dms, run.dm0 = np.array([float(run.dm_of_t(i * hstep)) for i in range(k, k_end)]), k
+                status = call(k_end)
+                run.i_out = i_out = int(ist[cl.IST_OUT])
+                k = int(ist[cl.IST_K])
+                tau = float(st[cl.ST_TAU])
+                t = min(k, n_steps) * hstep
+                if run.varying:
+                    self._dm = float(st[cl.ST_DM])
+                self._native_status(run, status, tau, t, caught)
+                if run.progress and i_out and run.rec[i_out - 1, 0] >= next_report:
+                    t_rep = run.rec[i_out - 1, 0]
+                    print(f"  chain: t = {t_rep:8.3f} / {run.t_final:g} s   wall "
+                          f"{time.perf_counter() - wall0:6.1f} s", flush=True)
+                    next_report = t_rep + run.t_final / 10
+        run.n_sat = int(ist[cl.IST_SAT])
+        run.dm = float(st[cl.ST_DM])
+        return time.perf_counter() - wall0, time.process_time() - cpu0
 
-        if native:
-            from rsip.fast import chain_loop as cl
-            from rsip.fast import compile_notice
+    def _native_status(self, run: _ChainRun, status: int, tau: float, t: float, caught) -> None:
+        """Raise the error of a native loop that stopped early (status of :data:`~rsip.fast.chain_loop.STOP_TEXT`)."""
+        from rsip.fast import chain_loop as cl
 
-            ip = np.zeros(cl.IP_SIZE, dtype=np.int64)
-            ip[[cl.IP_NSTEPS, cl.IP_HOLD, cl.IP_EVERY, cl.IP_BLOCK]] = n_steps, hold, every, block
-            ip[cl.IP_MODE] = cl.MODE_LAW if compiled is not None else (
-                cl.MODE_EXACT if reference is not None else cl.MODE_OPEN)
-            ip[cl.IP_CHECKED], ip[cl.IP_VARYING], ip[cl.IP_DISCRETE] = checked, varying, self._discrete
-            ip[cl.IP_PAYLOAD], ip[cl.IP_WARN0], ip[cl.IP_NOISY] = self._payload, warn0, noise is not None
-            fp = np.zeros(cl.FP_SIZE)
-            fp[[cl.FP_H, cl.FP_TAU_MAX, cl.FP_TAU_BOUND]] = hstep, tau_max, tau_bound
-            fp[cl.FP_KP], fp[cl.FP_KD] = (kp, kd) if reference is not None else (0.0, 0.0)
-            fp[cl.FP_D2] = self.params.D**2
-            st = np.zeros(4)
-            st[cl.ST_DM] = float(dm)
-            ist = np.zeros(4, dtype=np.int64)
-            ptr = np.array([m._address, d._address], dtype=np.uint64)
-            v = self._views
-            if compiled is not None:
-                ctx, qbuf, qdbuf, fit_n = compiled.ctx, compiled.q, compiled.qd, fitc
-                noise_n = zero_noise[None] if noise is None else noise
-            else:
-                nq = self.params.nq
-                ctx, qbuf, qdbuf = cl.dummy_ctx(nq), np.zeros(nq), np.zeros(nq)
-                fit_n, noise_n = np.zeros((nq - 1, self.n_links - 1)), np.zeros((1, 2, nq))
-            ref_all = None if table is None else np.ascontiguousarray(table)
-            ref_rows, ref0 = (ref_all, 0) if ref_all is not None else (np.zeros((1, 3)), 0)
-            dms, dm0 = np.zeros(1), 0
-            chunk = _NATIVE_CHUNK if not progress else max(1, min(_NATIVE_CHUNK, n_steps // 20))
-            kind = int(ctx[0][2]) if compiled is not None else 0
+        if status == cl.STOP_TAU_NONFINITE:
+            raise NumericalError(f"controller returned {tau}", where="controller")
+        if status == cl.STOP_TAU_BOUND:
+            raise self._fail(run, _torque_message(tau, run.tau_bound), t)
+        if status in (cl.STOP_WARNED_OUT, cl.STOP_WARNED_STEP) or (run.messages is None and caught):
+            raise self._fail(run, _mujoco_failure(caught if run.messages is None else [], self.data), t)
+        if status == cl.STOP_NONFINITE:
+            raise self._fail(run, "non-finite state", t)
 
-            def call(k_end: int) -> int:
-                return cl.run_steps(k_end, ptr, ip, fp, st, ist, qpos, qvel, ctrl, d.warning.number, m.body_mass,
-                                    m.body_inertia, v["M"], v["qfrc_passive"], v["qfrc_bias"], damping,
-                                    self._metric_sparse, self._M_saved, self._h_stiffness, self._pfl_x,
-                                    self._pfl_y, fit_n, noise_n, ctx, qbuf, qdbuf, ref_rows, ref0, dms, dm0,
-                                    rec_qpos, rec_qvel, rec, vbuf, tbuf)
+    def _input_function(self, run: _ChainRun):
+        """``input_at(t, dm, k) -> tau`` of the Python loop: the exact PFL on the reference (its
+        table or per-step calls), the compiled law, the Python controller, or no input."""
+        qpos, qvel = self.data.qpos, self.data.qvel
+        kp, kd, reference, controller = run.kp, run.kd, run.reference, run.controller
+        hold, noise, fitc = run.hold, run.noise, run.fitc
+        pfl = self.pfl_torque
+        if run.table is not None:
+            table = run.table.tolist()
 
-            with compile_notice(kind, "chain native"):
-                call(0)  # no step: compiles (a cold cache) or loads the loop before the clock starts
-            wall0 = time.perf_counter()
-            cpu0 = time.process_time()
-            with handler as caught, _run_guard(fail, d, compiled):
-                status = cl.STOP_RUNNING
-                while status == cl.STOP_RUNNING:
-                    k = int(ist[cl.IST_K])
-                    k_end = min(k + chunk, n_steps + 1)
-                    if reference is not None and ref_all is None:  # the reference per step, in Python
-                        ref_rows, ref0 = _reference_rows(reference, hstep, k, k_end), k
-                    if varying:  # the payload per step, in Python (step 0 keeps dm(0))
-                        dms, dm0 = np.array([float(dm_of_t(i * hstep)) for i in range(k, k_end)]), k
-                    status = call(k_end)
-                    i_out = int(ist[cl.IST_OUT])
-                    k = int(ist[cl.IST_K])
-                    tau = float(st[cl.ST_TAU])
-                    t = min(k, n_steps) * hstep
-                    if varying:
-                        self._dm = float(st[cl.ST_DM])
-                    if status == cl.STOP_TAU_NONFINITE:
-                        raise NumericalError(f"controller returned {tau}", where="controller")
-                    if status == cl.STOP_TAU_BOUND:
-                        raise fail(_torque_message(tau, tau_bound), t)
-                    if status in (cl.STOP_WARNED_OUT, cl.STOP_WARNED_STEP) or (own_messages and caught):
-                        raise fail(warned(), t)
-                    if status == cl.STOP_NONFINITE:
-                        raise fail("non-finite state", t)
-                    if progress and i_out and rec[i_out - 1, 0] >= next_report:
-                        t_rep = rec[i_out - 1, 0]
-                        print(f"  chain: t = {t_rep:8.3f} / {t_final:g} s   wall "
-                              f"{time.perf_counter() - wall0:6.1f} s", flush=True)
-                        next_report = t_rep + t_final / 10
-            n_sat = int(ist[cl.IST_SAT])
-            dm = float(st[cl.ST_DM])
+            def input_at(t: float, dm: float, k: int) -> float:
+                th, thd, thdd = table[k]
+                return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
+
+        elif reference is not None:
+
+            def input_at(t: float, dm: float, k: int) -> float:
+                th, thd, thdd = reference(t)
+                return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
+
+        elif run.compiled is not None:
+            from rsip.fast.chain_loop import measured_control as law
+
+            ctx, qbuf, qdbuf, zero_noise = run.compiled.ctx, run.compiled.q, run.compiled.qd, run.zero_noise
+
+            def input_at(t: float, dm: float, k: int) -> float:
+                row = zero_noise if noise is None else noise[k // hold]
+                return law(t, qpos, qvel, fitc, row, dm, ctx, qbuf, qdbuf)
+
+        elif controller is not None:
+            wants_dm = run.wants_dm
+
+            def input_at(t: float, dm: float, k: int) -> float:
+                q_red = np.concatenate([qpos[:1], fitc @ qpos[1:]])
+                qd_red = np.concatenate([qvel[:1], fitc @ qvel[1:]])
+                if noise is not None:
+                    q_red += noise[k // hold, 0]
+                    qd_red += noise[k // hold, 1]
+                tau = controller(t, q_red, qd_red, dm=dm) if wants_dm else controller(t, q_red, qd_red)
+                return float(np.asarray(tau, dtype=float).reshape(-1)[0])
+
         else:
-            if table is not None:
-                table = table.tolist()
 
-                def input_at(t: float, dm: float, k: int) -> float:
-                    th, thd, thdd = table[k]
-                    return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
+            def input_at(t: float, dm: float, k: int) -> float:
+                return 0.0
 
-            elif reference is not None:
+        return input_at
 
-                def input_at(t: float, dm: float, k: int) -> float:
-                    th, thd, thdd = reference(t)
-                    return pfl(thdd + kd * (thd - qvel[0]) + kp * (th - qpos[0]))
+    def _loop_python(self, run: _ChainRun) -> tuple[float, float]:
+        """The run stepped from Python (``mj_step1``, the input, ``mj_step2`` per step); ``(wall,
+        cpu)`` of the loop [s]. The same statements, in the same order, as the native loop."""
+        m, d = self.model, self.data
+        qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
+        input_at = self._input_function(run)
+        n_steps, hstep, hold, every, block = run.n_steps, run.hstep, run.hold, run.every, run.block
+        varying, dm_of_t, checked, tau_max, tau_bound = run.varying, run.dm_of_t, run.checked, run.tau_max, run.tau_bound
+        rec_qpos, rec_qvel, rec, vbuf, tbuf, damping = run.rec_qpos, run.rec_qvel, run.rec, run.vbuf, run.tbuf, run.damping
+        warn0, own_messages, progress, t_final = run.warn0, run.messages is None, run.progress, run.t_final
+        dm, tau, n_sat, i_out, next_report = run.dm, 0.0, 0, 0, 0
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        isfinite = math.isfinite
+        flush = _block_sums_function()
+        work = diss = 0.0
+        j = 0
+        warnings = d.warning  # live views of data's warning counters
+        counters = warnings.number
 
-            elif compiled is not None:
-                from rsip.fast.chain_loop import measured_control as law
+        def fail(msg: str, t: float) -> SimulationError:
+            run.i_out = i_out
+            return self._fail(run, msg, t)
 
-                ctx, qbuf, qdbuf = compiled.ctx, compiled.q, compiled.qd
+        wall0 = time.perf_counter()
+        cpu0 = time.process_time()
+        with self._handler(run) as caught, _run_guard(fail, d, run.compiled):
 
-                def input_at(t: float, dm: float, k: int) -> float:
-                    row = zero_noise if noise is None else noise[k // hold]
-                    return law(t, qpos, qvel, fitc, row, dm, ctx, qbuf, qdbuf)
+            def warned() -> str:
+                return _mujoco_failure(caught if own_messages else [], d)
 
-            elif controller is not None:
-
-                def input_at(t: float, dm: float, k: int) -> float:
-                    q_red = np.concatenate([qpos[:1], fitc @ qpos[1:]])
-                    qd_red = np.concatenate([qvel[:1], fitc @ qvel[1:]])
-                    if noise is not None:
-                        q_red += noise[k // hold, 0]
-                        qd_red += noise[k // hold, 1]
-                    tau = controller(t, q_red, qd_red, dm=dm) if wants_dm else controller(t, q_red, qd_red)
-                    return float(np.asarray(tau, dtype=float).reshape(-1)[0])
-
-            else:
-
-                def input_at(t: float, dm: float, k: int) -> float:
-                    return 0.0
-
-            step1, step2 = mujoco.mj_step1, mujoco.mj_step2
-            isfinite = math.isfinite
-            flush = _block_sums_function()
-            work = diss = 0.0
-            j = 0
-            warnings = d.warning  # live views of data's warning counters
-            counters = warnings.number
-            with handler as caught, _run_guard(fail, d, compiled):
-                # a warning of this step: MuJoCo's message (a run of its own) or its counters (a batch)
-                stepped_warned = (lambda: caught) if own_messages else (lambda: int(counters.sum()) > warn0)
-                for k in range(n_steps + 1):
-                    t = k * hstep
-                    if varying and k > 0:
-                        dm = float(dm_of_t(t))
-                        self._write_payload(dm)
-                    step1(m, d)
-                    if k % hold == 0:
-                        tau = input_at(t, dm, k)
-                        if checked and not isfinite(tau):
-                            raise NumericalError(f"controller returned {tau}", where="controller")
-                        if tau > tau_max:
-                            tau = tau_max
-                            n_sat += 1
-                        elif tau < -tau_max:
-                            tau = -tau_max
-                            n_sat += 1
-                        if tau > tau_bound or tau < -tau_bound:
-                            raise fail(_torque_message(tau, tau_bound), t)
-                    if k % every == 0 or k == n_steps:
-                        if (own_messages and caught) or sum(w.number for w in warnings) > warn0:
-                            raise fail(warned(), t)
-                        if not (isfinite(qpos.sum()) and isfinite(qvel.sum())):
-                            raise fail("non-finite state", t)
-                        if j:
-                            dw, dd = flush(tbuf, vbuf, j, damping)
-                            work += dw
-                            diss += dd
-                            j = 0
-                        rec_qpos[i_out] = qpos
-                        rec_qvel[i_out] = qvel
-                        rec[i_out] = (t, tau, dm, hstep * work, hstep * diss)
-                        i_out += 1
-                        if progress and t >= next_report:
-                            print(
-                                f"  chain: t = {t:8.3f} / {t_final:g} s   wall "
-                                f"{time.perf_counter() - wall0:6.1f} s",
-                                flush=True,
-                            )
-                            next_report = t + t_final / 10
-                        if k == n_steps:
-                            break
-                    ctrl[0] = tau
-                    step2(m, d)
-                    if stepped_warned():  # MuJoCo warned in this step (e.g. a control it discarded): stop here
+            # a warning of this step: MuJoCo's message (a run of its own) or its counters (a batch)
+            stepped_warned = (lambda: caught) if own_messages else (lambda: int(counters.sum()) > warn0)
+            for k in range(n_steps + 1):
+                t = k * hstep
+                if varying and k > 0:
+                    dm = float(dm_of_t(t))
+                    self._write_payload(dm)
+                step1(m, d)
+                if k % hold == 0:
+                    tau = input_at(t, dm, k)
+                    if checked and not isfinite(tau):
+                        raise NumericalError(f"controller returned {tau}", where="controller")
+                    if tau > tau_max:
+                        tau = tau_max
+                        n_sat += 1
+                    elif tau < -tau_max:
+                        tau = -tau_max
+                        n_sat += 1
+                    if tau > tau_bound or tau < -tau_bound:
+                        raise fail(_torque_message(tau, tau_bound), t)
+                if k % every == 0 or k == n_steps:
+                    if (own_messages and caught) or sum(w.number for w in warnings) > warn0:
                         raise fail(warned(), t)
-                    vbuf[j] = qvel
-                    tbuf[j] = tau
-                    j += 1
-                    if j == block:
+                    if not (isfinite(qpos.sum()) and isfinite(qvel.sum())):
+                        raise fail("non-finite state", t)
+                    if j:
                         dw, dd = flush(tbuf, vbuf, j, damping)
                         work += dw
                         diss += dd
                         j = 0
-        wall = time.perf_counter() - wall0
-        cpu = time.process_time() - cpu0
-        traj = self._assemble(rec_qpos[:i_out], rec_qvel[:i_out], rec[:i_out], dm_of_t, varying, native=native)
-        mode = (
-            "exact PFL"
-            if reference is not None
-            else ("controller" if controller is not None else "open loop")
-        )
+                    rec_qpos[i_out] = qpos
+                    rec_qvel[i_out] = qvel
+                    rec[i_out] = (t, tau, dm, hstep * work, hstep * diss)
+                    i_out += 1
+                    if progress and t >= next_report:
+                        print(f"  chain: t = {t:8.3f} / {t_final:g} s   wall "
+                              f"{time.perf_counter() - wall0:6.1f} s", flush=True)
+                        next_report = t + t_final / 10
+                    if k == n_steps:
+                        break
+                ctrl[0] = tau
+                step2(m, d)
+                if stepped_warned():  # MuJoCo warned in this step (e.g. a control it discarded): stop here
+                    raise fail(warned(), t)
+                vbuf[j] = qvel
+                tbuf[j] = tau
+                j += 1
+                if j == block:
+                    dw, dd = flush(tbuf, vbuf, j, damping)
+                    work += dw
+                    diss += dd
+                    j = 0
+        run.i_out, run.n_sat, run.dm = i_out, n_sat, dm
+        return time.perf_counter() - wall0, time.process_time() - cpu0
+
+    def _run_result(self, run: _ChainRun, wall: float, cpu: float) -> ChainTrajectory:
+        """The trajectory of a finished run and its metadata."""
+        i_out = run.i_out
+        traj = self._assemble(run.rec_qpos[:i_out], run.rec_qvel[:i_out], run.rec[:i_out], run.dm_of_t, run.varying,
+                              native=run.native)
+        controller, t_final = run.controller, run.t_final
+        mode = "exact PFL" if run.reference is not None else ("controller" if controller is not None else "open loop")
         meta = {
             **traj.meta,
             "wall_s": wall,
@@ -845,19 +867,20 @@ class Chain:
             "realtime_factor": t_final / wall,
             "realtime_factor_cpu": t_final / max(cpu, 1e-9),
             "input": mode,
-            "kp": kp,
-            "kd": kd,
+            "kp": run.kp,
+            "kd": run.kd,
             "backend": "mujoco",
-            "steps": n_steps,
-            "control_period": hold * hstep,
+            "steps": run.n_steps,
+            "control_period": run.hold * run.hstep,
             "controller_backend": (
-                None if controller is None else ("compiled" if compiled is not None else "python")
+                None if controller is None else ("compiled" if run.compiled is not None else "python")
             ),
-            "n_saturated": n_sat,
-            "loop": "native" if native else "python",
+            "n_saturated": run.n_sat,
+            "loop": "native" if run.native else "python",
         }
         if controller is not None:
-            meta["measurement"] = {"n": n_meas, "noise_q": meas.noise_q, "noise_qd": meas.noise_qd,
+            meas = run.meas
+            meta["measurement"] = {"n": run.n_meas, "noise_q": meas.noise_q, "noise_qd": meas.noise_qd,
                                    "seed": meas.seed}
         object.__setattr__(traj, "meta", meta)
         return traj
@@ -1061,6 +1084,92 @@ def _compiled_controller(controller, nq: int, *, required: bool, backend: str = 
                 f"backend={backend!r} cannot run controller {controller!r} on the chain: {exc}"
             ) from None
         return None
+
+
+@dataclass(eq=False)
+class _ChainRun:
+    """One run of :meth:`Chain.simulate`: its checked inputs (:meth:`Chain._run_inputs`), its
+    records and buffers (:meth:`Chain._start_run`) and the loop's state at the end (or at a failure)."""
+
+    t_final: float
+    hstep: float
+    n_steps: int
+    every: int
+    hold: int
+    reference: Any
+    kp: float | None
+    kd: float | None
+    controller: Any
+    sampled: Any
+    dm_of_t: Callable
+    varying: bool
+    qpos_init: np.ndarray
+    qvel_init: np.ndarray
+    control_period: float | None
+    wants_dm: bool
+    meas: Measurement | None = None
+    n_meas: int = 0
+    fitc: np.ndarray | None = None
+    noise: np.ndarray | None = None
+    compiled: Any = None
+    native: bool = False
+    progress: bool = False
+    messages: list | None = None
+    # records and buffers
+    damping: np.ndarray | None = None
+    rec_qpos: np.ndarray | None = None
+    rec_qvel: np.ndarray | None = None
+    rec: np.ndarray | None = None
+    warn0: int = 0
+    table: np.ndarray | None = None
+    zero_noise: np.ndarray | None = None
+    tau_max: float = math.inf
+    tau_bound: float = math.inf
+    checked: bool = False
+    block: int = 1
+    vbuf: np.ndarray | None = None
+    tbuf: np.ndarray | None = None
+    # the native loop's arrays
+    st: np.ndarray | None = None
+    ist: np.ndarray | None = None
+    ref_all: np.ndarray | None = None
+    ref_rows: np.ndarray | None = None
+    ref0: int = 0
+    dms: np.ndarray | None = None
+    dm0: int = 0
+    # the loop's state
+    dm: float = 0.0
+    i_out: int = 0
+    n_sat: int = 0
+
+
+def _control_period(controller, control_period: float | None) -> float | None:
+    """The run's hold [s]: ``control_period``, else the controller's own (checked to agree when
+    both are given)."""
+    if control_period is None and controller is not None:
+        own = getattr(controller, "control_period", None)
+        if own is not None:
+            if isinstance(own, bool) or not isinstance(own, (int, float, np.integer, np.floating)):
+                raise ValueError(f"controller.control_period must be a number [s] or None, got {own!r}")
+            control_period = float(own)
+    elif controller is not None and getattr(controller, "control_period", None) is not None:
+        check_same_period(control_period, controller.control_period, controller)
+    return control_period
+
+
+def _check_exact_pfl(reference, kp, kd) -> tuple[float | None, float | None]:
+    """The exact PFL's gains, checked: both with a reference, neither without one."""
+    if reference is not None:
+        if not callable(reference):
+            raise ValueError("reference must be a callable ref(t) -> (th, thd, thdd)")
+        if kp is None or kd is None:
+            raise ValueError("the exact PFL needs both gains kp and kd")
+        kp = validate_range("kp", kp, lo=0.0, hi=1e9)
+        kd = validate_range("kd", kd, lo=0.0, hi=1e9)
+        _check_reference(reference)
+    elif kp is not None or kd is not None:
+        raise ValueError("kp and kd are the gains of the reference's PFL; give a reference")
+    return kp, kd
 
 
 BACKENDS = ("auto", "native", "compiled", "python", "reference")
