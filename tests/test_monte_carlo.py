@@ -388,3 +388,44 @@ def test_reproduce_stage_scenario_moves_the_step():
     assert list(ref.breakpoints) == [3.0] and scn.simulation["t_final"] == 8.0
     assert ref(2.9)[0] == 0.0 and ref(3.1)[0] == pytest.approx(math.pi / 2)
     assert scn.params == Params()
+
+
+# --- hardware-like effects as uncertain quantities -------------------------------------------
+def test_hardware_axes_wrap_the_controller_as_a_direct_run_does(scenario):
+    """A drawn actuator delay is the study's controller wrapped in rsip.control.Hardware: the row's
+    final base error is that of a direct chain run of that wrapper, and the delay changes it."""
+    from rsip.control import Hardware, robust_controller
+    from rsip.models.cp import CurvatureModel
+    from rsip.mujoco import Chain
+    from rsip.scenario import load_scenario
+
+    st = monte_carlo(design="CP", plant="chain:6", uncertainty={"actuator_delay": ("integers", 0, 3)}, samples=6,
+                     seed=5, controller="robust", scenario=scenario, control_period=1e-3)
+    delays = [r["actuator_delay"] for r in st.rows]
+    assert set(delays) <= {0, 1, 2, 3} and len(set(delays)) >= 2
+    scn = load_scenario(scenario)
+    design = CurvatureModel(scn.params)
+    ref = scn.build_reference()
+    x0 = scn.initial_state(design, ref)
+    errs = {}
+    for r in st.rows:
+        d = r["actuator_delay"]
+        if d in errs:
+            continue
+        pfl = scn.build_controller(design, ref)
+        ctrl = Hardware(robust_controller(design, reference=ref, kp=pfl.kp, kd=pfl.kd, control_period=1e-3),
+                        actuator_delay=d)
+        tr = Chain(design.params, 6).simulate(t_final=2.0, controller=ctrl, q0=x0[:design.nq], qd0=x0[design.nq:])
+        errs[d] = abs(float(tr.q[-1, 0]) - float(ref(float(tr.t[-1]))[0]))
+        assert r["base_error_final"] == pytest.approx(errs[d], rel=1e-9, abs=1e-12)
+    assert len(set(errs.values())) == len(errs)  # each delay its own response
+
+
+def test_hardware_axes_are_checked_before_any_run(scenario):
+    kw = {"plant": "chain:6", "samples": 2, "seed": 0, "scenario": scenario}
+    with pytest.raises(ValueError, match="actuator_delay"):
+        monte_carlo(uncertainty={"actuator_delay": "+-10%"}, control_period=1e-3, **kw)  # no nominal delay
+    with pytest.raises(ValueError, match="'paper' controller is continuous: give control_period"):
+        monte_carlo(uncertainty={"sensor_delay": ("integers", 0, 2)}, controller="paper", **kw)
+    with pytest.raises(ValueError, match=r"draws slew_rate = -.*narrow the distribution"):
+        monte_carlo(uncertainty={"slew_rate": ("normal", 1.0, 10.0)}, control_period=1e-3, **{**kw, "samples": 20})

@@ -29,9 +29,13 @@ or as text (:func:`rsip.sweep.spec.parse_distribution`): ``"0.005..0.02"`` (unif
 ``"+-10%"`` (uniform within 10 % of the nominal value), ``"~5%"`` (normal, std 5 % of the nominal
 value), ``"normal(1, 0.05)"``; or the whole mapping as ``"J_r=0.005..0.02,k=+-10%"``. The
 ``lognormal`` parameters are numpy's: the mean and standard deviation of the value's logarithm.
-(The hardware-like actuation effects, delays and quantization, are not yet options of
-:func:`rsip.simulate`; the actuation quantities that are Params fields, ``J_r``, ``tau_max`` and
-``dm``, can be drawn.)
+The hardware-like effects of :class:`rsip.control.Hardware` are uncertain quantities too
+(:data:`HARDWARE_AXES`): ``actuator_delay`` and ``sensor_delay`` in control periods (integers,
+e.g. ``"0..3"``, or ``("integers", 0, 3)``), ``slew_rate`` [N m/s] and ``counts_per_rev`` (an
+integer, on the base angle). A sample that draws any of them runs its controller wrapped in
+:class:`~rsip.control.Hardware` at the study's control period (or the controller's own), the
+same on every plant; a continuous controller (``"paper"``) then needs ``control_period``. Their
+nominal values are no effect, so only absolute distributions apply to them.
 
 Files: with ``out``, every finished sample is written at once to
 ``out/monte_carlo_samples/<key>-<i>.json`` (atomically; ``key`` hashes the study's whole
@@ -75,6 +79,7 @@ __all__ = [
     "DATA_FILES",
     "DEFAULT_QUANTILES",
     "FIGURE_FILES",
+    "HARDWARE_AXES",
     "QUANTITY_KEYS",
     "SAMPLES_DIR",
     "MonteCarloStudy",
@@ -100,9 +105,14 @@ DEFAULT_QUANTILES = (0.05, 0.5, 0.95)
 
 SAMPLE_KEYS = ("sample", "sample_seed")
 
+HARDWARE_AXES = ("actuator_delay", "counts_per_rev", "sensor_delay", "slew_rate")
+"""The uncertain quantities that are not Params fields: the options of :class:`rsip.control.Hardware`
+(delays in control periods, the slew-rate limit [N m/s], encoder counts per revolution)."""
+
 _UNITS = {"L": "m", "D": "m", "m": "kg", "k": "N m/rad", "k_r": "N m/rad", "beta": "N m s/rad",
           "beta_r": "N m s/rad", "g": "m/s$^2$", "phi": "rad", "rho": "kg/m", "dm": "kg", "J_r": "kg m$^2$",
-          "tau_max": "N m"}
+          "tau_max": "N m", "actuator_delay": "periods", "sensor_delay": "periods", "slew_rate": "N m/s",
+          "counts_per_rev": "counts"}
 
 
 # --- the configuration ------------------------------------------------------------------------
@@ -252,16 +262,18 @@ def _prepare(config: Mapping, params: Params):
     return setup, spec, job
 
 
-def transfer_row(config: Mapping, params: Params) -> dict:
+def transfer_row(config: Mapping, params: Params, hardware: Mapping | None = None) -> dict:
     """The transfer row (keys :data:`rsip.transfer.ROW_KEYS`) of one plant: the design of
     ``config`` (:data:`_SETUP_KEYS`: ``design``, ``scenario``, ``controller``, ``t_final``,
     ``control_period``, ``kp``, ``kd``, ``dt_out``, ``tracking_tol``) run on the plant
     ``config["plant"]`` (``kind``, ``n_links``, ``timestep``, ``spec``: its label) with the
-    parameters ``params``, as :func:`rsip.transfer.transfer_study` runs it with ``known = ()``.
+    parameters ``params``, as :func:`rsip.transfer.transfer_study` runs it with ``known = ()``;
+    ``hardware``: options of :class:`rsip.control.Hardware` around the controller (none by default).
     Bad input raises ``ValueError`` (naming the plant); a diverged run is a failed row."""
     from rsip.transfer.study import _execute
 
     setup, spec, job = _prepare(config, params)
+    job = _with_hardware(job, hardware or {}, setup.control_period)
     row, _ = _execute(job, dt_out=setup.dt_out, tracking_tol=setup.tracking_tol)
     row["plant"] = config["plant"].get("spec") or str(spec)
     return row
@@ -281,7 +293,43 @@ def _refused_row(config: Mapping, params: Params, exc: BaseException) -> dict:
 
 def _sample_params(config: Mapping, values: Mapping[str, float]) -> Params:
     nominal = Params(**{k: _number_back(v) for k, v in config["nominal"].items()})
-    return nominal.replace(**values)
+    return nominal.replace(**{k: v for k, v in values.items() if k not in HARDWARE_AXES})
+
+
+def _hardware(values: Mapping[str, float]) -> dict:
+    """The :class:`rsip.control.Hardware` options among a sample's drawn values (delays as whole
+    periods, counts on the base angle only)."""
+    hw = {}
+    for k in ("actuator_delay", "sensor_delay"):
+        if k in values:
+            hw[k] = int(values[k])
+            if hw[k] < 0:
+                raise ValueError(f"{k} = {hw[k]} control periods is negative")
+    if "slew_rate" in values:
+        hw["slew_rate"] = float(values["slew_rate"])
+        if not hw["slew_rate"] > 0.0:
+            raise ValueError(f"slew_rate = {hw['slew_rate']:g} N m/s is not > 0")
+    if "counts_per_rev" in values:
+        hw["counts_per_rev"] = int(values["counts_per_rev"])
+        if hw["counts_per_rev"] < 1:
+            raise ValueError(f"counts_per_rev = {hw['counts_per_rev']} is not >= 1")
+    return hw
+
+
+def _with_hardware(job, hardware: Mapping, control_period: float | None):
+    """``job`` with its controller wrapped in :class:`rsip.control.Hardware` (``hardware`` its options)."""
+    import dataclasses
+
+    from rsip.control.hardware import Hardware
+
+    if not hardware:
+        return job
+    period = control_period if control_period is not None else getattr(job.controller, "control_period", None)
+    if period is None:
+        raise ValueError("hardware effects (" + ", ".join(sorted(hardware)) + ") need a sampled controller: give "
+                         "control_period")
+    ctrl = Hardware(job.controller, control_period=period, **hardware)
+    return dataclasses.replace(job, controller=ctrl, extra={**job.extra, "control_period": period})
 
 
 def _distributions(config: Mapping) -> dict[str, tuple[str, float, float]]:
@@ -298,7 +346,7 @@ def run_sample(config: Mapping, sample: int, sample_seed: int) -> dict:
     values = draw_sample(_distributions(config), int(sample_seed))
     params = _sample_params(config, values)
     try:
-        row = transfer_row(config, params)
+        row = transfer_row(config, params, _hardware(values))
     except ValueError as exc:
         row = _refused_row(config, params, exc)
     return {"sample": int(sample), "sample_seed": int(sample_seed), **values,
@@ -812,9 +860,45 @@ def monte_carlo(
       distribution, a draw outside a field's range) raise ``ValueError`` before any run, and so
       does a nominal plant the design cannot run on.
     """
-    from rsip.io import atomic_write_json
+    from rsip.sweep.spec import sample_seeds
+
+    config, nominal, dists = _study_config(
+        design=design, plant=plant, uncertainty=uncertainty, samples=samples, seed=seed, controller=controller,
+        scenario=scenario, t_final=t_final, control_period=control_period, kp=kp, kd=kd,
+        tracking_tol=tracking_tol, dt_out=dt_out, workers=workers)
+    seeds = sample_seeds(int(seed), int(samples))
+    _check_draws(config, dists, seeds)
+    _check_nominal(config, nominal)
+    names = tuple(sorted(dists))
+    meta = {"config": config, "samples": int(samples), "uncertain": list(names),
+            "what": "one fixed design on plants drawn from the uncertainty: sample i draws from "
+                    "default_rng(sample_seed), sample_seed from the i-th child of SeedSequence(seed)"}
+    key = _study_key(config)
+    store = None if out is None else Path(out) / SAMPLES_DIR
+    done, bad = _read_done(store, key, seeds, names) if store is not None else ({}, [])
+    if bad:
+        _say(progress, f"monte carlo: {len(bad)} sample file(s) in {store} are not valid rows, run again: "
+             + "; ".join(bad[:5]))
+    todo = [i for i in range(len(seeds)) if i not in done]
+    t0 = time.perf_counter()
+    _say(progress, f"monte carlo: {len(seeds)} samples, {len(done)} already done, {len(todo)} to run"
+         + (f" ({workers} processes)" if workers > 1 and len(todo) > 1 else ""))
+    rows = _run_samples(config, seeds, todo, done=done, names=names, store=store, key=key, workers=workers,
+                        progress=progress, t0=t0)
+    meta["wall_s"] = time.perf_counter() - t0
+    meta["samples_run"] = len(todo)
+    study = MonteCarloStudy(rows=[rows[i] for i in range(len(seeds))], meta=meta)
+    if out is not None:
+        study.save(out)
+    return study
+
+
+def _study_config(*, design, plant, uncertainty, samples, seed, controller, scenario, t_final, control_period, kp,
+                  kd, tracking_tol, dt_out, workers) -> tuple[dict, Params, dict]:
+    """The arguments of :func:`monte_carlo` (of these names) checked (``ValueError``): ``(the
+    study's configuration, the nominal plant's parameters, the distributions)``."""
     from rsip.mujoco.chain import DEFAULT_N_LINKS, DEFAULT_TIMESTEP
-    from rsip.sweep.spec import draw_sample, parse_uncertainty, sample_seeds
+    from rsip.sweep.spec import parse_uncertainty
     from rsip.transfer.controllers import resolve_controllers
 
     scn = _resolve_scenario(scenario)
@@ -840,7 +924,10 @@ def monte_carlo(
     entry = _design_entry(design, scn)
     design_params = Params(**entry["params"])
     nominal = spec.params(design_params)
-    dists = parse_uncertainty(uncertainty, nominal=nominal.to_dict())
+    dists = parse_uncertainty(uncertainty, nominal=nominal.to_dict(), types=_uncertain_types())
+    if any(k in dists for k in HARDWARE_AXES) and control_period is None and controller == "paper":
+        raise ValueError("uncertainty: the hardware effects (" + ", ".join(k for k in HARDWARE_AXES if k in dists)
+                         + ") wrap a sampled controller; the 'paper' controller is continuous: give control_period")
     chain = spec.is_chain
     config = {
         "design": entry, "scenario": _scenario_dict(scn), "controller": controller, "t_final": t_final,
@@ -851,31 +938,43 @@ def monte_carlo(
                   "timestep": DEFAULT_TIMESTEP if chain else None},
         "nominal": nominal.to_dict(), "uncertainty": {k: list(v) for k, v in dists.items()}, "seed": int(seed),
     }
-    seeds = sample_seeds(int(seed), int(samples))
-    for i, s in enumerate(seeds):  # every draw checked before any run, as a sweep's runs are
+    return config, nominal, dists
+
+
+def _uncertain_types() -> dict[str, str]:
+    """The names :func:`monte_carlo` may draw and their types: the Params fields but ``n``, and
+    :data:`HARDWARE_AXES`."""
+    from rsip.sweep.spec import _FLOAT, _INT, PARAM_FIELDS
+
+    types = {k: t for k, t in PARAM_FIELDS.items() if k != "n"}
+    types.update(actuator_delay=_INT, sensor_delay=_INT, counts_per_rev=_INT, slew_rate=_FLOAT)
+    return types
+
+
+def _check_draws(config: Mapping, dists: Mapping, seeds: Sequence[int]) -> None:
+    """Every sample's draw a valid plant (``ValueError`` naming the first that is not), checked
+    before any run, as a sweep's runs are."""
+    from rsip.sweep.spec import draw_sample
+
+    for i, s in enumerate(seeds):
         values = draw_sample(dists, s)
         try:
             _sample_params(config, values)
+            _hardware(values)
         except ValueError as exc:
             raise ValueError(f"uncertainty: sample {i} (sample_seed {s}) draws "
                              + ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
                              + f", which is not a valid plant: {exc}; narrow the distribution") from None
-    _check_nominal(config, nominal)
-    names = tuple(sorted(dists))
-    meta = {"config": config, "samples": int(samples), "uncertain": list(names),
-            "what": "one fixed design on plants drawn from the uncertainty: sample i draws from "
-                    "default_rng(sample_seed), sample_seed from the i-th child of SeedSequence(seed)"}
-    key = _study_key(config)
-    store = None if out is None else Path(out) / SAMPLES_DIR
-    done, bad = _read_done(store, key, seeds, names) if store is not None else ({}, [])
-    if bad:
-        _say(progress, f"monte carlo: {len(bad)} sample file(s) in {store} are not valid rows, run again: "
-             + "; ".join(bad[:5]))
-    todo = [i for i in range(len(seeds)) if i not in done]
+
+
+def _run_samples(config: Mapping, seeds: Sequence[int], todo: Sequence[int], *, done: Mapping[int, dict],
+                 names: Sequence[str], store: Path | None, key: str, workers: int, progress,
+                 t0: float) -> dict[int, dict]:
+    """Run the samples ``todo`` (on ``workers`` processes), each row written to ``store`` as it
+    comes: every row by sample, those of ``done`` included."""
+    from rsip.io import atomic_write_json
+
     rows: dict[int, dict] = dict(done)
-    t0 = time.perf_counter()
-    _say(progress, f"monte carlo: {len(seeds)} samples, {len(done)} already done, {len(todo)} to run"
-         + (f" ({workers} processes)" if workers > 1 and len(todo) > 1 else ""))
 
     def finish(i: int, row: dict, k: int) -> None:
         rows[i] = row
@@ -907,12 +1006,7 @@ def monte_carlo(
     else:
         for k, i in enumerate(todo, 1):
             finish(i, run_sample(config, i, seeds[i]), k)
-    meta["wall_s"] = time.perf_counter() - t0
-    meta["samples_run"] = len(todo)
-    study = MonteCarloStudy(rows=[rows[i] for i in range(len(seeds))], meta=meta)
-    if out is not None:
-        study.save(out)
-    return study
+    return rows
 
 
 def _check_nominal(config: Mapping, nominal: Params) -> None:

@@ -58,7 +58,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -1073,10 +1073,6 @@ def transfer_study(
       and every controller built and checked against its plant first (the message names the plant
       spec and the controller).
     """
-    from rsip.models.cp import CurvatureModel
-    from rsip.params import Params
-    from rsip.scenario import Scenario, load_scenario
-
     specs = parse_plants(plants)
     if controller is not None:
         if controllers != ("exact", "paper"):
@@ -1085,6 +1081,41 @@ def transfer_study(
     ctrls = resolve_controllers(controllers)
     known = _check_known(known)
     tracking_tol = validate_range("tracking_tol", tracking_tol, lo=0.0)
+    task = _study_task(scenario=scenario, model=model, reference=reference, plan=plan, kp=kp, kd=kd, x0=x0,
+                       t_final=t_final)
+    dt_out, control_period, sim_extra = _sim_options(dt_out=dt_out, control_period=control_period,
+                                                     measurement=measurement)
+    runs = _prepare_runs(specs, ctrls, task.plans, task.model, known=known, reference=task.reference, x0=task.x0,
+                         t_final=task.t_final, dt_out=dt_out, control_period=control_period,
+                         measurement=measurement, kp=task.kp, kd=task.kd, sim_extra=sim_extra)
+    meta = _study_meta(task, specs=specs, ctrls=ctrls, control_period=control_period, dt_out=dt_out, known=known,
+                       tracking_tol=tracking_tol, measurement=measurement)
+    rows, trajs = _run_all(runs, dt_out=dt_out, tracking_tol=tracking_tol, keep_trajectories=keep_trajectories,
+                           progress=progress)
+    return TransferStudy(rows=rows, meta=meta, trajectories=trajs)
+
+
+class _StudyTask(NamedTuple):
+    """What :func:`transfer_study` runs, its arguments checked and its defaults filled in."""
+
+    scn: Any
+    model: Any
+    kp: float
+    kd: float
+    plan: Any
+    plans: list
+    reference: Any
+    x0: np.ndarray | None
+    t_final: float | None
+
+
+def _study_task(*, scenario, model, reference, plan, kp, kd, x0, t_final) -> _StudyTask:
+    """The scenario, design model, gains, plans or reference, ``x0`` and ``t_final`` of
+    :func:`transfer_study` (its arguments of these names), checked (``ValueError``) and defaulted."""
+    from rsip.models.cp import CurvatureModel
+    from rsip.params import Params
+    from rsip.scenario import Scenario, load_scenario
+
     if reference is not None and plan is not None:
         raise ValueError("give either reference or plan, not both")
     if scenario is None and reference is None and plan is None:
@@ -1106,6 +1137,19 @@ def transfer_study(
         reference = scn.build_reference()
     if reference is not None and not callable(reference):
         raise ValueError("reference must be a callable ref(t) -> (th, thd, thdd)")
+    x0 = _initial_state(x0, scn=scn, model=model, reference=reference, plan=plan)
+    if t_final is None and plan is None:
+        t_final = (scn.simulation.get("t_final") if scn is not None else None)
+        if t_final is None:
+            raise ValueError("t_final: give it (the scenario has no simulation.t_final)")
+    if t_final is not None:
+        t_final = validate_range("t_final", t_final, lo=0.0, lo_open=True, hi=1e7)
+    return _StudyTask(scn=scn, model=model, kp=kp, kd=kd, plan=plan, plans=plans, reference=reference, x0=x0,
+                      t_final=t_final)
+
+
+def _initial_state(x0, *, scn, model, reference, plan) -> np.ndarray | None:
+    """``x0`` checked, or the default initial state (None for a plan: the plan's)."""
     if x0 is not None:
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if x0.shape != (2 * model.nq,) or not np.all(np.isfinite(x0)):
@@ -1121,12 +1165,11 @@ def transfer_study(
                 x0 = equilibrium_state(model, th0, branch=-1)
             except ValueError as exc:
                 raise ValueError(f"x0: no default initial state at theta_rd(0) = {th0:g} ({exc}); give x0") from None
-    if t_final is None and plan is None:
-        t_final = (scn.simulation.get("t_final") if scn is not None else None)
-        if t_final is None:
-            raise ValueError("t_final: give it (the scenario has no simulation.t_final)")
-    if t_final is not None:
-        t_final = validate_range("t_final", t_final, lo=0.0, lo_open=True, hi=1e7)
+    return x0
+
+
+def _sim_options(*, dt_out, control_period, measurement) -> tuple[float, float | None, dict]:
+    """``(dt_out, control_period, the extra keywords of rsip.simulate)``, checked."""
     dt_out = validate_range("dt_out", dt_out, lo=0.0, lo_open=True, hi=1e3)
     sim_extra = {}
     if control_period is not None:
@@ -1136,38 +1179,50 @@ def transfer_study(
         sim_extra["control_period"] = control_period
     if measurement is not None and not _simulate_accepts("measurement"):
         raise ValueError("measurement needs rsip.simulate(measurement=), which this version lacks")
+    return dt_out, control_period, sim_extra
 
-    runs = _prepare_runs(specs, ctrls, plans, model, known=known, reference=reference, x0=x0, t_final=t_final,
-                         dt_out=dt_out, control_period=control_period, measurement=measurement, kp=kp, kd=kd,
-                         sim_extra=sim_extra)
-    meta = {
+
+def _study_meta(task: _StudyTask, *, specs, ctrls, control_period, dt_out, known, tracking_tol,
+                measurement) -> dict:
+    """The study's ``meta``: its configuration."""
+    model = task.model
+    return {
         "controllers": [lab for lab, _ in ctrls],
         "plants": [str(s) for s in specs],
         "design_model": getattr(model, "name", type(model).__name__),
         "design_params": model.params.to_dict(),
-        "scenario": None if scn is None else scn.name,
-        "reference": repr(reference) if plan is None else "plan",
-        "plans": [lab for lab, _ in plans],
-        "kp": kp, "kd": kd, "x0": None if x0 is None else x0.tolist(), "t_final": t_final,
+        "scenario": None if task.scn is None else task.scn.name,
+        "reference": repr(task.reference) if task.plan is None else "plan",
+        "plans": [lab for lab, _ in task.plans],
+        "kp": task.kp, "kd": task.kd, "x0": None if task.x0 is None else task.x0.tolist(), "t_final": task.t_final,
         "control_period": control_period, "dt_out": dt_out, "known": list(known), "tracking_tol": tracking_tol,
         "measurement": None if measurement is None else repr(measurement),
         "error_window": f"from {SETTLE:g} s after the reference's last breakpoint (or the start) to the end",
     }
+
+
+def _run_all(runs: Sequence[_Run], *, dt_out: float, tracking_tol: float, keep_trajectories: bool,
+             progress) -> tuple[list[dict], list[dict | None]]:
+    """Run the prepared jobs in order: ``(rows, trajectories)``, one progress line per run."""
     rows, trajs = [], []
     for k, job in enumerate(runs, 1):
         row, row_traj = _execute(job, dt_out=dt_out, tracking_tol=tracking_tol)
         rows.append(row)
         trajs.append(row_traj if keep_trajectories else None)
-        if row["failed"]:
-            status = f"FAILED at t = {_g(row['failure_time'])} s: {row['failure_reason']}"
-        else:
-            status = (f"base error max {_g(row['base_error_max'])} rad, final {_g(row['base_error_final'])} rad "
-                      f"({'tracked' if row['tracked'] else 'NOT tracked'}), "
-                      f"{'snap at ' + _g(row['snap_time']) + ' s' if row['snapped'] else 'no snap'}"
-                      + ("" if row["place_error"] is None else f", place error {1e3 * row['place_error']:.3g} mm"))
         what = row["controller"] if row["plan"] is None else f"{row['controller']}, plan {row['plan']}"
-        _say(progress, f"transfer [{k}/{len(runs)}] {row['plant']} / {what}: {status} ({row['wall_s']:.1f} s)")
-    return TransferStudy(rows=rows, meta=meta, trajectories=trajs)
+        _say(progress, f"transfer [{k}/{len(runs)}] {row['plant']} / {what}: {_run_status(row)} "
+             f"({row['wall_s']:.1f} s)")
+    return rows, trajs
+
+
+def _run_status(row: dict) -> str:
+    """A row's outcome in words (the progress line's)."""
+    if row["failed"]:
+        return f"FAILED at t = {_g(row['failure_time'])} s: {row['failure_reason']}"
+    return (f"base error max {_g(row['base_error_max'])} rad, final {_g(row['base_error_final'])} rad "
+            f"({'tracked' if row['tracked'] else 'NOT tracked'}), "
+            f"{'snap at ' + _g(row['snap_time']) + ' s' if row['snapped'] else 'no snap'}"
+            + ("" if row["place_error"] is None else f", place error {1e3 * row['place_error']:.3g} mm"))
 
 
 def _execute(job: _Run, *, dt_out: float, tracking_tol: float) -> tuple[dict, dict | None]:
