@@ -62,8 +62,14 @@ def measured_control(t, qpos, qvel, fit, noise, dm, ctx, q, qd):
 
     ``qpos, qvel (N,)`` the chain's joint state, ``fit (n, N - 1)``, ``noise (2, 1 + n)`` the
     sample's ``[dq, dqd]``; ``q, qd (1 + n,)`` receive the measurement."""
+    return _measured_law(t, qpos, qvel, fit, noise, dm, ctx, q, qd, scratch(q.shape[0]))
+
+
+@njit(cache=True, inline="always")
+def _measured_law(t, qpos, qvel, fit, noise, dm, ctx, q, qd, work):
+    """:func:`measured_control` with its work arrays (:func:`scratch`) given: the native loop
+    makes them once per run (each call overwrites what it reads)."""
     nq = q.shape[0]
-    work = scratch(nq)
     nh = qpos.shape[0] - 1
     q[0] = qpos[0] + noise[0, 0]
     qd[0] = qvel[0] + noise[1, 0]
@@ -329,6 +335,7 @@ def run_steps(k_end, ptr, ip, fp, st, ist, qpos, qvel, ctrl, warn, body_mass, bo
     i_out = ist[IST_OUT]
     n_sat = ist[IST_SAT]
     nv = qpos.shape[0]
+    law_work = scratch(qbuf.shape[0])  # the law's work arrays, once per call
     status = STOP_RUNNING
     while k < k_end:
         t = k * hstep
@@ -343,7 +350,7 @@ def run_steps(k_end, ptr, ip, fp, st, ist, qpos, qvel, ctrl, warn, body_mass, bo
         if k % hold == 0:
             if mode == MODE_LAW:
                 row = noise[k // hold] if noisy else noise[0]
-                tau = measured_control(t, qpos, qvel, fit, row, dm, ctx, qbuf, qdbuf)
+                tau = _measured_law(t, qpos, qvel, fit, row, dm, ctx, qbuf, qdbuf, law_work)
             elif mode == MODE_EXACT:
                 r = k - ref0
                 v = ref[r, 2] + kd * (ref[r, 1] - qvel[0]) + kp * (ref[r, 0] - qpos[0])
