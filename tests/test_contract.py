@@ -178,7 +178,7 @@ def test_energy_balance_of_an_open_loop_run_with_damping(model):
     rng = np.random.default_rng(5)
     x0 = np.concatenate([rng.uniform(-0.5, 0.5, model.nq), rng.uniform(-0.5, 0.5, model.nq)])
     t_final = 0.2 if getattr(model, "formulation", None) == "se3" else 0.3  # se3: the slow formulation
-    tr = simulate(model, t_final=t_final, x0=x0, controller=_open_loop_torque, engine="scipy", dt_out=0.02)
+    tr = simulate(model, t_final=t_final, x0=x0, controller=_open_loop_torque, backend="reference", dt_out=0.02)
     assert tr.t[-1] == pytest.approx(t_final)
     dE = tr.energy - tr.energy[0]
     balance = tr.work_in - tr.dissipated

@@ -165,7 +165,7 @@ def test_jacobi_eigen_solver_against_lapack():
 
 def test_compiled_pfl_at_n3_matches_the_python_controller():
     # the compiled closed loop (Jacobi for the 3 x 3 M22) against the Python CollocatedPFL on the
-    # scipy engine: same torque law, two implementations
+    # reference backend: same torque law, two implementations
     from rsip.models.cp import CurvatureModel
     from rsip.planning.pick_place import equilibrium_state
     from rsip.scenario import load_scenario
@@ -177,7 +177,7 @@ def test_compiled_pfl_at_n3_matches_the_python_controller():
     x0 = equilibrium_state(CurvatureModel(PAPER), 0.0, branch=-1)
     x0 = np.r_[x0[:3], 0.0, x0[3:], 0.0]  # not an equilibrium of CP(3): a transient to follow
     runs = [simulate(model, x0=x0, controller=scn.build_controller(model, ref), t_final=0.5, dt_out=0.05,
-                     engine=eng) for eng in ("compiled", "scipy")]
+                     backend=backend) for backend in ("compiled", "reference")]
     assert runs[0].meta["engine"] == "compiled"
     assert np.max(np.abs(runs[0].q - runs[1].q)) < 1e-5
 

@@ -112,7 +112,7 @@ def test_trajectories_agree_between_bases(n):
     ref = step_reference(amplitude=0.5, t_step=0.2)
     xl = np.r_[np.r_[0.1, -1.5, 0.8, -0.3][: n + 1], np.zeros(n + 1)]
     xm = np.r_[leg.monomial_coordinates(xl[: n + 1]), np.zeros(n + 1)]
-    kw = dict(t_final=2.0, dt_out=0.05, rtol=1e-10, atol=1e-12, engine="compiled")
+    kw = dict(t_final=2.0, dt_out=0.05, rtol=1e-10, atol=1e-12, backend="compiled")
     np.testing.assert_allclose(simulate(leg, x0=xl, **kw).tip, simulate(mono, x0=xm, **kw).tip, atol=1e-9)
     trl = simulate(leg, x0=xl, controller=CollocatedPFL(leg, reference=ref, kp=10.0, kd=math.sqrt(21)), **kw)
     trm = simulate(mono, x0=xm, controller=CollocatedPFL(mono, reference=ref, kp=10.0, kd=math.sqrt(21)),
@@ -127,12 +127,12 @@ def test_cp6_simulates_in_the_legendre_basis_only():
     ref = step_reference(amplitude=0.5, t_step=0.2)
     xl = np.r_[0.1, -1.5, 0.3, np.zeros(4), np.zeros(7)]
     tr = simulate(leg, x0=xl, t_final=1.0,
-                  controller=CollocatedPFL(leg, reference=ref, kp=10.0, kd=math.sqrt(21)), engine="compiled")
+                  controller=CollocatedPFL(leg, reference=ref, kp=10.0, kd=math.sqrt(21)), backend="compiled")
     assert np.all(np.isfinite(tr.q)) and abs(tr.q[-1, 0] - 0.5) < 0.1
     xm = np.r_[leg.monomial_coordinates(xl[:7]), np.zeros(7)]
     with pytest.raises(SimulationError, match="singular|step size"):
         simulate(mono, x0=xm, t_final=1.0,
-                 controller=CollocatedPFL(mono, reference=ref, kp=10.0, kd=math.sqrt(21)), engine="compiled")
+                 controller=CollocatedPFL(mono, reference=ref, kp=10.0, kd=math.sqrt(21)), backend="compiled")
 
 
 def test_bad_bases_are_refused():
@@ -161,7 +161,7 @@ def test_branches_and_snaps_read_the_base_curvature():
         np.testing.assert_allclose(m.tip_position(x0[:4]), mono.tip_position(equilibrium_state(mono, 0.0, branch=-1)[:4]),
                                    atol=1e-9)
         tr = simulate(m, x0=x0, controller=sc.build_controller(m), t_final=20.0, dt_out=0.01,
-                      engine="compiled")
+                      backend="compiled")
         snaps[m.basis] = [e.time for e in detect_snaps(tr)]
     assert len(snaps["legendre"]) == len(snaps["monomial"]) == 1
     assert snaps["legendre"][0] == pytest.approx(snaps["monomial"][0], abs=2e-3)

@@ -119,8 +119,8 @@ X0 = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
                          ids=["tip_mass", "rod"])
 def test_compiled_open_loop_matches_scipy_tight(model):
     kw = dict(t_final=1.5, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11)
-    a = simulate(model, engine="compiled", **kw)
-    b = simulate(model, engine="scipy", **kw)
+    a = simulate(model, backend="compiled", **kw)
+    b = simulate(model, backend="reference", **kw)
     assert a.meta["engine"] == "compiled" and b.meta["engine"] == "scipy"
     np.testing.assert_allclose(a.t, b.t)
     np.testing.assert_allclose(a.q, b.q, atol=1e-7)
@@ -134,10 +134,10 @@ def test_compiled_error_decreases_with_tolerance():
     """Global error against a tight scipy run falls with rtol (the error control works)."""
     model = CurvatureModel(Params(rho=0.1))
     # 0.5 s: the reference backend integrates the NumPy terms (~15x slower per step than before)
-    ref = simulate(model, t_final=0.5, x0=X0, dt_out=0.25, rtol=1e-11, atol=1e-13, engine="scipy")
+    ref = simulate(model, t_final=0.5, x0=X0, dt_out=0.25, rtol=1e-11, atol=1e-13, backend="reference")
     errs = []
     for rtol in (1e-5, 1e-7, 1e-9):
-        tr = simulate(model, t_final=0.5, x0=X0, dt_out=0.25, rtol=rtol, atol=rtol * 1e-2, engine="compiled")
+        tr = simulate(model, t_final=0.5, x0=X0, dt_out=0.25, rtol=rtol, atol=rtol * 1e-2, backend="compiled")
         errs.append(np.abs(tr.q - ref.q).max())
     assert errs[0] > 10 * errs[1] > 100 * errs[2] and errs[2] < 1e-7, errs
 
@@ -146,11 +146,11 @@ def test_compiled_energy_balance_and_dense_output():
     model = CurvatureModel(Params(rho=0.05))
     ctrl = CollocatedPFL(model, reference=sine_reference(amplitude=0.5, frequency=0.5))
     tr = simulate(model, t_final=4.0, x0=X0, controller=ctrl, dt_out=0.01, rtol=1e-9, atol=1e-11,
-                  engine="compiled")
+                  backend="compiled")
     bal = (tr.energy - tr.energy[0]) - (tr.work_in - tr.dissipated)
     assert np.abs(bal).max() < 1e-6 * max(1.0, np.abs(tr.work_in).max())
     coarse = simulate(model, t_final=4.0, x0=X0, controller=CollocatedPFL(model, reference=ctrl.reference),
-                      dt_out=0.25, rtol=1e-9, atol=1e-11, engine="compiled")
+                      dt_out=0.25, rtol=1e-9, atol=1e-11, backend="compiled")
     np.testing.assert_allclose(coarse.q, tr.q[::25], atol=1e-7)  # dense output at other steps
 
 
@@ -163,7 +163,7 @@ def test_compiled_pfl_matches_scipy(ref):
     kw = dict(t_final=1.5, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11)
     ca = CollocatedPFL(model, reference=ref, kp=10.0, kd=4.0, torque_limit=5.0)
     cb = CollocatedPFL(model, reference=ref, kp=10.0, kd=4.0, torque_limit=5.0)
-    a = simulate(model, controller=ca, engine="compiled", **kw)
+    a = simulate(model, controller=ca, backend="compiled", **kw)
     # exact linearisation (eq. 45): until the torque limit first acts, theta_r - theta_rd follows
     # e'' + kd e' + kp e = 0 from x0, with the reference's jumps carried across its breakpoints
     assert ca.log.n_saturated > 0 and ca.log.n_damped == 0
@@ -178,7 +178,7 @@ def test_compiled_pfl_matches_scipy(ref):
     sat = a.t > t_sat + 0.1
     e_sat = _pd_error_solution(ref, a.t[sat], X0[0], X0[3], kp=10.0, kd=4.0)
     assert np.max(np.abs(a.q[sat, 0] - ref(a.t[sat])[0] - e_sat)) > 1e-2
-    b = simulate(model, controller=cb, engine="scipy", **kw)
+    b = simulate(model, controller=cb, backend="reference", **kw)
     np.testing.assert_allclose(a.q, b.q, atol=2e-6)
     np.testing.assert_allclose(a.tau, b.tau, atol=1e-4 * max(1.0, np.abs(b.tau).max()))
     assert ca.log.n_calls > 100 and (ca.log.n_saturated > 0) == (cb.log.n_saturated > 0)
@@ -212,8 +212,8 @@ def test_compiled_payload_sigmoid_matches_scipy():
     model = CurvatureModel(PAPER)
     pay = SigmoidPayload(m_obj=0.3, a=4.0, t_act=0.7)
     kw = dict(t_final=1.5, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11, payload=pay)
-    a = simulate(model, controller=CollocatedPFL(model, reference=0.3), engine="compiled", **kw)
-    b = simulate(model, controller=CollocatedPFL(model, reference=0.3), engine="scipy", **kw)
+    a = simulate(model, controller=CollocatedPFL(model, reference=0.3), backend="compiled", **kw)
+    b = simulate(model, controller=CollocatedPFL(model, reference=0.3), backend="reference", **kw)
     np.testing.assert_allclose(a.dm, b.dm, atol=1e-15)
     np.testing.assert_allclose(a.q, b.q, atol=1e-6)
 
@@ -222,8 +222,8 @@ def test_cp_controller_on_other_plant_is_not_the_same_kernel():
     plant = CurvatureModel(Params(rho=0.1))
     ctrl_model = CurvatureModel(Params(rho=0.12))
     kw = dict(t_final=1.0, x0=X0, dt_out=0.05, rtol=1e-9, atol=1e-11)
-    a = simulate(plant, controller=CollocatedPFL(ctrl_model, reference=0.5), engine="compiled", **kw)
-    b = simulate(plant, controller=CollocatedPFL(ctrl_model, reference=0.5), engine="scipy", **kw)
+    a = simulate(plant, controller=CollocatedPFL(ctrl_model, reference=0.5), backend="compiled", **kw)
+    b = simulate(plant, controller=CollocatedPFL(ctrl_model, reference=0.5), backend="reference", **kw)
     np.testing.assert_allclose(a.q, b.q, atol=1e-6)
 
 
@@ -236,13 +236,13 @@ def test_auto_falls_back_and_compiled_refuses_with_the_reason():
     tr = simulate(model, t_final=0.5, x0=X0, events=[ev])
     assert tr.meta["engine"] == "scipy"
     with pytest.raises(ValueError, match="event"):
-        simulate(model, t_final=0.5, x0=X0, events=[ev], engine="compiled")
+        simulate(model, t_final=0.5, x0=X0, events=[ev], backend="compiled")
     with pytest.raises(ValueError, match="Python callable"):
-        simulate(model, t_final=0.5, x0=X0, controller=lambda t, q, qd: 0.0, engine="compiled")
+        simulate(model, t_final=0.5, x0=X0, controller=lambda t, q, qd: 0.0, backend="compiled")
     with pytest.raises(ValueError, match="method"):
-        simulate(model, t_final=0.5, x0=X0, method="BDF", engine="compiled")
-    with pytest.raises(ValueError, match="engine must be"):
-        simulate(model, t_final=0.5, x0=X0, engine="gpu")
+        simulate(model, t_final=0.5, x0=X0, method="BDF", backend="compiled")
+    with pytest.raises(ValueError, match="backend must be"):
+        simulate(model, t_final=0.5, x0=X0, backend="gpu")
     assert simulate(model, t_final=0.5, x0=X0).meta["engine"] == "compiled"
 
 
@@ -251,7 +251,7 @@ def test_compiled_failure_reports_time_and_partial_trajectory():
     model = CurvatureModel(PAPER, regularization=0.0)
     x0 = np.array([0.3, 0.01, 0.0, 0.0, 0.0, 0.0])
     with pytest.raises(SimulationError) as ei:
-        simulate(model, t_final=5.0, x0=x0, engine="compiled")
+        simulate(model, t_final=5.0, x0=x0, backend="compiled")
     err = ei.value
     assert "compiled Radau" in str(err) and ("singular" in str(err) or "step size" in str(err))
     assert err.trajectory is not None and 0.0 <= err.t < 5.0
@@ -260,7 +260,7 @@ def test_compiled_failure_reports_time_and_partial_trajectory():
 
 def test_compiled_progress_callback():
     seen = []
-    simulate(CurvatureModel(PAPER), t_final=1.0, x0=X0, progress=lambda t, tf: seen.append(t), engine="compiled")
+    simulate(CurvatureModel(PAPER), t_final=1.0, x0=X0, progress=lambda t, tf: seen.append(t), backend="compiled")
     assert len(seen) >= 9 and seen[-1] == pytest.approx(1.0) and all(np.diff(seen) > 0)
     assert math.isfinite(seen[0])
 

@@ -34,7 +34,7 @@ def test_few_rejections_on_the_hierarchy(n, t_final, t_step):
     quarter as many steps as it accepts, at rest (where the Newton increments sit on the
     rounding floor) and through the snap after the step."""
     model, x0, controller = _fig5(n, t_step)
-    tr = simulate(model, x0=x0, controller=controller(), t_final=t_final, dt_out=0.01, engine="compiled")
+    tr = simulate(model, x0=x0, controller=controller(), t_final=t_final, dt_out=0.01, backend="compiled")
     steps, rejected = tr.meta["steps"], tr.meta["rejected"]
     assert steps > 100  # a run long enough for the ratio to mean something
     assert rejected <= REJECTED_PER_ACCEPTED * steps, (steps, rejected)
@@ -46,9 +46,9 @@ def test_compiled_agrees_with_scipy_through_the_snap():
     100x tighter tolerance, to the tolerance's level."""
     model, x0, controller = _fig5(4, 0.2)
     kw = {"x0": x0, "t_final": 1.2, "dt_out": 0.05, "rtol": 1e-7, "atol": 1e-9}
-    a = simulate(model, controller=controller(), engine="compiled", **kw)
-    b = simulate(model, controller=controller(), engine="scipy", **kw)
-    tight = simulate(model, controller=controller(), engine="compiled", **{**kw, "rtol": 1e-9, "atol": 1e-11})
+    a = simulate(model, controller=controller(), backend="compiled", **kw)
+    b = simulate(model, controller=controller(), backend="reference", **kw)
+    tight = simulate(model, controller=controller(), backend="compiled", **{**kw, "rtol": 1e-9, "atol": 1e-11})
     assert a.meta["engine"] == "compiled" and b.meta["engine"] == "scipy"
     assert np.ptp(a.q[:, 0]) > 1.0  # the base swings through the step: the check is not at rest
     for run in (a, b):
@@ -80,7 +80,7 @@ def test_pauses_keep_the_step_control_memory(monkeypatch):
     from rsip.sim import compiled as engine
 
     model, x0, controller = _fig5(4, 0.2)
-    kw = {"x0": x0, "t_final": 0.6, "dt_out": 0.05, "engine": "compiled"}
+    kw = {"x0": x0, "t_final": 0.6, "dt_out": 0.05, "backend": "compiled"}
     ref = simulate(model, controller=controller(), **kw)
     monkeypatch.setattr(engine, "PAUSE_STEPS", 5)
     paused = simulate(model, controller=controller(), **kw)

@@ -21,11 +21,11 @@ from rsip.params import PAPER
 
 MODEL = CurvatureModel(Params())
 X0 = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
-ENGINES = ["scipy", "compiled"]
+BACKENDS = ["reference", "compiled"]
 
 
 # --- tolerances (items 1, 2) -------------------------------------------------------------------
-@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("kw, name", [
     (dict(rtol=float("inf")), "rtol"),
     (dict(rtol=float("nan")), "rtol"),
@@ -39,7 +39,7 @@ ENGINES = ["scipy", "compiled"]
     (dict(atol=np.array([1e-9, 1e-9])), "atol"),
     (dict(atol="1e-9"), "atol"),
 ])
-def test_absurd_tolerances_are_refused_naming_the_argument(engine, kw, name, monkeypatch):
+def test_absurd_tolerances_are_refused_naming_the_argument(backend, kw, name, monkeypatch):
     """Refused before any work: no compiled plan, no integrator, no evaluation of the model."""
     import importlib
 
@@ -56,22 +56,22 @@ def test_absurd_tolerances_are_refused_naming_the_argument(engine, kw, name, mon
     for method in ("forward_dynamics", "mass_matrix", "gravity"):
         monkeypatch.setattr(type(MODEL), method, started)
     with pytest.raises(ValueError, match=name) as info:
-        simulate(MODEL, t_final=1.0, x0=X0, engine=engine, **kw)
+        simulate(MODEL, t_final=1.0, x0=X0, backend=backend, **kw)
     assert str(list(kw.values())[0])[:3] in str(info.value) or "array" in str(info.value)
 
 
-@pytest.mark.parametrize("engine", ENGINES)
-def test_tolerances_at_the_edges_of_the_range_run(engine):
-    tr = simulate(MODEL, t_final=0.01, x0=X0, engine=engine, rtol=1e-13, atol=1e-16, dt_out=0.05)
-    assert tr.meta["engine"] == engine and np.all(np.isfinite(tr.q))
-    tr = simulate(MODEL, t_final=0.05, x0=X0, engine=engine, rtol=0.1, atol=1.0, dt_out=0.05)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_tolerances_at_the_edges_of_the_range_run(backend):
+    tr = simulate(MODEL, t_final=0.01, x0=X0, backend=backend, rtol=1e-13, atol=1e-16, dt_out=0.05)
+    assert tr.meta["backend"] == backend and np.all(np.isfinite(tr.q))
+    tr = simulate(MODEL, t_final=0.05, x0=X0, backend=backend, rtol=0.1, atol=1.0, dt_out=0.05)
     assert np.abs(tr.q).max() < 1.0
 
 
-@pytest.mark.parametrize("engine", ENGINES)
-def test_step_cap_raises_simulation_error_with_partial_trajectory(engine):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_step_cap_raises_simulation_error_with_partial_trajectory(backend):
     with pytest.raises(SimulationError, match="maximum number of steps") as info:
-        simulate(MODEL, t_final=2.0, x0=X0, engine=engine, max_steps=10, dt_out=0.001)
+        simulate(MODEL, t_final=2.0, x0=X0, backend=backend, max_steps=10, dt_out=0.001)
     err = info.value
     assert 0.0 < err.t < 2.0 and err.x is not None and np.all(np.isfinite(err.x))
     assert err.trajectory is not None and 1 <= len(err.trajectory) and err.trajectory.t[-1] <= err.t + 1e-12
@@ -87,7 +87,7 @@ def test_compiled_pauses_do_not_change_the_result(monkeypatch):
     """The compiled integrator stops every PAUSE_STEPS steps and resumes exactly."""
     from rsip.sim import compiled as engine
 
-    kw = dict(t_final=1.0, x0=X0, dt_out=0.01, engine="compiled", rtol=1e-9, atol=1e-11)
+    kw = dict(t_final=1.0, x0=X0, dt_out=0.01, backend="compiled", rtol=1e-9, atol=1e-11)
     ctrl = CollocatedPFL(MODEL, reference=0.5)
     ref = simulate(MODEL, controller=ctrl, **kw)
     monkeypatch.setattr(engine, "PAUSE_STEPS", 7)
@@ -112,7 +112,7 @@ def test_sigint_interrupts_a_long_compiled_run():
         from rsip.fast import radau
         m = CurvatureModel(Params())
         x0 = [0.3, 0, 0, 0, 0, 0]
-        simulate(m, t_final=0.01, x0=x0, engine="compiled")  # compiled / loaded before the signal
+        simulate(m, t_final=0.01, x0=x0, backend="compiled")  # compiled / loaded before the signal
         segment, seen = radau.integrate_segment, []
 
         def counted(*args):
@@ -125,7 +125,7 @@ def test_sigint_interrupts_a_long_compiled_run():
         radau.integrate_segment = counted
         try:
             # max_step bounds the run below: >= 1e8 steps, minutes of work
-            simulate(m, t_final=1e3, x0=x0, engine="compiled", max_step=1e-5, max_steps=10**9, dt_out=10.0)
+            simulate(m, t_final=1e3, x0=x0, backend="compiled", max_step=1e-5, max_steps=10**9, dt_out=10.0)
         except KeyboardInterrupt:
             print(f"interrupted after {len(seen) - 1} more segment(s)", flush=True)
             sys.exit(3)
@@ -229,14 +229,14 @@ def test_controller_with_wrong_shape_is_named():
         return np.zeros(3)
 
     with pytest.raises(ValueError) as info:
-        simulate(MODEL, t_final=0.1, x0=X0, controller=three_inputs, engine="scipy")
+        simulate(MODEL, t_final=0.1, x0=X0, controller=three_inputs, backend="reference")
     msg = str(info.value)
     assert "three_inputs" in msg and "(3,)" in msg and "t = 0" in msg and "(1,)" in msg
 
 
 def test_controller_returning_garbage_is_named():
     with pytest.raises(ValueError, match="returned 'x'"):
-        simulate(MODEL, t_final=0.1, x0=X0, controller=lambda t, q, qd: "x", engine="scipy")
+        simulate(MODEL, t_final=0.1, x0=X0, controller=lambda t, q, qd: "x", backend="reference")
 
 
 def test_pfl_floating_point_error_becomes_simulation_error():
@@ -258,7 +258,7 @@ def test_pfl_floating_point_error_becomes_simulation_error():
 # --- compile notice and warm-up (item 6) ---------------------------------------------------------
 def test_no_compile_notice_when_warm(capsys):
     def run(model):
-        simulate(model, t_final=0.01, x0=X0, engine="compiled")
+        simulate(model, t_final=0.01, x0=X0, backend="compiled")
         model.forward_dynamics(X0[:3], X0[3:], 0.0, backend="compiled")
         model.forward_dynamics(np.tile(X0[:3], (100, 1)), np.zeros((100, 3)), 0.0, backend="compiled")
 

@@ -115,20 +115,18 @@ def test_reference_backend_never_calls_the_compiled_kernels(monkeypatch):
         simulate(MODEL, controller=lambda t, q, qd: 0.0, **kw)
 
 
-def test_backend_vocabulary_and_its_engine_alias():
+def test_backend_vocabulary_and_no_engine_keyword():
     kw = dict(t_final=0.05, x0=X0, dt_out=0.05)
     a = simulate(MODEL, backend="reference", **kw)
-    b = simulate(MODEL, engine="scipy", **kw)
-    assert a.meta["backend"] == b.meta["backend"] == "reference" and a.meta["engine"] == b.meta["engine"] == "scipy"
-    np.testing.assert_array_equal(a.q, b.q)
-    c = simulate(MODEL, backend="compiled", engine="compiled", **kw)  # both names, same value: fine
+    assert a.meta["backend"] == "reference" and a.meta["engine"] == "scipy"
+    c = simulate(MODEL, backend="compiled", **kw)
     assert c.meta["backend"] == c.meta["engine"] == "compiled"
-    with pytest.raises(ValueError, match="disagree"):
-        simulate(MODEL, backend="compiled", engine="scipy", **kw)
-    with pytest.raises(ValueError, match="backend must be one of"):
-        simulate(MODEL, backend="fortran", **kw)
-    with pytest.raises(ValueError, match="engine must be one of"):
-        simulate(MODEL, engine="fortran", **kw)
+    for value in ("scipy", "compiled"):  # simulate's keyword is backend= only
+        with pytest.raises(TypeError, match="unexpected keyword argument 'engine'"):
+            simulate(MODEL, engine=value, **kw)
+    for value in ("fortran", "scipy"):
+        with pytest.raises(ValueError, match=r"backend must be one of \('auto', 'compiled', 'reference'\)"):
+            simulate(MODEL, backend=value, **kw)
 
 
 def test_forward_dynamics_takes_backend_only():

@@ -59,7 +59,7 @@ def test_exact_pfl_refuses_other_plants_and_other_chains():
     with pytest.raises(ValueError, match="built for"):
         simulate(other, t_final=0.1, controller=pfl)
     with pytest.raises(ValueError, match="drives only its own chain"):
-        simulate(CurvatureModel(PAPER), t_final=0.1, x0=np.zeros(6), controller=pfl, engine="scipy")
+        simulate(CurvatureModel(PAPER), t_final=0.1, x0=np.zeros(6), controller=pfl, backend="reference")
     with pytest.raises(ValueError, match="Chain"):
         ExactPFL(CurvatureModel(PAPER), reference=step_reference(), kp=1.0, kd=1.0)
     with pytest.raises(ValueError, match="kp"):

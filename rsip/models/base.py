@@ -68,7 +68,7 @@ from rsip.errors import NumericalError, UnsupportedModel
 from rsip.params import Params
 
 __all__ = [
-    "ANGLE_LIMIT", "BACKENDS", "DynamicsModel", "SINGULAR_RCOND", "backend_name", "check_finite", "check_pair",
+    "ANGLE_LIMIT", "BACKENDS", "DynamicsModel", "SINGULAR_RCOND", "check_finite", "check_pair",
     "check_state", "empty_batch", "solve_spd",
 ]
 
@@ -172,23 +172,6 @@ def _fast_forward():
 
         _FAST_FORWARD.append(forward_dynamics)
     return _FAST_FORWARD[0]
-
-
-def backend_name(backend: str | None, engine: str | None, *, choices: tuple[str, ...], default: str,
-                 aliases: dict | None = None, where: str = "backend") -> str:
-    """The ``backend=`` value from ``backend`` and its older alias ``engine`` (one of them given,
-    or both equal); ``aliases`` maps older values (``"scipy"``) to the current ones. ValueError
-    naming the argument and the valid values otherwise."""
-    aliases = aliases or {}
-    vals = [aliases.get(v, v) for v in (backend, engine) if v is not None]
-    if len(vals) == 2 and vals[0] != vals[1]:
-        raise ValueError(f"{where}={backend!r} and its alias engine={engine!r} disagree; give one of them")
-    value = vals[0] if vals else default
-    if value not in choices:
-        shown = backend if backend is not None else engine
-        name = where if backend is not None else "engine"
-        raise ValueError(f"{name} must be one of {choices + tuple(aliases)}, got {shown!r}")
-    return value
 
 
 class DynamicsModel(abc.ABC):

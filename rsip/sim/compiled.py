@@ -42,11 +42,6 @@ from rsip.sim.trajectory import Trajectory
 
 __all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS", "SAMPLED_CHUNK", "SAMPLED_PAUSE_STEPS"]
 
-# the laws' tables live with the laws (rsip.fast.closed_loop); the old private names stay as aliases
-_CONTROLLER_KINDS = closed_loop.LAW_KINDS
-_PAYLOAD_KINDS = closed_loop.PAYLOAD_KINDS
-_REFERENCE_KINDS = closed_loop.REFERENCE_KINDS
-
 
 def _kernel_of(model, what: str) -> tuple[int, tuple]:
     ask = getattr(model, "compiled_kernel", None)
@@ -65,10 +60,11 @@ def _payload_code(payload, params) -> np.ndarray:
             raise UnsupportedModel(f"payload {type(payload).__name__} is a Python callable without a compiled form "
                                    "(rsip.control.payload.SigmoidPayload has one)")
         name, par = form()
-        if name not in _PAYLOAD_KINDS:
-            raise UnsupportedModel(f"payload law {name!r} has no compiled kernel (known: {', '.join(_PAYLOAD_KINDS)})")
+        if name not in closed_loop.PAYLOAD_KINDS:
+            raise UnsupportedModel(f"payload law {name!r} has no compiled kernel "
+                                   f"(known: {', '.join(closed_loop.PAYLOAD_KINDS)})")
         m_obj, a, t_act = (float(v) for v in par)
-        return np.array([float(_PAYLOAD_KINDS[name]), 0.0, m_obj, a, t_act])
+        return np.array([float(closed_loop.PAYLOAD_KINDS[name]), 0.0, m_obj, a, t_act])
     dm = float(payload)
     if not (math.isfinite(dm) and params.m + dm >= 0.0):
         raise ValueError(f"dm = {dm} makes the tip mass negative or non-finite (m = {params.m})")
@@ -130,13 +126,13 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
         Kc, Dc = np.zeros((nq, nq)), np.zeros((nq, nq))
         log_cap = 1
     else:
-        if form["law"] not in _CONTROLLER_KINDS:
+        if form["law"] not in closed_loop.LAW_KINDS:
             raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel "
-                                   f"(known: {', '.join(_CONTROLLER_KINDS)})")
+                                   f"(known: {', '.join(closed_loop.LAW_KINDS)})")
         if form["law"] in closed_loop.SAMPLED_LAWS and not hold:
             raise UnsupportedModel(f"control law {form['law']!r} is sampled: it runs only under a zero-order hold "
                                    "(give control_period)")
-        c_kind = _CONTROLLER_KINDS[form["law"]]
+        c_kind = closed_loop.LAW_KINDS[form["law"]]
         c_mkind, c_data = form["model"]
         Kc, Dc = (np.asarray(form[k], dtype=float) for k in ("K", "D"))
         if Kc.shape != (nq, nq):
@@ -146,10 +142,10 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
         g = form["gains"]
         cf = np.array([g["kp"], g["kd"], g["rcond_tol"], g["rcond_warn"], g["torque_limit"]], dtype=float)
         r_name, ref_par = form["reference"]
-        if r_name not in _REFERENCE_KINDS:
+        if r_name not in closed_loop.REFERENCE_KINDS:
             raise UnsupportedModel(f"reference law {r_name!r} has no compiled kernel "
-                                   f"(known: {', '.join(_REFERENCE_KINDS)})")
-        ref_kind = _REFERENCE_KINDS[r_name]
+                                   f"(known: {', '.join(closed_loop.REFERENCE_KINDS)})")
+        ref_kind = closed_loop.REFERENCE_KINDS[r_name]
         log_cap = int(form["log_capacity"])
         on_finish = form["on_finish"]
         on_state = form.get("on_state")
