@@ -937,7 +937,9 @@ def _batch_rows(run: _Run) -> list[BenchRow]:
     single = [c.simulate(t_final=t_sim, controller=k) for c, k in zip(chains, ctrls(), strict=True)]
     w_single = time.perf_counter() - t0
     chains = [Chain(p, n) for p in params]
-    workers = min(n_runs, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    from rsip.fast import worker_count
+
+    workers = min(n_runs, worker_count())
     t0 = time.perf_counter()
     batch = simulate_batch(chains, t_final=t_sim, controllers=ctrls(), workers=workers)
     w_batch = time.perf_counter() - t0

@@ -22,7 +22,6 @@ compiled laws would then have to be written for that simulator, which they are n
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -59,7 +58,8 @@ def simulate_batch(chains: Sequence[Chain], *, t_final: float, controllers=None,
       options: None, or one mapping per chain of :meth:`Chain.simulate` keywords for that run
         (``qpos0``, ``control_period``, ``measurement``, ``payload``, ``reference``, ...); they
         override ``common``.
-      workers: threads, 1 to the number of chains (default: the usable cores).
+      workers: threads, 1 to the number of chains (default: :func:`rsip.fast.worker_count`, the
+        usable cores).
       errors: ``"raise"`` (default): after every run has ended, the first failure is raised
         (a note names the run's index); ``"return"``: a failed run's entry is its exception.
       progress: False / None (default), True (a bar of the runs on stderr) or a callable
@@ -95,8 +95,10 @@ def simulate_batch(chains: Sequence[Chain], *, t_final: float, controllers=None,
             raise ValueError(f"{key!r} is an argument of simulate_batch itself, not an option of the runs")
     if errors not in ("raise", "return"):
         raise ValueError(f"errors must be 'raise' or 'return', got {errors!r}")
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    workers = min(cores, n) if workers is None else workers
+    if workers is None:
+        from rsip.fast import worker_count
+
+        workers = min(worker_count(), n)
     if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= n:
         raise ValueError(f"workers must be an int from 1 to the number of chains ({n}), got {workers!r}")
 

@@ -582,7 +582,8 @@ class Chain:
         mujoco.mj_resetData(m, d)
         d.qpos[:] = run.qpos_init
         d.qvel[:] = run.qvel_init
-        self.set_payload(run.dm_of_t(0.0))
+        run.dm = run.dm_of_t(0.0)
+        self.set_payload(run.dm)
         run.damping = m.dof_damping.copy()
         n_steps, every = run.n_steps, run.every
         n_out = n_steps // every + 1 + (1 if n_steps % every else 0)
@@ -600,8 +601,7 @@ class Chain:
         if run.compiled is not None:
             run.zero_noise = np.zeros((2, 1 + run.n_meas))
             if not run.native:
-                _warm_up(run.compiled, d.qpos, d.qvel, run.fitc, run.zero_noise, float(run.dm_of_t(0.0)))
-        run.dm = run.dm_of_t(0.0)
+                _warm_up(run.compiled, d.qpos, d.qvel, run.fitc, run.zero_noise, float(run.dm))
         run.tau_max = self.params.tau_max
         run.tau_bound = torque_bound(self.params, float(run.dm))
         run.checked = run.controller is not None

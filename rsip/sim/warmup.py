@@ -173,7 +173,8 @@ def _held(group: str) -> None:
 
 def _chain(group: str) -> None:
     """The MuJoCo chain's compiled law: the collocated PFL and the sampled robust PFL of the
-    group's model."""
+    group's model, in the native loop and in the Python loop (``backend="python"``, which calls
+    the law on its own)."""
     from rsip.control.pfl import CollocatedPFL
     from rsip.control.robust import robust_controller
     from rsip.mujoco import Chain
@@ -186,6 +187,9 @@ def _chain(group: str) -> None:
     ref = arctan_reference(t_shift=0.0)
     simulate(chain, t_final=0.002, controller=CollocatedPFL(model, reference=ref))
     simulate(chain, t_final=0.002, controller=robust_controller(model, reference=ref, kp=10.0, kd=4.0))
+    chain.simulate(t_final=0.002, controller=CollocatedPFL(model, reference=ref), backend="python")
+    chain.simulate(t_final=0.002, controller=robust_controller(model, reference=ref, kp=10.0, kd=4.0),
+                   backend="python")
 
 
 TASKS = {"kernels": _kernels, "statics": _statics, "rhs": _rhs, "post": _post, "forward": _forward,

@@ -22,8 +22,9 @@ them would stay, orphaned, for as long as the machine runs. Three ties end them 
    short-lived thread; the handler then finds the parent process alive and does nothing.)
 
 Once the workers and the forkserver are gone, nothing holds the resource tracker's pipe and it
-exits as well (it frees the semaphores the sweep left behind). Nothing here runs in the sweep
-process itself, nor in any process other than the forkserver and the pool's workers.
+exits as well (it frees the semaphores the sweep left behind). Apart from
+:func:`terminate_pool` (the sweep's own way to stop its pool at once), nothing here runs in the
+sweep process itself, nor in any process other than the forkserver and the pool's workers.
 """
 
 from __future__ import annotations
@@ -119,3 +120,16 @@ def _tie_forkserver() -> None:
 
 
 _tie_forkserver()
+
+
+def terminate_pool(pool) -> None:
+    """Stop a ``concurrent.futures.ProcessPoolExecutor`` now (an interrupted sweep or study):
+    cancel its queue and end its workers, which would otherwise finish the task they run first."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.join(timeout=5)

@@ -36,7 +36,7 @@ from rsip.errors import RsipError
 from rsip.io import atomic_write_json
 from rsip.progress import ProgressArg, check_progress, reporter
 from rsip.sweep import recorders as _recorders
-from rsip.sweep.lifeline import worker_init
+from rsip.sweep.lifeline import terminate_pool, worker_init
 from rsip.sweep.plots import _plot_axes
 from rsip.sweep.recorders import RunContext
 from rsip.sweep.spec import RECORDERS, Run, SweepSpec, load_spec, parse_spec
@@ -201,23 +201,10 @@ def _pool_run(pool: cf.ProcessPoolExecutor, pending: dict[str, dict], sink: Call
             pending.pop(rid, None)
             sink(row)
     except BaseException:
-        _terminate(pool)
+        terminate_pool(pool)
         raise
     pool.shutdown(wait=not broken, cancel_futures=True)
     return broken
-
-
-def _terminate(pool: cf.ProcessPoolExecutor) -> None:
-    """Stop a pool now (interrupted sweep): cancel the queue and end the workers, which would
-    otherwise finish their current run first."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        with contextlib.suppress(Exception):
-            p.terminate()
-    for p in procs:
-        with contextlib.suppress(Exception):
-            p.join(timeout=5)
 
 
 def _probe_scheduler(scheduler: str, connect_timeout: float) -> None:

@@ -780,21 +780,6 @@ def _pool(workers: int):
     return pool, (life_r, life_w)
 
 
-def _terminate(pool: cf.ProcessPoolExecutor) -> None:
-    """Stop a pool now (an interrupted study): cancel the queue and end the workers, which would
-    otherwise finish the sample they run first."""
-    import contextlib
-
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        with contextlib.suppress(Exception):
-            proc.terminate()
-    for proc in procs:
-        with contextlib.suppress(Exception):
-            proc.join(timeout=5)
-
-
 def _say(progress, msg: str) -> None:
     if progress is True:
         print(msg, file=sys.stderr, flush=True)
@@ -997,7 +982,9 @@ def _run_samples(config: Mapping, seeds: Sequence[int], todo: Sequence[int], *, 
             for k, fut in enumerate(cf.as_completed(futs), 1):
                 finish(futs[fut], fut.result(), k)
         except BaseException:
-            _terminate(pool)
+            from rsip.sweep.lifeline import terminate_pool
+
+            terminate_pool(pool)
             raise
         finally:
             for p in pipes:
