@@ -198,7 +198,7 @@ def test_callable_from_compiled_code():
 
 def test_pack_layout():
     model = _model("default")
-    F, I, *A = fsp.pack(model)
+    F, I, *A, hub = fsp.pack(model)
     assert F.dtype == np.float64 and F.ndim == 1 and I.dtype == np.int64 and I.ndim == 1
     assert all(a.dtype == np.float64 and a.ndim == 2 and a.flags.c_contiguous for a in A)
     nq, S, r = I[:3]
@@ -240,4 +240,4 @@ def test_formulation_names_the_se2_se3_choice_and_engine_is_refused():
     with pytest.raises(UnsupportedModel, match="formulation='se2'"):
         a.regularized.compiled_form()
     kind, data = StrainModel(PAPER).regularized.compiled_form()
-    assert kind == 1 and len(data) == 8
+    assert kind == 1 and len(data) == 9 and data.hub_inertia == PAPER.J_r

@@ -81,7 +81,7 @@ def test_compiled_robust_law_with_the_plant_as_its_model():
     plant = CurvatureModel(Params(J_r=0.01))
     x0 = np.concatenate([Q_FIG5, np.zeros(3)])
     ctrl = robust_controller(plant, reference=_ref(), kp=KP, kd=KD)
-    assert compiled_plan(plant, controller=ctrl, hold=True)["kinds"][3] == 1
+    assert compiled_plan(plant, controller=ctrl, hold=True).kinds.ctrl_same == 1
     a = simulate(plant, t_final=1.0, x0=x0, controller=ctrl, backend="compiled")
     ctrl_py = robust_controller(plant, reference=_ref(), kp=KP, kd=KD)
     b = simulate(plant, t_final=1.0, x0=x0, controller=_PythonOnly(ctrl_py), backend="compiled")
@@ -155,7 +155,7 @@ def test_the_compiled_paths_refuse_what_they_cannot_cover_by_name():
     with pytest.raises(ValueError, match="backend='compiled'.*reference function has no compiled form"):
         Chain(Params(), 6).simulate(t_final=0.01, controller=scalar_ref, backend="compiled")
     # on CP/SP the compiled backend runs it as a Python sampled controller, the integrator compiled
-    assert compiled_plan(model, controller=scalar_ref, hold=True)["python_controller"] is scalar_ref
+    assert compiled_plan(model, controller=scalar_ref, hold=True).python_controller is scalar_ref
     assert simulate(model, t_final=0.01, x0=x0, controller=scalar_ref, backend="compiled").meta["samples"] == 10
 
     ok = robust_controller(model, reference=0.0, kp=KP, kd=KD)
@@ -175,9 +175,9 @@ def test_the_compiled_paths_refuse_what_they_cannot_cover_by_name():
 def test_law_tables_are_public_and_the_collocated_pfl_keeps_its_kind():
     assert closed_loop.LAW_KINDS == {"collocated_pfl": 1, "robust_pfl": 2}
     pfl = CollocatedPFL(CurvatureModel(Params()), reference=step_reference(), kp=KP, kd=KD)
-    assert chain_plan(pfl, 3).ctx[0][1] == 1
+    assert chain_plan(pfl, 3).ctx.kinds.law == 1
     ok = robust_controller(CurvatureModel(Params()), reference=0.0, kp=KP, kd=KD)
-    assert chain_plan(ok, 3).ctx[0][1] == 2
+    assert chain_plan(ok, 3).ctx.kinds.law == 2
 
 
 @pytest.mark.parametrize("ref", [lambda t: (0.3, 0.0, 0.0),

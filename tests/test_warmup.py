@@ -51,8 +51,10 @@ def _compiles(tree: ast.AST) -> bool:
 
 
 def test_every_compiled_source_is_listed():
+    """Every file with numba code is in the key, and so is the file of the named layouts that the
+    compiled code takes (a change of a field there changes the compiled types); nothing else."""
     found = {str(f.relative_to(PKG)) for f in PKG.rglob("*.py") if _compiles(ast.parse(f.read_text(), str(f)))}
-    assert found == set(fast.COMPILED_SOURCES)
+    assert found | {"fast/layout.py"} == set(fast.COMPILED_SOURCES)
 
 
 def test_the_compiled_code_detector_sees_what_it_looks_for():

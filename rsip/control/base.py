@@ -25,33 +25,23 @@ Adding a controller
      ``ValueError`` naming both). See "Sampled controllers" below.
    * ``reset()``: called by the driver once at the start of each run, before the first call
      (a controller with internal state: integrators, filters, the last sample).
-3. Optional compiled form, ``compiled_form(plant) -> dict``, for the compiled backend
+3. Optional compiled form, ``compiled_form(plant) -> CompiledLaw``, for the compiled backend
    (:mod:`rsip.sim.compiled`); without one ``backend="auto"`` runs the controller under scipy's
    integrators and ``backend="compiled"`` refuses.
-   ``plant`` is the integrated model (``model.regularized``). Return the law and its data::
-
-       {"law": "collocated_pfl",                 # a law rsip.fast.closed_loop implements
-                                                  # (rsip.fast.closed_loop.LAW_KINDS)
-        "model": controller_model.compiled_kernel(),  # (kind, data) of the controller's model
-        "K": (nq, nq), "D": (nq, nq),            # the controller model's stiffness, damping
-        "gains": {"kp", "kd", "rcond_tol", "rcond_warn", "torque_limit" (inf: none)},
-        "reference": reference.compiled_form(),  # (law, parameters), rsip.references
-        "log_capacity": int,                      # most event times the run may record
-        "on_finish": callable(stats, times, counts)}  # what the compiled law met, see below
-
-   or raise :class:`~rsip.errors.UnsupportedModel` saying why there is none (then ``"auto"``
-   runs under scipy and ``"compiled"`` refuses). ``on_finish`` gets ``stats (6,)``
-   ``[n_calls, n_near_singular, n_damped, min_rcond, t_min_rcond, n_saturated]``, ``times (3,
-   log_capacity)`` (near-singular, damped, saturated evaluation times) and ``counts (3,)``
-   (how many of each row are filled); it may be None. A subclass that changes ``__call__`` must
-   not inherit a compiled form of its parent (the compiled code would run the parent's law).
+   ``plant`` is the integrated model (``model.regularized``). Return a :class:`CompiledLaw`
+   (its fields: the law's name, a law :mod:`rsip.fast.closed_loop` implements, the controller
+   model's ``compiled_kernel()``, its ``K`` and ``D``, the gains and limits, the reference's
+   ``compiled_form()``, and what the run hands back) or raise
+   :class:`~rsip.errors.UnsupportedModel` saying why there is none (then ``"auto"`` runs under
+   scipy and ``"compiled"`` refuses). A subclass that changes ``__call__`` must not inherit a
+   compiled form of its parent (the compiled code would run the parent's law).
 
    A *sampled* law (``rsip.fast.closed_loop.SAMPLED_LAWS``: ``"robust_pfl"``, of
    :class:`rsip.control.robust.RobustPFL`) keeps a discrete state between samples and runs only
-   under a zero-order hold. Its form adds the law's options (``"observer_gain"``, ``"inertia"``),
-   from which :func:`rsip.fast.closed_loop.law_state` makes the state, fresh for every run (what
-   the Python ``reset()`` does), and optionally ``"on_state": callable(state)``, handed a copy of
-   the state at the end of the run.
+   under a zero-order hold. Its form sets the law's options (``observer_gain``, ``inertia``,
+   ``bandwidth``), from which :func:`rsip.fast.closed_loop.law_state` makes the state, fresh
+   for every run (what the Python ``reset()`` does), and optionally ``on_state``, handed a copy
+   of the state at the end of the run.
 
 Sampled controllers (a zero-order hold)
 ---------------------------------------
@@ -84,14 +74,63 @@ every plant.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from rsip.errors import UnsupportedModel
 
-__all__ = ["Controller", "ConvertedController", "check_coordinate_basis", "coordinate_change", "for_plant",
+__all__ = ["CompiledLaw", "Controller", "ConvertedController", "check_coordinate_basis", "coordinate_change", "for_plant",
            "held_at", "hold_grid", "model_state", "paper_coordinates", "plant_state"]
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledLaw:
+    """A controller's law for the compiled code (what ``compiled_form(plant)`` returns).
+
+    ``law`` names a law of :data:`rsip.fast.closed_loop.LAW_KINDS` (``"collocated_pfl"``,
+    ``"robust_pfl"``); ``model`` is the controller model's ``compiled_kernel()`` (a
+    :class:`rsip.fast.layout.KernelForm`), ``K`` and ``D`` its stiffness and damping ``(nq,
+    nq)``; ``reference`` the reference's ``compiled_form()`` ``(law, parameters)``
+    (:mod:`rsip.references`). Gains ``kp`` [1/s^2] and ``kd`` [1/s]; ``torque_limit`` [N m]
+    the controller's own clip (inf: none); ``rcond_tol`` the Tikhonov threshold and
+    ``rcond_warn`` the warning threshold of ``rcond(M22)`` (the collocated PFL's).
+
+    What the run hands back: ``on_finish(stats, times, counts)`` (or None) gets the compiled
+    log, ``stats (6,)`` ``[n_calls, n_near_singular, n_damped, min_rcond, t_min_rcond,
+    n_saturated]`` (:mod:`rsip.fast.layout` ``LOG_*``), ``times (3, log_capacity)``
+    (near-singular, damped, saturated evaluation times) and ``counts (3,)`` (how many of each
+    row are filled); ``on_state(state)`` (or None) a copy of a sampled law's state at the end.
+
+    The sampled robust law's options: ``observer_gain`` in [0, 1], ``inertia`` (``"initial"``,
+    None or a float [kg m^2]) and ``bandwidth`` [rad/s] of its reference model
+    (:class:`rsip.control.robust.RobustPFL`)."""
+
+    law: str
+    model: tuple
+    K: np.ndarray
+    D: np.ndarray
+    kp: float
+    kd: float
+    reference: tuple
+    torque_limit: float = math.inf
+    rcond_tol: float = 0.0
+    rcond_warn: float = 0.0
+    log_capacity: int = 1
+    on_finish: Callable | None = None
+    on_state: Callable | None = None
+    observer_gain: float = 0.0
+    inertia: Any = "initial"
+    bandwidth: float = 0.0
+
+    def gains(self) -> np.ndarray:
+        """``[kp, kd, rcond_tol, rcond_warn, torque_limit]``: the controller's slots of the
+        compiled ``cf`` (``rsip.fast.layout.CF_GAINS``)."""
+        lim = math.inf if self.torque_limit is None else float(self.torque_limit)
+        return np.array([self.kp, self.kd, self.rcond_tol, self.rcond_warn, lim], dtype=float)
 
 
 def _describe(obj) -> str:
@@ -284,7 +323,7 @@ class ConvertedController:
         qd = np.asarray(qd, dtype=float) @ self._PT
         return self.controller(t, q, qd, **kw)
 
-    def compiled_form(self, plant) -> dict[str, Any]:
+    def compiled_form(self, plant) -> CompiledLaw:
         raise UnsupportedModel(f"controller {self.controller!r} reads the plant's state converted to its model's "
                                "coordinates: it runs in Python")
 
@@ -369,6 +408,6 @@ class Controller:
     def __call__(self, t: float, q, qd, **kw):  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def compiled_form(self, plant) -> dict[str, Any]:
+    def compiled_form(self, plant) -> CompiledLaw:
         """The compiled law (see the module documentation), or UnsupportedModel: none here."""
         raise UnsupportedModel(f"controller {type(self).__name__} has no compiled form: it runs under scipy")

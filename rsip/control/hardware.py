@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
@@ -316,7 +315,7 @@ class Hardware(Controller):
         self.n_calls += 1
         return self.output
 
-    def compiled_form(self, plant) -> dict[str, Any]:
+    def compiled_form(self, plant):
         """None here (:class:`~rsip.errors.UnsupportedModel`): the wrapped law runs in Python once
         per sample, on every plant."""
         from rsip.errors import UnsupportedModel

@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import linalg
 
-from rsip.control.base import Controller
+from rsip.control.base import CompiledLaw, Controller
 from rsip.errors import UnsupportedModel
 from rsip.models.base import check_state
 from rsip.params import validate_range
@@ -305,7 +305,7 @@ class CollocatedPFL(Controller):
                            float(control_period),
                            advice=": design on a model with the plant's base inertia, or shorten the period")
 
-    def compiled_form(self, plant) -> dict:
+    def compiled_form(self, plant) -> CompiledLaw:
         """The law for the compiled backend (the protocol of :mod:`rsip.control.base`): the
         controller's model's kernel, its ``K, D``, the gains and the reference's compiled form.
         UnsupportedModel when the model or the reference has none, or a subclass changed the law."""
@@ -319,10 +319,10 @@ class CollocatedPFL(Controller):
             raise UnsupportedModel(f"reference {type(self.reference).__name__} has no compiled form "
                                    "(use rsip.references)")
         lim = math.inf if self.torque_limit is None else float(self.torque_limit)
-        return {"law": "collocated_pfl", "model": self._dyn.compiled_kernel(), "K": self._K, "D": self._D,
-                "gains": {"kp": self.kp, "kd": self.kd, "rcond_tol": self.rcond_tol, "rcond_warn": self.rcond_warn,
-                          "torque_limit": lim},
-                "reference": ask(), "log_capacity": ControllerLog.CAPACITY, "on_finish": self._merge_compiled}
+        return CompiledLaw(law="collocated_pfl", model=self._dyn.compiled_kernel(), K=self._K, D=self._D, kp=self.kp,
+                           kd=self.kd, reference=ask(), torque_limit=lim, rcond_tol=self.rcond_tol,
+                           rcond_warn=self.rcond_warn, log_capacity=ControllerLog.CAPACITY,
+                           on_finish=self._merge_compiled)
 
     def _merge_compiled(self, stats, times, counts) -> None:
         self.log.merge(n_calls=stats[0], n_near_singular=stats[1], n_damped=stats[2], min_rcond=stats[3],

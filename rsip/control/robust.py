@@ -58,7 +58,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from rsip.control.base import Controller
+from rsip.control.base import CompiledLaw, Controller
 from rsip.errors import UnsupportedModel
 from rsip.params import validate_range
 from rsip.references import ConstantReference
@@ -232,12 +232,12 @@ class RobustPFL(Controller):
                            advice=(": design on a model with the plant's base inertia (e.g. its hub J_r), or give "
                                    "inertia=J_p, a smaller observer_gain or bandwidth"))
 
-    def compiled_form(self, plant) -> dict:
-        """The law for the compiled code (the protocol of :mod:`rsip.control.base`): ``"law":
-        "robust_pfl"`` (:func:`rsip.fast.closed_loop.robust_control`, the same formulas as
-        :meth:`__call__`), the model's kernel, ``K, D``, gains, the reference's compiled form,
-        plus ``observer_gain``, ``inertia`` and ``on_state`` (the law's state at the end of the
-        run, copied back here). It runs only under a zero-order hold (on the compiled backend of
+    def compiled_form(self, plant) -> CompiledLaw:
+        """The law for the compiled code (the protocol of :mod:`rsip.control.base`): a
+        :class:`~rsip.control.base.CompiledLaw` ``"robust_pfl"``
+        (:func:`rsip.fast.closed_loop.robust_control`, the same formulas as :meth:`__call__`)
+        with the model's kernel, ``K, D``, gains, the reference's compiled form, the observer's
+        options and ``on_state`` (the law's state at the end of the run, copied back here). It runs only under a zero-order hold (on the compiled backend of
         CP/SP and on the chain, :mod:`rsip.fast.chain_loop`).
 
         One difference from :meth:`__call__`: outside the range where the model's kernel is
@@ -258,14 +258,12 @@ class RobustPFL(Controller):
         if ask is None:
             raise UnsupportedModel(f"reference {type(self.reference).__name__} has no compiled form "
                                    "(use rsip.references)")
-        kind, data = kernel()  # UnsupportedModel naming what the kernel does not cover
+        form = kernel()  # UnsupportedModel naming what the kernel does not cover
         K, D = (np.ascontiguousarray(a, dtype=float) for a in (reg.stiffness_matrix(), reg.damping_matrix()))
-        return {"law": "robust_pfl", "model": (kind, data), "K": K, "D": D,
-                "gains": {"kp": self.kp, "kd": self.kd, "rcond_tol": 0.0, "rcond_warn": 0.0,
-                          "torque_limit": self.torque_limit},
-                "reference": ask(), "log_capacity": 1, "on_finish": None,
-                "observer_gain": self.observer_gain, "inertia": self.inertia, "bandwidth": self.bandwidth,
-                "on_state": self._take_state}
+        return CompiledLaw(law="robust_pfl", model=form, K=K, D=D, kp=self.kp, kd=self.kd,
+                           reference=ask(), torque_limit=self.torque_limit, log_capacity=1,
+                           observer_gain=self.observer_gain, inertia=self.inertia, bandwidth=self.bandwidth,
+                           on_state=self._take_state)
 
     def _take_state(self, state) -> None:
         """The compiled law's state at the end of a run (:data:`rsip.fast.closed_loop.STATE_SIZE`

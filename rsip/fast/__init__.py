@@ -12,14 +12,13 @@ kernels are pure: they import numpy, numba, :mod:`rsip.fast.mathx` and low-level
 (:mod:`rsip._numerics`), never a model. Each model packs itself (``model.compiled_form()``, the
 packing code beside the model: :mod:`rsip.models.cp_kernel`, :mod:`rsip.models.sp_kernel`):
 
-* ``model.compiled_form() -> (kind, data)``: ``kind`` the kernel group (0 CP, 1 SP) and ``data``
-  the model's constants as one numba-typable tuple ``(F, I, A0, A1, A2, A3, A4, A5)``: ``F``
-  float64 1-D, ``I`` int64 1-D, ``A0..A5`` float64 2-D C-contiguous (unused ones
-  ``np.zeros((1, 1))``). The hub (rotor) inertia ``params.J_r`` rides in a slot the kernel does
-  not read (CP ``F[7]``, SP ``data[5] = A3 = [[J_r]]``): the kernels' ``terms`` leave it out and
-  :func:`rsip.fast.closed_loop.model_terms` adds it to ``M[0, 0]``
-  (:func:`~rsip.fast.closed_loop.hub_inertia`), so every compiled caller of the model terms
-  sees it. It packs exactly the model it is given (callers pass
+* ``model.compiled_form() -> KernelForm(kind, data)`` (:mod:`rsip.fast.layout`): ``kind`` the
+  kernel group (0 CP, 1 SP) and ``data`` the model's constants as one numba-typable
+  :class:`~rsip.fast.layout.KernelData` ``(F, I, A0 .. A5, hub_inertia)``: ``F`` float64 1-D,
+  ``I`` int64 1-D, ``A0..A5`` float64 2-D C-contiguous (unused ones ``np.zeros((1, 1))``) and
+  the hub (rotor) inertia ``params.J_r``, which the kernels' ``terms`` leave out and
+  :func:`rsip.fast.closed_loop.model_terms` adds to ``M[0, 0]``, so every compiled caller of
+  the model terms sees it. It packs exactly the model it is given (callers pass
   ``model.regularized`` for forward dynamics) and raises :class:`UnsupportedModel` naming what
   the kernel does not cover. ``pack(model)`` in each kernel module asks the model for it.
 * ``terms(q, qd, dm, data, M, c, G)``: fills ``M (nq, nq)`` (without ``J_r``), ``c = C(q, qd) qd
@@ -30,7 +29,7 @@ packing code beside the model: :mod:`rsip.models.cp_kernel`, :mod:`rsip.models.s
 :mod:`rsip.sim.compiled` is the compiled simulation backend of :func:`rsip.simulate`, which asks the
 plant, the controller, its reference and the payload for their compiled forms.
 
-The uniform tuple type lets one compiled closed-loop right-hand side
+The uniform data type lets one compiled closed-loop right-hand side
 (:mod:`rsip.fast.closed_loop`) dispatch on the model kind without recompiling.
 
 First use. A fresh install (or any edit of the compiled sources, :data:`COMPILED_SOURCES`)
@@ -60,12 +59,13 @@ __all__ = ["COMPILED_CONSTANTS", "COMPILED_SOURCES", "GROUP_NAMES", "Unsupported
            "compile_notice", "run_noticed", "run_rows_in_threads", "worker_count"]
 
 COMPILED_SOURCES: tuple[str, ...] = (
-    "fast/chain_loop.py", "fast/closed_loop.py", "fast/cp.py", "fast/linalg.py", "fast/mathx.py", "fast/radau.py",
-    "fast/sp.py", "fast/statics.py",
+    "fast/chain_loop.py", "fast/closed_loop.py", "fast/cp.py", "fast/layout.py", "fast/linalg.py", "fast/mathx.py",
+    "fast/radau.py", "fast/sp.py", "fast/statics.py",
 )
 """The files of :mod:`rsip` (paths relative to the package folder) that hold numba-compiled code:
 their functions are cached in :func:`cache_dir`, whose name is a hash of them. A new file with
-``@njit`` code belongs here (``tests/test_warmup.py`` fails on one that is missing)."""
+``@njit`` code, or the named layouts that such code takes (:mod:`rsip.fast.layout`), belongs
+here (``tests/test_warmup.py`` fails on a compiled one that is missing)."""
 
 COMPILED_CONSTANTS: tuple[str, ...] = ("_numerics.py",)
 """Modules whose constants the compiled code reads as globals: numba freezes a global's value
@@ -232,7 +232,7 @@ def run_rows_in_threads(fn, n: int, block: int) -> int:
 
 
 GROUP_NAMES = {0: "CP", 1: "SP"}
-"""Kernel groups by model kind (the ``kinds[0]`` of :mod:`rsip.fast.closed_loop`)."""
+"""Kernel groups by model kind (``Kinds.plant`` of :mod:`rsip.fast.layout`)."""
 
 COMPILE_ESTIMATE_S = {"CP": 50, "SP": 50}
 """Rough cold-compile time of a group's first compiled run (the kernels of both groups, which

@@ -42,7 +42,8 @@ import numpy as np
 from numba import njit, types
 
 from rsip.errors import UnsupportedModel
-from rsip.fast import closed_loop
+from rsip.fast import closed_loop, layout
+from rsip.fast.layout import KernelData, Kinds, LawContext, Work
 
 __all__ = ["STOP_TEXT", "ChainPlan", "block_sums", "chain_plan", "dummy_ctx", "load_library", "measured_control",
            "native_available", "output_energies", "run_steps", "scratch"]
@@ -52,8 +53,8 @@ __all__ = ["STOP_TEXT", "ChainPlan", "block_sums", "chain_plan", "dummy_ctx", "l
 def scratch(nq):
     """The work arrays of :func:`rsip.fast.closed_loop.control` for ``nq`` coordinates."""
     m = max(nq - 1, 1)
-    return (np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq), np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq),
-            np.zeros((m, m)), np.zeros(m), np.zeros((m, m)), np.zeros(nq))
+    return Work(np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq), np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq),
+                np.zeros((m, m)), np.zeros(m), np.zeros((m, m)), np.zeros(nq))
 
 
 @njit(cache=True)
@@ -81,10 +82,11 @@ def _measured_law(t, qpos, qvel, fit, noise, dm, ctx, q, qd, work):
             sd += fit[i, j] * qvel[j + 1]
         q[i + 1] = s + noise[0, i + 1]
         qd[i + 1] = sd + noise[1, i + 1]
-    if ctx[0][1] == 2:  # the sampled robust law (closed_loop.LAW_KINDS), its state in ctx[9]
+    if ctx.kinds.law == 2:  # the sampled robust law (closed_loop.LAW_KINDS), its state in ctx.state
         # the controller's data in the plant slot (never read: ctrl_same = 0) gives the context
         # the type of the integrator's: the sampled robust law is one compile for both
-        law = (ctx[0], ctx[2], ctx[2], ctx[3], ctx[4], ctx[5], ctx[6], ctx[7], ctx[8], ctx[9])
+        law = LawContext(ctx.kinds, ctx.ctrl, ctx.ctrl, ctx.cf, ctx.ref_par, ctx.mats, ctx.log_stats, ctx.log_times,
+                         ctx.log_counts, ctx.state)
         return closed_loop.robust_control(t, q, qd, dm, law, work, True)
     return closed_loop.control(t, q, qd, dm, ctx, work, True)
 
@@ -98,28 +100,28 @@ class _ReducedView:
 
 @dataclass(frozen=True, eq=False)
 class ChainPlan:
-    """The compiled law of one run: ``ctx`` (its ``state``, ``ctx[9]``, fresh for this run) and
+    """The compiled law of one run: ``ctx`` (its ``state`` fresh for this run) and
     the measurement buffers ``q, qd`` of :func:`measured_control`, and the controller's
     ``on_finish`` and ``on_state`` (or None)."""
 
-    ctx: tuple
+    ctx: LawContext
     q: np.ndarray
     qd: np.ndarray
     on_finish: object
     on_state: object = None
 
-    def scratch_ctx(self) -> tuple:
+    def scratch_ctx(self) -> LawContext:
         """``ctx`` with fresh copies of what a call writes (log and state): for a warm-up call
         that must leave the run's own context untouched."""
-        return self.ctx[:6] + (self.ctx[6].copy(), np.zeros((3, 1)), np.zeros(3, dtype=np.int64),
-                               self.ctx[9].copy())
+        return self.ctx._replace(log_stats=self.ctx.log_stats.copy(), log_times=np.zeros((3, 1)),
+                                 log_counts=np.zeros(3, dtype=np.int64), state=self.ctx.state.copy())
 
     def finish(self) -> None:
         """Hand the controller what its compiled law met (its log and, for a sampled law, its state)."""
         if self.on_finish is not None:
-            self.on_finish(*self.ctx[6:9])
+            self.on_finish(self.ctx.log_stats, self.ctx.log_times, self.ctx.log_counts)
         if self.on_state is not None:
-            self.on_state(self.ctx[9].copy())
+            self.on_state(self.ctx.state.copy())
 
 
 def chain_plan(controller, nq: int) -> ChainPlan:
@@ -134,39 +136,37 @@ def chain_plan(controller, nq: int) -> ChainPlan:
         raise UnsupportedModel(f"controller {type(controller).__name__} has no compiled form")
     form = ask(_ReducedView(int(nq)))
     laws, refs = closed_loop.LAW_KINDS, closed_loop.REFERENCE_KINDS
-    if form["law"] not in laws:
-        raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel (known: {', '.join(laws)})")
-    c_mkind, c_data = form["model"]
-    Kc, Dc = (np.asarray(form[k], dtype=float) for k in ("K", "D"))
+    if form.law not in laws:
+        raise UnsupportedModel(f"control law {form.law!r} has no compiled kernel (known: {', '.join(laws)})")
+    c_mkind, c_data = form.model
+    Kc, Dc = (np.asarray(a, dtype=float) for a in (form.K, form.D))
     if Kc.shape != (nq, nq) or Dc.shape != (nq, nq):
         raise ValueError(f"controller model has nq = {Kc.shape[0]}, the measurement gives {nq}")
-    r_name, ref_par = form["reference"]
+    r_name, ref_par = form.reference
     if r_name not in refs:
         raise UnsupportedModel(f"reference law {r_name!r} has no compiled kernel (known: {', '.join(refs)})")
-    g = form["gains"]
-    cf = np.array([g["kp"], g["kd"], g["rcond_tol"], g["rcond_warn"], g["torque_limit"],
-                   0.0, 0.0, 0.0, 0.0, 0.0], dtype=float)  # payload slots unused: dm is passed
-    kinds = np.array([c_mkind, laws[form["law"]], c_mkind, 0, refs[r_name], nq],
-                     dtype=np.int64)
-    mats = np.zeros((5, nq, nq))
-    mats[2], mats[3] = Kc, Dc
-    mats[4, 0, 0] = 1.0
-    cap = max(int(form["log_capacity"]), 1)
-    log_stats = np.array([0.0, 0.0, 0.0, math.inf, math.nan, 0.0])
-    ctx = (kinds, (), c_data, cf, np.asarray(ref_par, dtype=float), mats, log_stats, np.zeros((3, cap)),
-           np.zeros(3, dtype=np.int64), closed_loop.law_state(form))
-    return ChainPlan(ctx=ctx, q=np.zeros(nq), qd=np.zeros(nq), on_finish=form["on_finish"],
-                     on_state=form.get("on_state"))
+    cf = np.zeros(layout.CF_SIZE)  # the payload slots unused: dm is passed
+    cf[layout.CF_GAINS] = form.gains()
+    kinds = Kinds(plant=int(c_mkind), law=int(laws[form.law]), ctrl_model=int(c_mkind), ctrl_same=0,
+                  reference=int(refs[r_name]), nq=int(nq))
+    mats = np.zeros((layout.MAT_SIZE, nq, nq))
+    mats[layout.MAT_K_CTRL], mats[layout.MAT_D_CTRL] = Kc, Dc
+    mats[layout.MAT_INPUT, 0, 0] = 1.0
+    log_stats, log_times, log_counts = layout.fresh_log(form.log_capacity)
+    ctx = LawContext(kinds=kinds, plant=(), ctrl=c_data, cf=cf, ref_par=np.asarray(ref_par, dtype=float), mats=mats,
+                     log_stats=log_stats, log_times=log_times, log_counts=log_counts, state=closed_loop.law_state(form))
+    return ChainPlan(ctx=ctx, q=np.zeros(nq), qd=np.zeros(nq), on_finish=form.on_finish, on_state=form.on_state)
 
 
-def dummy_ctx(nq: int) -> tuple:
-    """A context of :func:`measured_control`'s type with no law (``kinds[1] = 0``): what
+def dummy_ctx(nq: int) -> LawContext:
+    """A context of :func:`measured_control`'s type with no law (``kinds.law = 0``): what
     :func:`run_steps` is given when it runs the exact PFL or no input (one compile for all modes)."""
-    kinds = np.array([0, 0, 0, 0, 0, nq], dtype=np.int64)
-    one = np.zeros((1, 1))
-    data = (np.zeros(1), np.zeros(1, dtype=np.int64), one, one.copy(), one.copy(), one.copy(), one.copy(), one.copy())
-    return (kinds, (), data, np.zeros(10), np.zeros(1), np.zeros((5, nq, nq)), np.zeros(6), np.zeros((3, 1)),
-            np.zeros(3, dtype=np.int64), closed_loop.law_state(None))
+    kinds = Kinds(plant=0, law=0, ctrl_model=0, ctrl_same=0, reference=0, nq=int(nq))
+    data = KernelData(np.zeros(1), np.zeros(1, dtype=np.int64), *(np.zeros((1, 1)) for _ in range(6)), hub_inertia=0.0)
+    log_stats, log_times, log_counts = layout.fresh_log(1)
+    return LawContext(kinds=kinds, plant=(), ctrl=data, cf=np.zeros(layout.CF_SIZE), ref_par=np.zeros(1),
+                      mats=np.zeros((layout.MAT_SIZE, nq, nq)), log_stats=np.zeros(layout.LOG_SIZE), log_times=log_times,
+                      log_counts=log_counts, state=closed_loop.law_state(None))
 
 
 # --- the native loop ---------------------------------------------------------------------------

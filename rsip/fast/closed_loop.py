@@ -7,37 +7,34 @@ references of :mod:`rsip.references`, for one state
 
 with ``tau`` from eq. (44)-(45) (Tikhonov-damped ``M22^-1`` as in the Python controller) or zero.
 
-``ctx`` (a tuple, built by :mod:`rsip.sim.compiled`)::
+``ctx`` is a :class:`rsip.fast.layout.LawContext` (built by :mod:`rsip.sim.compiled` and
+:mod:`rsip.fast.chain_loop`; every slot named in :mod:`rsip.fast.layout`):
 
-    (kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state)
-
-* ``kinds`` int64: ``[plant_kind, ctrl_kind, ctrl_model_kind, ctrl_same, ref_kind, nq]`` with
-  model kinds 0 = CP (:mod:`rsip.fast.cp`), 1 = SP planar (:mod:`rsip.fast.sp`); ``ctrl_kind``
-  (:data:`LAW_KINDS`) 0 = no input, 1 = collocated PFL, 2 = the sampled robust PFL of
-  :class:`rsip.control.robust.RobustPFL` (:func:`robust_control`); ``ctrl_same`` 1 when the
-  controller's model is the plant; ``ref_kind`` (:data:`REFERENCE_KINDS`) 0 constant, 1 arctan,
-  2 step, 3 sine, 4 ramp.
-* ``cf`` float64: ``[kp, kd, rcond_tol, rcond_warn, torque_limit (inf: none), payload_kind, dm,
-  m_obj, a, t_act, tau_max, hold, tau_held]``: payload kind 0 is the constant ``dm``, 1 the
-  pick-and-place sigmoid ``m_obj / (1 + exp(-a (t - t_act)))``
-  (:class:`rsip.control.payload.SigmoidPayload`); ``tau_max`` the plant's motor limit
-  (``params.tau_max``: the applied torque is ``clip(tau, -tau_max, tau_max)``); ``hold`` 1 under a
-  zero-order hold: the right-hand side then applies ``tau_held`` (set at each sample by
-  :func:`sample_input` or by Python) instead of evaluating the controller.
-* ``mats`` float64 ``(5, nq, nq)``: plant ``K``, ``D``, controller ``K``, ``D``, and row 0 of
-  slice 4 the plant's base-torque column ``A[:, 0]``.
-* ``log_stats`` float64 ``[n_calls, n_near, n_damped, min_rcond, t_min_rcond, n_saturated]``,
-  ``log_times (3, cap)`` and ``log_counts (3,)``: near-singular, damped, saturated times (the
-  controller's :class:`~rsip.control.pfl.ControllerLog`).
+* ``kinds`` (:class:`~rsip.fast.layout.Kinds`): the plant's and the controller model's kernel
+  groups (0 CP, :mod:`rsip.fast.cp`; 1 planar SP, :mod:`rsip.fast.sp`), the law
+  (:data:`LAW_KINDS`: 0 no input, 1 the collocated PFL, 2 the sampled robust PFL of
+  :class:`rsip.control.robust.RobustPFL`, :func:`robust_control`), ``ctrl_same`` (1 when the
+  controller's model is the plant), the reference (:data:`REFERENCE_KINDS`: 0 constant, 1
+  arctan, 2 step, 3 sine, 4 ramp) and ``nq``.
+* ``cf`` float64, slots ``CF_*``: the gains, the ``rcond`` thresholds, the controller's torque
+  limit (inf: none); the payload (kind 0 the constant ``dm``, 1 the pick-and-place sigmoid
+  ``m_obj / (1 + exp(-rate (t - t_act)))``, :class:`rsip.control.payload.SigmoidPayload`); the
+  plant's motor limit ``params.tau_max`` (the applied torque is ``clip(tau, -tau_max,
+  tau_max)``); the hold flag: under a zero-order hold the right-hand side applies the held
+  torque (set at each sample by :func:`sample_input` or by Python) instead of evaluating the
+  controller.
+* ``mats`` float64 ``(MAT_SIZE, nq, nq)``: the plant's ``K``, ``D``, the controller's ``K``,
+  ``D``, and row 0 of the last slice the plant's base-torque column ``A[:, 0]``.
+* ``log_stats`` (slots ``LOG_*``), ``log_times (3, cap)`` and ``log_counts (3,)``: near-singular,
+  damped, saturated times (the controller's :class:`~rsip.control.pfl.ControllerLog`).
 * ``state`` float64 ``(STATE_SIZE,)``: the discrete state of a sampled law (:func:`law_state`
   makes it, fresh for each run; unused by the collocated PFL): the robust PFL's options and its
   memory of the last sample (slots ``ST_*``).
 
-The kernels' data tuples carry the hub (rotor) inertia ``params.J_r`` where the kernel does not
-look (:func:`hub_inertia`: CP ``F[7]``, SP the unused slot ``data[5] = [[J_r]]``, packed by
-:mod:`rsip.models.cp_kernel` / :mod:`rsip.models.sp_kernel`); :func:`model_terms` adds it to
-``M[0, 0]``, so every caller of the model terms here (plant, controller's model, forward
-dynamics, energies) sees it.
+Each kernel data (:class:`~rsip.fast.layout.KernelData`) carries the hub (rotor) inertia
+``params.J_r`` in its field ``hub_inertia``; the kernels leave it out and :func:`model_terms`
+adds it to ``M[0, 0]``, so every caller of the model terms here (plant, controller's model,
+forward dynamics, energies) sees it.
 
 Status codes: 0 ok, 2 non-finite, 3 singular mass matrix (:data:`rsip.fast.radau.STATUS_TEXT`).
 """
@@ -51,6 +48,10 @@ from numba import njit
 
 from rsip.fast import cp as _cp
 from rsip.fast import sp as _sp
+from rsip.fast.layout import (CF_DM, CF_HOLD, CF_KD, CF_KP, CF_M_OBJ, CF_PAYLOAD_KIND, CF_RATE,  # noqa: F401
+                              CF_RCOND_TOL, CF_RCOND_WARN, CF_SIZE, CF_T_ACT, CF_TAU_HELD, CF_TAU_MAX, CF_TORQUE_LIMIT,
+                              LOG_CALLS, LOG_DAMPED, LOG_MIN_RCOND, LOG_NEAR, LOG_SATURATED, LOG_T_MIN_RCOND,
+                              MAT_D, MAT_D_CTRL, MAT_INPUT, MAT_K, MAT_K_CTRL)
 from rsip.fast.linalg import sym_eig_jacobi
 from rsip._numerics import SINGULAR_RCOND
 
@@ -59,19 +60,16 @@ __all__ = ["rhs", "control", "robust_control", "model_terms", "model_potential",
            "SINGULAR_RCOND", "CF_TAU_MAX", "CF_HOLD", "CF_TAU_HELD", "CF_SIZE", "LAW_KINDS", "REFERENCE_KINDS",
            "PAYLOAD_KINDS", "SAMPLED_LAWS", "STATE_SIZE"]
 
-CF_TAU_MAX, CF_HOLD, CF_TAU_HELD = 10, 11, 12
-"""Slots of ``cf`` (see the module notes): the plant's torque limit, the hold flag, the held input."""
-CF_SIZE = 13
 
 LAW_KINDS = {"collocated_pfl": 1, "robust_pfl": 2}
-"""The control laws of :func:`control` (``kinds[1]``; 0 is no input), by the name a controller's
+"""The control laws of :func:`control` (``kinds.law``; 0 is no input), by the name a controller's
 ``compiled_form`` gives (:mod:`rsip.control.base`)."""
 SAMPLED_LAWS = frozenset({"robust_pfl"})
 """Laws with a discrete state: they run only under a zero-order hold, one call per sample."""
 REFERENCE_KINDS = {"constant": 0, "arctan": 1, "step": 2, "sine": 3, "ramp": 4}
-"""The reference laws of :func:`reference` (``kinds[4]``), by ``reference.compiled_form()[0]``."""
+"""The reference laws of :func:`reference` (``kinds.reference``), by ``reference.compiled_form()[0]``."""
 PAYLOAD_KINDS = {"sigmoid": 1}
-"""The payload laws of :func:`payload` (``cf[5]``; 0 is a constant), by ``payload.compiled_form()[0]``."""
+"""The payload laws of :func:`payload` (``cf[CF_PAYLOAD_KIND]``; 0 is a constant), by ``payload.compiled_form()[0]``."""
 
 (ST_GAIN, ST_INERTIA_MODE, ST_INERTIA, ST_N, ST_T_PREV, ST_THD_PREV, ST_J_PREV, ST_B_PREV, ST_TAU_PREV, ST_DHAT,
  ST_J_INITIAL, ST_BANDWIDTH, ST_EM, ST_EMD, ST_REF, ST_REFD, ST_REFDD) = range(17)
@@ -85,18 +83,19 @@ reference there (see :func:`error_flow` and :class:`rsip.control.robust.RobustPF
 STATE_SIZE = 17
 
 
-def law_state(form: dict | None) -> np.ndarray:
-    """The initial ``state`` of the law of a controller's compiled ``form`` (None: no controller),
+def law_state(form) -> np.ndarray:
+    """The initial ``state`` of the law of a controller's compiled ``form`` (a
+    :class:`rsip.control.base.CompiledLaw`; None: no controller),
     what :meth:`rsip.control.robust.RobustPFL.reset` sets: ``(STATE_SIZE,)``."""
     st = np.zeros(STATE_SIZE)
     st[ST_T_PREV] = -math.inf
     st[ST_J_INITIAL] = math.nan
-    if form is None or form["law"] != "robust_pfl":
+    if form is None or form.law != "robust_pfl":
         return st
-    g = float(form["observer_gain"])
+    g = float(form.observer_gain)
     if not 0.0 <= g <= 1.0:
         raise ValueError(f"observer_gain must be in [0, 1], got {g}")
-    inertia = form["inertia"]
+    inertia = form.inertia
     if inertia == "initial":
         st[ST_INERTIA_MODE] = 0.0
     elif inertia is None:
@@ -107,7 +106,7 @@ def law_state(form: dict | None) -> np.ndarray:
             raise ValueError(f"inertia must be 'initial', None or a float > 0 [kg m^2], got {inertia!r}")
         st[ST_INERTIA_MODE], st[ST_INERTIA] = 2.0, J
     st[ST_GAIN] = g
-    w = float(form.get("bandwidth", 0.0))
+    w = float(form.bandwidth)
     if not (w >= 0.0 and math.isfinite(w)):
         raise ValueError(f"bandwidth must be a finite number >= 0 [rad/s], got {w}")
     st[ST_BANDWIDTH] = w
@@ -156,15 +155,7 @@ def model_terms(kind, q, qd, dm, data, M, c, G):
         _cp.terms(q, qd, dm, data, M, c, G)
     else:
         _sp.terms(q, qd, dm, data, M, c, G)
-    M[0, 0] += hub_inertia(kind, data)
-
-
-@njit(cache=True, inline="always")
-def hub_inertia(kind, data):
-    """``J_r`` [kg m^2] of a kernel data tuple of group ``kind`` (see the module notes)."""
-    if kind == 0:
-        return data[0][7]
-    return data[5][0, 0]
+    M[0, 0] += data.hub_inertia
 
 
 @njit(cache=True, inline="always")
@@ -187,13 +178,13 @@ def model_potential(kind, q, dm, data):
 @njit(cache=True, inline="always")
 def payload(cf, t):
     """Tip payload ``dm(t)`` [kg]."""
-    if cf[5] == 0.0:
-        return cf[6]
-    z = cf[8] * (t - cf[9])
+    if cf[CF_PAYLOAD_KIND] == 0.0:
+        return cf[CF_DM]
+    z = cf[CF_RATE] * (t - cf[CF_T_ACT])
     if z >= 0.0:
-        return cf[7] / (1.0 + math.exp(-z))
+        return cf[CF_M_OBJ] / (1.0 + math.exp(-z))
     e = math.exp(z)
-    return cf[7] * e / (1.0 + e)
+    return cf[CF_M_OBJ] * e / (1.0 + e)
 
 
 @njit(cache=True, inline="always")
@@ -270,7 +261,7 @@ def _clip_logged(tau, lim, t, record, log_stats, log_times, log_counts):
     (the saturated slot of the controller log) when ``record``."""
     if abs(tau) > lim:
         if record:
-            log_stats[5] += 1
+            log_stats[LOG_SATURATED] += 1
             _log_time(log_times, log_counts, 2, t)
         tau = lim if tau > 0.0 else -lim
     return tau
@@ -280,22 +271,22 @@ def _clip_logged(tau, lim, t, record, log_stats, log_times, log_counts):
 def control(t, q, qd, dm, ctx, work, record):
     """Base torque of the collocated PFL (eq. 44-45) at one state; logs when ``record``.
 
-    The sampled robust law (``kinds[1] == 2``) is not evaluated here but once per sample by
+    The sampled robust law (``kinds.law == 2``) is not evaluated here but once per sample by
     :func:`sample_robust` / :func:`robust_control` (the plans accept it only under a hold, where
     the right-hand side applies the held torque); keeping it out of this inlined law leaves the
     machine code of the collocated PFL's paths as it was (their results bit for bit)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
-    nq = kinds[5]
-    if kinds[1] == 0:
+    nq = kinds.nq
+    if kinds.law == 0:
         return 0.0
-    if kinds[3] == 1:
+    if kinds.ctrl_same == 1:
         Mu, cu, Gu = Mp, cp, Gp  # the plant's terms, already evaluated by the caller
     else:
-        model_terms(kinds[2], q, qd, dm, ctrl_data, Mc, cc, Gc)
+        model_terms(kinds.ctrl_model, q, qd, dm, ctrl_data, Mc, cc, Gc)
         Mu, cu, Gu = Mc, cc, Gc
-    Kc = mats[2]
-    Dc = mats[3]
+    Kc = mats[MAT_K_CTRL]
+    Dc = mats[MAT_D_CTRL]
     for i in range(nq):
         s = cu[i]
         for j in range(nq):
@@ -307,7 +298,7 @@ def control(t, q, qd, dm, ctx, work, record):
             M22[i, j] = Mu[i + 1, j + 1]
     _sym_eig(M22, w, V)
     w_max = max(abs(w[m - 1]), 2.2250738585072014e-308)
-    lam = cf[2] * w_max
+    lam = cf[CF_RCOND_TOL] * w_max
     schur = Mu[0, 0]
     bias = hv[0] + Gu[0]
     for k in range(m):
@@ -320,21 +311,21 @@ def control(t, q, qd, dm, ctx, work, record):
         schur -= winv * y1 * y1
         bias -= winv * y1 * y2
     rc = w[0] / w_max
-    th, thd, thdd = reference(kinds[4], ref_par, t)
-    v = thdd + cf[1] * (thd - qd[0]) + cf[0] * (th - q[0])
+    th, thd, thdd = reference(kinds.reference, ref_par, t)
+    v = thdd + cf[CF_KD] * (thd - qd[0]) + cf[CF_KP] * (th - q[0])
     tau = schur * v + bias
     if record:
-        log_stats[0] += 1
-        if rc < log_stats[3]:
-            log_stats[3] = rc
-            log_stats[4] = t
-        if rc < cf[3]:
-            log_stats[1] += 1
+        log_stats[LOG_CALLS] += 1
+        if rc < log_stats[LOG_MIN_RCOND]:
+            log_stats[LOG_MIN_RCOND] = rc
+            log_stats[LOG_T_MIN_RCOND] = t
+        if rc < cf[CF_RCOND_WARN]:
+            log_stats[LOG_NEAR] += 1
             _log_time(log_times, log_counts, 0, t)
-            if rc < cf[2]:
-                log_stats[2] += 1
+            if rc < cf[CF_RCOND_TOL]:
+                log_stats[LOG_DAMPED] += 1
                 _log_time(log_times, log_counts, 1, t)
-    tau = _clip_logged(tau, cf[4], t, record, log_stats, log_times, log_counts)
+    tau = _clip_logged(tau, cf[CF_TORQUE_LIMIT], t, record, log_stats, log_times, log_counts)
     return tau
 
 
@@ -366,23 +357,23 @@ def robust_control(t, q, qd, dm, ctx, work, record):
     ``J, b`` of eq. (44) from two forward-dynamics solves of the controller's model
     (``[M^-1]_00 = 1 / J``), the observer update ``dhat += g (tau_{k-1} - b_{k-1} - J_{k-1} a_k -
     dhat)`` with ``a_k`` the base acceleration over the last interval, then ``tau = J_n v + b +
-    dhat`` clipped by the controller's limit ``cf[4]``, where ``v`` of eq. (45) carries the
+    dhat`` clipped by the controller's limit ``cf[CF_TORQUE_LIMIT]``, where ``v`` of eq. (45) carries the
     model-following term ``w^2 (e - e_m) + 2 w (ed - ed_m)`` (``w = state[ST_BANDWIDTH]``, the
     reference model's error ``e_m`` flowed by :func:`error_flow`). The same ``t`` again returns the held
     torque; NaN where the Python law raises (a singular mass matrix, a non-finite torque, time
     going back)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, st = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
-    nq = kinds[5]
+    nq = kinds.nq
     if t == st[ST_T_PREV]:
         return st[ST_TAU_PREV]
     if not t > st[ST_T_PREV]:
         return math.nan
-    model_terms(kinds[2], q, qd, dm, ctrl_data, Mc, cc, Gc)  # ctrl_data is the plant's when ctrl_same
+    model_terms(kinds.ctrl_model, q, qd, dm, ctrl_data, Mc, cc, Gc)  # ctrl_data is the plant's when ctrl_same
     Mu, cu, Gu, Ms = Mc, cc, Gc, Mp
     x = np.empty(2 * nq)
-    a0 = _base_response(Mu, cu, Gu, q, qd, mats[2], mats[3], 0.0, Ms, x, nq)
-    a1 = _base_response(Mu, cu, Gu, q, qd, mats[2], mats[3], 1.0, Ms, x, nq)
+    a0 = _base_response(Mu, cu, Gu, q, qd, mats[MAT_K_CTRL], mats[MAT_D_CTRL], 0.0, Ms, x, nq)
+    a1 = _base_response(Mu, cu, Gu, q, qd, mats[MAT_K_CTRL], mats[MAT_D_CTRL], 1.0, Ms, x, nq)
     gain = a1 - a0
     if not (gain > 0.0 and math.isfinite(gain)):
         return math.nan
@@ -404,17 +395,17 @@ def robust_control(t, q, qd, dm, ctx, work, record):
         J_n = J
     else:
         J_n = st[ST_INERTIA]
-    th, thd, thdd = reference(kinds[4], ref_par, t)
+    th, thd, thdd = reference(kinds.reference, ref_par, t)
     e0 = th - q[0]
     e1 = thd - thd_r
-    v = thdd + cf[1] * e1 + cf[0] * e0
+    v = thdd + cf[CF_KD] * e1 + cf[CF_KP] * e0
     w = st[ST_BANDWIDTH]
     if w > 0.0:
         if n == 0.0:
             em, emd = e0, e1
         else:
             hs = t - st[ST_T_PREV]
-            p00, p01, p10, p11 = error_flow_jit(cf[0], cf[1], hs)
+            p00, p01, p10, p11 = error_flow_jit(cf[CF_KP], cf[CF_KD], hs)
             em0, emd0 = st[ST_EM], st[ST_EMD]
             r, rd, rdd = st[ST_REF], st[ST_REFD], st[ST_REFDD]
             em = p00 * em0 + p01 * emd0 + (th - (r + rd * hs + 0.5 * rdd * hs * hs))
@@ -428,9 +419,9 @@ def robust_control(t, q, qd, dm, ctx, work, record):
     tau = J_n * v + b + st[ST_DHAT]
     if not math.isfinite(tau):
         return math.nan
-    tau = _clip_logged(tau, cf[4], t, record, log_stats, log_times, log_counts)
+    tau = _clip_logged(tau, cf[CF_TORQUE_LIMIT], t, record, log_stats, log_times, log_counts)
     if record:
-        log_stats[0] += 1
+        log_stats[LOG_CALLS] += 1
     st[ST_THD_PREV] = thd_r
     st[ST_J_PREV] = J_n
     st[ST_B_PREV] = b
@@ -445,23 +436,23 @@ def rhs(t, y, dy, ctx, work):
     """``dy = f(t, y)`` of the closed loop; returns a status code (0 ok)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
-    nq = kinds[5]
+    nq = kinds.nq
     for i in range(2 * nq + 2):
         if not math.isfinite(y[i]):
             return 2
     q = y[0:nq]
     qd = y[nq:2 * nq]
     dm = payload(cf, t)
-    model_terms(kinds[0], q, qd, dm, plant_data, Mp, cp, Gp)
+    model_terms(kinds.plant, q, qd, dm, plant_data, Mp, cp, Gp)
     if cf[CF_HOLD] != 0.0:
         tau = cf[CF_TAU_HELD]
     else:
         tau = saturate(control(t, q, qd, dm, ctx, work, True), cf[CF_TAU_MAX])
     if not math.isfinite(tau):
         return 2
-    Kp = mats[0]
-    Dp = mats[1]
-    a0 = mats[4][0]
+    Kp = mats[MAT_K]
+    Dp = mats[MAT_D]
+    a0 = mats[MAT_INPUT][0]
     w_in = 0.0
     w_d = 0.0
     for i in range(nq):
@@ -491,12 +482,12 @@ def sample_input(t, y, ctx, work):
     plant's limit and hold it (``cf[CF_TAU_HELD]``); returns the held torque (NaN: not finite)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
-    nq = kinds[5]
+    nq = kinds.nq
     q = y[0:nq]
     qd = y[nq:2 * nq]
     dm = payload(cf, t)
-    if kinds[1] != 0 and kinds[3] == 1:
-        model_terms(kinds[0], q, qd, dm, plant_data, Mp, cp, Gp)
+    if kinds.law != 0 and kinds.ctrl_same == 1:
+        model_terms(kinds.plant, q, qd, dm, plant_data, Mp, cp, Gp)
     tau = saturate(control(t, q, qd, dm, ctx, work, True), cf[CF_TAU_MAX])
     if not math.isfinite(tau):
         tau = math.nan
@@ -506,10 +497,10 @@ def sample_input(t, y, ctx, work):
 
 @njit(cache=True, inline="always")  # as sample_input
 def sample_robust(t, y, ctx, work):
-    """:func:`sample_input` for the sampled robust law (``kinds[1] == 2``): one sample of
+    """:func:`sample_input` for the sampled robust law (``kinds.law == 2``): one sample of
     :func:`robust_control` on the state ``y``, saturated by the plant's limit and held."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
-    nq = kinds[5]
+    nq = kinds.nq
     tau = saturate(robust_control(t, y[0:nq], y[nq:2 * nq], payload(cf, t), ctx, work, True), cf[CF_TAU_MAX])
     if not math.isfinite(tau):
         tau = math.nan
@@ -560,21 +551,21 @@ def post(t_out, Y, n, ctx, work, tau_out, kin, pot, tip):
     ``(n, 2)``; NaN otherwise) at the first ``n`` samples (no controller logging)."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     Mp, cp, Gp, Mc, cc, Gc, M22, w, V, hv = work
-    nq = kinds[5]
-    Kp = mats[0]
+    nq = kinds.nq
+    Kp = mats[MAT_K]
     extra = np.empty(3)
     for s in range(n):
         q = Y[s, 0:nq].copy()
         qd = Y[s, nq:2 * nq].copy()
         dm = payload(cf, t_out[s])
-        if kinds[0] == 0:
+        if kinds.plant == 0:
             _cp.terms_extra(q, qd, dm, plant_data, Mp, cp, Gp, extra)
         else:
             _sp.terms(q, qd, dm, plant_data, Mp, cp, Gp)
             extra[0] = _sp.gravity_potential(q, dm, plant_data)
             extra[1] = math.nan
             extra[2] = math.nan
-        Mp[0, 0] += hub_inertia(kinds[0], plant_data)
+        Mp[0, 0] += plant_data.hub_inertia
         if cf[CF_HOLD] != 0.0:
             tau_out[s] = math.nan  # the held inputs: the caller fills them in
         else:

@@ -78,7 +78,7 @@ def terms_extra(q, qd, dm, data, M, c, G, extra):
 def _terms_impl(q, qd, dm, data, M, c, G, extra):
     want = extra.shape[0] > 0
     u = 0.0
-    F, I, PhiT, w2, Q, ends, wr2, rod_rot = data
+    F, I, PhiT, w2, Q, ends, wr2, rod_rot, _ = data  # KernelData (hub_inertia: model_terms')
     L, g, phi, Dth, m, rho, reg = F[0], F[1], F[2], F[3], F[4], F[5], F[6]
     nq, P, N = I[0], I[1], I[2]
     K = P * N
@@ -199,7 +199,7 @@ def _rod_terms(q, qd, PhiT, w, Q, wr, rod_rot, al, om, co, si, L, g, phi, mu_r, 
 
 @njit(cache=True)
 def gravity_potential(q, dm, data):
-    F, I, PhiT, w2, Q, ends, wr2, rod_rot = data
+    F, I, PhiT, w2, Q, ends, wr2, rod_rot, _ = data  # KernelData (hub_inertia: model_terms')
     L, g, phi, m, rho, reg = F[0], F[1], F[2], F[4], F[5], F[6]
     nq, P, N = I[0], I[1], I[2]
     K = P * N
@@ -237,7 +237,7 @@ _BLOCK = 32  # states per block of the batch-major kernel
 def _block_forward(data, Qm, QDm, T, DM, A, K, D, out, fail, b0, nb):
     """Forward dynamics (eq. 9) of the states ``b0 .. b0 + nb`` with the batch index innermost,
     so that the node loops vectorise across states (lumped masses only: ``rho = 0``)."""
-    F, I, PhiT, w2, Q, ends, wr2, rod_rot = data
+    F, I, PhiT, w2, Q, ends, wr2, rod_rot, _ = data  # KernelData (hub_inertia: model_terms')
     L, g, phi, Dth, m, rho, reg = F[0], F[1], F[2], F[3], F[4], F[5], F[6]
     nq, P, N = I[0], I[1], I[2]
     nu = A.shape[1]

@@ -82,7 +82,7 @@ def forward_dynamics(consts: tuple, q: np.ndarray, qd: np.ndarray, tau, dm, *, n
     DM = _fresh(np.asarray(dm, dtype=float), lead).reshape(n)
     out = np.empty((n, nq))
     # CP, lumped masses, no hub inertia (the blocked kernel assembles M itself): batch-major blocks
-    if kind == 0 and data[0][5] == 0.0 and data[0][7] == 0.0 and n >= 64:
+    if kind == 0 and data.F[5] == 0.0 and data.hub_inertia == 0.0 and n >= 64:
         par = n >= _PARALLEL_BLOCKS_MIN
         fn = cp.forward_batch_blocks if par else cp.forward_batch_blocks_serial
         bad = run_noticed(kind, "blocks_parallel" if par else "blocks", fn, data, Qb, QDb, T, DM, A, K, D, out)

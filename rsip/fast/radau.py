@@ -678,7 +678,7 @@ def integrate_sampled(bounds, is_sample, i0, i1, y, h, rtol, atol, max_step, n_x
     for i in range(i0, i1):
         ta = bounds[i]
         if is_sample[i]:
-            if ctx[0][1] == 2:  # the sampled robust law (rsip.fast.closed_loop.LAW_KINDS)
+            if ctx.kinds.law == 2:  # the sampled robust law (rsip.fast.closed_loop.LAW_KINDS)
                 tau = sample_robust(ta, y, ctx, work)
             else:
                 tau = sample_input(ta, y, ctx, work)

@@ -56,9 +56,9 @@ Packed data (``pack``)
 ``row_start (2 ntarget + 1)`` (rows of output row ``2 t`` (real) / ``2 t + 1`` (imaginary) of
 target ``t``), ``monomial (Ne)``, ``hess_i (Ne)``, ``hess_l (Ne)`` (-1 where not a Hessian entry);
 ``A0 = Zw1^T (nq, S)`` (step angle Jacobian), ``A1 = A_steps^T (nq, S)`` (node angle Jacobian),
-``A2`` = coefficient rows ``(Ne, S)``, ``A3 = [[J_r]]`` (``data[5]``: the hub inertia, which this
-kernel does not read; :func:`rsip.fast.closed_loop.hub_inertia` / ``model_terms`` add it to
-``M[0, 0]``), ``A4 = Irot0``, ``A5 = Irot_tip``.
+``A2`` = coefficient rows ``(Ne, S)``, ``A3`` unused, ``A4 = Irot0``, ``A5 = Irot_tip``; the hub
+inertia in ``hub_inertia`` (:class:`rsip.fast.layout.KernelData`), which this kernel does not read:
+:func:`rsip.fast.closed_loop.model_terms` adds it to ``M[0, 0]``.
 
 Numba caches callers with the callee compiled in and does not track this module: after changing
 it, clear the caches of :mod:`rsip.fast.closed_loop` / :mod:`rsip.fast.radau` (``__pycache__``).
@@ -437,7 +437,7 @@ def terms(q, qd, dm, data, M, c, G):
     """Fill ``M (nq, nq)``, ``c = C(q, qd) qd (nq,)`` and ``G (nq,)`` for one state (the formulas
     of ``StrainModel._se2_terms``: ``F_j = d(u_j dp_j)/dq``, ``Fdq_j = d^2(u_j dp_j)/dt^2`` at
     ``qdd = 0``; ``J_k``, ``dJ_k/dt qd`` their prefix sums at the mass nodes)."""
-    F, I, Zw, As, Cr, _, Ir0, Irt = data
+    F, I, Zw, As, Cr, _, Ir0, Irt, _ = data  # KernelData (hub_inertia: model_terms')
     nq, S, Km, tip, Nm, Ne, nt = I[0], I[1], I[3], I[4], I[5], I[6], I[8]
     nr = 2 * nq + 2  # prefix rows: Re F_i, Im F_i, Re b, Im b
     NR = 10 + nr  # rows 0..3, the prefix rows, w, a, wd, ad, zd (2) overwritten by ca, cb, cc (2 each)
@@ -534,7 +534,7 @@ def terms(q, qd, dm, data, M, c, G):
 def gravity_potential(q, dm, data):
     """``U_g(q) = -sum_k mu_k g . p_k`` [J] for one state: ``p_k = sum_{j < k} u_j dp_j`` summed as
     ``-g . sum_j Mu_j u_j dp_j`` with ``Mu_j`` the mass beyond step ``j``."""
-    F, I, Zw, As, Cr = data[0], data[1], data[2], data[3], data[4]
+    F, I, Zw, As, Cr = data.F, data.I, data.A0, data.A1, data.A2
     nq, S, Km = I[0], I[1], I[3]
     V = I[9]
     R = np.empty((9, max(S, I[5] + I[6], V)))

@@ -368,20 +368,27 @@ class DynamicsModel(abc.ABC):
         return solve_spd(M, rhs, where=f"{self.name}.forward_dynamics")
 
     # --- compiled form ------------------------------------------------------------------------
-    def compiled_form(self) -> tuple[int, tuple]:
-        """``(kind, data)``: this exact model's constants for a compiled kernel of :mod:`rsip.fast`
-        (``kind`` the kernel group, ``data`` the tuple documented there), or
-        :class:`~rsip.errors.UnsupportedModel` saying why there is none. The base has none."""
+    def compiled_form(self):
+        """:class:`rsip.fast.layout.KernelForm` ``(kind, data)``: this exact model's constants for a
+        compiled kernel of :mod:`rsip.fast` (``kind`` the kernel group, ``data`` its
+        :class:`~rsip.fast.layout.KernelData`), or :class:`~rsip.errors.UnsupportedModel` saying
+        why there is none. The base has none."""
         raise UnsupportedModel(f"{type(self).__name__} has no compiled form (CP and planar SP have one)")
 
-    def compiled_kernel(self) -> tuple[int, tuple]:
-        """:meth:`compiled_form` as the compiled code takes it (memoised): every array a fresh
-        writable C-contiguous copy, so that one numba specialisation serves every model.
-        Raises :class:`~rsip.errors.UnsupportedModel` like :meth:`compiled_form`."""
+    def compiled_kernel(self):
+        """:meth:`compiled_form` as the compiled code takes it (memoised): a
+        :class:`~rsip.fast.layout.KernelForm` whose arrays are fresh writable C-contiguous copies,
+        so that one numba specialisation serves every model. Raises
+        :class:`~rsip.errors.UnsupportedModel` like :meth:`compiled_form`."""
         k = self.__dict__.get("_fast_kernel")
         if k is None:
+            from rsip.fast.layout import KernelData, KernelForm
+
             kind, data = self.compiled_form()
-            k = (int(kind), tuple(np.array(a, order="C", copy=True) for a in data))
+            if not isinstance(data, KernelData):
+                raise TypeError(f"{type(self).__name__}.compiled_form() gave {type(data).__name__} data, not "
+                                "rsip.fast.layout.KernelData")
+            k = KernelForm(int(kind), data.fresh())
             self._fast_kernel = k
         return k
 

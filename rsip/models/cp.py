@@ -226,13 +226,15 @@ class CurvatureModel(DynamicsModel):
             a.setflags(write=False)
         self._refined_models: dict[int, CurvatureModel] = {}
 
-    def compiled_form(self) -> tuple[int, tuple]:
-        """``(kind, data)`` for the compiled kernel :mod:`rsip.fast.cp` (packed by
-        :mod:`rsip.models.cp_kernel`); :class:`~rsip.errors.UnsupportedModel` for the closed-form
-        route, which the kernel does not implement."""
+    def compiled_form(self):
+        """:class:`~rsip.fast.layout.KernelForm` ``(kind, data)`` for the compiled kernel
+        :mod:`rsip.fast.cp` (packed by :mod:`rsip.models.cp_kernel`);
+        :class:`~rsip.errors.UnsupportedModel` for the closed-form route, which the kernel does
+        not implement."""
+        from rsip.fast.layout import KernelForm
         from rsip.models import cp_kernel
 
-        return cp_kernel.KIND, cp_kernel.pack(self)
+        return KernelForm(cp_kernel.KIND, cp_kernel.pack(self))
 
     def statics_refinement(self, q) -> np.ndarray:
         """Sub-panels per panel (a power of two; 1 = the default nodes) on which the static terms

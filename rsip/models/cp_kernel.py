@@ -10,24 +10,23 @@ from __future__ import annotations
 import numpy as np
 
 from rsip.errors import UnsupportedModel
+from rsip.fast.layout import KernelData
 
 __all__ = ["KIND", "pack"]
 
 KIND = 0
-"""Kernel group of the CP model (``kinds[0]`` of :mod:`rsip.fast.closed_loop`)."""
+"""Kernel group of the CP model (``Kinds.plant`` of :mod:`rsip.fast.layout`)."""
 
 _EMPTY = np.zeros((1, 1))
 
 
-def pack(model) -> tuple:
+def pack(model) -> KernelData:
     """Constants of a quadrature-route :class:`~rsip.models.cp.CurvatureModel` (exactly this one)."""
     if model.route != "quadrature":
         raise UnsupportedModel(f"the compiled CP kernel implements the quadrature route, not {model.route!r}")
     p = model.params
     nodes = model.nodes
-    # F[7] is the hub inertia J_r, which rsip.fast.closed_loop.model_terms adds to M[0, 0]
-    # (rsip.fast.closed_loop.hub_inertia; the kernel itself reads F[0:7])
-    F = np.array([p.L, p.g, p.phi, p.D, p.m, p.rho, model._reg_density, p.J_r], dtype=float)
+    F = np.array([p.L, p.g, p.phi, p.D, p.m, p.rho, model._reg_density], dtype=float)
     I = np.array([model.nq, nodes.panels, nodes.per_panel], dtype=np.int64)
     PhiT = np.ascontiguousarray(model._Phi.T, dtype=float)  # (nq, K): node loops innermost
     w = np.ascontiguousarray(nodes.w, dtype=float).reshape(1, -1)
@@ -38,4 +37,5 @@ def pack(model) -> tuple:
                if p.rho > 0.0 else _EMPTY)
     # fresh writable C arrays: numba types read-only arrays apart, and one tuple type for every
     # model kind keeps the closed loop to a single compilation
-    return tuple(np.array(a, order="C", copy=True) for a in (F, I, PhiT, w, Q, ends, wr, rod_rot))
+    return KernelData(*(np.array(a, order="C", copy=True) for a in (F, I, PhiT, w, Q, ends, wr, rod_rot)),
+                      hub_inertia=float(p.J_r))

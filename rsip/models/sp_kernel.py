@@ -11,11 +11,12 @@ from __future__ import annotations
 import numpy as np
 
 from rsip.errors import UnsupportedModel
+from rsip.fast.layout import KernelData
 
 __all__ = ["KIND", "pack"]
 
 KIND = 1
-"""Kernel group of the SP model (``kinds[0]`` of :mod:`rsip.fast.closed_loop`)."""
+"""Kernel group of the SP model (``Kinds.plant`` of :mod:`rsip.fast.layout`)."""
 
 
 def _expand_tensor(T3: np.ndarray, nq: int, r: int):
@@ -32,7 +33,7 @@ def _expand_tensor(T3: np.ndarray, nq: int, r: int):
     return Eu[keep], C[keep]
 
 
-def pack(model) -> tuple:
+def pack(model) -> KernelData:
     """The constants of the planar StrainModel ``model`` as the kernel tuple (see the module notes).
 
     Raises :class:`~rsip.fast.UnsupportedModel` for anything but the planar (``se2``) formulation."""
@@ -126,15 +127,14 @@ def pack(model) -> tuple:
     def c2(a):
         return np.ascontiguousarray(np.asarray(a, dtype=np.float64).reshape(np.shape(a)[0], -1))
 
-    return (
+    return KernelData(
         np.ascontiguousarray(F, dtype=np.float64),
         np.ascontiguousarray(I, dtype=np.int64),
         c2(np.asarray(model._Zw1).T),
         c2(np.asarray(model._A_steps).T),
         c2(coef),
-        # the slot the kernel leaves unused carries the hub inertia J_r, which
-        # rsip.fast.closed_loop.model_terms adds to M[0, 0] (rsip.fast.closed_loop.hub_inertia)
-        np.full((1, 1), float(model.params.J_r)),
+        np.zeros((1, 1)),  # unused
         c2(model._Irot0),
         c2(model._Irot_tip),
+        hub_inertia=float(model.params.J_r),
     )

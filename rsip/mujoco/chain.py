@@ -675,7 +675,7 @@ class Chain:
         call = self._native_call(run)
         st, ist = run.st, run.ist
         chunk = _NATIVE_CHUNK if not run.progress else max(1, min(_NATIVE_CHUNK, n_steps // 20))
-        kind = int(run.compiled.ctx[0][2]) if run.compiled is not None else 0
+        kind = int(run.compiled.ctx.kinds.ctrl_model) if run.compiled is not None else 0
         with compile_notice(kind, "chain native"):
             call(0)  # no step: compiles (a cold cache) or loads the loop before the clock starts
         wall0 = time.perf_counter()
@@ -1236,7 +1236,7 @@ def _warm_up(plan, qpos, qvel, fit, noise, dm: float) -> None:
     from rsip.fast.chain_loop import measured_control
 
     ctx = plan.scratch_ctx()  # the run's log and a sampled law's state stay untouched
-    with compile_notice(int(plan.ctx[0][2]), "chain"):
+    with compile_notice(int(plan.ctx.kinds.ctrl_model), "chain"):
         measured_control(0.0, qpos, qvel, fit, noise, dm, ctx, plan.q.copy(), plan.qd.copy())
 
 

@@ -28,22 +28,26 @@ imports it; the kernels of :mod:`rsip.fast` import nothing from here.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from rsip._check import grown, pace_exceeded, stall_message, torque_bound
 from rsip.control.base import held_at, hold_grid
 from rsip.errors import NumericalError, SimulationError, UnsupportedModel
-from rsip.fast import closed_loop, compile_notice, radau
+from rsip.fast import closed_loop, compile_notice, layout, radau
+from rsip.fast.layout import KernelData, KernelForm, Kinds, LawContext, Work
 from rsip.sim.trajectory import Trajectory
 
-__all__ = ["compiled_plan", "simulate_compiled", "PAUSE_STEPS", "SAMPLED_CHUNK", "SAMPLED_PAUSE_STEPS"]
+__all__ = ["CompiledPlan", "compiled_plan", "simulate_compiled", "PAUSE_STEPS", "SAMPLED_CHUNK", "SAMPLED_PAUSE_STEPS"]
 
 
-def _kernel_of(model, what: str) -> tuple[int, tuple]:
+def _kernel_of(model, what: str) -> KernelForm:
     ask = getattr(model, "compiled_kernel", None)
     if ask is None:
         raise UnsupportedModel(f"{what} {type(model).__name__} has no compiled form")
@@ -51,7 +55,7 @@ def _kernel_of(model, what: str) -> tuple[int, tuple]:
 
 
 def _payload_code(payload, params) -> np.ndarray:
-    """``[kind, dm, m_obj, a, t_act]`` (see :mod:`rsip.fast.closed_loop`)."""
+    """``[kind, dm, m_obj, rate, t_act]``: the payload's slots of ``cf`` (``rsip.fast.layout.CF_PAYLOAD``)."""
     if payload is None:
         return np.array([0.0, params.dm, 0.0, 0.0, 0.0])
     if callable(payload):
@@ -71,16 +75,47 @@ def _payload_code(payload, params) -> np.ndarray:
     return np.array([0.0, dm, 0.0, 0.0, 0.0])
 
 
-def _same_data(a: tuple, b: tuple) -> bool:
-    return all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b))
+def _same_data(a: KernelData, b: KernelData) -> bool:
+    return a.hub_inertia == b.hub_inertia and all(x.shape == y.shape and np.array_equal(x, y)
+                                                  for x, y in zip(a[:8], b[:8]))
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledPlan:
+    """What :func:`compiled_plan` found a run to need: the compiled context's parts (``kinds``,
+    the plant's and the controller model's kernel data, ``cf``, ``ref_par``, ``mats``, the law's
+    initial ``state``: :class:`rsip.fast.layout.LawContext`), the run's sizes and objects, and
+    what the run hands back to the controller (``on_finish``, ``on_state``)."""
+
+    kinds: Kinds
+    plant_data: KernelData
+    ctrl_data: KernelData
+    cf: np.ndarray
+    ref_par: np.ndarray
+    mats: np.ndarray
+    nq: int
+    nu: int
+    dyn: object
+    """The integrated model (``model.regularized``)."""
+    payload: object
+    log_capacity: int
+    on_finish: Callable | None
+    hold: bool
+    state: np.ndarray
+    on_state: Callable | None
+    python_controller: object
+    """A controller without a compiled form, called from Python once per sample (or None)."""
+    controller_name: str
+    held: tuple | None = None
+    """``(times, torques, period)`` of the samples a held run applied (set after the run)."""
 
 
 def compiled_plan(model, *, controller=None, payload=None, events=(), method: str = "Radau",
-                  hold: bool = False) -> dict:
+                  hold: bool = False) -> CompiledPlan:
     """Everything the compiled run needs, or UnsupportedModel naming what it does not cover.
 
     ``hold``: the run has a zero-order hold; a controller without a compiled form is then run
-    from Python once per sample (``plan["python_controller"]``) instead of being refused."""
+    from Python once per sample (``plan.python_controller``) instead of being refused."""
     from rsip import fast
 
     if not fast.available():
@@ -121,62 +156,61 @@ def compiled_plan(model, *, controller=None, payload=None, events=(), method: st
     on_state = None
     if form is None:
         c_kind, c_mkind, c_data, same = 0, p_kind, p_data, 1
-        cf = np.array([0.0, 0.0, 1e-9, 1e-4, math.inf])
+        gains = np.array([0.0, 0.0, 1e-9, 1e-4, math.inf])  # kp, kd, rcond_tol, rcond_warn, torque_limit
         ref_kind, ref_par = 0, np.zeros(1)
         Kc, Dc = np.zeros((nq, nq)), np.zeros((nq, nq))
         log_cap = 1
     else:
-        if form["law"] not in closed_loop.LAW_KINDS:
-            raise UnsupportedModel(f"control law {form['law']!r} has no compiled kernel "
+        if form.law not in closed_loop.LAW_KINDS:
+            raise UnsupportedModel(f"control law {form.law!r} has no compiled kernel "
                                    f"(known: {', '.join(closed_loop.LAW_KINDS)})")
-        if form["law"] in closed_loop.SAMPLED_LAWS and not hold:
-            raise UnsupportedModel(f"control law {form['law']!r} is sampled: it runs only under a zero-order hold "
+        if form.law in closed_loop.SAMPLED_LAWS and not hold:
+            raise UnsupportedModel(f"control law {form.law!r} is sampled: it runs only under a zero-order hold "
                                    "(give control_period)")
-        c_kind = closed_loop.LAW_KINDS[form["law"]]
-        c_mkind, c_data = form["model"]
-        Kc, Dc = (np.asarray(form[k], dtype=float) for k in ("K", "D"))
+        c_kind = closed_loop.LAW_KINDS[form.law]
+        c_mkind, c_data = form.model
+        Kc, Dc = (np.asarray(a, dtype=float) for a in (form.K, form.D))
         if Kc.shape != (nq, nq):
             raise ValueError(f"controller {type(controller).__name__}'s model has nq = {Kc.shape[0]}, the plant "
                              f"{getattr(model, 'name', type(model).__name__)} nq = {nq}")
         same = int(c_mkind == p_kind and (c_data is p_data or _same_data(c_data, p_data)))
-        g = form["gains"]
-        cf = np.array([g["kp"], g["kd"], g["rcond_tol"], g["rcond_warn"], g["torque_limit"]], dtype=float)
-        r_name, ref_par = form["reference"]
+        gains = form.gains()
+        r_name, ref_par = form.reference
         if r_name not in closed_loop.REFERENCE_KINDS:
             raise UnsupportedModel(f"reference law {r_name!r} has no compiled kernel "
                                    f"(known: {', '.join(closed_loop.REFERENCE_KINDS)})")
         ref_kind = closed_loop.REFERENCE_KINDS[r_name]
-        log_cap = int(form["log_capacity"])
-        on_finish = form["on_finish"]
-        on_state = form.get("on_state")
+        log_cap = int(form.log_capacity)
+        on_finish = form.on_finish
+        on_state = form.on_state
     state = closed_loop.law_state(form)
-    kinds = np.array([p_kind, c_kind, c_mkind, same, ref_kind, nq], dtype=np.int64)
-    mats = np.zeros((5, nq, nq))
-    mats[0], mats[1] = dyn.stiffness_matrix(), dyn.damping_matrix()
-    mats[2], mats[3] = Kc, Dc
-    mats[4, 0] = A[:, 0]
-    tail = np.zeros(closed_loop.CF_SIZE - 10)
-    tail[closed_loop.CF_TAU_MAX - 10] = float(model.params.tau_max)
-    tail[closed_loop.CF_HOLD - 10] = 1.0 if hold else 0.0
-    return {"kinds": kinds, "plant_data": p_data, "ctrl_data": c_data,
-            "cf": np.concatenate([cf, pay, tail]), "ref_par": np.asarray(ref_par, dtype=float),
-            "mats": mats, "nq": nq, "nu": A.shape[1], "dyn": dyn, "payload": payload,
-            "log_capacity": max(log_cap, 1), "on_finish": on_finish, "hold": bool(hold),
-            "state": state, "on_state": on_state,
-            "python_controller": python_controller,
-            "controller_name": "" if controller is None else _name(controller)}
+    kinds = Kinds(plant=int(p_kind), law=int(c_kind), ctrl_model=int(c_mkind), ctrl_same=int(same),
+                  reference=int(ref_kind), nq=int(nq))
+    mats = np.zeros((layout.MAT_SIZE, nq, nq))
+    mats[layout.MAT_K], mats[layout.MAT_D] = dyn.stiffness_matrix(), dyn.damping_matrix()
+    mats[layout.MAT_K_CTRL], mats[layout.MAT_D_CTRL] = Kc, Dc
+    mats[layout.MAT_INPUT, 0] = A[:, 0]
+    cf = np.zeros(layout.CF_SIZE)
+    cf[layout.CF_GAINS] = gains
+    cf[layout.CF_PAYLOAD] = pay
+    cf[layout.CF_TAU_MAX] = float(model.params.tau_max)
+    cf[layout.CF_HOLD] = 1.0 if hold else 0.0
+    return CompiledPlan(kinds=kinds, plant_data=p_data, ctrl_data=c_data, cf=cf,
+                        ref_par=np.asarray(ref_par, dtype=float), mats=mats, nq=nq, nu=A.shape[1], dyn=dyn,
+                        payload=payload, log_capacity=max(log_cap, 1), on_finish=on_finish, hold=bool(hold),
+                        state=state, on_state=on_state, python_controller=python_controller,
+                        controller_name="" if controller is None else _name(controller))
 
 
-def _work(nq: int) -> tuple:
-    m = max(nq - 1, 1)
-    return (np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq), np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq),
-            np.zeros((m, m)), np.zeros(m), np.zeros((m, m)), np.zeros(nq))
+def _work(nq: int) -> Work:
+    return Work.zeros(nq)
 
 
-def _ctx(plan: dict) -> tuple:
-    log_stats = np.array([0.0, 0.0, 0.0, math.inf, math.nan, 0.0])
-    return (plan["kinds"], plan["plant_data"], plan["ctrl_data"], plan["cf"].copy(), plan["ref_par"], plan["mats"],
-            log_stats, np.zeros((3, plan["log_capacity"])), np.zeros(3, dtype=np.int64), plan["state"].copy())
+def _ctx(plan: CompiledPlan) -> LawContext:
+    log_stats, log_times, log_counts = layout.fresh_log(plan.log_capacity)
+    return LawContext(kinds=plan.kinds, plant=plan.plant_data, ctrl=plan.ctrl_data, cf=plan.cf.copy(),
+                      ref_par=plan.ref_par, mats=plan.mats, log_stats=log_stats, log_times=log_times,
+                      log_counts=log_counts, state=plan.state.copy())
 
 
 PAUSE_STEPS = 2000
@@ -264,15 +298,15 @@ def _python_input(controller, t: float, q, qd, dm, lim: float) -> float:
 
 
 def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rtol, atol, max_step,
-                      breakpoints, progress, plan: dict | None = None, max_steps: int = 10**6,
+                      breakpoints, progress, plan: CompiledPlan | None = None, max_steps: int = 10**6,
                       control_period: float | None = None):
     """The compiled counterpart of :func:`rsip.simulate` (same arguments, already validated)."""
     hold = control_period is not None
     if plan is None:
         plan = compiled_plan(model, controller=controller, payload=payload, hold=hold)
-    if plan["hold"] != hold:
+    if plan.hold != hold:
         raise ValueError("the compiled plan was made for another control_period (hold= of compiled_plan)")
-    nq, ny = plan["nq"], 2 * plan["nq"] + 2
+    nq, ny = plan.nq, 2 * plan.nq + 2
     ctx = _ctx(plan)
     work = _work(nq)
     if hold:
@@ -291,7 +325,7 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     capped = False
     error = None
     qd_from = float(np.max(np.abs(y[nq:2 * nq])))
-    with compile_notice(plan["kinds"][0], "integrate"):
+    with compile_notice(plan.kinds.plant, "integrate"):
         try:
             for a, b in zip(stops[:-1], stops[1:]):
                 h = -1.0
@@ -356,7 +390,7 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
     steps) the held torques are checked against the plant's validated range
     (:func:`rsip._check.torque_bound`) and the pace of the run (:func:`rsip._check.pace_exceeded`):
     a diverging loop stops at the first sample outside the range, not at ``max_steps``."""
-    nq, ny = plan["nq"], 2 * plan["nq"] + 2
+    nq, ny = plan.nq, 2 * plan.nq + 2
     bounds, is_sample, ts = hold_grid(t0, t_final, period, breakpoints)
     n_seg = len(is_sample)
     held = np.full(len(ts), np.nan)
@@ -364,19 +398,19 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
     i_out = 1
     wall0 = time.perf_counter()
     carry = np.zeros(radau.carry_size(ny))
-    cf = ctx[3]
-    ctrl = plan["python_controller"]
-    pay = plan["payload"]
+    cf = ctx.cf
+    ctrl = plan.python_controller
+    pay = plan.payload
     lim = float(cf[closed_loop.CF_TAU_MAX])
-    dm0 = float(cf[6]) if cf[5] == 0.0 else float(pay(t0))
+    dm0 = float(cf[layout.CF_DM]) if cf[layout.CF_PAYLOAD_KIND] == 0.0 else float(pay(t0))
     bound = torque_bound(model.params, dm0)
-    name = plan.get("controller_name", "")
+    name = plan.controller_name
     qd_from = float(np.max(np.abs(y[nq:2 * nq])))
     status, capped, i, k, h = 0, False, 0, 0, -1.0
     step = max(1, n_seg // 10) if progress else SAMPLED_CHUNK
     tab = radau.TABLEAU
     error = None
-    with compile_notice(plan["kinds"][0], "integrate_sampled" if ctrl is None else "integrate"):
+    with compile_notice(plan.kinds.plant, "integrate_sampled" if ctrl is None else "integrate"):
         try:
             while i < n_seg and status == 0:
                 i1 = min(n_seg, i + min(step, SAMPLED_CHUNK))
@@ -398,7 +432,7 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
                     while i < i1:
                         ta = bounds[i]
                         if is_sample[i]:
-                            dm = float(cf[6]) if cf[5] == 0.0 else float(pay(ta))
+                            dm = float(cf[layout.CF_DM]) if cf[layout.CF_PAYLOAD_KIND] == 0.0 else float(pay(ta))
                             stats[5] = ta
                             tau = _python_input(ctrl, float(ta), y[:nq].copy(), y[nq:2 * nq].copy(), dm, lim)
                             cf[closed_loop.CF_TAU_HELD] = tau
@@ -440,7 +474,7 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
         except (NumericalError, ArithmeticError) as exc:  # _OutOfRange included
             error = exc
             status = -1
-    plan = {**plan, "held": (ts[:k], held[:k], period)}
+    plan = dataclasses.replace(plan, held=(ts[:k], held[:k], period))
     return _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol,
                    error=error, meta_extra={"control_period": period, "samples": int(k)}, qd_from=qd_from)
 
@@ -463,7 +497,7 @@ def _resume_segment(plan, ctx, work, bounds, i, y, h, rtol, atol, ms, t_out, Y, 
     """Finish segment ``i`` of the compiled sampled loop after it paused (status 4 with steps left),
     checking the pace at every pause. Returns ``(status, i_out, h, i)`` as the loop goes on: ``i + 1``
     when the segment is done."""
-    nq = plan["nq"]
+    nq = plan.nq
     ta = float(bounds[i])
     n0 = stats[0]
     while True:
@@ -490,19 +524,19 @@ def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, 
     A run that finished is checked once more: a torque at an output sample outside the plant's
     validated range (:func:`rsip._check.torque_bound`; the continuous compiled laws are
     evaluated in compiled code only) is a SimulationError at the first such sample."""
-    nq = plan["nq"]
+    nq = plan.nq
     while status == 0 and i_out < len(t_out):  # t_final itself
         Y[i_out] = y
         i_out += 1
     n_keep = i_out
     if isinstance(error, _OutOfRange) and error.cut:  # the trajectory ends at the offending sample
         n_keep = int(np.searchsorted(t_out[:i_out], error.t, side="right"))
-    with compile_notice(plan["kinds"][0], "post"):
+    with compile_notice(plan.kinds.plant, "post"):
         traj = _trajectory(model, plan, ctx, work, t_out[:n_keep], Y[:n_keep])
-    if plan["on_finish"] is not None:  # the controller takes what its compiled law met
-        plan["on_finish"](*ctx[6:9])
-    if plan.get("on_state") is not None:  # a sampled law's memory at the end of the run
-        plan["on_state"](ctx[9].copy())
+    if plan.on_finish is not None:  # the controller takes what its compiled law met
+        plan.on_finish(ctx.log_stats, ctx.log_times, ctx.log_counts)
+    if plan.on_state is not None:  # a sampled law's memory at the end of the run
+        plan.on_state(ctx.state.copy())
     meta = {**(meta_extra or {}), **traj.meta, "wall_s": time.perf_counter() - wall0, "method": "Radau",
             "rtol": rtol, "atol": atol,
             "backend": "compiled", "engine": "compiled", "steps": int(stats[0]),
@@ -514,7 +548,7 @@ def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, 
         bad = np.flatnonzero(np.abs(traj.tau[:, 0]) > bound)
         if bad.size:
             j = int(bad[0])
-            err = _torque_error(plan.get("controller_name", "") or "(compiled law)", float(traj.t[j]),
+            err = _torque_error(plan.controller_name or "(compiled law)", float(traj.t[j]),
                                 float(traj.tau[j, 0]), bound)
             raise SimulationError(str(err), t=err.t, x=np.concatenate([traj.q[j], traj.qd[j]]),
                                   trajectory=_trajectory(model, plan, ctx, work, t_out[:j + 1], Y[:j + 1]))
@@ -541,19 +575,20 @@ def _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, 
 
 
 def _trajectory(model, plan, ctx, work, t, Y):
-    nq, n = plan["nq"], len(t)
+    nq, n = plan.nq, len(t)
     tau0, kin, pot, tip = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2))
     if n:
         closed_loop.post(t, Y, n, ctx, work, tau0, kin, pot, tip)
-    tau = np.zeros((n, plan["nu"]))
-    held = plan.get("held")
+    tau = np.zeros((n, plan.nu))
+    held = plan.held
     tau[:, 0] = tau0 if held is None else held_at(t, *held[:2], held[2])
     q, qd = Y[:, :nq].copy(), Y[:, nq:2 * nq].copy()
-    if n and plan["kinds"][0] != 0:  # the SP kernel has no tip output: numpy
+    if n and plan.kinds.plant != 0:  # the SP kernel has no tip output: numpy
         tip = model.tip_position(q)
-    cf = plan["cf"]
-    pay = plan["payload"]
-    dm = np.full(n, cf[6]) if cf[5] == 0.0 else np.asarray(pay(np.asarray(t, dtype=float)), dtype=float)
+    cf = plan.cf
+    pay = plan.payload
+    dm = (np.full(n, cf[layout.CF_DM]) if cf[layout.CF_PAYLOAD_KIND] == 0.0
+          else np.asarray(pay(np.asarray(t, dtype=float)), dtype=float))
     meta = {"model": getattr(model, "name", type(model).__name__)}
     params = getattr(model, "params", None)
     if params is not None and hasattr(params, "to_dict"):

@@ -113,8 +113,8 @@ def _closed_loop(group: str, what: str) -> None:
 
     model = _model(group)
     plan = engine.compiled_plan(model, controller=CollocatedPFL(model, reference=arctan_reference(t_shift=0.0)))
-    ctx, work = engine._ctx(plan), engine._work(plan["nq"])
-    y = np.zeros(2 * plan["nq"] + 2)
+    ctx, work = engine._ctx(plan), engine._work(plan.nq)
+    y = np.zeros(2 * plan.nq + 2)
     y[0] = 0.3
     if what == "rhs":
         closed_loop.rhs(0.0, y, np.empty_like(y), ctx, work)
