@@ -6,14 +6,20 @@ Exit status: 0 done; 1 ``reproduce`` finished with failed stages (see its ``summ
 or SIGTERM). A command that fails or is interrupted leaves none of its outputs behind: the files
 it wrote are removed, and so is an output folder it created (``reproduce`` keeps the stages it
 finished, :func:`rsip.reproduce.reproduce`).
+
+What the library reports goes to stderr while a command runs: its log records (the ``rsip``
+logger, ``INFO`` and up, one line each) and its progress (:mod:`rsip.progress`: a bar on a
+terminal; the studies of ``rsip transfer`` a line per run). ``--json`` output stays on stdout.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import contextvars
 import inspect
 import json
+import logging
 import os
 import sys
 import time
@@ -78,6 +84,32 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+@contextlib.contextmanager
+def _log_to_stderr():
+    """The ``rsip`` logger's records (``INFO`` and up) as one line each on stderr while a command
+    runs; the handler and the level are removed again afterwards (importing rsip configures none)."""
+    log = logging.getLogger("rsip")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    level = log.level
+    log.addHandler(handler)
+    if log.getEffectiveLevel() > logging.INFO:
+        log.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+
+
+def _progress_lines(args, label: str):
+    """A study's ``progress``: a line on stderr per run (:func:`rsip.progress.as_lines`), none
+    with ``--json``."""
+    from rsip.progress import as_lines
+
+    return False if args.json else as_lines(lambda line: print(line, file=sys.stderr, flush=True), label)
+
+
 def _run_command(args: argparse.Namespace) -> int:
     """Run ``args.func`` the one way every subcommand runs: a project error (:class:`RsipError`,
     ``ValueError``, ``OSError``) becomes one line on stderr and status 2, an interrupt (SIGINT,
@@ -88,7 +120,7 @@ def _run_command(args: argparse.Namespace) -> int:
     outputs = _Outputs()
     token = _OUTPUTS.set(outputs)
     try:
-        with sigterm_as_interrupt(), recording_writes() as written:
+        with sigterm_as_interrupt(), _log_to_stderr(), recording_writes() as written:
             try:
                 return int(args.func(args) or 0)
             except BaseException as exc:
@@ -445,7 +477,7 @@ def _cmd_transfer(args) -> int:
     scenario = _scenario(args.scenario, args.param, kind=None, command="rsip transfer") if args.param else args.scenario
     study = transfer_study(plants, controllers=names, scenario=scenario, plan=plans, t_final=args.t_final,
                            control_period=args.control_period, tracking_tol=args.tracking_tol,
-                           progress=not args.json)
+                           progress=_progress_lines(args, "transfer"))
     figure_error = None
     with staged_outputs(out, DATA_FILES + FIGURE_FILES) as stage:
         paths = [out / p.name for p in study.save(stage)]
@@ -522,7 +554,7 @@ def _cmd_transfer_monte_carlo(args) -> int:
     study = monte_carlo(design=_design_name(scenario), plant=plants[0], uncertainty=uncertainty, samples=samples,
                         seed=seed, controller=controller, scenario=scenario, t_final=args.t_final,
                         control_period=args.control_period, tracking_tol=args.tracking_tol,
-                        workers=args.workers or 1, out=out, progress=not args.json)
+                        workers=args.workers or 1, out=out, progress=_progress_lines(args, "monte carlo"))
     paths = [out / n for n in ("monte_carlo.json", "monte_carlo.csv")]
     figure_error = None
     with staged_outputs(out, FIGURE_FILES) as stage:

@@ -14,7 +14,9 @@ renders, ...) is one of:
 
 :func:`reporter` turns any of these into a :class:`Reporter`, a context manager that the long
 call updates and that closes its bar however the call ends. Anything else is refused with a
-``ValueError`` naming the argument. This module imports nothing from rsip.
+``ValueError`` naming the argument. :func:`as_lines` makes a callable that writes each report as
+one line of text (the command line's line per run of a study). This module imports nothing from
+rsip.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import sys
 from collections.abc import Callable
 from typing import Self, TypeAlias
 
-__all__ = ["ProgressArg", "ProgressCallback", "Reporter", "check_progress", "reporter"]
+__all__ = ["ProgressArg", "ProgressCallback", "Reporter", "as_lines", "check_progress", "reporter"]
 
 ProgressCallback: TypeAlias = Callable[[float, float, str], None]
 """``progress(done, total, what)``: see the module notes."""
@@ -126,3 +128,25 @@ def reporter(progress: ProgressArg, total: float, *, desc: str = "", unit: str =
     argument named by the ``ValueError`` on anything but False, None, True or a callable.
     """
     return Reporter(progress, total, desc=desc, unit=unit, delay=delay, counts=counts, name=name)
+
+
+def as_lines(say: Callable[[str], None], label: str = "") -> ProgressCallback:
+    """A :data:`ProgressCallback` that passes each report to ``say`` as one line of text.
+
+    An update that moves the count becomes ``"{label} [{done}/{total}] {what}"`` (``what`` left out
+    when empty); a message (a call whose ``done`` did not move) is passed on as it is. For example
+    ``transfer_study(..., progress=as_lines(print, "transfer"))`` prints ``transfer [2/6] CP /
+    paper: ...`` after the second run.
+    """
+    last = [0.0]
+    head = f"{label} " if label else ""
+
+    def line(done: float, total: float, what: str) -> None:
+        if done == last[0]:
+            if what:
+                say(what)
+            return
+        last[0] = done
+        say(f"{head}[{done:g}/{total:g}]" + (f" {what}" if what else ""))
+
+    return line

@@ -590,6 +590,7 @@ def _transfer_diagnosis(runs: dict, x0: np.ndarray, kp: float, kd: float) -> dic
 
 
 def stage_transfer(ctx: _Ctx) -> None:
+    from rsip.progress import as_lines
     from rsip.references import step_reference
     from rsip.transfer import controller_names, transfer_study
 
@@ -598,7 +599,7 @@ def stage_transfer(ctx: _Ctx) -> None:
     extra = {} if runs["control_period"] is None else {"control_period": runs["control_period"]}
     study = transfer_study(runs["plants_n"] + runs["plants_jr"], controllers=list(controller_names()),
                            scenario="fig5_step", reference=ref, t_final=runs["t_final"],
-                           progress=lambda msg: ctx.log("  " + msg), **extra)
+                           progress=as_lines(lambda msg: ctx.log("  " + msg), "transfer"), **extra)
     study.save(ctx.out)
     what = (f"the Fig. 5 step (pi/2 at t = {runs['t_step']:g} s, from rest on the theta_0 < 0 branch, "
             f"{runs['t_final']:g} s), kp = {study.meta['kp']:.3g}, kd = {study.meta['kd']:.3g}; controllers: "
@@ -625,13 +626,14 @@ def stage_transfer(ctx: _Ctx) -> None:
 def _stage_monte_carlo(ctx: _Ctx, mc: dict) -> dict:
     """The transfer stage's Monte Carlo study: its files (``monte_carlo.json``, ``.csv``), the
     success-rate map and the error distributions; returns its summary."""
+    from rsip.progress import as_lines
     from rsip.transfer.monte_carlo import monte_carlo
 
     t0 = time.perf_counter()
     study = monte_carlo(design="CP", plant=mc["plant"], uncertainty=mc["uncertainty"], samples=mc["samples"],
                         seed=mc["seed"], controller=mc["controller"],
                         scenario=_step_scenario(mc["t_step"], mc["t_final"]), control_period=mc["control_period"],
-                        workers=mc["workers"], progress=lambda msg: ctx.log("  " + msg))
+                        workers=mc["workers"], progress=as_lines(lambda msg: ctx.log("  " + msg), "monte carlo"))
     wall = time.perf_counter() - t0
     study.save(ctx.out)
     cfg = study.meta["config"]

@@ -40,6 +40,7 @@ import numpy as np
 
 from rsip import references
 from rsip.params import Params
+from rsip.progress import ProgressArg
 from rsip.registry import build_model, model_kind, model_names
 
 __all__ = ["SCENARIO_DIR", "Scenario", "ScenarioRun", "load_scenario", "run_scenario", "scenario_names"]
@@ -305,12 +306,13 @@ def scenario_from_dict(data: dict, *, where: str = "scenario", path: str = "") -
     return scn
 
 
-def run_scenario(scn: Scenario | str, *, model=None, t_final: float | None = None, progress: bool = False):
+def run_scenario(scn: Scenario | str, *, model=None, t_final: float | None = None,
+                 progress: ProgressArg = False):
     """Run a scenario: a :class:`ScenarioRun` (``reference``) or a
     :class:`rsip.planning.PickPlaceResult` (``pick_place``).
 
     ``model``: ``"CP"`` / ``"SP"`` (or an alias) or a model object overriding the scenario's; ``t_final``
-    overrides the horizon.
+    overrides the horizon; ``progress``: :func:`rsip.simulate`'s (:mod:`rsip.progress`, seconds simulated).
     """
     from rsip.planning import detect_snaps, run_pick_and_place
     from rsip.sim import simulate

@@ -260,9 +260,11 @@ def test_compiled_failure_reports_time_and_partial_trajectory():
 
 def test_compiled_progress_callback():
     seen = []
-    simulate(CurvatureModel(PAPER), t_final=1.0, x0=X0, progress=lambda t, tf: seen.append(t), backend="compiled")
-    assert len(seen) >= 9 and seen[-1] == pytest.approx(1.0) and all(np.diff(seen) > 0)
-    assert math.isfinite(seen[0])
+    simulate(CurvatureModel(PAPER), t_final=1.0, x0=X0, progress=lambda done, total, what: seen.append((done, total)),
+             backend="compiled")
+    done = [d for d, _ in seen]
+    assert len(seen) >= 9 and done[-1] == 1.0 and all(np.diff(done) > 0) and {t for _, t in seen} == {1.0}
+    assert math.isfinite(done[0])
 
 
 def test_batch_major_cp_kernel_matches_per_state_kernel():

@@ -161,7 +161,7 @@ def test_worst_samples_rerun_from_their_seed(study3):
         st.rerun(9)
 
 
-def test_save_load_resume(study3, scenario, tmp_path):
+def test_save_load_resume(study3, scenario, tmp_path, caplog):
     st, out = study3
     loaded = MonteCarloStudy.load(out)
     assert loaded.rows == st.rows and loaded.meta["config"] == json.loads(json.dumps(st.meta["config"]))
@@ -177,9 +177,9 @@ def test_save_load_resume(study3, scenario, tmp_path):
     files = sorted((out / "monte_carlo_samples").glob("*-1.json"))
     assert len(files) == 1
     files[0].write_text("{not json")
-    lines = []
-    st4b = monte_carlo(samples=4, out=out, progress=lines.append, **kw)
-    assert st4b.meta["samples_run"] == 1 and any("not valid rows" in x for x in lines)
+    with caplog.at_level(logging.WARNING, logger="rsip"):
+        st4b = monte_carlo(samples=4, out=out, **kw)
+    assert st4b.meta["samples_run"] == 1 and any("not valid rows" in r.getMessage() for r in caplog.records)
     assert _same(st4b.rows[1], st.rows[1])
     (tmp_path / "monte_carlo.json").write_text(json.dumps({"rows": []}))
     with pytest.raises(ValueError, match="is not a Monte Carlo study"):

@@ -93,7 +93,7 @@ def test_chunks_and_a_reference_sampled_per_chunk_change_nothing(monkeypatch):
     py = _run("reference and gains", "python")
     monkeypatch.setattr(chain_module, "_TABLE_STEPS", 10)
     monkeypatch.setattr(chain_module, "_NATIVE_CHUNK", 37)
-    nat = _run("reference and gains", "native", progress=True)
+    nat = _run("reference and gains", "native", progress=lambda done, total, what: None)
     _assert_identical(py, nat)
 
 

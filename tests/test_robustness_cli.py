@@ -5,6 +5,7 @@ corrupt trajectories."""
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import stat
@@ -340,7 +341,7 @@ TINY_SWEEP = {"name": "tiny", "record": ["theta_star", "n_equilibria_at"],
     lambda row: {**row, "record": {"theta_star": row["record"]["theta_star"]}},
     lambda row: {k: v for k, v in row.items() if k != "record"},
 ])
-def test_sweep_never_counts_a_bad_ok_row(tmp_path, capsys, corrupt):
+def test_sweep_never_counts_a_bad_ok_row(tmp_path, caplog, corrupt):
     from rsip.sweep import run_sweep
 
     first = run_sweep(TINY_SWEEP, out=tmp_path, workers=1, progress=False, plots=False)
@@ -348,10 +349,10 @@ def test_sweep_never_counts_a_bad_ok_row(tmp_path, capsys, corrupt):
     path = sorted((tmp_path / "runs").glob("*.json"))[0]
     good = json.loads(path.read_text())
     path.write_text(json.dumps(corrupt(good)))
-    capsys.readouterr()
-    again = run_sweep(TINY_SWEEP, out=tmp_path, workers=1, progress=False, plots=False)
-    err = capsys.readouterr().err
-    assert path.name in err and "not valid rows" in err, err
+    with caplog.at_level(logging.WARNING, logger="rsip"):
+        again = run_sweep(TINY_SWEEP, out=tmp_path, workers=1, progress=False, plots=False)
+    err = "\n".join(r.getMessage() for r in caplog.records if r.levelno == logging.WARNING)
+    assert path.name in err and "not valid rows" in err, err  # a warning even with progress=False
     assert again.n_done_now == 1 and again.n_skipped == 2 and again.complete
     fresh = json.loads(path.read_text())
     assert fresh["status"] == "ok" and fresh["record"].keys() == good["record"].keys()

@@ -230,7 +230,7 @@ def test_every_plant_is_checked_before_the_first_run(plants, kw, names):
     lines = []
     with pytest.raises(ValueError) as exc:
         transfer_study(plants, controllers=["exact", "paper"], reference=step_reference(0.5, 1.0), kp=KP, kd=KD,
-                       t_final=1.0, progress=lines.append, **kw)
+                       t_final=1.0, progress=lambda done, total, what: lines.append(what), **kw)
     assert lines == []  # no row ran
     for n in names:
         assert n in str(exc.value)
@@ -246,7 +246,8 @@ def test_a_controller_sampled_at_another_period_is_refused_before_running():
     with pytest.raises(ValueError, match=r"plant 'CP', controller 'at_1ms': the controller is sampled every 0.001 s, "
                                          r"the study's control_period is 0.002 s"):
         transfer_study("CP", controllers={"exact": "exact", "at_1ms": at_1ms}, reference=step_reference(0.5, 1.0),
-                       kp=KP, kd=KD, t_final=1.0, control_period=2e-3, progress=lines.append)
+                       kp=KP, kd=KD, t_final=1.0, control_period=2e-3,
+                       progress=lambda done, total, what: lines.append(what))
     assert lines == []
 
 

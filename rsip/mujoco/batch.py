@@ -90,7 +90,7 @@ def simulate_batch(chains: Sequence[Chain], *, t_final: float, controllers=None,
     opts = [{}] * n if options is None else _per_run("options", options, n)
     if not all(isinstance(o, Mapping) for o in opts):
         raise ValueError("options must be one mapping of Chain.simulate keywords per chain")
-    for key in ("t_final", "controller", "messages"):
+    for key in ("t_final", "controller", "messages", "progress"):
         if key in common or any(key in o for o in opts):
             raise ValueError(f"{key!r} is an argument of simulate_batch itself, not an option of the runs")
     if errors not in ("raise", "return"):

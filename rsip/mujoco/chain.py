@@ -36,6 +36,7 @@ from rsip.mujoco.spec import (
 from rsip.mujoco.measurement import Measurement
 from rsip.mujoco.statics import ChainEquilibrium
 from rsip.params import PAPER, Params, validate_range
+from rsip.progress import ProgressArg, Reporter, check_progress, reporter
 from rsip.sim.api import Trajectory, check_same_period, constant_payload
 
 __all__ = [
@@ -387,7 +388,7 @@ class Chain:
         qd0=None,
         qpos0=None,
         qvel0=None,
-        progress: bool = False,
+        progress: ProgressArg = False,
         control_period: float | None = None,
         measurement: Measurement | None = None,
         backend: str = "auto",
@@ -439,7 +440,11 @@ class Chain:
           dt_out: output interval [s], a multiple of the timestep.
           q0, qd0: initial CP coordinates (the chain samples that shape), or qpos0, qvel0 joint
             states; default straight, upright, at rest.
-          progress: print a line every ~10 % of the horizon.
+          progress: the protocol of :mod:`rsip.progress`, in seconds simulated: False / None
+            (default): silent; True: a bar on stderr when it is a terminal; a callable
+            ``progress(done, total, what)`` gets ``done`` of ``total = t_final`` [s] about every
+            5 % of the run (the native loop returns to Python for it) and ``done == total`` at
+            the end. Nothing is printed to stdout.
           control_period: the hold period [s], a positive multiple of the timestep.
           measurement: :class:`rsip.mujoco.Measurement` of a reduced-view controller (default
             ``Measurement()``: the fit of the controller model's order, no noise).
@@ -487,15 +492,17 @@ class Chain:
         """:meth:`simulate`; ``messages``: a list that already receives MuJoCo's warnings (a batch's,
         :func:`rsip.mujoco.simulate_batch`): no handler of the run's own, and warnings are found
         by this run's counters only (the list holds every run's)."""
+        check_progress(progress)
         run = self._run_inputs(t_final=t_final, reference=reference, kp=kp, kd=kd, controller=controller,
                                payload=payload, dt_out=dt_out, q0=q0, qd0=qd0, qpos0=qpos0, qvel0=qvel0,
                                control_period=control_period, measurement=measurement, backend=backend)
-        run.progress, run.messages = progress, messages
+        run.messages = messages
         reset = getattr(run.sampled, "reset", None)
         if callable(reset) and run.control_period is not None:
             reset()
         self._start_run(run)
-        wall, cpu = self._loop_native(run) if run.native else self._loop_python(run)
+        with reporter(progress, run.t_final, desc="chain", unit="s", counts=False) as run.progress:
+            wall, cpu = self._loop_native(run) if run.native else self._loop_python(run)
         return self._run_result(run, wall, cpu)
 
     def _run_inputs(self, *, t_final, reference, kp, kd, controller, payload, dt_out, q0, qd0, qpos0, qvel0,
@@ -674,13 +681,13 @@ class Chain:
         d, hstep, n_steps, reference = self.data, run.hstep, run.n_steps, run.reference
         call = self._native_call(run)
         st, ist = run.st, run.ist
-        chunk = _NATIVE_CHUNK if not run.progress else max(1, min(_NATIVE_CHUNK, n_steps // 20))
+        rep = run.progress
+        chunk = max(1, min(_NATIVE_CHUNK, n_steps // 20)) if rep.active else _NATIVE_CHUNK
         kind = int(run.compiled.ctx.kinds.ctrl_model) if run.compiled is not None else 0
         with compile_notice(kind, "chain native"):
             call(0)  # no step: compiles (a cold cache) or loads the loop before the clock starts
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
-        next_report = 0
         with self._handler(run) as caught, _run_guard(lambda msg, t: self._fail(run, msg, t), d, run.compiled):
             status = cl.STOP_RUNNING
             while status == cl.STOP_RUNNING:
@@ -691,18 +698,15 @@ class Chain:
                 if run.varying:  # the payload per step, in Python (step 0 keeps dm(0))
                     run.dms, run.dm0 = np.array([float(run.dm_of_t(i * hstep)) for i in range(k, k_end)]), k
                 status = call(k_end)
-                run.i_out = i_out = int(ist[cl.IST_OUT])
+                run.i_out = int(ist[cl.IST_OUT])
                 k = int(ist[cl.IST_K])
                 tau = float(st[cl.ST_TAU])
                 t = min(k, n_steps) * hstep
                 if run.varying:
                     self._dm = float(st[cl.ST_DM])
                 self._native_status(run, status, tau, t, caught)
-                if run.progress and i_out and run.rec[i_out - 1, 0] >= next_report:
-                    t_rep = run.rec[i_out - 1, 0]
-                    print(f"  chain: t = {t_rep:8.3f} / {run.t_final:g} s   wall "
-                          f"{time.perf_counter() - wall0:6.1f} s", flush=True)
-                    next_report = t_rep + run.t_final / 10
+                if rep.active:
+                    _report_steps(rep, min(k, n_steps), n_steps)
         run.n_sat = int(ist[cl.IST_SAT])
         run.dm = float(st[cl.ST_DM])
         return time.perf_counter() - wall0, time.process_time() - cpu0
@@ -777,8 +781,10 @@ class Chain:
         n_steps, hstep, hold, every, block = run.n_steps, run.hstep, run.hold, run.every, run.block
         varying, dm_of_t, checked, tau_max, tau_bound = run.varying, run.dm_of_t, run.checked, run.tau_max, run.tau_bound
         rec_qpos, rec_qvel, rec, vbuf, tbuf, damping = run.rec_qpos, run.rec_qvel, run.rec, run.vbuf, run.tbuf, run.damping
-        warn0, own_messages, progress, t_final = run.warn0, run.messages is None, run.progress, run.t_final
-        dm, tau, n_sat, i_out, next_report = run.dm, 0.0, 0, 0, 0
+        warn0, own_messages, rep = run.warn0, run.messages is None, run.progress
+        # progress at the output samples, about every 5 % of the run (the native loop's chunks)
+        report_every = max(1, n_steps // 20) if rep.active else n_steps + 1
+        dm, tau, n_sat, i_out, next_report = run.dm, 0.0, 0, 0, report_every
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         isfinite = math.isfinite
         flush = _block_sums_function()
@@ -832,10 +838,9 @@ class Chain:
                     rec_qvel[i_out] = qvel
                     rec[i_out] = (t, tau, dm, hstep * work, hstep * diss)
                     i_out += 1
-                    if progress and t >= next_report:
-                        print(f"  chain: t = {t:8.3f} / {t_final:g} s   wall "
-                              f"{time.perf_counter() - wall0:6.1f} s", flush=True)
-                        next_report = t + t_final / 10
+                    if k >= next_report or (k == n_steps and rep.active):
+                        _report_steps(rep, k, n_steps)
+                        next_report = k + report_every
                     if k == n_steps:
                         break
                 ctrl[0] = tau
@@ -911,7 +916,7 @@ class Chain:
                     f"joint state [qpos, qvel], shape ({2 * self.n_links},); got {x0.shape}"
                 )
         return self.simulate(t_final=t_final, controller=controller, payload=payload, dt_out=dt_out,
-                             progress=bool(progress), control_period=control_period,
+                             progress=progress, control_period=control_period,
                              measurement=measurement, backend="auto" if backend is None else backend, **kw)
 
     @staticmethod
@@ -1113,7 +1118,7 @@ class _ChainRun:
     noise: np.ndarray | None = None
     compiled: Any = None
     native: bool = False
-    progress: bool = False
+    progress: Reporter | None = None  # the run's (rsip.progress.reporter), while it runs
     messages: list | None = None
     # records and buffers
     damping: np.ndarray | None = None
@@ -1178,6 +1183,14 @@ BACKENDS = ("auto", "native", "compiled", "python", "reference")
 _NATIVE_CHUNK = 8192
 """Steps of the native loop between its returns to Python (progress, Ctrl-C, a per-step payload or
 reference sampled in Python): ~0.1 s of a 21-link chain."""
+
+
+def _report_steps(rep: Reporter, k: int, n_steps: int) -> None:
+    """``k`` of the run's ``n_steps`` steps done: ``t_final k / n_steps`` seconds simulated (exactly
+    ``t_final`` at the end), reported when it moved."""
+    done = rep.total * k / n_steps if n_steps else rep.total
+    if done > rep.done:
+        rep.update(done)
 
 
 def _native_missing() -> str | None:

@@ -53,6 +53,7 @@ from rsip.analysis.problems import ZeroDynamicsProblem, potential_hessian
 from rsip.control.payload import SigmoidPayload
 from rsip.params import validate_payload, validate_range
 from rsip.planning.snap import SnapEvent, detect_snaps
+from rsip.progress import ProgressArg
 from rsip.references import RampReference
 
 __all__ = [
@@ -654,7 +655,7 @@ def run_pick_and_place(
     dt_out: float = 0.01,
     rtol: float = 1e-7,
     atol: float = 1e-9,
-    progress: bool = False,
+    progress: ProgressArg = False,
 ) -> PickPlaceResult:
     """Simulate ``plan`` with :func:`rsip.simulate` under the collocated PFL.
 
@@ -667,7 +668,8 @@ def run_pick_and_place(
       t_final: end time (default ``plan.t_final``).
       kp, kd, Q, R, torque_limit, use_regularized, rcond_warn, rcond_tol: controller options
         (:class:`rsip.control.CollocatedPFL`).
-      dt_out, rtol, atol, progress: :func:`rsip.simulate` options.
+      dt_out, rtol, atol, progress: :func:`rsip.simulate` options (``progress``: :mod:`rsip.progress`,
+        seconds simulated).
     """
     from rsip.control import CollocatedPFL
     from rsip.sim import simulate

@@ -23,7 +23,6 @@ driver), ``_checked_args`` (every argument checked, in a fixed order, into a ``_
 from __future__ import annotations
 
 import math
-import sys
 import time
 from typing import Callable, NamedTuple, Sequence
 
@@ -46,6 +45,7 @@ from rsip._check import (
 from rsip.control.base import check_coordinate_basis, for_plant, held_at, hold_grid
 from rsip.errors import NumericalError, SimulationError, UnsupportedModel
 from rsip.params import validate_range
+from rsip.progress import ProgressArg, check_progress, reporter
 from rsip.sim.trajectory import Trajectory, _checked_arrays  # noqa: F401 (re-exported: rsip.Trajectory)
 
 __all__ = ["Trajectory", "simulate", "constant_payload", "BACKENDS", "RTOL_RANGE", "ATOL_RANGE", "MAX_STEPS",
@@ -95,7 +95,7 @@ def simulate(model, *, t_final: float, x0=None, controller: Callable | None = No
              payload: float | Callable[[float], float] | None = None, t0: float = 0.0, dt_out: float = 0.01,
              method: str = "Radau", rtol: float = 1e-7, atol: float = 1e-9, max_step: float = math.inf,
              breakpoints: Sequence[float] = (), events: Sequence[Callable] = (),
-             progress: bool | Callable[[float, float], None] = False, max_steps: int = MAX_STEPS,
+             progress: ProgressArg = False, max_steps: int = MAX_STEPS,
              backend: str | None = None, control_period: float | None = None, measurement=None) -> Trajectory:
     """Integrate ``M qdd + C qd + G + K q + D qd = A tau`` from ``x0 = [q0, qd0]``.
 
@@ -121,7 +121,12 @@ def simulate(model, *, t_final: float, x0=None, controller: Callable | None = No
       breakpoints: times at which the integrator is restarted (input discontinuities).
       events: callables ``e(t, x)`` (solve_ivp convention: attributes ``terminal``, ``direction``, optional
         ``name``); zero crossings are located on the dense output.
-      progress: True prints a line every ~10 % of the horizon; a callable gets ``(t, t_final)``.
+      progress: the protocol of :mod:`rsip.progress`, in seconds simulated: False / None (default): silent;
+        True: a bar on stderr when it is a terminal; a callable ``progress(done, total, what)`` gets ``done =
+        t - t0`` of ``total = t_final - t0`` [s] as the run goes (after each accepted step on the scipy
+        route; on the compiled one at the integrator's pauses, about every 0.05 s of wall time, which do not
+        change the results; ``done == total`` at the end unless a terminal event stops the run first). On a
+        :class:`rsip.mujoco.Chain` its driver reports the same way.
       backend: ``"reference"`` (scipy's integrators around the NumPy terms of the plant and the controller's
         Python law: the oracle), ``"compiled"`` (rsip's compiled Radau IIA around the numba kernels,
         :mod:`rsip.sim.compiled`; ``ValueError`` naming what it does not cover: events, controllers, payloads
@@ -179,6 +184,7 @@ def simulate(model, *, t_final: float, x0=None, controller: Callable | None = No
       ValueError: bad arguments, or a controller returning an input of the wrong shape (the message names the
         controller, the time and the shapes).
     """
+    check_progress(progress)
     controller = for_plant(model, controller, x0=x0, payload=payload, control_period=control_period)
     if getattr(model, "simulate_native", None) is not None:  # its own driver (rsip.mujoco.Chain: MuJoCo)
         return _simulate_native(model, controller, t_final=t_final, x0=x0, payload=payload, t0=t0,
@@ -207,7 +213,7 @@ class _Run(NamedTuple):
     max_steps: int
     breakpoints: Sequence[float]
     events: Sequence[Callable]
-    progress: bool | Callable[[float, float], None]
+    progress: ProgressArg
     backend: str
     dm_of_t: Callable[[float], float] | None  # None: the model's own params.dm
     period: float | None  # the zero-order-hold period [s], None: continuous time
@@ -221,8 +227,6 @@ def _simulate_native(model, controller, *, t_final, x0, payload, t0, dt_out, eve
         raise ValueError(f"events are not supported on {model!r}")
     if t0 != 0.0:
         raise ValueError(f"{model!r} starts at t0 = 0, got t0 = {t0}")
-    if callable(progress):
-        raise ValueError(f"progress on {model!r} is True or False, not a callable")
     period = _control_period(control_period, controller, t0=0.0, t_final=t_final)
     extra = {}
     if period is not None:
@@ -300,11 +304,21 @@ def _compiled_run(model, controller, payload, args: _Run) -> Trajectory | None:
         if args.backend == "compiled":
             raise ValueError(f"backend='compiled' cannot run this: {exc}") from None
         return None
-    return _tag_branch(simulate_compiled(model, t_final=args.t_final, x0=args.x0, controller=controller,
-                                         payload=payload, t0=args.t0, dt_out=args.dt_out, rtol=args.rtol,
-                                         atol=args.atol, max_step=args.max_step, breakpoints=args.breakpoints,
-                                         progress=args.progress, plan=plan, max_steps=args.max_steps,
-                                         control_period=args.period), model)
+    t0 = args.t0
+    with _sim_reporter(args) as rep:
+        # the compiled route calls progress(t, t_final) at its pauses (when progress is truthy): the
+        # Reporter's count is the time simulated since t0
+        report = (lambda t, _t_final: rep.update(min(t - t0, rep.total))) if rep.active else False
+        traj = simulate_compiled(model, t_final=args.t_final, x0=args.x0, controller=controller, payload=payload,
+                                 t0=t0, dt_out=args.dt_out, rtol=args.rtol, atol=args.atol, max_step=args.max_step,
+                                 breakpoints=args.breakpoints, progress=report, plan=plan,
+                                 max_steps=args.max_steps, control_period=args.period)
+    return _tag_branch(traj, model)
+
+
+def _sim_reporter(args: _Run):
+    """The run's :class:`rsip.progress.Reporter`: seconds simulated, of ``t_final - t0``."""
+    return reporter(args.progress, args.t_final - args.t0, desc="simulate", unit="s", counts=False)
 
 
 def _segments(args: _Run, controller) -> tuple[list[float], list[bool], np.ndarray]:
@@ -450,16 +464,12 @@ class _ScipyRoute:
         return held_at(t, self.sample_t[: len(held)], H, period)
 
     def report(self, t):
-        """The progress at ``t``: a line on stderr every ~10 % of the horizon, or the caller's callable."""
-        progress, t0, t_final = self.args.progress, self.args.t0, self.args.t_final
-        if progress is True:
-            if t >= self.next_report:
-                wall = time.perf_counter() - self.wall0
-                print(f"  simulate: t = {t:8.3f} / {t_final:g} s   wall {wall:6.1f} s", file=sys.stderr,
-                      flush=True)
-                self.next_report = t + (t_final - t0) / 10
-        elif callable(progress):
-            progress(t, t_final)
+        """The progress at ``t``: ``t - t0`` seconds simulated, to the run's Reporter when it moved."""
+        rep = self.rep
+        if rep.active:
+            done = min(t - self.args.t0, rep.total)
+            if done > rep.done:
+                rep.update(done)
 
     def solve(self) -> Trajectory:
         """The run: the segments one after the other, then the trajectory (SimulationError with the part
@@ -474,17 +484,17 @@ class _ScipyRoute:
         self.y = np.concatenate([args.x0, [0.0, 0.0]])
         self.i_out = 0
         self.wall0 = time.perf_counter()
-        self.next_report = args.t0
         self.stop = False
         self.t_cur, self.x_cur = args.t0, args.x0
         self.n_steps = 0
         self.qd_start = float(np.max(np.abs(args.x0[self.nq:]))) if self.nq else 0.0
         self.pace_mark = (args.t0, 0)  # (time, steps) at the last pace check
         try:
-            for a, b, sampled in zip(segments[:-1], segments[1:], is_sample):
-                self._steps(a, b, sampled)
-                if self.stop:
-                    break
+            with _sim_reporter(args) as self.rep:
+                for a, b, sampled in zip(segments[:-1], segments[1:], is_sample):
+                    self._steps(a, b, sampled)
+                    if self.stop:
+                        break
         except (SimulationError, NumericalError, np.linalg.LinAlgError, ArithmeticError) as exc:
             partial = _assemble(model, self.samples, self.inputs, self.dm_of_t, self.found, self.ev_names)
             if isinstance(exc, SimulationError):

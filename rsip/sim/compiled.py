@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -219,6 +218,13 @@ its signal handlers (Ctrl-C) and counts the steps against ``max_steps``; the int
 exactly (see :func:`rsip.fast.radau.integrate_segment`), so this does not change the results."""
 
 
+PROGRESS_FIRST_PAUSE = 16
+PROGRESS_WALL_S = 0.05
+"""While progress is reported the compiled integrator pauses after ``PROGRESS_FIRST_PAUSE``
+accepted steps, then after twice as many each time a pause came within ``PROGRESS_WALL_S`` of the
+last (up to :data:`PAUSE_STEPS`). The pauses are exact: the results are those of a run without
+progress, bit for bit."""
+
 SAMPLED_CHUNK = 2000
 """Segments per call into the compiled sampled loop (a zero-order hold): between calls Python
 handles signals and reports progress; the loop restarts the method at every segment anyway."""
@@ -319,7 +325,8 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     i_out = 1
     wall0 = time.perf_counter()
     stops = [t0] + bps + [t_final]
-    chunk = (t_final - t0) / 10.0 if progress else math.inf
+    pause = PROGRESS_FIRST_PAUSE if progress else PAUSE_STEPS
+    t_wall = time.perf_counter()
     status = 0
     carry = np.zeros(radau.carry_size(ny))
     capped = False
@@ -329,36 +336,36 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
         try:
             for a, b in zip(stops[:-1], stops[1:]):
                 h = -1.0
-                ta = a
-                while ta < b and status == 0:
-                    tb = min(b, ta + chunk)
-                    if b - tb < 1e-9 * max(1.0, abs(b)):
-                        tb = b
-                    carry[0] = 0.0
-                    t_start = ta
-                    while True:
-                        budget = min(PAUSE_STEPS, max_steps - int(stats[0]))
-                        status, i_out, h = radau.integrate_segment(t_start, tb, y, h, rtol, atol, ms, 2 * nq, ctx,
-                                                                   work, radau.TABLEAU, t_out, Y, i_out, stats,
-                                                                   budget, carry)
-                        if status != 4:
-                            break
-                        if int(stats[0]) >= max_steps:
-                            capped = True
-                            break
-                        # paused: Python handles signals here, checks the pace, then resumes
-                        _check_pace(float(stats[5]), t_final, budget, float(stats[5]) - t_start, max_steps, stats,
-                                    qd_from, y, nq)
-                        t_start = float(stats[5])
-                    ta = tb
-                    if status == 0 and progress:
-                        if callable(progress):
-                            progress(ta, t_final)
-                        else:
-                            print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall "
-                                  f"{time.perf_counter() - wall0:6.1f} s", file=sys.stderr, flush=True)
+                carry[0] = 0.0
+                t_start = t_window = a
+                window = 0  # steps since the pace was last checked: every PAUSE_STEPS, progress or not
+                while True:
+                    budget = min(pause, max_steps - int(stats[0]))
+                    status, i_out, h = radau.integrate_segment(t_start, b, y, h, rtol, atol, ms, 2 * nq, ctx,
+                                                               work, radau.TABLEAU, t_out, Y, i_out, stats,
+                                                               budget, carry)
+                    if status != 4:
+                        break
+                    if int(stats[0]) >= max_steps:
+                        capped = True
+                        break
+                    # paused: Python handles signals here, checks the pace, reports, then resumes exactly
+                    t_start = float(stats[5])
+                    window += budget
+                    if window >= PAUSE_STEPS or budget < pause:
+                        _check_pace(t_start, t_final, window, t_start - t_window, max_steps, stats, qd_from, y, nq)
+                        t_window, window = t_start, 0
+                    if progress:
+                        progress(t_start, t_final)
+                        # report about every PROGRESS_WALL_S: the pauses grow while they come faster
+                        now = time.perf_counter()
+                        if now - t_wall < PROGRESS_WALL_S:
+                            pause = min(2 * pause, PAUSE_STEPS)
+                        t_wall = now
                 if status != 0:
                     break
+                if progress:
+                    progress(b, t_final)
         except _OutOfRange as exc:
             error, status = exc, -1
     return _finish(model, plan, ctx, work, status, capped, max_steps, t_out, Y, i_out, y, stats, wall0, rtol, atol,
@@ -465,12 +472,7 @@ def _simulate_held(model, plan, ctx, work, *, t_final, x0, t0, dt_out, rtol, ato
                                 (float(bounds[i]) if i < n_seg else t_final) - t_mark, max_steps, stats, qd_from,
                                 y, nq, *_held_growth(held, k))
                 if status == 0 and progress:
-                    ta = float(bounds[i])
-                    if callable(progress):
-                        progress(ta, t_final)
-                    else:
-                        print(f"  simulate: t = {ta:8.3f} / {t_final:g} s   wall {time.perf_counter() - wall0:6.1f} s",
-                              file=sys.stderr, flush=True)
+                    progress(float(bounds[i]), t_final)
         except (NumericalError, ArithmeticError) as exc:  # _OutOfRange included
             error = exc
             status = -1

@@ -20,10 +20,10 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import logging
 import math
 import multiprocessing
 import os
-import sys
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
@@ -44,6 +44,8 @@ from rsip.sweep.store import SweepResult, _flat, _read_rows, _write_csv, _write_
 
 __all__ = ["DEFAULT_CONNECT_TIMEOUT", "MAX_CONNECT_TIMEOUT", "MAX_RETRIES", "MAX_WORKERS", "execute_run",
            "run_sweep"]
+
+_log = logging.getLogger(__name__)
 
 DEFAULT_CONNECT_TIMEOUT = 30.0
 """Seconds :func:`run_sweep` waits for a Dask scheduler by default (``--connect-timeout``)."""
@@ -243,8 +245,6 @@ def _dask_client(stack: contextlib.ExitStack, *, scheduler: str | None, workers:
         from distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover - optional dependency
         raise ValueError(f"executor 'dask' needs dask[distributed] installed ({exc})") from None
-    import logging
-
     if scheduler is None:
         cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                    dashboard_address=":0", silence_logs=logging.ERROR))
@@ -361,10 +361,10 @@ def run_sweep(
         have = {rid: row for rid, row in have.items() if row["status"] == "ok"}
     stale = len(existing) - len({rid for rid in existing if rid in by_id})
     notes = [f"sweep: {stale} row file(s) in {runs_dir} are not runs of this sweep (ignored)"] if stale else []
-    if bad:  # reported even when quiet: a bad row is never counted as done
+    if bad:  # a warning even when quiet: a bad row is never counted as done
         more = f"; ... ({len(bad) - 10} more)" if len(bad) > 10 else ""
-        print(f"sweep: {len(bad)} row file(s) in {runs_dir} are not valid rows, those runs are done again: "
-              + "; ".join(bad[:10]) + more, file=sys.stderr)
+        _log.warning("sweep: %d row file(s) in %s are not valid rows, those runs are done again: %s%s", len(bad),
+                     runs_dir, "; ".join(bad[:10]), more)
     todo = [_task(r, spec.record) for r in spec.runs if r.run_id not in have]
     with contextlib.ExitStack() as stack:
         client = None
@@ -393,7 +393,8 @@ def _run_todo(spec: SweepSpec, todo: list[dict], *, out: Path, client, executor:
             rep.note(msg)
         rep.note(f"sweep: {n_total} runs, {n_skipped} already done, {len(todo)} to run "
                  f"({executor if scheduler is None else f'dask at {scheduler}'})")
-        rep.update(n_skipped)
+        if n_skipped:
+            rep.update(n_skipped)
 
         def sink(row: dict) -> None:
             nonlocal done_now, errors

@@ -52,11 +52,11 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import json
+import logging
 import math
-import sys
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -64,6 +64,7 @@ from typing import Any
 import numpy as np
 
 from rsip.params import Params, validate_range
+from rsip.progress import ProgressArg, Reporter, check_progress, reporter
 from rsip.transfer.plants import PlantSpec, parse_plant
 from rsip.transfer.study import (
     DEFAULT_TRACKING_TOL,
@@ -87,6 +88,8 @@ __all__ = [
     "run_sample",
     "transfer_row",
 ]
+
+_log = logging.getLogger(__name__)
 
 DATA_FILES = ("monte_carlo.json", "monte_carlo.csv")
 """The files :meth:`MonteCarloStudy.save` writes (together)."""
@@ -780,13 +783,6 @@ def _pool(workers: int):
     return pool, (life_r, life_w)
 
 
-def _say(progress, msg: str) -> None:
-    if progress is True:
-        print(msg, file=sys.stderr, flush=True)
-    elif callable(progress):
-        progress(msg)
-
-
 def _hms(s: float) -> str:
     if not math.isfinite(s):
         return "?"
@@ -812,7 +808,7 @@ def monte_carlo(
     dt_out: float = 0.01,
     workers: int = 1,
     out=None,
-    progress: bool | Callable[[str], None] = False,
+    progress: ProgressArg = False,
 ) -> MonteCarloStudy:
     """Run one fixed design on ``samples`` plants drawn from ``uncertainty`` (module documentation).
 
@@ -838,7 +834,12 @@ def monte_carlo(
       out: a folder: each finished sample is written to ``out/monte_carlo_samples`` as it comes,
         a call with the same configuration resumes from them, and the study is saved there at the
         end (:meth:`MonteCarloStudy.save`).
-      progress: True prints one line per sample (with the time left) to stderr; a callable gets it.
+      progress: the protocol of :mod:`rsip.progress`, in samples: False / None (default): silent;
+        True: a bar of the samples on stderr when it is a terminal; a callable ``progress(done,
+        total, what)`` gets the samples done of ``samples`` (those read back from ``out``
+        included) after each sample, ``what`` its draw, outcome and the time left, and a message
+        first (how many samples are already done). Sample files in ``out`` that are not valid
+        rows are a warning of the ``rsip.transfer.monte_carlo`` logger (and run again).
 
     Returns:
       :class:`MonteCarloStudy`, rows in sample order. Bad arguments (an unknown name, a bad
@@ -847,6 +848,7 @@ def monte_carlo(
     """
     from rsip.sweep.spec import sample_seeds
 
+    check_progress(progress)
     config, nominal, dists = _study_config(
         design=design, plant=plant, uncertainty=uncertainty, samples=samples, seed=seed, controller=controller,
         scenario=scenario, t_final=t_final, control_period=control_period, kp=kp, kd=kd,
@@ -862,14 +864,17 @@ def monte_carlo(
     store = None if out is None else Path(out) / SAMPLES_DIR
     done, bad = _read_done(store, key, seeds, names) if store is not None else ({}, [])
     if bad:
-        _say(progress, f"monte carlo: {len(bad)} sample file(s) in {store} are not valid rows, run again: "
-             + "; ".join(bad[:5]))
+        _log.warning("monte carlo: %d sample file(s) in %s are not valid rows, run again: %s", len(bad), store,
+                     "; ".join(bad[:5]))
     todo = [i for i in range(len(seeds)) if i not in done]
     t0 = time.perf_counter()
-    _say(progress, f"monte carlo: {len(seeds)} samples, {len(done)} already done, {len(todo)} to run"
-         + (f" ({workers} processes)" if workers > 1 and len(todo) > 1 else ""))
-    rows = _run_samples(config, seeds, todo, done=done, names=names, store=store, key=key, workers=workers,
-                        progress=progress, t0=t0)
+    with reporter(progress, len(seeds), desc="monte carlo", unit="sample", counts=True) as rep:
+        rep.note(f"monte carlo: {len(seeds)} samples, {len(done)} already done, {len(todo)} to run"
+                 + (f" ({workers} processes)" if workers > 1 and len(todo) > 1 else ""))
+        if done:
+            rep.update(len(done))
+        rows = _run_samples(config, seeds, todo, done=done, names=names, store=store, key=key, workers=workers,
+                            rep=rep, t0=t0)
     meta["wall_s"] = time.perf_counter() - t0
     meta["samples_run"] = len(todo)
     study = MonteCarloStudy(rows=[rows[i] for i in range(len(seeds))], meta=meta)
@@ -953,10 +958,10 @@ def _check_draws(config: Mapping, dists: Mapping, seeds: Sequence[int]) -> None:
 
 
 def _run_samples(config: Mapping, seeds: Sequence[int], todo: Sequence[int], *, done: Mapping[int, dict],
-                 names: Sequence[str], store: Path | None, key: str, workers: int, progress,
+                 names: Sequence[str], store: Path | None, key: str, workers: int, rep: Reporter,
                  t0: float) -> dict[int, dict]:
     """Run the samples ``todo`` (on ``workers`` processes), each row written to ``store`` as it
-    comes: every row by sample, those of ``done`` included."""
+    comes and reported to ``rep``: every row by sample, those of ``done`` included."""
     from rsip.io import atomic_write_json
 
     rows: dict[int, dict] = dict(done)
@@ -970,8 +975,8 @@ def _run_samples(config: Mapping, seeds: Sequence[int], todo: Sequence[int], *, 
         vals = ", ".join(f"{n} = {row[n]:.4g}" for n in names)
         state = ("FAILED" + (f" at {row['failure_time']:.3g} s" if row["failure_time"] is not None else "")
                  if row["failed"] else ("tracked" if row["tracked"] else "NOT tracked"))
-        _say(progress, f"monte carlo [{len(done) + k}/{len(seeds)}] sample {i} ({vals}): {state}, err max "
-             f"{_g(row['base_error_max'])} rad ({row['wall_s']:.1f} s; {_hms(eta)} left)")
+        rep.advance(1, f"sample {i} ({vals}): {state}, err max {_g(row['base_error_max'])} rad "
+                    f"({row['wall_s']:.1f} s; {_hms(eta)} left)")
 
     if store is not None and todo:
         store.mkdir(parents=True, exist_ok=True)

@@ -52,7 +52,6 @@ import math
 import os
 import re
 import shutil
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -65,6 +64,7 @@ import numpy as np
 from rsip.control.base import paper_coordinates, plant_state
 from rsip.errors import NumericalError, SimulationError
 from rsip.params import validate_range
+from rsip.progress import ProgressArg, check_progress, reporter
 from rsip.transfer.controllers import Design, resolve_controllers, unique_labels
 from rsip.transfer.plants import PlantSpec, parse_plants
 
@@ -816,13 +816,6 @@ def _design_model(model, overrides: dict, cache: dict):
     return cache[key]
 
 
-def _say(progress, msg: str) -> None:
-    if progress is True:
-        print(msg, file=sys.stderr, flush=True)
-    elif callable(progress):
-        progress(msg)
-
-
 def _check_known(known) -> tuple[str, ...]:
     from rsip.params import Params
 
@@ -1022,7 +1015,7 @@ def transfer_study(
     tracking_tol: float = DEFAULT_TRACKING_TOL,
     dt_out: float = 0.01,
     keep_trajectories: bool = True,
-    progress: bool | Callable[[str], None] = False,
+    progress: ProgressArg = False,
 ) -> TransferStudy:
     """Run each controller, designed on ``model``, on each plant; one row per (plant, controller).
 
@@ -1065,7 +1058,11 @@ def transfer_study(
         at most this (default :data:`DEFAULT_TRACKING_TOL`, 0.01 rad).
       dt_out: output interval [s].
       keep_trajectories: keep ``t, theta_r, theta_rd, theta_0, tau`` per row in the result.
-      progress: True prints one line per run to stderr; a callable gets that line.
+      progress: the protocol of :mod:`rsip.progress`, in runs: False / None (default): silent; True:
+        a bar of the runs on stderr when it is a terminal; a callable ``progress(done, total, what)``
+        gets the runs done of all after each run, ``what`` its plant, controller and outcome
+        (``"chain:21 / paper: base error max ... (1.2 s)"``). :func:`rsip.progress.as_lines` turns
+        those into the command line's lines (``transfer [2/6] ...``).
 
     Returns:
       :class:`TransferStudy`. A run that diverges is a failed row, never an exception. Bad
@@ -1073,6 +1070,7 @@ def transfer_study(
       and every controller built and checked against its plant first (the message names the plant
       spec and the controller).
     """
+    check_progress(progress)
     specs = parse_plants(plants)
     if controller is not None:
         if controllers != ("exact", "paper"):
@@ -1203,15 +1201,15 @@ def _study_meta(task: _StudyTask, *, specs, ctrls, control_period, dt_out, known
 
 def _run_all(runs: Sequence[_Run], *, dt_out: float, tracking_tol: float, keep_trajectories: bool,
              progress) -> tuple[list[dict], list[dict | None]]:
-    """Run the prepared jobs in order: ``(rows, trajectories)``, one progress line per run."""
+    """Run the prepared jobs in order: ``(rows, trajectories)``; ``progress`` after each run."""
     rows, trajs = [], []
-    for k, job in enumerate(runs, 1):
-        row, row_traj = _execute(job, dt_out=dt_out, tracking_tol=tracking_tol)
-        rows.append(row)
-        trajs.append(row_traj if keep_trajectories else None)
-        what = row["controller"] if row["plan"] is None else f"{row['controller']}, plan {row['plan']}"
-        _say(progress, f"transfer [{k}/{len(runs)}] {row['plant']} / {what}: {_run_status(row)} "
-             f"({row['wall_s']:.1f} s)")
+    with reporter(progress, len(runs), desc="transfer", unit="run", counts=True) as rep:
+        for job in runs:
+            row, row_traj = _execute(job, dt_out=dt_out, tracking_tol=tracking_tol)
+            rows.append(row)
+            trajs.append(row_traj if keep_trajectories else None)
+            what = row["controller"] if row["plan"] is None else f"{row['controller']}, plan {row['plan']}"
+            rep.advance(1, f"{row['plant']} / {what}: {_run_status(row)} ({row['wall_s']:.1f} s)")
     return rows, trajs
 
 
