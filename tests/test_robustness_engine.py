@@ -4,6 +4,7 @@ compile notices and the warm-up entry point."""
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
@@ -268,8 +269,9 @@ def test_no_compile_notice_when_warm(capsys):
     assert "compiling" not in capsys.readouterr().err
 
 
-def test_compile_notice_announces_a_real_compile(capsys):
-    """A numba function compiled inside the block is announced, with its duration."""
+def test_compile_notice_announces_a_real_compile(caplog):
+    """A numba function compiled inside the block is announced (warnings of the ``rsip.fast``
+    logger), with its duration; the same block once warm says nothing."""
     from numba import njit
 
     from rsip.fast import _warm, compile_notice
@@ -278,15 +280,30 @@ def test_compile_notice_announces_a_real_compile(capsys):
     def fresh(x):
         return x + 1
 
-    with compile_notice(0, "test-entry"):
-        fresh(1.0)
-    err = capsys.readouterr().err
-    assert "rsip: compiling the CP kernels" in err and "done in" in err
-    assert (("CP", "test-entry")) in _warm
-    with compile_notice(0, "test-entry"):
-        fresh(2.0)
-    assert capsys.readouterr().err == ""
+    with caplog.at_level(logging.WARNING, logger="rsip.fast"):
+        with compile_notice(0, "test-entry"):
+            fresh(1.0)
+        said = [(r.name, r.levelno, r.getMessage()) for r in caplog.records]
+        assert [s[:2] for s in said] == [("rsip.fast", logging.WARNING)] * 2
+        assert "rsip: compiling the CP kernels" in said[0][2] and "done in" in said[1][2]
+        assert (("CP", "test-entry")) in _warm
+        caplog.clear()
+        with compile_notice(0, "test-entry"):
+            fresh(2.0)
+        assert caplog.records == []
     _warm.discard(("CP", "test-entry"))
+
+
+def test_compile_notice_reaches_stderr_where_logging_is_not_configured():
+    """A program that configures no logging still sees the notice on stderr (Python's last-resort
+    handler), and nothing on stdout."""
+    code = ("from numba import njit\nfrom rsip.fast import compile_notice\n"
+            "@njit\ndef fresh(x):\n    return x + 1\n"
+            "with compile_notice(0, 'test-entry'):\n    fresh(1.0)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout == ""
+    assert "rsip: compiling the CP kernels" in res.stderr and "done in" in res.stderr
 
 
 def test_warmup_entry_point_and_argument_checks():

@@ -47,8 +47,8 @@ GIL, not through numba's ``parallel=True``: a threaded entry point would be a co
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -57,6 +57,8 @@ from rsip.errors import UnsupportedModel
 
 __all__ = ["COMPILED_CONSTANTS", "COMPILED_SOURCES", "GROUP_NAMES", "UnsupportedModel", "available", "cache_dir",
            "compile_notice", "run_noticed", "run_rows_in_threads", "worker_count"]
+
+_log = logging.getLogger(__name__)
 
 COMPILED_SOURCES: tuple[str, ...] = (
     "fast/chain_loop.py", "fast/closed_loop.py", "fast/cp.py", "fast/layout.py", "fast/linalg.py", "fast/mathx.py",
@@ -243,12 +245,14 @@ _state = {"active": False, "quiet": False}
 
 
 class compile_notice:  # noqa: N801 (a context manager used like a function)
-    """Announce on stderr a compile the user did not ask for, around one compiled entry point.
+    """Announce a compile the user did not ask for, around one compiled entry point: a warning of
+    the logger ``rsip.fast`` (on stderr where logging is not configured, Python's last-resort
+    handler; the ``rsip`` command shows it too).
 
     ``with compile_notice(kind, "integrate"): ...``: if numba compiles anything inside the block
     (a cold cache: numba fires its ``numba:compile`` event only when no cached machine code fits),
-    prints ``rsip: compiling the CP kernels (once per install, ~75 s on 2 cores)...`` when the
-    compile starts and ``rsip: ...done in 71 s`` at the end of the block. A warm cache prints
+    says ``rsip: compiling the CP kernels (once per install, ~75 s on 2 cores)...`` when the
+    compile starts and ``rsip: ...done in 71 s`` at the end of the block. A warm cache says
     nothing; after the first pass a block costs one set lookup. Nested blocks and
     :mod:`rsip.sim.warmup` (which reports on its own) stay silent.
     """
@@ -276,8 +280,8 @@ class compile_notice:  # noqa: N801 (a context manager used like a function)
                     notice.t0 = time.perf_counter()
                     est = COMPILE_ESTIMATE_S.get(group)
                     hint = f", ~{est} s on 2 cores" if est else ""
-                    print(f"rsip: compiling the {group} kernels (once per install{hint}; "
-                          "`python -m rsip.sim.warmup` does it ahead of time)...", file=sys.stderr, flush=True)
+                    _log.warning("rsip: compiling the %s kernels (once per install%s; `python -m rsip.sim.warmup` "
+                                 "does it ahead of time)...", group, hint)
 
             def on_end(self, ev):
                 pass
@@ -299,7 +303,7 @@ class compile_notice:  # noqa: N801 (a context manager used like a function)
         _state["active"] = False
         if self.t0 is not None:
             status = "done" if exc_type is None else "stopped"
-            print(f"rsip: ...{status} in {time.perf_counter() - self.t0:.0f} s", file=sys.stderr, flush=True)
+            _log.warning("rsip: ...%s in %.0f s", status, time.perf_counter() - self.t0)
         if exc_type is None:
             _warm.add(self.key)
         return False
