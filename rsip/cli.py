@@ -297,7 +297,7 @@ def _cmd_reproduce(args) -> int:
     # the stages commit their own files; on a failure here only an empty new folder goes
     out = _out_dir(args.out, keep_on_failure=True)
     try:
-        reproduce(out=out, quick=args.quick, json_summary=args.json, only=only)
+        reproduce(out=out, quick=args.quick, json_summary=args.json, only=only, workers=args.workers)
     except ReproduceInterrupted as exc:
         print(f"rsip reproduce: {exc}", file=sys.stderr)
         return 130
@@ -622,6 +622,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print key numbers as JSON")
     rp.add_argument("--only", default=None, help="comma-separated stages (fig2,fig3,fig4,fig5,pick_place,"
                     "convergence,transfer,videos); default all")
+    rp.add_argument("--workers", type=int, default=None,
+                    help="processes: 1 runs the stages one after the other (undisturbed timings for fig3's "
+                         "cost); 2 (the default on two or more cores) runs convergence and transfer beside "
+                         "the others")
     rp.set_defaults(func=_cmd_reproduce)
     ep = sub.add_parser("equilibria", help="zero-dynamics equilibria map and blue-sky angle", epilog=schema,
                         formatter_class=raw)

@@ -4,10 +4,14 @@ elastica, and which one is the cheapest accurate enough.
 :func:`convergence_study` measures, for the paper's robot (:data:`rsip.params.PAPER` unless given):
 
 * **blue-sky angle** ``theta_rd*(dm)`` (the fold of the zero dynamics, Section IV) for each payload
-  in ``dms``: CP(n) and SP(n) each by its own fold search (:func:`rsip.analysis.critical_angle`);
-  a Newton solve of SP's extended system (:func:`rsip.analysis.solve_fold`) started from CP's fold
-  mapped by eq. (42), ``q_i = theta_i / L^(i+1)``, checks CP(n) = SP(n) (the row's ``note``: the
-  angle and fold differences, and that polish's time, which is not SP's cost); the chain by
+  in ``dms``: CP(n) by its own fold search (:func:`rsip.analysis.critical_angle`) at every payload;
+  SP(n) by its own search at the first payload and, at the next ones, by its own fold of the
+  previous payload continued in ``dm`` (Newton on SP's extended system,
+  :func:`rsip.analysis.solve_fold`; the row's ``wall_s`` is the whole route's, the search plus the
+  continuation steps; a fold that does not continue to the check's angle is searched for again);
+  a Newton solve of SP's extended system started from CP's fold mapped by eq. (42),
+  ``q_i = theta_i / L^(i+1)``, checks CP(n) = SP(n) (the row's ``note``: how SP's angle was found,
+  the angle and fold differences, and that polish's time, which is not SP's cost); the chain by
   :meth:`rsip.mujoco.Chain.blue_sky_angle`; each against the exact elastica
   (:func:`rsip.elastica.blue_sky_angle`) of the same rod (the chain's against the elastica with the
   chain's light rod ``Chain.rho``, the affine models' against the paper's massless rod);
@@ -504,9 +508,40 @@ set of coordinates: ``CurvatureModel(basis="legendre")``): the monomial mass mat
 Tip trajectories do not depend on the coordinates; n = 2 stays in the paper's."""
 
 
+FOLD_CONTINUATION_TOL = 1e-8
+"""[rad] SP's fold continued in the payload is kept when it agrees this well with the check (SP's
+extended system polished from CP's fold); otherwise SP(n) searches again at that payload."""
+
+
+def _sp_search(sp, dm: float) -> tuple[float, np.ndarray, float]:
+    """SP's full search at payload ``dm`` (:func:`rsip.analysis.critical_angle`, the smallest
+    positive fold of its traced branches): ``(theta_rd*, fold q (nq,), wall [s])``."""
+    from rsip.analysis import critical_angle, trace_zero_dynamics
+
+    th, wall = _timed(lambda: critical_angle(sp, dm=dm))
+    fold = min((f for f in trace_zero_dynamics(sp, dm=dm).folds if f.value > 0.0), key=lambda f: f.value)
+    return float(th), np.asarray(fold.q, dtype=float), wall
+
+
+def _sp_continue(sp, dm: float, q_prev: np.ndarray) -> tuple[float, np.ndarray, float] | None:
+    """SP's own fold of another payload continued to ``dm``: Newton on SP's extended system
+    (:func:`rsip.analysis.solve_fold`) from that fold's ``q_prev``; ``(theta_rd*, fold q, wall)``,
+    or None when Newton fails or ends at an angle <= 0 (the fold moves smoothly in ``dm``, and the
+    caller checks that it is the one the search finds)."""
+    from rsip.analysis import solve_fold
+    from rsip.errors import NumericalError
+
+    try:
+        f, wall = _timed(lambda: solve_fold(sp, q_prev, dm=dm))
+    except NumericalError:
+        return None
+    th = float(f.value)
+    return (th, np.asarray(f.q, dtype=float), wall) if math.isfinite(th) and th > 0.0 else None
+
+
 def _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say, fail):
     from rsip import elastica as E
-    from rsip.analysis import critical_angle, solve_fold, trace_zero_dynamics
+    from rsip.analysis import critical_angle, potential_hessian, solve_fold, trace_zero_dynamics
     from rsip.models.sp import StrainModel, cp_from_sp, sp_from_cp
 
     rows: list[dict] = []
@@ -518,8 +553,9 @@ def _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say,
         rows.append({"model": "elastica", "resolution": 0, "dm": dm, "theta_star": ref_affine[f"{dm:g}"],
                      "reference": f"elastica rho = {params.rho:g}", "error": 0.0, "wall_s": math.nan, "note": ""})
     cp_folds: dict[tuple[int, float], np.ndarray] = {}
-    # the cost of a row is its model's own full search: a fresh model object (the analysis caches
-    # traced branches per object), timed after one untimed call per family has loaded the kernels
+    # the cost of a CP row is its model's own full search: a fresh model object (the analysis caches
+    # traced branches per object), timed after one untimed call per family has loaded the kernels;
+    # an SP row's is its route's (see _sp_search, _sp_continue)
     if orders:
         _warm(lambda: critical_angle(_fresh_cp(params, orders[0]), dm=dms[0]))
     for n in orders:
@@ -537,23 +573,39 @@ def _bluesky(params, orders, sp_orders, chain_links, dms, chain, rho_chain, say,
             rows.append({"model": "CP", "resolution": n, "dm": dm, "theta_star": th,
                          "reference": f"elastica rho = {params.rho:g}", "error": abs(th - ref_affine[f"{dm:g}"]),
                          "wall_s": wall, "note": note})
-    if sp_orders:
-        _warm(lambda: critical_angle(StrainModel(replace(params, n=sp_orders[0])), dm=dms[0]))
+    if sp_orders:  # one statics evaluation loads the compiled terms SP's search runs on
+        _warm(lambda: potential_hessian(StrainModel(replace(params, n=sp_orders[0])),
+                                        np.zeros(sp_orders[0] + 1), dm=dms[0]))
     for n in sp_orders:
+        sp = None  # one SP(n) for its payloads (its search at the first, then its fold continued)
+        own: tuple | None = None  # (dm, fold q, cost of the route there [s]) of SP(n)'s last fold
         for dm in dms:
             say(f"  blue-sky angle SP({n}), dm = {dm:g} (its own search; checked from CP's fold by eq. 42)")
             note = ""
             try:
-                sp = StrainModel(replace(params, n=n))
-                th, wall = _timed(lambda: critical_angle(sp, dm=dm))
+                if sp is None:
+                    sp = StrainModel(replace(params, n=n))
+                got = _sp_continue(sp, dm, own[1]) if own is not None else None
+                if own is None:
+                    th, q_sp, wall = _sp_search(sp, dm)
+                    how = "own search"
                 q_cp = cp_folds.get((n, dm))
                 if q_cp is None:
                     q_cp = np.asarray(min((f for f in trace_zero_dynamics(_cp(params, n), dm=dm).folds
                                            if f.value > 0.0), key=lambda f: f.value).q, dtype=float)
                 # the check CP(n) = SP(n): SP's extended system polished from CP's fold (not the cost)
                 f_sp, polish = _timed(lambda: solve_fold(sp, sp_from_cp(q_cp, params.L), dm=dm))
+                if own is not None:
+                    if got is not None and abs(got[0] - float(f_sp.value)) <= FOLD_CONTINUATION_TOL:
+                        th, q_sp, wall = got[0], got[1], own[2] + got[2]
+                        how = (f"own fold of dm = {own[0]:g} continued in dm ({got[2]:.2g} s; the cost is the "
+                               f"route's: the search at dm = {dms[0]:g} and each continuation)")
+                    else:  # not the fold the search finds: search again
+                        th, q_sp, wall = _sp_search(sp, dm)
+                        how = f"own search (its fold of dm = {own[0]:g} did not continue to this one)"
+                own = (dm, q_sp, wall)
                 dq = float(np.max(np.abs(cp_from_sp(np.asarray(f_sp.q), params.L) - q_cp)))
-                note = (f"own search; from CP's fold (eq. 42): |theta diff| = {abs(float(f_sp.value) - th):.2e}, "
+                note = (f"{how}; from CP's fold (eq. 42): |theta diff| = {abs(float(f_sp.value) - th):.2e}, "
                         f"fold max |q_SP mapped - q_CP| = {dq:.2e}, polish {polish:.2g} s")
             except Exception as exc:  # noqa: BLE001
                 th, wall, note = math.nan, math.nan, fail(f"bluesky SP({n}) dm={dm:g}", exc)

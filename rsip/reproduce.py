@@ -5,12 +5,20 @@ every file is written atomically, so an interrupted run leaves no half-written f
 files stay only if the stage finishes (an interrupted run: no half stage, and ``summary.json``
 says where it stopped). A stage that fails is reported (in the log, ``summary.json`` and the
 report) and the job returns a non-zero status at the end; the other stages still run.
+
+With two workers the :data:`DETACHED` stages (those that share no trajectories with the others)
+run in a second process beside the rest. The log, ``summary.json``, the report and the files are
+the same as from one process: every stage's log lines, summary entries, figures and videos are
+put in the stages' order (a stage's lines are held back until the stages before it have been
+printed), and an interrupt stops both processes, each removing the files of its unfinished stage.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import sys
 import time
 import traceback
@@ -35,9 +43,18 @@ class _Ctx:
     videos: list = field(default_factory=list)  # (path, caption)
     runs: dict = field(default_factory=dict)  # shared trajectories between stages
     failures: dict = field(default_factory=dict)
+    held: list | None = None  # log lines held back until their turn (None: printed at once)
+    stage_out: dict = field(default_factory=dict)  # finished stage -> (summary keys, figures, videos)
+    beside: tuple = ()  # the stages a second process runs beside this one's (reproduce(workers=2))
 
     def log(self, msg: str) -> None:
-        print(f"[{time.perf_counter() - self.t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
+        self.emit(f"[{time.perf_counter() - self.t0:7.1f} s] {msg}")
+
+    def emit(self, text: str) -> None:
+        if self.held is not None:
+            self.held.append(text)
+        else:
+            print(text, file=sys.stderr, flush=True)
 
     def save(self, fig, data, stem: str, caption: str) -> None:
         from rsip.figures import save_data, save_figure
@@ -111,12 +128,15 @@ def stage_fig3(ctx: _Ctx) -> None:
     ctx.save(fig, None, "fig3b_cost",
              "Fig. 3(b): time per call of M, G, C (numpy terms) and of the forward dynamics with the numpy and "
              "the compiled engine (one configuration per call), and each model's ratio to CP default; stars: the "
-             "paper's SP / CP ratios (M +86.49 %, G +138.25 %, MATLAB), which give no absolute times in the text.")
+             "paper's SP / CP ratios (M +86.49 %, G +138.25 %, MATLAB), which give no absolute times in the text."
+             + (f" Measured while a second process ran {' and '.join(ctx.beside)} (models interleaved, median of "
+                "rounds: the ratios hold, the absolute times read high; `rsip reproduce --workers 1` measures "
+                "alone)." if ctx.beside else ""))
 
     def finite(v):
         return float(v) if np.isfinite(v) else None
 
-    ctx.summary["fig3"] = {"cond_max": grid.maxima(), "cost_us": {
+    ctx.summary["fig3"] = {"cost_beside": list(ctx.beside), "cond_max": grid.maxima(), "cost_us": {
         name: {t: finite(1e6 * v) for t, v in zip(cost.terms, cost.seconds[i])} for i, name in enumerate(cost.labels)},
         "cost_ratio_to_cp": {name: {t: finite(v) for t, v in zip(cost.terms, cost.ratio[i])}
                              for i, name in enumerate(cost.labels)}}
@@ -732,17 +752,167 @@ def _run_stage(ctx: _Ctx, name: str) -> bool:
                     raise interrupt from None
                 ctx.failures[name] = f"{type(exc).__name__}: {exc}"
                 ctx.log(f"stage {name} FAILED: {ctx.failures[name]}")
-                traceback.print_exc(file=sys.stderr)
+                ctx.emit(traceback.format_exc().rstrip("\n"))
                 undo(written)
                 return False
         except KeyboardInterrupt:  # also one that lands in the failure handling above
             undo(written)
             raise
+    ctx.stage_out[name] = ([k for k in ctx.summary if k not in keys], ctx.figures[n_fig:], ctx.videos[n_vid:])
     return True
 
 
+def _run_in_slot(ctx: _Ctx, name: str, names: list[str]) -> tuple[bool, float]:
+    """:func:`_run_stage` between its log lines ``stage i/n`` and ``done``/``failed``;
+    ``(finished, seconds)``."""
+    ctx.log(f"stage {names.index(name) + 1}/{len(names)}: {name}")
+    t = time.perf_counter()
+    ok = _run_stage(ctx, name)
+    seconds = time.perf_counter() - t
+    ctx.log(f"stage {name} {'done' if ok else 'failed'} in {seconds:.1f} s")
+    return ok, seconds
+
+
+# --- a second process for the stages that share nothing -------------------------------------
+DETACHED = ("convergence", "transfer")
+"""Stages that neither read nor write ``_Ctx.runs`` (the trajectories other stages build on):
+with two workers they run in a second process beside the others (:func:`reproduce`)."""
+
+SIDE_STOP_S = 60.0  # [s] how long an interrupted job waits for its second process to clean up
+
+
+def _lanes(names: list[str], workers: int) -> tuple[list[str], list[str]]:
+    """``(here, side)``: the stages this process runs and those a second process runs (the
+    :data:`DETACHED` ones, when other stages are left here; with only detached stages, all but
+    the last). ``side`` is empty for one worker or when nothing would run beside it."""
+    side = [n for n in names if n in DETACHED]
+    here = [n for n in names if n not in DETACHED]
+    if not here:
+        here, side = side[-1:], side[:-1]
+    if workers < 2 or not side:
+        return list(names), []
+    return here, side
+
+
+def _side_lane(ctx: _Ctx, lane: list[str], names: list[str], conn) -> None:
+    """The second process: run ``lane`` in order and send each stage's outcome, ``("stage",
+    name, outcome)``, then ``("end", None, None)``; on an interrupt (its stage's files removed by
+    :func:`_run_stage`) ``("interrupted", name, {"log": ...})``."""
+    from rsip.io import interrupts_ignored
+
+    name = None
+    try:
+        for name in lane:
+            ctx.held = []
+            ok, seconds = _run_in_slot(ctx, name, names)
+            keys, figures, videos = ctx.stage_out.get(name, ([], [], []))
+            conn.send(("stage", name, {"ok": ok, "seconds": seconds, "summary": {k: ctx.summary[k] for k in keys},
+                                       "figures": figures, "videos": videos, "failure": ctx.failures.get(name),
+                                       "log": ctx.held}))
+        name = None
+        conn.send(("end", None, None))
+    except KeyboardInterrupt:
+        with interrupts_ignored():
+            conn.send(("interrupted", name, {"log": ctx.held or []}))
+    finally:
+        conn.close()
+
+
+class _SideLane:
+    """The second process of :func:`reproduce` (forked, so that it shares this one's imports,
+    caches and signal handlers) and its outcomes. A reader thread takes each message as it comes,
+    so that the process never waits for this one to finish a stage before it goes on."""
+
+    def __init__(self, ctx: _Ctx, lane: list[str], names: list[str]) -> None:
+        import multiprocessing
+        import threading
+
+        mp = multiprocessing.get_context("fork")
+        self.lane = lane
+        self.outcomes: dict[str, dict] = {}
+        self.interrupted: str | None = None
+        self.ended = False
+        self._inbox: list = []
+        self._cv = threading.Condition()
+        self._conn, child = mp.Pipe(duplex=False)
+        self._proc = mp.Process(target=_side_lane, args=(ctx, lane, names, child), daemon=False,
+                                name="rsip-reproduce-side")
+        self._proc.start()
+        child.close()
+        self._reader = threading.Thread(target=self._read, name="rsip-reproduce-side-reader", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                msg = self._conn.recv()
+            except (EOFError, OSError):  # the lane ended, or its process died without a word
+                msg = None
+            with self._cv:
+                self._inbox.append(msg)
+                self._cv.notify_all()
+            if msg is None or msg[0] != "stage":
+                return
+
+    def in_flight(self) -> str | None:
+        """The side stage running now (the first without an outcome), None when all are done."""
+        return None if self.ended else next((n for n in self.lane if n not in self.outcomes), None)
+
+    def receive(self, *, timeout: float | None = 0.0) -> None:
+        """Take the outcomes that have arrived, waiting up to ``timeout`` s (None: as long as it
+        takes) for one when none has."""
+        with self._cv:
+            if not self._inbox and not self.ended and timeout != 0.0:
+                self._cv.wait(timeout)
+            msgs, self._inbox = self._inbox, []
+        for msg in msgs:
+            if self.ended:
+                break
+            if msg is None:
+                self._died()
+                continue
+            kind, name, data = msg
+            if kind == "stage":
+                self.outcomes[name] = data
+                continue
+            self.ended = True
+            if kind == "interrupted" and name is not None:
+                self.interrupted = name
+                self.outcomes[name] = {"interrupted": True, "log": data["log"]}
+
+    def _died(self) -> None:
+        self._proc.join(timeout=10.0)
+        code = self._proc.exitcode
+        for n in self.lane:
+            if n not in self.outcomes:
+                self.outcomes[n] = {"ok": False, "seconds": math.nan, "summary": {}, "figures": [], "videos": [],
+                                    "failure": f"its process ended (exit status {code}) before the stage finished",
+                                    "log": []}
+        self.ended = True
+
+    def stop(self) -> None:
+        """After an interrupt of this process: interrupt the side process unless the same signal
+        reached it (a Ctrl-C reaches the whole process group), take what it finished and wait (up
+        to :data:`SIDE_STOP_S`) for it to remove the files of its unfinished stage."""
+        self.receive(timeout=1.0)
+        if not self.ended and self._proc.is_alive():
+            os.kill(self._proc.pid, signal.SIGINT)
+        deadline = time.monotonic() + SIDE_STOP_S
+        while not self.ended and time.monotonic() < deadline:
+            self.receive(timeout=max(0.01, deadline - time.monotonic()))
+        self.close()
+
+    def close(self) -> None:
+        self._proc.join(timeout=10.0)
+        if self._proc.is_alive():  # pragma: no cover - a side process that ignores the interrupt
+            self._proc.kill()
+            self._proc.join()
+        self._reader.join(timeout=1.0)
+        self._conn.close()
+
+
 def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
-              only: list[str] | None = None) -> dict:
+              only: list[str] | None = None, workers: int | None = None) -> dict:
     """Run the stages (all, or ``only``) and write figures, data, videos and the report into ``out``.
 
     A stage's files stay only if the stage finishes: a stage that fails is reported (log,
@@ -752,13 +922,28 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
     ``interrupted`` (the stage, the signal), and :class:`ReproduceInterrupted` (a
     ``KeyboardInterrupt``) is raised.
 
+    ``workers``: processes to run the stages in, 1 or 2 (``None``: 2 where this process may use
+    two cores, :func:`rsip.fast.worker_count`). With 2 the :data:`DETACHED` stages run in a second
+    process beside the others (see the module notes); the outputs are those of one process, and an
+    interrupt stops both (each stage it cut short is ``"interrupted"`` in ``summary.json``'s
+    ``stages``; ``interrupted["stage"]`` is the first of them in the stages' order).
+
     Returns the summary dict (also written to ``out/summary.json``). Raises ``ValueError`` for an
-    empty or unknown stage name; :class:`rsip.errors.RsipError` at the end if any stage failed.
+    empty or unknown stage name or a bad ``workers``; :class:`rsip.errors.RsipError` at the end if
+    any stage failed.
     """
     from rsip.errors import RsipError
     from rsip.io import atomic_write_text, interrupts_ignored, json_default, remove_stale_temp_files, sigterm_as_interrupt
 
     names = check_stages(only)
+    if workers is None:
+        from rsip.fast import worker_count
+
+        workers = min(2, worker_count())
+    elif isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1 (1: one process, 2: a second one for {DETACHED}), "
+                         f"got {workers!r}")
+    here, side_names = _lanes(names, workers)
     ctx = _Ctx(out=Path(out), quick=quick, t0=time.perf_counter())
     ctx.log(f"rsip reproduce {'(quick) ' if quick else ''}-> {ctx.out}  stages: {', '.join(names)}")
     stale = remove_stale_temp_files(ctx.out)
@@ -768,48 +953,128 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
     timings: dict[str, float] = {}
     done: list[str] = []
     current = names[0]
+    stopped: list[str] = []  # the stages an interrupt cut short
+    side: _SideLane | None = None
+    held: dict[str, list | None] = {}  # finished stage -> its log lines not printed yet (None: printed)
+    printed = 0  # names[:printed] have had their log lines printed
+
+    def flush(*, all_held: bool = False) -> None:
+        """Print the held lines of the finished stages in the stages' order, up to the first one
+        not finished (``all_held``: every stage's, at an interrupt)."""
+        nonlocal printed
+        while printed < len(names) and (names[printed] in held or all_held):
+            for line in held.get(names[printed]) or ():
+                print(line, file=sys.stderr, flush=True)
+            printed += 1
+
+    def take_side(*, interrupted: bool = False) -> None:
+        """The side stages' outcomes that have arrived, as if this process had run them."""
+        for n, res in side.outcomes.items():
+            if n in held:
+                continue
+            held[n] = res["log"]
+            if res.get("interrupted"):
+                if interrupted:
+                    stopped.append(n)
+                else:  # its process alone was signalled: this job goes on
+                    ctx.failures[n] = "interrupted (its process was signalled)"
+                continue
+            timings[n] = res["seconds"]
+            ctx.summary.update(res["summary"])
+            ctx.stage_out[n] = (list(res["summary"]), res["figures"], res["videos"])
+            if res["ok"]:
+                done.append(n)
+            else:
+                ctx.failures[n] = res["failure"]
+
+    def in_stage_order() -> None:
+        """The summary's entries, figures, videos, timings and failures in the stages' order (the
+        side process's arrive out of it)."""
+        if not side_names:
+            return
+        keys = [k for n in names for k in ctx.stage_out.get(n, ([],))[0]]
+        entries = {k: ctx.summary[k] for k in keys} | {k: v for k, v in ctx.summary.items() if k not in keys}
+        ctx.summary.clear()
+        ctx.summary.update(entries)
+        ctx.figures[:] = [f for n in names for f in ctx.stage_out.get(n, ([], [], []))[1]]
+        ctx.videos[:] = [v for n in names for v in ctx.stage_out.get(n, ([], [], []))[2]]
+        for d in (timings, ctx.failures):
+            items = sorted(d.items(), key=lambda kv: names.index(kv[0]) if kv[0] in names else len(names))
+            d.clear()
+            d.update(items)
+        done.sort(key=names.index)
 
     def write_summary(interrupted: dict | None) -> None:
         ctx.summary["timings_s"] = timings
         ctx.summary["failures"] = ctx.failures
         ctx.summary["quick"] = quick
-        stopped = interrupted["stage"] if interrupted else None
-        ctx.summary["stages"] = {n: ("done" if n in done else "interrupted" if n == stopped
+        ctx.summary["stages"] = {n: ("done" if n in done else "interrupted" if n in stopped
                                      else "failed" if n in ctx.failures else "not run") for n in names}
         ctx.summary["interrupted"] = interrupted
         atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=json_default))
 
     with sigterm_as_interrupt():
         try:
-            for i, name in enumerate(names, 1):
+            if side_names:
+                ctx.beside = tuple(side_names)
+                side = _SideLane(ctx, side_names, names)
+            for j, name in enumerate(here, 1):
                 current = name
-                ctx.log(f"stage {i}/{len(names)}: {name}")
-                t = time.perf_counter()
-                ok = _run_stage(ctx, name)
-                timings[name] = time.perf_counter() - t
+                if side is not None:
+                    side.receive()
+                    take_side()
+                    flush()
+                ctx.held = None if printed == names.index(name) else []  # its turn to print, or later
+                ok, timings[name] = _run_in_slot(ctx, name, names)
                 if ok:
                     done.append(name)
-                ctx.log(f"stage {name} {'done' if ok else 'failed'} in {timings[name]:.1f} s")
-                current = names[i] if i < len(names) else "report"
+                held[name], ctx.held = ctx.held, None
+                # an interrupt from here on stops the next stage (or, after the last, the report)
+                current = here[j] if j < len(here) else (side.in_flight() if side is not None else None) or "report"
+                flush()
+            if side is not None:
+                while not side.ended:
+                    current = side.in_flight() or current
+                    side.receive(timeout=None)
+                    take_side()
+                    flush()
+                side.close()
+                take_side()
+                flush(all_held=True)
+            in_stage_order()
+            current = "report"
             write_summary(None)
             atomic_write_text(ctx.out / "report.md", _report_md(ctx))
             atomic_write_text(ctx.out / "index.html", _report_html(ctx))
         except KeyboardInterrupt as exc:
             sig = "SIGTERM" if str(exc) == "SIGTERM" else "SIGINT"
             with interrupts_ignored():  # a second Ctrl-C must not cut the summary short
-                ctx.log(f"interrupted ({sig}) in {current}; writing {ctx.out / 'summary.json'}")
-                if current in STAGES:
-                    ctx.failures[current] = f"interrupted ({sig})"  # the report lists it
+                if current in here:
+                    stopped.append(current)
+                if ctx.held is not None:  # the lines of this process's stage, held back
+                    held.setdefault(current, ctx.held)
+                    ctx.held = None
+                if side is not None:
+                    side.stop()
+                    take_side(interrupted=True)
+                flush(all_held=True)
+                stopped.sort(key=names.index)
+                where = ", ".join(stopped) or current
+                ctx.log(f"interrupted ({sig}) in {where}; writing {ctx.out / 'summary.json'}")
+                for n in stopped:
+                    ctx.failures[n] = f"interrupted ({sig})"  # the report lists it
+                in_stage_order()
+                first = stopped[0] if stopped else current
                 path = None
                 try:
-                    write_summary({"stage": current, "signal": sig})
+                    write_summary({"stage": first, "signal": sig})
                     path = ctx.out / "summary.json"
                     atomic_write_text(ctx.out / "report.md", _report_md(ctx))
                     atomic_write_text(ctx.out / "index.html", _report_html(ctx))
                 except Exception as err:  # noqa: BLE001 - stopping anyway: say what was not written
                     what = "report" if path else "summary"
                     ctx.log(f"could not write the {what}: {type(err).__name__}: {err}")
-            raise ReproduceInterrupted(stage=current, done=list(done), signal=sig,
+            raise ReproduceInterrupted(stage=first, done=list(done), signal=sig,
                                        summary_path=path) from None
     ctx.log(f"done in {time.perf_counter() - ctx.t0:.1f} s; wrote {ctx.out}")
     if json_summary:

@@ -55,7 +55,7 @@ def test_sp_blue_sky_cost_is_its_own_fold_search_not_the_polish_from_cp(priced_s
     (sp,) = [r for r in study.bluesky if r["model"] == "SP"]
     assert sp["wall_s"] == pytest.approx(SP_TRACE, abs=1e-12), sp  # one SP search, no polish in it
     assert "polish" in sp["note"] and "own search" in sp["note"]
-    assert traced.count("StrainModel") >= 2  # the untimed kernel warm-up and the timed row
+    assert traced.count("StrainModel") == 1  # the timed row (the warm-up loads the kernels without a search)
 
 
 def test_cp_rows_are_timed_on_their_own_trace(priced_study):

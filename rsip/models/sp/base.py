@@ -463,13 +463,15 @@ class StrainModel(DynamicsModel):
         """``"se2"`` (the planar specialisation) or ``"se3"`` (the general GVS)."""
         return self._formulation.name
 
-    def compiled_form(self) -> tuple[int, tuple]:
-        """``(kind, data)`` for the compiled kernel :mod:`rsip.fast.sp` (packed by
-        :mod:`rsip.models.sp_kernel`); :class:`~rsip.errors.UnsupportedModel` for the SE(3)
-        formulation and the other cases the kernel does not cover (the message says which)."""
+    def compiled_form(self):
+        """:class:`~rsip.fast.layout.KernelForm` ``(kind, data)`` for the compiled kernel
+        :mod:`rsip.fast.sp` (packed by :mod:`rsip.models.sp_kernel`);
+        :class:`~rsip.errors.UnsupportedModel` for the SE(3) formulation and the other cases the
+        kernel does not cover (the message says which)."""
+        from rsip.fast.layout import KernelForm
         from rsip.models import sp_kernel
 
-        return sp_kernel.KIND, sp_kernel.pack(self)
+        return KernelForm(sp_kernel.KIND, sp_kernel.pack(self))
 
     def statics_refinement(self, q) -> np.ndarray:
         """1 where the static terms of ``q (..., nq)`` are resolved on this grid, else 0, ``(...,)``.

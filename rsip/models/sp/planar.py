@@ -3,7 +3,7 @@
 It applies when every strain mode lies in the plane of motion (``kz, sx, sy``), gravity lies in
 that plane and ``coriolis="christoffel"``. SO(2) commutes, so the section angle is linear in
 ``q`` and the bracket of two planar twists is a pure translation: every Magnus step is a
-polynomial in ``q``, precomputed once per model (:meth:`PlanarFormulation.build`), positions are
+polynomial in ``q``, precomputed once per structure and shared (:func:`magnus_tables`), positions are
 complex numbers ``x + i y``, and the terms follow from world-frame point Jacobians
 ``p_k = sum_{j<k} u_j dp_j`` with ``u_j = exp(i a_j)`` and ``dp_j = Omega_v phi(Omega_w)``
 (:func:`rsip.lie.se2_phi`), with no sequential products of step exponentials.
@@ -19,9 +19,10 @@ tested against the spatial one (:mod:`rsip.models.sp.spatial`) in ``tests/test_s
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from rsip.models.sp.formulation import Formulation, base_pose
 if TYPE_CHECKING:
     from rsip.models.sp.base import StrainModel
 
-__all__ = ["PLANAR", "PlanarFormulation"]
+__all__ = ["MAGNUS_CACHE_SIZE", "PLANAR", "MagnusTables", "PlanarFormulation", "magnus_tables"]
 
 
 def _phi_taylor(n: int = 16) -> np.ndarray:
@@ -48,8 +49,8 @@ _PHI_TAYLOR = _phi_taylor()
 
 class _Poly:
     """Polynomial in ``q`` with Lie-algebra coefficients, one array per degree ``r``:
-    ``terms[r]`` of shape ``(S, d, nq, ..., nq)`` (``r`` trailing q axes); used once per model to
-    turn the Magnus formulas of every sub-step into polynomials in ``q``."""
+    ``terms[r]`` of shape ``(S, d, nq, ..., nq)`` (``r`` trailing q axes); used once per structure
+    (:func:`magnus_tables`) to turn the Magnus formulas of every sub-step into polynomials in ``q``."""
 
     def __init__(self, terms: dict[int, np.ndarray], f: np.ndarray):
         self.terms = terms
@@ -68,15 +69,40 @@ class _Poly:
         return _Poly({r: c * a for r, a in self.terms.items()}, self.f)
 
     def bracket(self, other: _Poly) -> _Poly:
+        """``[self, other]`` term by term; a product that vanishes (a zero coefficient of ``f`` or
+        an all-zero component, as the angular part of a bracket in se(2)) is skipped, and a term
+        that is zero altogether is left out."""
         out: dict[int, np.ndarray] = {}
-        letters = "abcdefghmnop"
         for r1, a in self.terms.items():
             for r2, b in other.terms.items():
-                ia, ib = letters[:r1], letters[r1 : r1 + r2]
-                c = np.einsum(f"kij,si{ia},sj{ib}->sk{ia}{ib}", self.f, a, b)
+                c = _bracket_term(self.f, a, b)
+                if c is None:
+                    continue
                 r = r1 + r2
                 out[r] = out[r] + c if r in out else c
         return _Poly(out, self.f)
+
+
+def _bracket_term(f: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """``c_k = sum_ij f_kij a_i (x) b_j`` for the coefficients ``a (S, d, ...)`` and ``b (S, d, ...)``
+    (outer product over their q axes), ``(S, d, *a.shape[2:], *b.shape[2:])``; None when zero.
+    Only the non-zero ``f_kij`` with non-zero components enter: for se(2), two per row, so each
+    entry is the one rounding of the sum of two products, as the full contraction gives it."""
+    S, d = a.shape[:2]
+    A, B = a.reshape(S, d, -1), b.reshape(S, d, -1)
+    live_a, live_b = np.any(A != 0.0, axis=(0, 2)), np.any(B != 0.0, axis=(0, 2))
+    c = None
+    for k in range(f.shape[0]):
+        acc = None
+        for i, j in zip(*np.nonzero(f[k])):
+            if live_a[i] and live_b[j]:
+                t = f[k, i, j] * (A[:, i, :, None] * B[:, j, None, :])
+                acc = t if acc is None else acc + t
+        if acc is not None:
+            if c is None:
+                c = np.zeros((S, d, A.shape[2], B.shape[2]))
+            c[:, k] = acc
+    return None if c is None else c.reshape((S, d) + a.shape[2:] + b.shape[2:])
 
 
 def _se2_structure() -> np.ndarray:
@@ -101,6 +127,93 @@ def _mm(X: np.ndarray, W: np.ndarray) -> np.ndarray:
     return (X.reshape(-1, X.shape[-1]) @ W).reshape(X.shape[:-1] + (W.shape[-1],))
 
 
+class MagnusTables(NamedTuple):
+    """The planar Magnus polynomials of one structure (grid, strain basis, Magnus order), as
+    :meth:`PlanarFormulation.build` stores them on a model; every array is read-only.
+
+    Attributes:
+      Zw1: the step angles' Jacobian ``(S, nq)``: ``Omega_w = Zw1 q``.
+      r: the degree of the symmetric tensor ``T`` of ``Omega_v`` in ``x = [1, q]``.
+      W3: ``T`` as real weights ``(n1^r, 2 S)`` of the monomials of ``x`` (``(re, im)`` pairs).
+      W2: the gradient's weights ``(n1^(r-1), 2 S n1)``.
+      A_nodes: the section angles' Jacobian at the nodes ``(K, nq)``; A_steps: at the steps'
+        starts ``(S, nq)``; AZ: ``[A_steps^T, Zw1^T]`` ``(nq, 2 S)``.
+    """
+
+    Zw1: np.ndarray
+    r: int
+    W3: np.ndarray
+    W2: np.ndarray
+    A_nodes: np.ndarray
+    A_steps: np.ndarray
+    AZ: np.ndarray
+
+
+MAGNUS_CACHE_SIZE = 16
+"""Structures whose Magnus tables :func:`magnus_tables` keeps (a few MB each at n = 8)."""
+
+
+def magnus_tables(hB: np.ndarray, hxi0: np.ndarray, magnus: int) -> MagnusTables:
+    """The planar Magnus polynomials of the scaled strain samples ``hB (S, m, nq, 6)`` (``h B``
+    at the Magnus points of every step), ``hxi0 (S, 6)`` (``h xi*``) and the Magnus order.
+
+    Computed once per structure: the cache is keyed on the inputs' contents (shape and bytes),
+    so two models share the tables exactly when their grids, bases and orders give the same
+    samples, and no option that changes the samples can be left out of the key. The arrays are
+    read-only and shared; their values are those of an uncached construction, bit for bit."""
+    hB = np.ascontiguousarray(hB, dtype=float)
+    hxi0 = np.ascontiguousarray(hxi0, dtype=float)
+    return _magnus_tables_cached((hB.shape, hB.tobytes(), hxi0.shape, hxi0.tobytes(), int(magnus)))
+
+
+@functools.lru_cache(maxsize=MAGNUS_CACHE_SIZE)
+def _magnus_tables_cached(key) -> MagnusTables:
+    shape, hb, shape0, hx, magnus = key
+    hB = np.frombuffer(hb, dtype=float).reshape(shape)
+    hxi0 = np.frombuffer(hx, dtype=float).reshape(shape0)
+    tab = _magnus_tables(hB, hxi0, magnus)
+    for a in (tab.Zw1, tab.W3, tab.W2, tab.A_nodes, tab.A_steps, tab.AZ):
+        a.setflags(write=False)
+    return tab
+
+
+def _magnus_tables(hB: np.ndarray, hxi0: np.ndarray, magnus: int) -> MagnusTables:
+    """:func:`magnus_tables` without the cache (the reference the cache is tested against)."""
+    f = _se2_structure()
+    rows = [2, 3, 4]
+    hB = hB[..., rows]  # (S, m, nq, 3)
+    pts = [
+        _Poly({0: hxi0[:, rows], 1: np.swapaxes(hB[:, i], -1, -2)}, f)
+        for i in range(hB.shape[1])
+    ]
+    Z = lie.magnus_combine(pts, magnus, br=lambda a, b: a.bracket(b))
+    terms = {r: a for r, a in Z.terms.items() if np.any(a != 0.0)}
+    for r, a in terms.items():
+        if r != 1 and np.any(a[:, 0] != 0.0):
+            raise AssertionError("se(2) Magnus step with a nonlinear angle")  # brackets translate
+    S, nq = hB.shape[0], hB.shape[2]
+    n1 = nq + 1
+    zw = np.array(terms[1][:, 0]) if 1 in terms else np.zeros((S, nq))
+    cv = {r: a[:, 1] + 1j * a[:, 2] for r, a in terms.items()}
+    r = max(max(cv), 1)  # <= 4 (order 6 with stretch or shear modes)
+    T = np.zeros((S,) + (n1,) * r, complex)
+    for d, c in cv.items():
+        blk = (slice(None),) + (0,) * (r - d) + (slice(1, None),) * d
+        B = np.zeros_like(T)
+        B[blk] = c
+        T += _symmetrize(B, r)
+    N3 = n1**r
+    T3 = T.reshape(S, N3).T  # (N3, S); real weights with (re, im) pairs -> complex views
+    W3 = np.stack([T3.real, T3.imag], axis=-1).reshape(N3, 2 * S)
+    T2 = np.moveaxis(T.reshape(S, n1, n1 ** (r - 1)), -1, 0)  # (N2, S, n1)
+    W2 = np.stack([T2.real, T2.imag], axis=-1).reshape(T2.shape[0], -1)
+    A = np.zeros((S + 1, nq))
+    A[:, 0] = 1.0
+    A[1:] += np.cumsum(zw, axis=0)
+    AZ = np.concatenate([A[:-1].T, zw.T], axis=1)  # (nq, 2 S)
+    return MagnusTables(Zw1=zw, r=int(r), W3=W3, W2=W2, A_nodes=A, A_steps=A[:-1], AZ=AZ)
+
+
 class PlanarFormulation(Formulation):
     """Planar modes in the plane of gravity: Magnus steps as precomputed polynomials in ``q``."""
 
@@ -121,44 +234,17 @@ class PlanarFormulation(Formulation):
         linear (the Gauss rule of ``k_z``) and ``Omega_v`` (complex ``v_x + i v_y``) a polynomial
         of degree ``r <= 4``, stored as a symmetric homogeneous tensor ``T`` in ``x = [1, q]``:
         ``Omega_v = T(x, .., x)``, gradient ``r T(., x, ..)``, ``D^2 Omega_v [qd] = r (r-1) T(., xd, x, ..)``.
-        """
-        f = _se2_structure()
-        rows = [2, 3, 4]
-        hB = model._hB[..., rows]  # (S, m, nq, 3)
-        pts = [
-            _Poly({0: model._hxi0[:, rows], 1: np.swapaxes(hB[:, i], -1, -2)}, f)
-            for i in range(hB.shape[1])
-        ]
-        Z = lie.magnus_combine(pts, model.magnus, br=lambda a, b: a.bracket(b))
-        terms = {r: a for r, a in Z.terms.items() if np.any(a != 0.0)}
-        for r, a in terms.items():
-            if r != 1 and np.any(a[:, 0] != 0.0):
-                raise AssertionError("se(2) Magnus step with a nonlinear angle")  # brackets translate
-        S, nq = model._h.size, model.nq
-        n1 = nq + 1
-        zw = terms[1][:, 0] if 1 in terms else np.zeros((S, nq))
-        model._Zw1 = zw  # (S, nq)
-        cv = {r: a[:, 1] + 1j * a[:, 2] for r, a in terms.items()}
-        r = max(max(cv), 1)  # <= 4 (order 6 with stretch or shear modes)
-        T = np.zeros((S,) + (n1,) * r, complex)
-        for d, c in cv.items():
-            blk = (slice(None),) + (0,) * (r - d) + (slice(1, None),) * d
-            B = np.zeros_like(T)
-            B[blk] = c
-            T += _symmetrize(B, r)
-        model._r = r
-        N3 = n1**r
 
-        T3 = T.reshape(S, N3).T  # (N3, S); real weights with (re, im) pairs -> complex views
-        model._W3 = np.stack([T3.real, T3.imag], axis=-1).reshape(N3, 2 * S)
-        T2 = np.moveaxis(T.reshape(S, n1, n1 ** (r - 1)), -1, 0)  # (N2, S, n1)
-        model._W2 = np.stack([T2.real, T2.imag], axis=-1).reshape(T2.shape[0], -1)
-        A = np.zeros((model._K_nodes, nq))
-        A[:, 0] = 1.0
-        A[1:] += np.cumsum(zw, axis=0)
-        model._A_nodes = A  # angle Jacobian at the nodes (constant)
-        model._A_steps = A[:-1]
-        model._AZ = np.concatenate([A[:-1].T, zw.T], axis=1)  # (nq, 2 S)
+        The polynomials depend on the grid and the strain basis only (``model._hB``,
+        ``model._hxi0``, the Magnus order), not on the masses, stiffness or payload: they come
+        from :func:`magnus_tables`, computed once per structure and shared, read-only, by every
+        model of that structure (the :attr:`~rsip.models.sp.StrainModel.regularized` clone
+        included). The rotational inertia of the mass nodes is the model's own.
+        """
+        tab = magnus_tables(model._hB, model._hxi0, model.magnus)
+        model._Zw1, model._r, model._W3, model._W2 = tab.Zw1, tab.r, tab.W3, tab.W2
+        model._A_nodes, model._A_steps, model._AZ = tab.A_nodes, tab.A_steps, tab.AZ
+        A = tab.A_nodes
         iz = model.section_inertia[2]
         Am = A[model._mk]
         model._Irot0 = iz * np.einsum("k,ki,kj->ij", model._mu0, Am, Am)
