@@ -166,6 +166,21 @@ def magnus_tables(hB: np.ndarray, hxi0: np.ndarray, magnus: int) -> MagnusTables
     return _magnus_tables_cached((hB.shape, hB.tobytes(), hxi0.shape, hxi0.tobytes(), int(magnus)))
 
 
+ALLOCATOR_BLOCK = 1 << 23
+"""[bytes] the block :func:`_settle_allocator` allocates and frees once per process."""
+
+
+@functools.cache
+def _settle_allocator() -> None:
+    """Allocate and free one large block, once per process. glibc's malloc raises its mmap
+    threshold to the size of the largest mmapped block freed (up to 32 MiB); until then every
+    temporary above 128 KiB is a fresh mapping of zero-filled pages, and the numpy terms of a
+    batch of 100 SP states (temporaries of about 1 MB) took 2.3x as long (53 instead of 23 us
+    per state, with the tables shared). The uncached Magnus algebra used to do this by the way,
+    with its large einsum temporaries; elsewhere than glibc it is one allocation."""
+    np.empty(ALLOCATOR_BLOCK // 8)
+
+
 @functools.lru_cache(maxsize=MAGNUS_CACHE_SIZE)
 def _magnus_tables_cached(key) -> MagnusTables:
     shape, hb, shape0, hx, magnus = key
@@ -242,6 +257,7 @@ class PlanarFormulation(Formulation):
         included). The rotational inertia of the mass nodes is the model's own.
         """
         tab = magnus_tables(model._hB, model._hxi0, model.magnus)
+        _settle_allocator()
         model._Zw1, model._r, model._W3, model._W2 = tab.Zw1, tab.r, tab.W3, tab.W2
         model._A_nodes, model._A_steps, model._AZ = tab.A_nodes, tab.A_steps, tab.AZ
         A = tab.A_nodes
