@@ -933,7 +933,7 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
     any stage failed.
     """
     from rsip.errors import RsipError
-    from rsip.io import atomic_write_text, interrupts_ignored, json_default, remove_stale_temp_files, sigterm_as_interrupt
+    from rsip.io import json_default, remove_stale_temp_files, sigterm_as_interrupt
 
     names = check_stages(only)
     if workers is None:
@@ -950,138 +950,171 @@ def reproduce(*, out: Path, quick: bool = False, json_summary: bool = False,
     if stale:
         ctx.log(f"removed {len(stale)} temporary file(s) of an interrupted earlier run: "
                 + ", ".join(p.name for p in stale))
-    timings: dict[str, float] = {}
-    done: list[str] = []
-    current = names[0]
-    stopped: list[str] = []  # the stages an interrupt cut short
-    side: _SideLane | None = None
-    held: dict[str, list | None] = {}  # finished stage -> its log lines not printed yet (None: printed)
-    printed = 0  # names[:printed] have had their log lines printed
-
-    def flush(*, all_held: bool = False) -> None:
-        """Print the held lines of the finished stages in the stages' order, up to the first one
-        not finished (``all_held``: every stage's, at an interrupt)."""
-        nonlocal printed
-        while printed < len(names) and (names[printed] in held or all_held):
-            for line in held.get(names[printed]) or ():
-                print(line, file=sys.stderr, flush=True)
-            printed += 1
-
-    def take_side(*, interrupted: bool = False) -> None:
-        """The side stages' outcomes that have arrived, as if this process had run them."""
-        for n, res in side.outcomes.items():
-            if n in held:
-                continue
-            held[n] = res["log"]
-            if res.get("interrupted"):
-                if interrupted:
-                    stopped.append(n)
-                else:  # its process alone was signalled: this job goes on
-                    ctx.failures[n] = "interrupted (its process was signalled)"
-                continue
-            timings[n] = res["seconds"]
-            ctx.summary.update(res["summary"])
-            ctx.stage_out[n] = (list(res["summary"]), res["figures"], res["videos"])
-            if res["ok"]:
-                done.append(n)
-            else:
-                ctx.failures[n] = res["failure"]
-
-    def in_stage_order() -> None:
-        """The summary's entries, figures, videos, timings and failures in the stages' order (the
-        side process's arrive out of it)."""
-        if not side_names:
-            return
-        keys = [k for n in names for k in ctx.stage_out.get(n, ([],))[0]]
-        entries = {k: ctx.summary[k] for k in keys} | {k: v for k, v in ctx.summary.items() if k not in keys}
-        ctx.summary.clear()
-        ctx.summary.update(entries)
-        ctx.figures[:] = [f for n in names for f in ctx.stage_out.get(n, ([], [], []))[1]]
-        ctx.videos[:] = [v for n in names for v in ctx.stage_out.get(n, ([], [], []))[2]]
-        for d in (timings, ctx.failures):
-            items = sorted(d.items(), key=lambda kv: names.index(kv[0]) if kv[0] in names else len(names))
-            d.clear()
-            d.update(items)
-        done.sort(key=names.index)
-
-    def write_summary(interrupted: dict | None) -> None:
-        ctx.summary["timings_s"] = timings
-        ctx.summary["failures"] = ctx.failures
-        ctx.summary["quick"] = quick
-        ctx.summary["stages"] = {n: ("done" if n in done else "interrupted" if n in stopped
-                                     else "failed" if n in ctx.failures else "not run") for n in names}
-        ctx.summary["interrupted"] = interrupted
-        atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=json_default))
-
+    job = _Job(ctx=ctx, names=names, here=here, side_names=side_names, current=names[0])
     with sigterm_as_interrupt():
         try:
-            if side_names:
-                ctx.beside = tuple(side_names)
-                side = _SideLane(ctx, side_names, names)
-            for j, name in enumerate(here, 1):
-                current = name
-                if side is not None:
-                    side.receive()
-                    take_side()
-                    flush()
-                ctx.held = None if printed == names.index(name) else []  # its turn to print, or later
-                ok, timings[name] = _run_in_slot(ctx, name, names)
-                if ok:
-                    done.append(name)
-                held[name], ctx.held = ctx.held, None
-                # an interrupt from here on stops the next stage (or, after the last, the report)
-                current = here[j] if j < len(here) else (side.in_flight() if side is not None else None) or "report"
-                flush()
-            if side is not None:
-                while not side.ended:
-                    current = side.in_flight() or current
-                    side.receive(timeout=None)
-                    take_side()
-                    flush()
-                side.close()
-                take_side()
-                flush(all_held=True)
-            in_stage_order()
-            current = "report"
-            write_summary(None)
-            atomic_write_text(ctx.out / "report.md", _report_md(ctx))
-            atomic_write_text(ctx.out / "index.html", _report_html(ctx))
+            job.run()
         except KeyboardInterrupt as exc:
-            sig = "SIGTERM" if str(exc) == "SIGTERM" else "SIGINT"
-            with interrupts_ignored():  # a second Ctrl-C must not cut the summary short
-                if current in here:
-                    stopped.append(current)
-                if ctx.held is not None:  # the lines of this process's stage, held back
-                    held.setdefault(current, ctx.held)
-                    ctx.held = None
-                if side is not None:
-                    side.stop()
-                    take_side(interrupted=True)
-                flush(all_held=True)
-                stopped.sort(key=names.index)
-                where = ", ".join(stopped) or current
-                ctx.log(f"interrupted ({sig}) in {where}; writing {ctx.out / 'summary.json'}")
-                for n in stopped:
-                    ctx.failures[n] = f"interrupted ({sig})"  # the report lists it
-                in_stage_order()
-                first = stopped[0] if stopped else current
-                path = None
-                try:
-                    write_summary({"stage": first, "signal": sig})
-                    path = ctx.out / "summary.json"
-                    atomic_write_text(ctx.out / "report.md", _report_md(ctx))
-                    atomic_write_text(ctx.out / "index.html", _report_html(ctx))
-                except Exception as err:  # noqa: BLE001 - stopping anyway: say what was not written
-                    what = "report" if path else "summary"
-                    ctx.log(f"could not write the {what}: {type(err).__name__}: {err}")
-            raise ReproduceInterrupted(stage=first, done=list(done), signal=sig,
-                                       summary_path=path) from None
+            job.interrupted("SIGTERM" if str(exc) == "SIGTERM" else "SIGINT")
     ctx.log(f"done in {time.perf_counter() - ctx.t0:.1f} s; wrote {ctx.out}")
     if json_summary:
         print(json.dumps(ctx.summary, default=json_default))
     if ctx.failures:
         raise RsipError(f"stages failed: {ctx.failures}")
     return ctx.summary
+
+
+@dataclass
+class _Job:
+    """One run of :func:`reproduce`: the stages of this process (``here``) and of the second one
+    (``side_names``), what finished, and the log lines held back until their turn."""
+
+    ctx: _Ctx
+    names: list
+    here: list
+    side_names: list
+    current: str | None
+    timings: dict = field(default_factory=dict)
+    done: list = field(default_factory=list)
+    stopped: list = field(default_factory=list)  # the stages an interrupt cut short
+    side: _SideLane | None = None
+    held: dict = field(default_factory=dict)  # finished stage -> its log lines not printed yet (None: printed)
+    printed: int = 0  # names[:printed] have had their log lines printed
+
+    def flush(self, *, all_held: bool = False) -> None:
+        """Print the held lines of the finished stages in the stages' order, up to the first one
+        not finished (``all_held``: every stage's, at an interrupt)."""
+        names = self.names
+        while self.printed < len(names) and (names[self.printed] in self.held or all_held):
+            for line in self.held.get(names[self.printed]) or ():
+                print(line, file=sys.stderr, flush=True)
+            self.printed += 1
+
+    def take_side(self, *, interrupted: bool = False) -> None:
+        """The side stages' outcomes that have arrived, as if this process had run them."""
+        ctx = self.ctx
+        for n, res in self.side.outcomes.items():
+            if n in self.held:
+                continue
+            self.held[n] = res["log"]
+            if res.get("interrupted"):
+                if interrupted:
+                    self.stopped.append(n)
+                else:  # its process alone was signalled: this job goes on
+                    ctx.failures[n] = "interrupted (its process was signalled)"
+                continue
+            self.timings[n] = res["seconds"]
+            ctx.summary.update(res["summary"])
+            ctx.stage_out[n] = (list(res["summary"]), res["figures"], res["videos"])
+            if res["ok"]:
+                self.done.append(n)
+            else:
+                ctx.failures[n] = res["failure"]
+
+    def in_stage_order(self) -> None:
+        """The summary's entries, figures, videos, timings and failures in the stages' order (the
+        side process's arrive out of it)."""
+        if not self.side_names:
+            return
+        ctx, names = self.ctx, self.names
+        keys = [k for n in names for k in ctx.stage_out.get(n, ([],))[0]]
+        entries = {k: ctx.summary[k] for k in keys} | {k: v for k, v in ctx.summary.items() if k not in keys}
+        ctx.summary.clear()
+        ctx.summary.update(entries)
+        ctx.figures[:] = [f for n in names for f in ctx.stage_out.get(n, ([], [], []))[1]]
+        ctx.videos[:] = [v for n in names for v in ctx.stage_out.get(n, ([], [], []))[2]]
+        for d in (self.timings, ctx.failures):
+            items = sorted(d.items(), key=lambda kv: names.index(kv[0]) if kv[0] in names else len(names))
+            d.clear()
+            d.update(items)
+        self.done.sort(key=names.index)
+
+    def write_summary(self, interrupted: dict | None) -> None:
+        from rsip.io import atomic_write_text, json_default
+
+        ctx = self.ctx
+        ctx.summary["timings_s"] = self.timings
+        ctx.summary["failures"] = ctx.failures
+        ctx.summary["quick"] = ctx.quick
+        ctx.summary["stages"] = {n: ("done" if n in self.done else "interrupted" if n in self.stopped
+                                     else "failed" if n in ctx.failures else "not run") for n in self.names}
+        ctx.summary["interrupted"] = interrupted
+        atomic_write_text(ctx.out / "summary.json", json.dumps(ctx.summary, indent=2, default=json_default))
+
+    def write_report(self) -> None:
+        from rsip.io import atomic_write_text
+
+        atomic_write_text(self.ctx.out / "report.md", _report_md(self.ctx))
+        atomic_write_text(self.ctx.out / "index.html", _report_html(self.ctx))
+
+    def run(self) -> None:
+        """Every stage (this process's in order, the side process's as they arrive), then the
+        summary and the report."""
+        ctx, names, here = self.ctx, self.names, self.here
+        if self.side_names:
+            ctx.beside = tuple(self.side_names)
+            self.side = _SideLane(ctx, self.side_names, names)
+        side = self.side
+        for j, name in enumerate(here, 1):
+            self.current = name
+            if side is not None:
+                side.receive()
+                self.take_side()
+                self.flush()
+            ctx.held = None if self.printed == names.index(name) else []  # its turn to print, or later
+            ok, self.timings[name] = _run_in_slot(ctx, name, names)
+            if ok:
+                self.done.append(name)
+            self.held[name], ctx.held = ctx.held, None
+            # an interrupt from here on stops the next stage (or, after the last, the report)
+            self.current = here[j] if j < len(here) else (side.in_flight() if side is not None else None) or "report"
+            self.flush()
+        if side is not None:
+            while not side.ended:
+                self.current = side.in_flight() or self.current
+                side.receive(timeout=None)
+                self.take_side()
+                self.flush()
+            side.close()
+            self.take_side()
+            self.flush(all_held=True)
+        self.in_stage_order()
+        self.current = "report"
+        self.write_summary(None)
+        self.write_report()
+
+    def interrupted(self, sig: str) -> None:
+        """After SIGINT / SIGTERM: stop the side process, write what finished and raise
+        :class:`ReproduceInterrupted`."""
+        from rsip.io import interrupts_ignored
+
+        ctx, current = self.ctx, self.current
+        with interrupts_ignored():  # a second Ctrl-C must not cut the summary short
+            if current in self.here:
+                self.stopped.append(current)
+            if ctx.held is not None:  # the lines of this process's stage, held back
+                self.held.setdefault(current, ctx.held)
+                ctx.held = None
+            if self.side is not None:
+                self.side.stop()
+                self.take_side(interrupted=True)
+            self.flush(all_held=True)
+            self.stopped.sort(key=self.names.index)
+            where = ", ".join(self.stopped) or current
+            ctx.log(f"interrupted ({sig}) in {where}; writing {ctx.out / 'summary.json'}")
+            for n in self.stopped:
+                ctx.failures[n] = f"interrupted ({sig})"  # the report lists it
+            self.in_stage_order()
+            first = self.stopped[0] if self.stopped else current
+            path = None
+            try:
+                self.write_summary({"stage": first, "signal": sig})
+                path = ctx.out / "summary.json"
+                self.write_report()
+            except Exception as err:  # noqa: BLE001 - stopping anyway: say what was not written
+                what = "report" if path else "summary"
+                ctx.log(f"could not write the {what}: {type(err).__name__}: {err}")
+        raise ReproduceInterrupted(stage=first, done=list(self.done), signal=sig, summary_path=path) from None
 
 
 def _findings(ctx: _Ctx) -> list:
