@@ -11,31 +11,13 @@ import zlib
 
 import numpy as np
 import pytest
+from short_scenarios import STEP_TOML
 
 from rsip.params import Params
 from rsip.sweep import parse_spec, run_sweep
 from rsip.sweep.spec import DISTRIBUTIONS, draw_sample, parse_distribution, parse_uncertainty, sample_seeds
 from rsip.transfer import ROW_KEYS, MonteCarloStudy, PlantSpec, monte_carlo, transfer_study
 
-# a short reference scenario: Fig. 5's law, a step of 0.5 rad at 0.5 s, 2 s in all (the error
-# window starts at 1.5 s), so that a chain run costs a fraction of a second
-STEP_TOML = """
-name = "quick_step"
-kind = "reference"
-model = "CP"
-[reference]
-kind = "step"
-amplitude = 0.5
-t_step = 0.5
-[controller]
-Q = [100.0, 1.0]
-R = 1.0
-[initial]
-kind = "equilibrium"
-branch = -1
-[simulation]
-t_final = 2.0
-"""
 UNCERTAINTY = {"J_r": ("uniform", 0.005, 0.02), "k": "+-10%"}
 SEED = 11
 

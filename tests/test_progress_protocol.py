@@ -17,6 +17,7 @@ import sys
 
 import numpy as np
 import pytest
+from short_scenarios import STEP_TOML
 
 from rsip import CurvatureModel, simulate
 from rsip.mujoco import Chain
@@ -26,24 +27,6 @@ from rsip.transfer import monte_carlo, plan_orders_on_chain, transfer_study
 
 KP, KD = 10.0, math.sqrt(21.0)  # Fig. 5's LQR gains
 
-# the short reference scenario of tests/test_monte_carlo.py: a step of 0.5 rad at 0.5 s, 2 s in all
-STEP_TOML = """
-name = "quick_step"
-kind = "reference"
-model = "CP"
-[reference]
-kind = "step"
-amplitude = 0.5
-t_step = 0.5
-[controller]
-Q = [100.0, 1.0]
-R = 1.0
-[initial]
-kind = "equilibrium"
-branch = -1
-[simulation]
-t_final = 2.0
-"""
 
 
 class Seen:
