@@ -46,6 +46,7 @@ class _Ctx:
     held: list | None = None  # log lines held back until their turn (None: printed at once)
     stage_out: dict = field(default_factory=dict)  # finished stage -> (summary keys, figures, videos)
     beside: tuple = ()  # the stages a second process runs beside this one's (reproduce(workers=2))
+    in_side: bool = False  # this is that second process: its stages start no process pools of their own
 
     def log(self, msg: str) -> None:
         self.emit(f"[{time.perf_counter() - self.t0:7.1f} s] {msg}")
@@ -653,7 +654,8 @@ def _stage_monte_carlo(ctx: _Ctx, mc: dict) -> dict:
     study = monte_carlo(design="CP", plant=mc["plant"], uncertainty=mc["uncertainty"], samples=mc["samples"],
                         seed=mc["seed"], controller=mc["controller"],
                         scenario=_step_scenario(mc["t_step"], mc["t_final"]), control_period=mc["control_period"],
-                        workers=mc["workers"], progress=as_lines(lambda msg: ctx.log("  " + msg), "monte carlo"))
+                        workers=1 if ctx.in_side else mc["workers"],
+                        progress=as_lines(lambda msg: ctx.log("  " + msg), "monte carlo"))
     wall = time.perf_counter() - t0
     study.save(ctx.out)
     cfg = study.meta["config"]
@@ -797,9 +799,15 @@ def _lanes(names: list[str], workers: int) -> tuple[list[str], list[str]]:
 def _side_lane(ctx: _Ctx, lane: list[str], names: list[str], conn) -> None:
     """The second process: run ``lane`` in order and send each stage's outcome, ``("stage",
     name, outcome)``, then ``("end", None, None)``; on an interrupt (its stage's files removed by
-    :func:`_run_stage`) ``("interrupted", name, {"log": ...})``."""
+    :func:`_run_stage`) ``("interrupted", name, {"log": ...})``.
+
+    Its stages start no process pool (the Monte Carlo study runs its samples here): a forked
+    process cannot use the forkserver of the process it was forked from, which the pools of
+    earlier work may have started (``ChildProcessError``), and the two processes already take
+    the two cores."""
     from rsip.io import interrupts_ignored
 
+    ctx.in_side = True
     name = None
     try:
         for name in lane:

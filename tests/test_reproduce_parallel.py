@@ -225,3 +225,17 @@ def test_an_interrupt_stops_both_processes_and_keeps_finished_stages(tmp_path, w
     report = (out / "report.md").read_text()
     assert where in report
     assert not [p.name for p in out.iterdir() if p.name.startswith(".")]  # no temporary file left
+
+
+def test_a_side_stage_runs_after_this_process_started_a_forkserver(tmp_path):
+    """The transfer stage in the second process, after this process started CPython's forkserver
+    (as an earlier Monte Carlo study or sweep does): the forked process cannot reach that server,
+    so its stages must not start pools of their own."""
+    import multiprocessing.forkserver
+
+    multiprocessing.forkserver.ensure_running()
+    from rsip.reproduce import reproduce
+
+    summary = reproduce(out=tmp_path, quick=True, only=["fig2", "transfer"], workers=2)
+    assert summary["stages"] == {"fig2": "done", "transfer": "done"}
+    assert summary["transfer"]["monte_carlo"]["samples"] == 6

@@ -124,8 +124,8 @@ def simulate(model, *, t_final: float, x0=None, controller: Callable | None = No
       progress: the protocol of :mod:`rsip.progress`, in seconds simulated: False / None (default): silent;
         True: a bar on stderr when it is a terminal; a callable ``progress(done, total, what)`` gets ``done =
         t - t0`` of ``total = t_final - t0`` [s] as the run goes (after each accepted step on the scipy
-        route; on the compiled one at the integrator's pauses, about every 0.05 s of wall time, which do not
-        change the results; ``done == total`` at the end unless a terminal event stops the run first). On a
+        route; on the compiled one at the integrator's pauses, every 1 % of the horizon, which do not change
+        the results; ``done == total`` at the end unless a terminal event stops the run first). On a
         :class:`rsip.mujoco.Chain` its driver reports the same way.
       backend: ``"reference"`` (scipy's integrators around the NumPy terms of the plant and the controller's
         Python law: the oracle), ``"compiled"`` (rsip's compiled Radau IIA around the numba kernels,

@@ -218,11 +218,12 @@ its signal handlers (Ctrl-C) and counts the steps against ``max_steps``; the int
 exactly (see :func:`rsip.fast.radau.integrate_segment`), so this does not change the results."""
 
 
-PROGRESS_FIRST_PAUSE = 16
-PROGRESS_WALL_S = 0.05
-"""While progress is reported the compiled integrator pauses after ``PROGRESS_FIRST_PAUSE``
-accepted steps, then after twice as many each time a pause came within ``PROGRESS_WALL_S`` of the
-last (up to :data:`PAUSE_STEPS`). The pauses are exact: the results are those of a run without
+PROGRESS_PAUSE_STEPS = 16
+PROGRESS_FRACTION = 0.01
+"""While progress is reported the compiled integrator pauses every ``PROGRESS_PAUSE_STEPS``
+accepted steps and reports at a pause when the run has gone on by ``PROGRESS_FRACTION`` of its
+horizon since the last report (and at every breakpoint and the end): about a hundred reports,
+as many on every machine. The pauses are exact: the results are those of a run without
 progress, bit for bit."""
 
 SAMPLED_CHUNK = 2000
@@ -325,8 +326,8 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
     i_out = 1
     wall0 = time.perf_counter()
     stops = [t0] + bps + [t_final]
-    pause = PROGRESS_FIRST_PAUSE if progress else PAUSE_STEPS
-    t_wall = time.perf_counter()
+    pause = PROGRESS_PAUSE_STEPS if progress else PAUSE_STEPS
+    t_reported, report_every = t0, PROGRESS_FRACTION * (t_final - t0)
     status = 0
     carry = np.zeros(radau.carry_size(ny))
     capped = False
@@ -355,13 +356,9 @@ def simulate_compiled(model, *, t_final, x0, controller, payload, t0, dt_out, rt
                     if window >= PAUSE_STEPS or budget < pause:
                         _check_pace(t_start, t_final, window, t_start - t_window, max_steps, stats, qd_from, y, nq)
                         t_window, window = t_start, 0
-                    if progress:
+                    if progress and t_start - t_reported >= report_every:
                         progress(t_start, t_final)
-                        # report about every PROGRESS_WALL_S: the pauses grow while they come faster
-                        now = time.perf_counter()
-                        if now - t_wall < PROGRESS_WALL_S:
-                            pause = min(2 * pause, PAUSE_STEPS)
-                        t_wall = now
+                        t_reported = t_start
                 if status != 0:
                     break
                 if progress:
