@@ -318,9 +318,8 @@ class CollocatedPFL(Controller):
         if ask is None:
             raise UnsupportedModel(f"reference {type(self.reference).__name__} has no compiled form "
                                    "(use rsip.references)")
-        lim = math.inf if self.torque_limit is None else float(self.torque_limit)
         return CompiledLaw(law="collocated_pfl", model=self._dyn.compiled_kernel(), K=self._K, D=self._D, kp=self.kp,
-                           kd=self.kd, reference=ask(), torque_limit=lim, rcond_tol=self.rcond_tol,
+                           kd=self.kd, reference=ask(), torque_limit=self.torque_limit, rcond_tol=self.rcond_tol,
                            rcond_warn=self.rcond_warn, log_capacity=ControllerLog.CAPACITY,
                            on_finish=self._merge_compiled)
 

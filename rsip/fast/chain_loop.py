@@ -82,7 +82,7 @@ def _measured_law(t, qpos, qvel, fit, noise, dm, ctx, q, qd, work):
             sd += fit[i, j] * qvel[j + 1]
         q[i + 1] = s + noise[0, i + 1]
         qd[i + 1] = sd + noise[1, i + 1]
-    if ctx.kinds.law == 2:  # the sampled robust law (closed_loop.LAW_KINDS), its state in ctx.state
+    if ctx.kinds.law == layout.LAW_ROBUST:  # the sampled robust law, its state in ctx.state
         # the controller's data in the plant slot (never read: ctrl_same = 0) gives the context
         # the type of the integrator's: the sampled robust law is one compile for both
         law = LawContext(ctx.kinds, ctx.ctrl, ctx.ctrl, ctx.cf, ctx.ref_par, ctx.mats, ctx.log_stats, ctx.log_times,
@@ -163,7 +163,7 @@ def dummy_ctx(nq: int) -> LawContext:
     :func:`run_steps` is given when it runs the exact PFL or no input (one compile for all modes)."""
     kinds = Kinds(plant=0, law=0, ctrl_model=0, ctrl_same=0, reference=0, nq=int(nq))
     data = KernelData(np.zeros(1), np.zeros(1, dtype=np.int64), *(np.zeros((1, 1)) for _ in range(6)), hub_inertia=0.0)
-    log_stats, log_times, log_counts = layout.fresh_log(1)
+    _, log_times, log_counts = layout.fresh_log(1)
     return LawContext(kinds=kinds, plant=(), ctrl=data, cf=np.zeros(layout.CF_SIZE), ref_par=np.zeros(1),
                       mats=np.zeros((layout.MAT_SIZE, nq, nq)), log_stats=np.zeros(layout.LOG_SIZE), log_times=log_times,
                       log_counts=log_counts, state=closed_loop.law_state(None))

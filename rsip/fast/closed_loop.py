@@ -51,7 +51,7 @@ from rsip.fast import sp as _sp
 from rsip.fast.layout import (CF_DM, CF_HOLD, CF_KD, CF_KP, CF_M_OBJ, CF_PAYLOAD_KIND, CF_RATE,  # noqa: F401
                               CF_RCOND_TOL, CF_RCOND_WARN, CF_SIZE, CF_T_ACT, CF_TAU_HELD, CF_TAU_MAX, CF_TORQUE_LIMIT,
                               LOG_CALLS, LOG_DAMPED, LOG_MIN_RCOND, LOG_NEAR, LOG_SATURATED, LOG_T_MIN_RCOND,
-                              MAT_D, MAT_D_CTRL, MAT_INPUT, MAT_K, MAT_K_CTRL)
+                              LAW_PFL, LAW_ROBUST, MAT_D, MAT_D_CTRL, MAT_INPUT, MAT_K, MAT_K_CTRL)
 from rsip.fast.linalg import sym_eig_jacobi
 from rsip._numerics import SINGULAR_RCOND
 
@@ -61,7 +61,7 @@ __all__ = ["rhs", "control", "robust_control", "model_terms", "model_potential",
            "PAYLOAD_KINDS", "SAMPLED_LAWS", "STATE_SIZE"]
 
 
-LAW_KINDS = {"collocated_pfl": 1, "robust_pfl": 2}
+LAW_KINDS = {"collocated_pfl": LAW_PFL, "robust_pfl": LAW_ROBUST}
 """The control laws of :func:`control` (``kinds.law``; 0 is no input), by the name a controller's
 ``compiled_form`` gives (:mod:`rsip.control.base`)."""
 SAMPLED_LAWS = frozenset({"robust_pfl"})
@@ -271,7 +271,7 @@ def _clip_logged(tau, lim, t, record, log_stats, log_times, log_counts):
 def control(t, q, qd, dm, ctx, work, record):
     """Base torque of the collocated PFL (eq. 44-45) at one state; logs when ``record``.
 
-    The sampled robust law (``kinds.law == 2``) is not evaluated here but once per sample by
+    The sampled robust law (``kinds.law == LAW_ROBUST``) is not evaluated here but once per sample by
     :func:`sample_robust` / :func:`robust_control` (the plans accept it only under a hold, where
     the right-hand side applies the held torque); keeping it out of this inlined law leaves the
     machine code of the collocated PFL's paths as it was (their results bit for bit)."""
@@ -497,7 +497,7 @@ def sample_input(t, y, ctx, work):
 
 @njit(cache=True, inline="always")  # as sample_input
 def sample_robust(t, y, ctx, work):
-    """:func:`sample_input` for the sampled robust law (``kinds.law == 2``): one sample of
+    """:func:`sample_input` for the sampled robust law (``kinds.law == LAW_ROBUST``): one sample of
     :func:`robust_control` on the state ``y``, saturated by the plant's limit and held."""
     kinds, plant_data, ctrl_data, cf, ref_par, mats, log_stats, log_times, log_counts, state = ctx
     nq = kinds.nq

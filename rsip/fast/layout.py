@@ -24,7 +24,8 @@ __all__ = ["KernelData", "KernelForm", "Kinds", "LawContext", "Work",
            "CF_M_OBJ", "CF_RATE", "CF_T_ACT", "CF_TAU_MAX", "CF_HOLD", "CF_TAU_HELD", "CF_SIZE", "CF_GAINS",
            "CF_PAYLOAD",
            "LOG_CALLS", "LOG_NEAR", "LOG_DAMPED", "LOG_MIN_RCOND", "LOG_T_MIN_RCOND", "LOG_SATURATED", "LOG_SIZE",
-           "MAT_K", "MAT_D", "MAT_K_CTRL", "MAT_D_CTRL", "MAT_INPUT", "MAT_SIZE", "fresh_log"]
+           "MAT_K", "MAT_D", "MAT_K_CTRL", "MAT_D_CTRL", "MAT_INPUT", "MAT_SIZE", "LAW_NONE", "LAW_PFL",
+           "LAW_ROBUST", "fresh_log"]
 
 
 class KernelData(NamedTuple):
@@ -137,6 +138,11 @@ class Work(NamedTuple):
         return cls(np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq), np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq),
                    np.zeros((m, m)), np.zeros(m), np.zeros((m, m)), np.zeros(nq))
 
+
+# --- values of ``Kinds.law`` -------------------------------------------------------------------
+LAW_NONE, LAW_PFL, LAW_ROBUST = range(3)
+"""The control laws of the compiled code: no input, the collocated PFL, the sampled robust PFL
+(by name: :data:`rsip.fast.closed_loop.LAW_KINDS`)."""
 
 # --- slots of ``cf`` ---------------------------------------------------------------------------
 (CF_KP, CF_KD, CF_RCOND_TOL, CF_RCOND_WARN, CF_TORQUE_LIMIT, CF_PAYLOAD_KIND, CF_DM, CF_M_OBJ, CF_RATE, CF_T_ACT,

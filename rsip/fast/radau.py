@@ -57,6 +57,7 @@ import numpy as np
 from numba import njit
 
 from rsip.fast.closed_loop import rhs, sample_input, sample_robust
+from rsip.fast.layout import LAW_ROBUST
 
 __all__ = ["JACOBIAN_RATE", "NOISE_LEVEL", "STATUS_TEXT", "TABLEAU", "carry_size", "integrate_sampled",
            "integrate_segment", "newton_tolerance"]
@@ -678,7 +679,7 @@ def integrate_sampled(bounds, is_sample, i0, i1, y, h, rtol, atol, max_step, n_x
     for i in range(i0, i1):
         ta = bounds[i]
         if is_sample[i]:
-            if ctx.kinds.law == 2:  # the sampled robust law (rsip.fast.closed_loop.LAW_KINDS)
+            if ctx.kinds.law == LAW_ROBUST:  # the sampled robust law
                 tau = sample_robust(ta, y, ctx, work)
             else:
                 tau = sample_input(ta, y, ctx, work)
